@@ -1,0 +1,264 @@
+"""A take on disk: cameras, per-frame silhouettes, optional images and ground truth.
+
+Layout (see docs/take-format.md)::
+
+    TAKE/
+      take.json                      format, version, fps, frame numbers, camera names, provenance
+      cameras.json                   hullcap camera file (hullcap.calibration)
+      masks/<camera>/<frame:06d>.png 8-bit, 0 = background, 255 = subject
+      images/<camera>/<frame:06d>.png   optional shaded/colour images
+      groundtruth/...                synthetic takes only (joints.npz, init_joints.json, meshes.npz)
+
+``open_take`` validates the whole layout up front (missing cameras, wrong mask sizes, frame gaps)
+so that a long run never dies on frame 250 because of a bad file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .cameras import Camera
+from .errors import TakeError
+from .io_utils import atomic_path, write_json
+
+TAKE_FORMAT = "hullcap-take"
+TAKE_VERSION = 1
+
+
+def mask_path(root: Path, camera: str, frame: int, kind: str = "masks") -> Path:
+    return Path(root) / kind / camera / f"{frame:06d}.png"
+
+
+def read_mask(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read an 8-bit mask file as bool (H, W); raise TakeError naming the file if unreadable or mis-sized."""
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise TakeError(f"{path}: mask file is missing")
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise TakeError(f"{path}: cannot be read as an image (corrupt or truncated?)")
+    if shape is not None and img.shape != tuple(shape):
+        raise TakeError(
+            f"{path}: mask is {img.shape[1]}x{img.shape[0]} but its camera is {shape[1]}x{shape[0]}"
+        )
+    return img > 127
+
+
+def write_mask(path: Path, mask: np.ndarray) -> None:
+    """Write a bool mask as an 8-bit 0/255 PNG, atomically."""
+    import cv2
+
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.where(mask, 255, 0).astype(np.uint8)):
+            raise TakeError(f"{path}: could not write mask")
+
+
+def _image_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from the PNG header without decoding; None if not a readable PNG."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(24)
+    except OSError:
+        return None
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+@dataclass
+class Take:
+    """A validated take: ``cameras``, the frame numbers ``frames`` and accessors for masks.
+
+    Frames are addressed by their number as stored (``frames[i]``), not by position.
+    """
+
+    root: Path
+    cameras: list[Camera]
+    frames: list[int]
+    fps: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    def mask(self, frame: int, camera: int | str) -> np.ndarray:
+        """bool (H, W) silhouette of one camera (index or name) at frame number ``frame``."""
+        cam = self.cameras[camera] if isinstance(camera, int) else self.camera(camera)
+        return read_mask(mask_path(self.root, cam.name, frame), (cam.height, cam.width))
+
+    def masks(self, frame: int) -> list[np.ndarray]:
+        """Silhouettes of every camera at frame number ``frame``, in camera order."""
+        if frame not in self._frame_set:
+            raise TakeError(f"{self.root}: frame {frame} is not in the take (frames {self.frames[0]}..{self.frames[-1]})")
+        return [self.mask(frame, i) for i in range(len(self.cameras))]
+
+    def image(self, frame: int, camera: int | str) -> np.ndarray | None:
+        """BGR uint8 image (H, W, 3) if the take has images, else None."""
+        import cv2
+
+        cam = self.cameras[camera] if isinstance(camera, int) else self.camera(camera)
+        p = mask_path(self.root, cam.name, frame, "images")
+        if not p.is_file():
+            return None
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            raise TakeError(f"{p}: cannot be read as an image")
+        return img
+
+    def camera(self, name: str) -> Camera:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise TakeError(f"{self.root}: no camera named {name!r} (cameras: {', '.join(self.camera_names)})")
+
+    @property
+    def _frame_set(self) -> set[int]:
+        return set(self.frames)
+
+    @property
+    def groundtruth_dir(self) -> Path:
+        return self.root / "groundtruth"
+
+    @property
+    def has_groundtruth(self) -> bool:
+        return (self.groundtruth_dir / "joints.npz").is_file()
+
+    def groundtruth_joints(self) -> tuple[list[str], np.ndarray]:
+        """Ground-truth point names and positions (frames, points, 3) in metres."""
+        p = self.groundtruth_dir / "joints.npz"
+        if not p.is_file():
+            raise TakeError(f"{p}: this take has no ground truth")
+        with np.load(p, allow_pickle=False) as z:
+            return [str(n) for n in z["names"]], z["positions"].astype(np.float64)
+
+    def init_joints(self) -> dict[str, np.ndarray]:
+        """The frame-0 points of groundtruth/init_joints.json (name -> (3,))."""
+        return read_joints_json(self.groundtruth_dir / "init_joints.json")
+
+
+def read_joints_json(path: Path) -> dict[str, np.ndarray]:
+    """A joints file: ``{"units": "m", "points": {name: [x, y, z], ...}}`` -> name -> (3,) array."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+        pts = doc["points"]
+        out = {str(k): np.asarray(v, dtype=np.float64).reshape(3) for k, v in pts.items()}
+    except FileNotFoundError:
+        raise TakeError(f"{path}: joints file is missing") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise TakeError(f"{path}: not a joints file ({exc})") from None
+    bad = [k for k, v in out.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise TakeError(f"{path}: non-finite coordinates for {', '.join(bad)}")
+    return out
+
+
+def write_joints_json(path: Path, names: list[str], positions: np.ndarray, frame: int | None = None) -> None:
+    doc = {"units": "m", "frame": frame,
+           "points": {n: [float(x) for x in p] for n, p in zip(names, np.asarray(positions))}}
+    write_json(path, doc)
+
+
+def write_take_meta(root: Path, *, fps: float, frames: list[int], cameras: list[Camera], **extra) -> None:
+    """Write take.json (the last file a writer produces: its presence marks a complete take)."""
+    doc = {"format": TAKE_FORMAT, "version": TAKE_VERSION, "fps": float(fps),
+           "frames": [int(f) for f in frames], "cameras": [c.name for c in cameras]}
+    doc.update(extra)
+    write_json(Path(root) / "take.json", doc)
+
+
+def open_take(path: str | Path, *, check_files: bool = True) -> Take:
+    """Open and validate a take folder.
+
+    Raises TakeError naming the problem: no take.json, a camera without masks, a camera in one
+    file but not the other, a frame missing for a camera, a mask of the wrong size.
+    """
+    from .calibration import read_cameras_json
+
+    root = Path(path)
+    if not root.exists():
+        raise TakeError(f"{root}: take folder does not exist")
+    if not root.is_dir():
+        raise TakeError(f"{root}: is a file, not a take folder")
+    meta_path = root / "take.json"
+    if not meta_path.is_file():
+        raise TakeError(f"{meta_path}: missing (not a hullcap take; see docs/take-format.md)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except ValueError as exc:
+        raise TakeError(f"{meta_path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != TAKE_FORMAT:
+        raise TakeError(f"{meta_path}: 'format' is not {TAKE_FORMAT!r}")
+    try:
+        frames = [int(f) for f in meta["frames"]]
+        fps = float(meta["fps"])
+        names = [str(n) for n in meta["cameras"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise TakeError(f"{meta_path}: missing or invalid field ({exc})") from None
+    if len(frames) == 0:
+        raise TakeError(f"{meta_path}: the take has no frames")
+    if sorted(set(frames)) != frames:
+        raise TakeError(f"{meta_path}: frame numbers must be increasing and unique")
+    if not np.isfinite(fps) or fps <= 0:
+        raise TakeError(f"{meta_path}: fps must be positive, got {fps}")
+    cameras = read_cameras_json(root / "cameras.json")
+    cam_names = [c.name for c in cameras]
+    if sorted(cam_names) != sorted(names):
+        raise TakeError(
+            f"{root}: take.json lists cameras {names} but cameras.json has {cam_names}"
+        )
+    cameras = [cameras[cam_names.index(n)] for n in names]
+    if check_files:
+        for cam in cameras:
+            d = root / "masks" / cam.name
+            if not d.is_dir():
+                raise TakeError(f"{d}: camera {cam.name!r} has no masks folder")
+            present = {p.name for p in d.iterdir()}
+            for f in frames:
+                fname = f"{f:06d}.png"
+                if fname not in present:
+                    raise TakeError(f"{d / fname}: frame {f} is missing for camera {cam.name!r}")
+            # Header-only size check of every mask: cheap, and catches a wrong file before hours of work.
+            for f in frames:
+                p = d / f"{f:06d}.png"
+                size = _image_size(p)
+                if size is None:
+                    raise TakeError(f"{p}: not a readable PNG (corrupt or truncated?)")
+                if size != (cam.width, cam.height):
+                    raise TakeError(
+                        f"{p}: mask is {size[0]}x{size[1]} but camera {cam.name!r} is {cam.width}x{cam.height}"
+                    )
+    return Take(root=root, cameras=cameras, frames=frames, fps=fps, meta=meta)
+
+
+def parse_frames(spec: str | None, available: list[int] | None = None) -> slice | list[int]:
+    """Parse ``A:B`` (B excluded; either may be empty) or ``A:B:S``.
+
+    With ``available`` given, returns the selected frame numbers among them; otherwise a slice.
+    """
+    if spec is None or spec == "":
+        s = slice(None)
+    else:
+        parts = spec.split(":")
+        if len(parts) not in (2, 3):
+            raise TakeError(f"--frames {spec!r}: expected START:STOP or START:STOP:STEP")
+        try:
+            vals = [int(p) if p.strip() else None for p in parts]
+        except ValueError:
+            raise TakeError(f"--frames {spec!r}: START, STOP and STEP must be integers") from None
+        s = slice(*vals)
+    if available is None:
+        return s
+    start = s.start if s.start is not None else available[0]
+    stop = s.stop if s.stop is not None else available[-1] + 1
+    sel = [f for f in available if start <= f < stop][:: (s.step or 1)]
+    if not sel:
+        raise TakeError(f"--frames {spec!r}: selects no frame of the take ({available[0]}..{available[-1]})")
+    return sel
