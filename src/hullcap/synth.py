@@ -1,0 +1,340 @@
+"""The synthetic studio: a posed body in a camera rig -> a take with exact ground truth.
+
+A BVH clip is retargeted onto the MakeHuman body (optionally reshaped), skinned per frame,
+rendered into every camera of a rig, optionally degraded by named, seeded noise, and written as a
+take (docs/take-format.md) with its ground truth: the 20 named points per frame, the frame-0
+points as a user's joints file, the meshes and their per-vertex part labels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .cameras import Camera
+from .errors import HullcapError, TakeError
+
+# --------------------------------------------------------------------------- camera rigs
+
+#: Built-in rigs. A ring looks at the centre of the action from ``radius`` metres; heights
+#: alternate so that no two views are coplanar with the subject (better hulls, like real studios).
+RIGS: dict[str, dict] = {
+    "ring8": dict(count=8, radius=5.5, heights=(1.3, 2.6), size=(1000, 1000), dist=(0, 0, 0, 0, 0)),
+    "ring4": dict(count=4, radius=5.5, heights=(1.6, 2.4), size=(1000, 1000), dist=(0, 0, 0, 0, 0)),
+    # Like the Utrecht room: 4 cameras high in the corners, small images, strong barrel distortion.
+    "corners4": dict(count=4, radius=4.5, heights=(2.6, 2.6), size=(644, 486), dist=(-0.25, 0.08, 0, 0, 0),
+                     phase=45.0),
+}
+
+
+def make_rig(name: str, center=(0.0, 0.0), *, area_radius: float = 2.2, area_height: float = 2.3) -> list[Camera]:
+    """Cameras of a built-in rig around ``center`` (x, y in metres, on the floor z = 0).
+
+    The focal length of each camera is the largest that keeps the whole capture volume (a vertical
+    cylinder of ``area_radius`` and ``area_height`` around the centre) inside its image.
+    """
+    if name not in RIGS:
+        raise HullcapError(f"unknown rig {name!r}; built-in rigs: {', '.join(RIGS)} (or give a camera file)")
+    spec = RIGS[name]
+    w, h = spec["size"]
+    cx, cy = float(center[0]), float(center[1])
+    target = np.array([cx, cy, area_height * 0.45])
+    # points of the capture cylinder, to size the focal length
+    ang = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    ring = np.stack([cx + area_radius * np.cos(ang), cy + area_radius * np.sin(ang)], 1)
+    cyl = np.vstack([np.column_stack([ring, np.full(64, z)]) for z in (0.0, area_height)])
+    cams = []
+    for i in range(spec["count"]):
+        a = np.deg2rad(spec.get("phase", 0.0) + 360.0 * i / spec["count"])
+        eye = [cx + spec["radius"] * np.cos(a), cy + spec["radius"] * np.sin(a), spec["heights"][i % 2]]
+        cam = Camera.look_at(f"cam{i:02d}", eye, target, f=1.0, width=w, height=h)
+        xy = cam.to_camera(cyl)
+        xy = xy[:, :2] / xy[:, 2:3]
+        # principal point at the image centre: the focal that maps the widest normalized offset to the border
+        margin = 0.97
+        f = margin * min((w / 2) / np.abs(xy[:, 0]).max(), (h / 2) / np.abs(xy[:, 1]).max())
+        if np.any(spec["dist"]):
+            f *= 0.92  # barrel distortion pulls the border in; leave room
+        cams.append(Camera.look_at(f"cam{i:02d}", eye, target, f=f, width=w, height=h, dist=np.array(spec["dist"], float)))
+    return cams
+
+
+# --------------------------------------------------------------------------- noise
+
+@dataclass
+class Noise:
+    """Named, seeded degradations of a take. All zero means clean masks and exact cameras."""
+
+    erode: int = 0          # px; positive erodes, negative dilates the silhouettes
+    blobs: int = 0          # false-positive blobs per mask
+    holes: int = 0          # holes punched inside the silhouette per mask
+    missing_camera: str | None = None  # camera whose frames go missing
+    missing_fraction: float = 0.0
+    calib_deg: float = 0.0  # rotation error of each written camera (degrees)
+    calib_mm: float = 0.0   # centre error of each written camera (millimetres)
+
+    @classmethod
+    def parse(cls, items: list[str] | None) -> "Noise":
+        """From ``["erode=2", "blobs=3", "holes=2", "missing=cam03:0.1", "calib=0.5:5"]`` (or comma-joined)."""
+        n = cls()
+        for item in [p for it in (items or []) for p in it.split(",") if p.strip()]:
+            key, _, val = item.partition("=")
+            key = key.strip()
+            try:
+                if key in ("erode", "dilate"):
+                    n.erode = int(val) * (1 if key == "erode" else -1)
+                elif key == "blobs":
+                    n.blobs = int(val)
+                elif key == "holes":
+                    n.holes = int(val)
+                elif key == "missing":
+                    cam, _, frac = val.partition(":")
+                    n.missing_camera, n.missing_fraction = cam, float(frac or 0.1)
+                elif key == "calib":
+                    deg, _, mm = val.partition(":")
+                    n.calib_deg, n.calib_mm = float(deg), float(mm or 0.0)
+                else:
+                    raise HullcapError(f"--noise {item!r}: unknown noise (erode, dilate, blobs, holes, missing, calib)")
+            except ValueError:
+                raise HullcapError(f"--noise {item!r}: bad value") from None
+        return n
+
+    def as_dict(self) -> dict:
+        return {k: v for k, v in self.__dict__.items()}
+
+    @property
+    def masks_are_exact(self) -> bool:
+        return self.erode == 0 and self.blobs == 0 and self.holes == 0
+
+
+def degrade_mask(mask: np.ndarray, noise: Noise, rng: np.random.Generator) -> np.ndarray:
+    """Apply erosion/dilation, false-positive blobs and holes to one bool mask (H, W)."""
+    import cv2
+
+    out = mask.astype(np.uint8)
+    if noise.erode:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(noise.erode) + 1,) * 2)
+        out = (cv2.erode if noise.erode > 0 else cv2.dilate)(out, k)
+    h, w = mask.shape
+    scale = max(h, w) / 1000.0
+    for _ in range(noise.blobs):
+        c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        ax = (int(rng.uniform(3, 15) * scale) + 1, int(rng.uniform(3, 15) * scale) + 1)
+        cv2.ellipse(out, c, ax, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+    if noise.holes:
+        ys, xs = np.nonzero(mask)
+        for _ in range(noise.holes if len(xs) else 0):
+            i = int(rng.integers(0, len(xs)))
+            ax = (int(rng.uniform(2, 8) * scale) + 1, int(rng.uniform(2, 8) * scale) + 1)
+            cv2.ellipse(out, (int(xs[i]), int(ys[i])), ax, float(rng.uniform(0, 180)), 0, 360, 0, -1)
+    return out.astype(bool)
+
+
+def perturb_camera(cam: Camera, deg: float, mm: float, rng: np.random.Generator) -> Camera:
+    """The camera with its orientation off by ``deg`` degrees and its centre by ``mm`` millimetres."""
+    from scipy.spatial.transform import Rotation
+
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    dR = Rotation.from_rotvec(np.deg2rad(deg) * axis).as_matrix()
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    C = cam.center + d * mm / 1000.0
+    R = dR @ cam.R
+    return cam.copy(R=R, t=-R @ C)
+
+
+# --------------------------------------------------------------------------- the take
+
+@dataclass
+class SynthResult:
+    out: Path
+    frames: int
+    cameras: list[Camera]
+    seconds: float
+    outside: dict[str, list[int]] = field(default_factory=dict)  # camera -> frames leaving its view
+
+
+def parse_shape(items: list[str] | None) -> dict[str, float]:
+    """``["gender=0.2", "weight=0.7"]`` (or comma-joined) -> slider dict for :func:`hullcap.body.load_body`."""
+    out: dict[str, float] = {}
+    for item in [p for it in (items or []) for p in it.split(",") if p.strip()]:
+        k, _, v = item.partition("=")
+        if k not in ("gender", "muscle", "weight", "height"):
+            raise HullcapError(f"--shape {item!r}: unknown slider (gender, muscle, weight, height)")
+        try:
+            val = float(v)
+        except ValueError:
+            raise HullcapError(f"--shape {item!r}: value must be a number in 0..1") from None
+        if not 0.0 <= val <= 1.0:
+            raise HullcapError(f"--shape {item!r}: value must be in 0..1")
+        out[k] = val
+    return out
+
+
+def pose_clip(motion_path: str | Path, frames: tuple[int | None, int | None] = (1, None), fps: float | None = 30.0,
+              shape: dict | None = None, name_map: dict | None = None):
+    """Retarget a clip onto the (shaped) body and skin it.
+
+    Returns ``(body, vertices (F, V, 3), points (F, 20, 3), source_frames (F,))``: the posed mesh
+    and the named points per frame, in metres, z up, with the clip's frames ``START:STOP`` (clip
+    rate, STOP excluded) resampled to ``fps``.
+    """
+    from .body import load_body
+    from .bvh import read_bvh, resample, select_frames
+    from .retarget import retarget
+    from .skinning import lbs
+
+    motion = read_bvh(motion_path)
+    start, stop = frames
+    motion = select_frames(motion, start, stop)
+    clip_fps = 1.0 / motion.frame_time
+    src = np.arange(motion.values.shape[0], dtype=float)
+    if fps is not None and abs(fps - clip_fps) > 1e-6:
+        motion = resample(motion, fps)
+        src = np.arange(motion.values.shape[0]) * (clip_fps / fps)
+    src = src + (start or 0)
+    if motion.values.shape[0] < 1:
+        raise TakeError(f"{motion_path}: frames {start}:{stop} select no frame of the clip")
+    body = load_body(**(shape or {}))
+    res = retarget(motion, body.rig, name_map=name_map)
+    verts = lbs(body.vertices, body.weights, res.skinning)
+    points = body.points(res.skinning)
+    return body, verts, points, src
+
+
+def outside_views(cameras: list[Camera], vertices: np.ndarray, stride: int = 7) -> dict[str, list[int]]:
+    """For each camera, the frames in which some vertex of the posed mesh leaves its image."""
+    out: dict[str, list[int]] = {}
+    for cam in cameras:
+        bad = []
+        for f in range(vertices.shape[0]):
+            uv, z = cam.project_with_depth(vertices[f, ::stride])
+            if np.any(z <= 0) or not np.all(cam.in_image(uv)):
+                bad.append(f)
+        if bad:
+            out[cam.name] = bad
+    return out
+
+
+def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None, int | None] = (1, None),
+               fps: float | None = 30.0, rig: str = "ring8", shape: dict | None = None, noise: Noise | None = None,
+               seed: int = 0, images: bool = False, name_map: dict | None = None,
+               progress: bool = False) -> SynthResult:
+    """Render a synthetic take into ``out`` (see docs/take-format.md). Returns what was written.
+
+    ``rig`` is a built-in rig name (:data:`RIGS`) or a calibration file loaded with
+    :func:`hullcap.calibration.load_cameras` (used as is).
+    """
+    from .calibration import load_cameras, write_cameras_json
+    from .io_utils import save_npz, write_json
+    from .render import render_silhouettes
+    from .take import mask_path, write_joints_json, write_mask, write_take_meta
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise TakeError(f"{out}: output path is a file, not a folder")
+    noise = noise or Noise()
+    rng = np.random.default_rng(seed)
+    body, verts, points, src = pose_clip(motion, frames, fps, shape, name_map)
+    n_frames = verts.shape[0]
+
+    if rig in RIGS:
+        root_xy = points[:, 0, :2]
+        center = 0.5 * (root_xy.min(0) + root_xy.max(0))
+        # the capture area holds every vertex of every frame, with a margin
+        reach = np.linalg.norm(verts[:, ::5, :2] - center, axis=2).max()
+        top = verts[..., 2].max()
+        cameras = make_rig(rig, center, area_radius=max(1.5, reach + 0.15), area_height=max(2.2, top + 0.15))
+    else:
+        cameras = load_cameras(rig)
+    outside = outside_views(cameras, verts)
+    if outside:
+        msg = "; ".join(f"{c}: {len(fs)} frames (first {fs[0]})" for c, fs in outside.items())
+        raise TakeError(f"{motion}: the subject leaves the views of the rig: {msg}")
+
+    written_cams = cameras
+    if noise.calib_deg or noise.calib_mm:
+        written_cams = [perturb_camera(c, noise.calib_deg, noise.calib_mm, rng) for c in cameras]
+    missing: dict[str, list[int]] = {}
+    if noise.missing_camera:
+        names = [c.name for c in cameras]
+        cam = noise.missing_camera
+        if cam.isdigit():
+            cam = names[int(cam)]
+        if cam not in names:
+            raise HullcapError(f"--noise missing={noise.missing_camera}: no such camera ({', '.join(names)})")
+        k = max(1, int(round(noise.missing_fraction * n_frames)))
+        missing[cam] = sorted(int(f) for f in rng.choice(n_frames, size=min(k, n_frames), replace=False))
+
+    seeds = rng.integers(0, 2**31, size=(n_frames, len(cameras)))
+
+    def do_frame(f: int) -> None:
+        masks = render_silhouettes(verts[f], body.faces, cameras)
+        for ci, (cam, m) in enumerate(zip(cameras, masks)):
+            if f in missing.get(cam.name, ()):
+                continue
+            if not noise.masks_are_exact:
+                m = degrade_mask(m, noise, np.random.default_rng(seeds[f, ci]))
+            write_mask(mask_path(out, cam.name, f), m)
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "take.json").unlink(missing_ok=True)  # an incomplete take is not a take
+    frame_ids = list(range(n_frames))
+    iterator = frame_ids
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = pool.map(do_frame, iterator)
+        if progress:
+            from rich.progress import track
+
+            futures = track(futures, total=n_frames, description="rendering masks")
+        for _ in futures:
+            pass
+
+    write_cameras_json(out / "cameras.json", written_cams)
+    gt = out / "groundtruth"
+    from .skeleton_spec import point_names
+
+    names = point_names()
+    save_npz(gt / "joints.npz", names=np.array(names), positions=points.astype(np.float64))
+    write_joints_json(gt / "init_joints.json", names, points[0], frame=0)
+    save_npz(gt / "meshes.npz", vertices=verts.astype(np.float32), faces=body.faces.astype(np.int32),
+             labels=body.labels.astype(np.int16), segment_names=np.array(body.segment_names))
+    if written_cams is not cameras:
+        write_cameras_json(gt / "cameras_true.json", cameras)
+    write_json(gt / "info.json", {"motion": str(motion), "source_frames": [float(s) for s in src],
+                                  "shape": shape or {}, "noise": noise.as_dict(), "seed": seed})
+    write_take_meta(out, fps=float(fps or 1.0 / 1.0), frames=frame_ids, cameras=written_cams,
+                    missing=missing, source={"kind": "synthetic", "motion": Path(motion).name, "rig": rig},
+                    groundtruth=True)
+    return SynthResult(out=out, frames=n_frames, cameras=cameras, seconds=time.perf_counter() - t0, outside=outside)
+
+
+# --------------------------------------------------------------------------- CLI
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--motion", required=True, help="BVH clip (CMU or any skeleton the name map knows)")
+    p.add_argument("--frames", default="1:", help="clip frames START:STOP at the clip's rate, STOP excluded (default 1:, skipping the T-pose)")
+    p.add_argument("--fps", type=float, default=30.0, help="take frame rate; the clip is resampled (default 30)")
+    p.add_argument("--rig", default="ring8", help=f"camera rig: {', '.join(RIGS)} or a calibration file")
+    p.add_argument("--out", required=True, help="take folder to write")
+    p.add_argument("--shape", action="append", help="body sliders, e.g. gender=0.2,weight=0.7,muscle=0.5,height=0.3 (0..1)")
+    p.add_argument("--noise", action="append", help="erode=N, dilate=N, blobs=N, holes=N, missing=CAM:FRAC, calib=DEG:MM")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    from .take import parse_frames
+
+    s = parse_frames(args.frames)
+    res = synthesize(args.motion, args.out, frames=(s.start, s.stop), fps=args.fps, rig=args.rig,
+                     shape=parse_shape(args.shape), noise=Noise.parse(args.noise), seed=args.seed, progress=True)
+    print(f"wrote {res.out}: {res.frames} frames x {len(res.cameras)} cameras in {res.seconds:.1f} s")
+    return 0
