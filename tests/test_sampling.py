@@ -1,0 +1,65 @@
+import numpy as np
+from pykdtree.kdtree import KDTree
+
+from hullcap.sampling import _allocate, octree_leaves, octree_sample
+
+
+def _body_like_voxels():
+    """A torso-sized ellipsoid with two thin 'arms' (1 cm voxels): thick and thin parts together."""
+    g = np.indices((70, 40, 110)).reshape(3, -1).T
+    torso = (((g - [35, 20, 55]) / [15, 10, 40]) ** 2).sum(1) < 1
+    arm_l = (np.abs(g[:, 1] - 20) < 3) & (np.abs(g[:, 2] - 80) < 3) & (g[:, 0] < 20)
+    arm_r = (np.abs(g[:, 1] - 20) < 3) & (np.abs(g[:, 2] - 80) < 3) & (g[:, 0] > 50)
+    m = torso | arm_l | arm_r
+    labels = np.where(arm_l[m], 1, np.where(arm_r[m], 2, 0))
+    return g[m], labels
+
+
+def test_rate_and_every_segment_in_proportion():
+    ijk, labels = _body_like_voxels()
+    s = octree_sample(ijk, labels, np.random.default_rng(0), rate=0.02)
+    assert abs(len(s) / len(ijk) - 0.02) < 0.002
+    counts = np.bincount(labels[s], minlength=3)
+    sizes = np.bincount(labels, minlength=3)
+    assert np.all(counts >= 8)
+    # each segment gets its share (or the floor of 8 samples for tiny parts)
+    np.testing.assert_allclose(counts, np.maximum(8, np.round(0.02 * sizes)), atol=1)
+
+
+def test_samples_spread_more_evenly_than_uniform_random():
+    ijk, _ = _body_like_voxels()
+    pts = ijk.astype(float)
+    d_oct, d_rnd = [], []
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        s = octree_sample(ijk, None, rng)
+        r = rng.choice(len(ijk), len(s), replace=False)
+        d_oct.append(KDTree(pts[s]).query(pts)[0].mean())
+        d_rnd.append(KDTree(pts[r]).query(pts)[0].mean())
+    # stratified picks leave voxels closer to their nearest sample than random picks do
+    assert np.mean(d_oct) < 0.98 * np.mean(d_rnd)
+
+
+def test_seeded_and_reproducible():
+    ijk, labels = _body_like_voxels()
+    a = octree_sample(ijk, labels, np.random.default_rng(7))
+    b = octree_sample(ijk, labels, np.random.default_rng(7))
+    c = octree_sample(ijk, labels, np.random.default_rng(8))
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    assert len(np.unique(a)) == len(a)
+
+
+def test_leaves_are_full_cells():
+    ijk, _ = _body_like_voxels()
+    leaf = octree_leaves(ijk)
+    counts = np.bincount(leaf)
+    assert counts.sum() == len(ijk)
+    # a solid body decomposes into far fewer leaves than voxels (big interior cells stop early)
+    assert len(counts) < len(ijk) / 10
+
+
+def test_allocate_exact_total():
+    c = np.array([5, 1, 0, 30, 2])
+    share = _allocate(c, 7)
+    assert share.sum() == 7 and np.all(share <= c)
