@@ -56,6 +56,47 @@ def undistort_normalized(xyd: np.ndarray, dist: np.ndarray, iterations: int = 20
         dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         x = (xd - dx) / radial
         y = (yd - dy) / radial
+    return _newton_polish(x, y, xd, yd, (k1, k2, p1, p2, k3))
+
+
+def _newton_polish(x, y, xd, yd, dist, steps: int = 4) -> np.ndarray:
+    """Refine undistorted ``(x, y)`` by Newton steps on ``distort(x, y) = (xd, yd)``.
+
+    The fixed point above converges only linearly, with a ratio near 0.5 for strong barrel
+    distortion at the image corners (20 iterations leave ~1e-4 px there); Newton makes it
+    exact to rounding wherever the model is locally invertible. A step is kept only where it
+    lowers the residual, so points beyond the fold of the polynomial (no inverse exists) keep
+    the fixed-point estimate.
+    """
+    k1, k2, p1, p2, k3 = dist
+
+    def residual(x, y):
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
+        fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+        return fx, fy, r2, radial
+
+    fx, fy, r2, radial = residual(x, y)
+    err = fx * fx + fy * fy
+    for _ in range(steps):
+        drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+        a = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
+        b = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
+        c = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
+        d = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
+        det = a * d - b * c
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn = x - (d * fx - b * fy) / det
+            yn = y - (a * fy - c * fx) / det
+        fxn, fyn, r2n, radn = residual(xn, yn)
+        errn = fxn * fxn + fyn * fyn
+        better = np.isfinite(errn) & (errn < err)
+        x = np.where(better, xn, x)
+        y = np.where(better, yn, y)
+        fx, fy = np.where(better, fxn, fx), np.where(better, fyn, fy)
+        r2, radial = np.where(better, r2n, r2), np.where(better, radn, radial)
+        err = np.where(better, errn, err)
     return np.stack([x, y], axis=1)
 
 
@@ -147,7 +188,10 @@ class Camera:
 
     def to_camera(self, X: np.ndarray) -> np.ndarray:
         """World points (N, 3) to camera coordinates (N, 3)."""
-        return np.asarray(X, dtype=np.float64) @ self.R.T + self.t
+        X = np.asarray(X, dtype=np.float64)
+        # explicit 3x3 arithmetic: a BLAS call here is slower than this for any N (thread start-up)
+        R = self.R
+        return X[..., 0:1] * R[:, 0] + X[..., 1:2] * R[:, 1] + X[..., 2:3] * R[:, 2] + self.t
 
     def project(self, X: np.ndarray) -> np.ndarray:
         """Project world points (N, 3) to pixels (N, 2), with distortion.
