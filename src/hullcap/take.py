@@ -93,11 +93,20 @@ class Take:
         cam = self.cameras[camera] if isinstance(camera, int) else self.camera(camera)
         return read_mask(mask_path(self.root, cam.name, frame), (cam.height, cam.width))
 
-    def masks(self, frame: int) -> list[np.ndarray]:
-        """Silhouettes of every camera at frame number ``frame``, in camera order."""
+    def masks(self, frame: int) -> list[np.ndarray | None]:
+        """Silhouettes of every camera at frame number ``frame``, in camera order.
+
+        A camera whose frame is declared missing (take.json ``missing``) gives None there.
+        """
         if frame not in self._frame_set:
             raise TakeError(f"{self.root}: frame {frame} is not in the take (frames {self.frames[0]}..{self.frames[-1]})")
-        return [self.mask(frame, i) for i in range(len(self.cameras))]
+        return [None if frame in self.missing.get(c.name, ()) else self.mask(frame, i)
+                for i, c in enumerate(self.cameras)]
+
+    @property
+    def missing(self) -> dict[str, set[int]]:
+        """Camera name -> frame numbers declared missing for it."""
+        return {str(k): {int(f) for f in v} for k, v in (self.meta.get("missing") or {}).items()}
 
     def image(self, frame: int, camera: int | str) -> np.ndarray | None:
         """BGR uint8 image (H, W, 3) if the take has images, else None."""
@@ -215,18 +224,24 @@ def open_take(path: str | Path, *, check_files: bool = True) -> Take:
             f"{root}: take.json lists cameras {names} but cameras.json has {cam_names}"
         )
     cameras = [cameras[cam_names.index(n)] for n in names]
+    missing = meta.get("missing") or {}
+    if not isinstance(missing, dict) or any(k not in names for k in missing):
+        raise TakeError(f"{meta_path}: 'missing' must map camera names of the take to frame lists")
     if check_files:
         for cam in cameras:
+            skip = {int(f) for f in missing.get(cam.name, ())}
             d = root / "masks" / cam.name
             if not d.is_dir():
                 raise TakeError(f"{d}: camera {cam.name!r} has no masks folder")
             present = {p.name for p in d.iterdir()}
             for f in frames:
                 fname = f"{f:06d}.png"
-                if fname not in present:
+                if fname not in present and f not in skip:
                     raise TakeError(f"{d / fname}: frame {f} is missing for camera {cam.name!r}")
             # Header-only size check of every mask: cheap, and catches a wrong file before hours of work.
             for f in frames:
+                if f in skip:
+                    continue
                 p = d / f"{f:06d}.png"
                 size = _image_size(p)
                 if size is None:
