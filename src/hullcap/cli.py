@@ -17,6 +17,7 @@ from .errors import HullcapError
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("hullcap.demo", "render the embedded default take and run the pipeline on it"),
     "synth": ("hullcap.synth", "render a synthetic take (masks + ground truth) from a BVH clip"),
+    "import": ("hullcap.importers", "import a real capture (INRIA-style P matrices + silhouettes, or videos + background) as a take"),
     "carve": ("hullcap.carve", "visual hulls of a take's frames"),
     "template": ("hullcap.template", "build the segmented template from a take's first frame"),
     "track": ("hullcap.track.pipeline", "track the skeleton through a take"),

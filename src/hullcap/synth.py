@@ -9,7 +9,6 @@ points as a user's joints file, the meshes and their per-vertex part labels.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -277,7 +276,7 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
     seeds = rng.integers(0, 2**31, size=(n_frames, len(cameras)))
 
     def do_frame(f: int) -> None:
-        masks = render_silhouettes(verts[f], body.faces, cameras)
+        masks = render_silhouettes(verts[f], body.faces, cameras, closed=True)
         for ci, (cam, m) in enumerate(zip(cameras, masks)):
             if f in missing.get(cam.name, ()):
                 continue

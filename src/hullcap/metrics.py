@@ -1,0 +1,140 @@
+"""Accuracy measures of a run, and ``hullcap eval``.
+
+With ground truth (synthetic takes): MPJPE over the 15 joints (pelvis + the 14 joints of the
+spec), the error at the 5 end points, per joint and per frame. Without it: what the run itself
+measured (the paper's per-segment distance between the posed template and the target hull,
+silhouette mismatch) is still reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .errors import HullcapError
+from .skeleton_spec import load_spec
+
+END_POINTS = ("head_top", "left_hand_end", "right_hand_end", "left_toe_end", "right_toe_end")
+
+
+def joint_errors(est_names, est, gt_names, gt) -> tuple[list[str], np.ndarray]:
+    """Per-frame, per-point Euclidean errors (frames, P) in metres for the points both sides name.
+
+    est, gt: (frames, points, 3) arrays with their name lists; frames must agree.
+    """
+    est_names, gt_names = list(est_names), list(gt_names)
+    if est.shape[0] != gt.shape[0]:
+        raise HullcapError(f"estimate has {est.shape[0]} frames but ground truth has {gt.shape[0]}")
+    names = [n for n in load_spec()["points"] if n in est_names and n in gt_names]
+    e = est[:, [est_names.index(n) for n in names]]
+    g = gt[:, [gt_names.index(n) for n in names]]
+    return names, np.linalg.norm(e - g, axis=2)
+
+
+def pose_metrics(est_names, est, gt_names, gt) -> dict:
+    """MPJPE summary (mm) of estimated points against ground truth.
+
+    ``mpjpe_mm``: mean over the 15 joints and all frames; ``ends_mm``: mean over the 5 ends;
+    ``max_joint_error_mm``: the largest error of any of the 15 joints in any frame; per-joint and
+    per-frame means; ``frames``.
+    """
+    names, err = joint_errors(est_names, est, gt_names, gt)
+    joints = [i for i, n in enumerate(names) if n not in END_POINTS]
+    ends = [i for i, n in enumerate(names) if n in END_POINTS]
+    ej = err[:, joints] * 1000.0
+    out = {
+        "frames": int(err.shape[0]),
+        "mpjpe_mm": float(ej.mean()),
+        "max_joint_error_mm": float(ej.max()),
+        "per_joint_mm": {names[i]: float(err[:, i].mean() * 1000.0) for i in range(len(names))},
+        "per_frame_mpjpe_mm": [float(x) for x in ej.mean(axis=1)],
+        "per_frame_max_joint_mm": [float(x) for x in ej.max(axis=1)],
+    }
+    if ends:
+        out["ends_mm"] = float(err[:, ends].mean() * 1000.0)
+    return out
+
+
+def load_points(path: Path) -> tuple[list[str], np.ndarray]:
+    """``joints.npz`` (``names``, ``positions`` (frames, points, 3)) -> names, positions."""
+    path = Path(path)
+    if not path.is_file():
+        raise HullcapError(f"{path}: missing")
+    with np.load(path, allow_pickle=False) as z:
+        if "names" not in z or "positions" not in z:
+            raise HullcapError(f"{path}: needs arrays 'names' and 'positions'")
+        return [str(n) for n in z["names"]], z["positions"].astype(np.float64)
+
+
+def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
+    """All metrics of a run folder ``out`` (joints.npz, tracking.npz, surface metrics if present).
+
+    ``truth``: the take with ground truth (defaults to the take recorded in ``out/run.json``).
+    Writes ``out/metrics.json`` (atomically) and returns the same dict.
+    """
+    from .io_utils import write_json
+    from .take import open_take
+
+    out = Path(out)
+    if not out.is_dir():
+        raise HullcapError(f"{out}: run folder does not exist")
+    run = {}
+    if (out / "run.json").is_file():
+        run = json.loads((out / "run.json").read_text())
+    if truth is None and run.get("take"):
+        truth = run["take"]
+    result: dict = {"run": str(out)}
+    names, est = load_points(out / "joints.npz")
+    frames = None
+    if (out / "poses.npz").is_file():
+        with np.load(out / "poses.npz", allow_pickle=False) as z:
+            if "frames" in z:
+                frames = [int(f) for f in z["frames"]]
+    if (out / "tracking.npz").is_file():
+        with np.load(out / "tracking.npz", allow_pickle=False) as z:
+            if "segment_distance" in z:
+                sd = z["segment_distance"]  # (frames, 15) metres
+                result["segment_distance_cm"] = float(sd.mean() * 100.0)
+                seg_names = [s["name"] for s in load_spec()["segments"]]
+                result["per_segment_distance_cm"] = {n: float(v * 100.0) for n, v in zip(seg_names, sd.mean(0))}
+                result["per_frame_segment_distance_cm"] = [float(x) for x in sd.mean(1) * 100.0]
+            if "frames" in z and frames is None:
+                frames = [int(f) for f in z["frames"]]
+    if truth is not None:
+        take = open_take(truth, check_files=False)
+        if not take.has_groundtruth:
+            raise HullcapError(f"{truth}: take has no ground truth to evaluate against")
+        gt_names, gt = take.groundtruth_joints()
+        if frames is not None:
+            idx = [take.frames.index(f) for f in frames]
+            gt = gt[idx]
+        elif gt.shape[0] != est.shape[0]:
+            raise HullcapError(f"{out}: {est.shape[0]} frames but the take has {gt.shape[0]}; record 'frames' in poses.npz")
+        result.update(pose_metrics(names, est, gt_names, gt))
+    if (out / "surface_metrics.json").is_file():
+        result.update(json.loads((out / "surface_metrics.json").read_text()))
+    write_json(out / "metrics.json", result)
+    return result
+
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("out", help="run folder (from hullcap track / hullcap run)")
+    p.add_argument("--truth", help="take with ground truth (default: the take recorded in run.json)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    res = evaluate_run(args.out, args.truth)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    for key in ("frames", "mpjpe_mm", "ends_mm", "max_joint_error_mm", "segment_distance_cm", "silhouette_mismatch",
+                "surface_error_mm"):
+        if key in res:
+            v = res[key]
+            print(f"{key:>22}: {v:.2f}" if isinstance(v, float) else f"{key:>22}: {v}")
+    print(f"{'metrics':>22}: {Path(args.out) / 'metrics.json'}")
+    return 0
