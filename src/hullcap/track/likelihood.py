@@ -1,0 +1,629 @@
+"""The tracker's likelihood: per-segment punitive distances between the posed template sample and
+the frame's labelled hull (paper section 5, eqs. 5–8).
+
+For segment ``s`` let ``v1`` be the template sample points of ``s`` posed by the particle (``n1`` of
+them) and ``v2`` the target sample points labelled ``s`` (``n2``). Then::
+
+    Dst_s = mean_i min_j |v1_i − v2_j| + α_s                                       (eq. 5)
+    α_s   = c1                                         if n2 = 0                    (eq. 6)
+          = c2 |n1 − n2| / (n1 n2) · Σ_j min_i |v1_i − v2_j|   otherwise
+    D     = mean over the 15 segments of Dst_s                                     (eq. 7)
+    w     = exp(−β D)                                                              (eq. 8)
+
+with ``c1 = 0.30 m`` and ``c2 = 2``; a segment whose template sample is empty also gets ``c1`` (its
+distance is undefined, and the empty-target case gives ``c1`` in the same spirit). Units: metres.
+
+Optionally the nearest-point searches run against the *dense* labelled voxel sets the samples were
+drawn from (``tpl_dense`` / ``tgt_dense``): ``min_j`` then runs over the whole target segment and
+``min_i`` over the whole posed template segment, while the means, sums and counts ``n1``, ``n2``
+stay over the samples. That takes the sample-to-sample spacing out of ``D`` (at the optimum of the
+benchmark body 21 mm with two 2 % samples, 4.9 mm with dense sets), for ~1.5× the cost per
+evaluation (1 cm grids) and a few hundred ms per frame to build the dense target grids.
+
+Two implementations:
+
+- :func:`reference_distances`: exact nearest-neighbour queries (k-d trees); the ground truth.
+- :class:`Likelihood`: the fast path. Each segment moves rigidly, so both searches are lookups in
+  grids computed once: the target segment's grid in world coordinates (per frame,
+  :meth:`Likelihood.set_target`) answers ``min_j`` for the posed template points, and the template
+  segment's grid in its own rest frame (per take, in the constructor) answers ``min_i`` for the
+  target points mapped by ``T⁻¹``. A numba kernel, parallel over particles, transforms the points,
+  looks them up and accumulates ``Dst`` for all particles in one call.
+
+The grids (:class:`KnnGrid`) are not distance fields but *candidate* grids: every node
+``origin + ijk·spacing`` stores the 4 points nearest to it (exact: a bounded z-sorted sweep),
+64 bytes per node. A query goes to its nearest node and returns its distance to the nearest of
+that node's 4 points: the distance to a real point, so never below the true nearest-point distance
+and equal to it whenever the query's nearest point is among its node's 4 nearest. At the default
+2 cm spacing (benchmarks/bench_likelihood.py, adult-sized capsule body, 2 % samples) the fast D is
+0.03 mm above the reference near the optimum (D ≈ 21–25 mm there), 0.15 mm for particles 10° off
+and 0.6 mm for 30° off; particle ranking Spearman ≥ 0.9998; 8 MB of grids; ~20 µs per particle on
+one core. A query outside the grid uses the nearest boundary node: still the distance to a real
+point, only less often the nearest one. Dense voxel sets get grids at their own voxel spacing,
+stored as solids (:meth:`KnnGrid._solid`), where lookups are exact.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from ..errors import HullcapError
+
+__all__ = ["C1", "C2", "DEFAULT_MARGIN", "DEFAULT_SPACING", "DENSE_MARGIN", "K", "N_SEGMENTS", "KnnGrid",
+           "Likelihood", "reference_distances", "weights"]
+
+#: Punishment (metres) of a segment with no target voxels (paper: 30 cm).
+C1 = 0.30
+#: Weight of the count-mismatch term (paper: 2).
+C2 = 2.0
+#: Segments of the default skeleton.
+N_SEGMENTS = 15
+#: Node spacing (metres) of the candidate grids; chosen from the accuracy/speed table of
+#: benchmarks/bench_likelihood.py.
+DEFAULT_SPACING = 0.02
+#: How far (metres) the grids reach beyond their segment's points (sample sets, dense sets).
+DEFAULT_MARGIN = 0.06
+DENSE_MARGIN = 0.03
+#: Points kept per node (the kernel's unrolled loop is written for this many).
+K = 4
+
+# A node's record: x[0:4], y[4:8], z[8:12] in grid units, padded to one 64-byte cache line.
+_REC = 16
+# Above this many points a set on the node lattice is treated as a solid (see KnnGrid._solid).
+_SOLID_MIN_POINTS = 256
+
+
+# --------------------------------------------------------------------------- input checks
+
+def _check_labelled(points, labels, what: str, n_segments: int) -> tuple[np.ndarray, np.ndarray]:
+    P = np.asarray(points, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise HullcapError(f"{what}: points must have shape (M, 3), got {P.shape}")
+    L = np.asarray(labels)
+    if L.shape != (len(P),):
+        raise HullcapError(f"{what}: labels must have shape ({len(P)},), got {L.shape}")
+    if len(L) and not np.issubdtype(L.dtype, np.integer):
+        if not np.all(np.isfinite(L)) or not np.array_equal(L, np.round(L)):
+            raise HullcapError(f"{what}: labels must be integers")
+    L = L.astype(np.int64)
+    if not np.all(np.isfinite(P)):
+        raise HullcapError(f"{what}: {int((~np.isfinite(P).all(1)).sum())} points are not finite")
+    if len(L) and (L.min() < 0 or L.max() >= n_segments):
+        raise HullcapError(f"{what}: labels must lie in 0..{n_segments - 1}, got {L.min()}..{L.max()}")
+    return P, L
+
+
+def _check_dense(dense, sample_labels: np.ndarray, what: str, n_segments: int):
+    if dense is None:
+        return None
+    if not (isinstance(dense, (tuple, list)) and len(dense) == 2):
+        raise HullcapError(f"{what}: expected a (points, labels) pair")
+    P, L = _check_labelled(dense[0], dense[1], what, n_segments)
+    have = np.bincount(L, minlength=n_segments)
+    need = np.bincount(sample_labels, minlength=n_segments)
+    bad = np.nonzero((need > 0) & (have == 0))[0]
+    if len(bad):
+        raise HullcapError(f"{what}: segments {bad.tolist()} have sample points but no dense points")
+    return P, L
+
+
+def _check_transforms(T, n_segments: int) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.ndim == 3:
+        T = T[None]
+    if T.ndim != 4 or T.shape[1:] != (n_segments, 4, 4):
+        raise HullcapError(f"segment transforms must have shape (N, {n_segments}, 4, 4), got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise HullcapError("segment transforms are not finite")
+    R = T[..., :3, :3]
+    # the fast path maps target points into the rest frame with R^T: only right for rigid motions
+    err = np.abs(np.einsum("...ji,...jk->...ik", R, R) - np.eye(3)).max() if len(T) else 0.0
+    if err > 1e-5:
+        raise HullcapError(f"segment transforms are not rigid (|RᵀR − I| = {err:.2g})")
+    return T
+
+
+# --------------------------------------------------------------------------- reference
+
+def reference_distances(T, tpl_points, tpl_labels, tgt_points, tgt_labels, c1: float = C1, c2: float = C2,
+                        *, tpl_dense=None, tgt_dense=None, n_segments: int = N_SEGMENTS
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Brute-force eqs. 5–7 with exact nearest-neighbour queries: ``(D (N,), Dst (N, S))`` metres.
+
+    T: (N, S, 4, 4) rigid transforms, template point ``p`` of segment ``s`` posed at ``T[n, s] @ p``;
+    tpl_points (M1, 3) rest-pose template sample, tpl_labels (M1,) in 0..S-1; tgt_points (M2, 3),
+    tgt_labels (M2,) the frame's labelled sample. ``tpl_dense`` / ``tgt_dense``: optional
+    ``(points (K, 3), labels (K,))`` dense sets the nearest-point searches then run against (the
+    counts and averages stay over the samples). ``min_i |T p_i − v_j|`` is computed as
+    ``min_i |p_i − T⁻¹ v_j|`` (the same number for a rigid T).
+    """
+    T = _check_transforms(T, n_segments)
+    P1, L1 = _check_labelled(tpl_points, tpl_labels, "template sample", n_segments)
+    P2, L2 = _check_labelled(tgt_points, tgt_labels, "target sample", n_segments)
+    d1 = _check_dense(tpl_dense, L1, "dense template", n_segments)
+    d2 = _check_dense(tgt_dense, L2, "dense target", n_segments)
+    N = len(T)
+    Dst = np.empty((N, n_segments))
+    for s in range(n_segments):
+        v1, v2 = P1[L1 == s], P2[L2 == s]
+        n1, n2 = len(v1), len(v2)
+        if n1 == 0 or n2 == 0:
+            Dst[:, s] = c1
+            continue
+        near2 = cKDTree(v2 if d2 is None else d2[0][d2[1] == s])
+        near1 = cKDTree(v1 if d1 is None else d1[0][d1[1] == s])
+        R, t = T[:, s, :3, :3], T[:, s, :3, 3]
+        posed = np.einsum("nij,mj->nmi", R, v1) + t[:, None, :]
+        mean_a = near2.query(posed.reshape(-1, 3))[0].reshape(N, n1).mean(axis=1)
+        rest = np.einsum("nji,nmj->nmi", R, v2[None] - t[:, None, :])
+        sum_b = near1.query(rest.reshape(-1, 3))[0].reshape(N, n2).sum(axis=1)
+        Dst[:, s] = mean_a + c2 * abs(n1 - n2) / (n1 * n2) * sum_b
+    return Dst.mean(axis=1), Dst
+
+
+def weights(D, beta: float = 1.0, *, normalize: bool = False) -> np.ndarray:
+    """Particle weights ``exp(−β D)`` (eq. 8) of distances ``D`` (N,) metres.
+
+    With ``normalize`` they sum to 1, computed as ``exp(−β (D − min D))`` so that a large β (late
+    annealing layers) does not underflow every weight to zero.
+    """
+    D = np.asarray(D, dtype=np.float64)
+    if not normalize:
+        return np.exp(-beta * D)
+    if D.size == 0:
+        return D.copy()
+    w = np.exp(-beta * (D - D.min()))
+    return w / w.sum()
+
+
+# --------------------------------------------------------------------------- candidate grids
+
+# Sentinel for "no point yet": fastmath kernels may not compare against inf.
+_BIG = np.float32(3e38)
+# Unsigned record offsets: numba drops its negative-index wraparound for them (global constants).
+_U = np.uint64
+_U1, _U2, _U3, _U4, _U5, _U6, _U7, _U8, _U9, _U10, _U11 = (np.uint64(i) for i in range(1, 12))
+
+
+@njit(inline="always")
+def _insert(bd, bi, k, d, p):
+    """Insert distance d of point p into the ascending k-list (bd, bi) (d < bd[k-1])."""
+    t = k - 1
+    while t > 0 and bd[t - 1] > d:
+        bd[t] = bd[t - 1]
+        bi[t] = bi[t - 1]
+        t -= 1
+    bd[t] = d
+    bi[t] = p
+
+
+@njit(inline="always")
+def _sweep(sel, m, dxy, qz, mid, fl, bd, bi, k, bound):
+    """Fill (bd, bi) with the k nearest of the points sel[0:m] (z-sorted, squared xy distances dxy)
+    whose squared distance is below ``bound``: a sweep outwards in z from index ``mid`` that stops
+    when the z gap alone reaches the current k-th distance."""
+    for t in range(k):
+        bd[t] = bound
+        bi[t] = -1
+    worst = bound
+    up, dn = mid, mid - 1
+    while up < m or dn >= 0:
+        if up < m:
+            dz2 = (qz[sel[up]] - fl) * (qz[sel[up]] - fl)
+            if dz2 >= worst:
+                up = m
+            else:
+                d = dxy[up] + dz2
+                if d < worst:
+                    _insert(bd, bi, k, d, sel[up])
+                    worst = bd[k - 1]
+                up += 1
+        if dn >= 0:
+            dz2 = (fl - qz[sel[dn]]) * (fl - qz[sel[dn]])
+            if dz2 >= worst:
+                dn = -1
+            else:
+                d = dxy[dn] + dz2
+                if d < worst:
+                    _insert(bd, bi, k, d, sel[dn])
+                    worst = bd[k - 1]
+                dn -= 1
+
+
+@njit(inline="always")
+def _grow(r):
+    """Squared bound (grid units) for a node one step from a node whose k-th distance is r."""
+    return (r + np.float32(1.0)) * (r + np.float32(1.0)) * np.float32(1.0001) + np.float32(1e-4)
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def _knn_kernel(qx, qy, qz, nx, ny, nz, k, rec, skip, hint):
+    """rec[g, t], rec[g, k + t], rec[g, 2k + t] = the t-th nearest of the points q to node
+    g = (i·ny + j)·nz + l (grid units; q sorted by z), for every node with skip[g] == 0 (the
+    others are left alone; hint[g] is then an estimate of their k-th distance). Exact: the search
+    of a node is bounded by its neighbours' k-th distance + 1 (triangle inequality), a row (i, j, ·)
+    only looks at the points within its largest bound, and a node that finds fewer than k points
+    under its bound (possible only after a skipped node's estimate) is searched again unbounded."""
+    n = len(qx)
+    kk = min(k, n)
+    for i in prange(nx):
+        fi = np.float32(i)
+        dxy = np.empty(n, np.float32)
+        sel = np.empty(n, np.int64)
+        allx = np.empty(n, np.float32)
+        every = np.arange(n)
+        prev = np.full(nz, _BIG, np.float32)  # k-th distance (grid units) along the row j − 1
+        bd = np.empty(k, np.float32)
+        bi = np.empty(k, np.int64)
+        for j in range(ny):
+            fj = np.float32(j)
+            reach = np.float32(0.0)
+            for l in range(nz):
+                reach = max(reach, prev[l])
+            reach = _grow(reach) if reach < _BIG else _BIG
+            m = 0
+            for p in range(n):
+                d = (fi - qx[p]) * (fi - qx[p]) + (fj - qy[p]) * (fj - qy[p])
+                allx[p] = d
+                if d <= reach:
+                    sel[m] = p
+                    dxy[m] = d
+                    m += 1
+            mid = 0
+            last = _BIG
+            for l in range(nz):
+                fl = np.float32(l)
+                while mid < m and qz[sel[mid]] < fl:
+                    mid += 1
+                g = (i * ny + j) * nz + l
+                if skip[g]:
+                    last = hint[g]
+                    prev[l] = last
+                    continue
+                b = min(last, prev[l])
+                bound = _grow(b) if b < _BIG else _BIG
+                _sweep(sel, m, dxy, qz, mid, fl, bd, bi, k, bound)
+                if bi[kk - 1] < 0:
+                    _sweep(every, n, allx, qz, np.searchsorted(qz, fl), fl, bd, bi, k, _BIG)
+                for t in range(k):
+                    p = bi[t] if bi[t] >= 0 else bi[0]  # fewer than k points: repeat the nearest
+                    rec[g, t] = qx[p]
+                    rec[g, k + t] = qy[p]
+                    rec[g, 2 * k + t] = qz[p]
+                last = np.sqrt(bd[kk - 1])
+                prev[l] = last
+
+
+def _aligned_records(n: int) -> np.ndarray:
+    """Zeroed (n, 16) float32 whose rows start on 64-byte boundaries (one cache line per node)."""
+    raw = np.zeros(n * _REC + _REC, np.float32)
+    shift = (-raw.ctypes.data % 64) // 4
+    return raw[shift:shift + n * _REC].reshape(n, _REC)
+
+
+class KnnGrid:
+    """The ``K`` (4) nearest points of every node of a grid around a point set.
+
+    ``points`` (M ≥ 1, 3) metres; ``spacing`` metres between nodes; ``margin`` metres the grid
+    reaches beyond the points' bounding box. Attributes: ``origin`` (3,) metres (node (0, 0, 0), on
+    the lattice of spacing ``spacing`` through the first point), ``spacing``, ``shape`` (3,) node
+    counts (each ≥ 2), ``records`` (X·Y·Z, 16) float32: row ``(i·Y + j)·Z + l`` holds the node's 4
+    nearest points in grid units ``(p − origin) / spacing`` as x[0:4], y[4:8], z[8:12] (nearest
+    first; a set of fewer than 4 points repeats its nearest). For a set of more than 256 points
+    all on the node lattice, a node that is one of the points holds itself 4 times instead (see
+    :meth:`_solid`: the exact answer for every query nearest to that node).
+    """
+
+    def __init__(self, points, spacing: float = DEFAULT_SPACING, margin: float = DEFAULT_MARGIN):
+        P = np.asarray(points, dtype=np.float64)
+        if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0:
+            raise HullcapError(f"candidate grid: need (M ≥ 1, 3) points, got {P.shape}")
+        if not (np.isfinite(spacing) and spacing > 0):
+            raise HullcapError(f"candidate grid spacing {spacing!r} m must be positive")
+        if not (np.isfinite(margin) and margin >= 0):
+            raise HullcapError(f"candidate grid margin {margin!r} m must be ≥ 0")
+        h = float(spacing)
+        # nodes on the lattice through the first point: points on a voxel lattice of this spacing
+        # (hull voxel centres) then sit on nodes, where a dense set's lookups are exact
+        lo = P[0] + np.floor((P.min(axis=0) - margin - P[0]) / h) * h
+        shape = np.maximum(np.ceil((P.max(axis=0) + margin - lo) / h - 1e-9).astype(np.int64) + 1, 2)
+        self.origin, self.spacing, self.shape = lo, h, shape
+        n_nodes = int(np.prod(shape))
+        self.records = _aligned_records(n_nodes)
+        skip = np.zeros(n_nodes, np.uint8)
+        hint = np.zeros(n_nodes, np.float32)
+        ijk = np.rint((P - lo) / h).astype(np.int64)
+        on_lattice = np.abs((P - lo) / h - ijk).max() < 1e-4
+        if on_lattice and len(P) > _SOLID_MIN_POINTS:
+            P = self._solid(P, ijk, skip, hint)
+        q = ((P - lo) / h).astype(np.float32)
+        q = q[np.argsort(q[:, 2], kind="stable")]
+        _knn_kernel(q[:, 0].copy(), q[:, 1].copy(), q[:, 2].copy(),
+                    int(shape[0]), int(shape[1]), int(shape[2]), K, self.records, skip, hint)
+
+    def _solid(self, P: np.ndarray, ijk: np.ndarray, skip: np.ndarray, hint: np.ndarray) -> np.ndarray:
+        """A dense set on the node lattice (voxel centres at this spacing): the nearest point of a
+        query whose nearest node is occupied is that node (its cube is the node's Voronoi cell), and
+        of any other query it is a boundary voxel (one with a 6-neighbour outside the set: from an
+        interior voxel a step towards the query gets closer). So occupied nodes store themselves and
+        the search runs over the boundary voxels only. Returns the points to search."""
+        shape = tuple(int(v) for v in self.shape)
+        occ = np.zeros(shape, bool)
+        occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+        inner = ndimage.binary_erosion(occ, ndimage.generate_binary_structure(3, 1), border_value=0)
+        flat = np.flatnonzero(occ)
+        node = np.stack(np.unravel_index(flat, shape), 1).astype(np.float32)
+        self.records[flat, 0:K] = node[:, 0:1]
+        self.records[flat, K:2 * K] = node[:, 1:2]
+        self.records[flat, 2 * K:3 * K] = node[:, 2:3]
+        skip[flat] = 1
+        # an occupied node's k-th distance to the boundary set: about its distance to the outside
+        hint[flat] = ndimage.distance_transform_edt(occ).ravel()[flat] + 2.0
+        boundary = occ & ~inner
+        keep = boundary[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+        return P[keep]
+
+    @property
+    def n_nodes(self) -> int:
+        return int(np.prod(self.shape))
+
+    def query(self, x) -> np.ndarray:
+        """Distance (M,) metres from each point ``x`` (M, 3) to the nearest of its nearest node's k
+        points (the kernel's rule, in float64 numpy; nodes clamped to the grid)."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+        u = (x - self.origin) / self.spacing
+        node = np.floor(np.clip(u, 0, self.shape - 1) + 0.5).astype(np.int64)
+        g = (node[:, 0] * self.shape[1] + node[:, 1]) * self.shape[2] + node[:, 2]
+        r = self.records[g].astype(np.float64)
+        cand = np.stack([r[:, 0:K], r[:, K:2 * K], r[:, 2 * K:3 * K]], axis=-1)
+        return np.sqrt(((cand - u[:, None, :]) ** 2).sum(-1).min(1)) * self.spacing
+
+
+class _GridPack:
+    """The segments' grids concatenated for the kernel (segments without a grid are never looked up)."""
+
+    def __init__(self, grids: list):
+        S = len(grids)
+        self.grids = grids
+        self.shape = np.full((S, 3), 2, np.int64)
+        self.origin = np.zeros((S, 3))
+        self.spacing = np.ones(S)
+        sizes = np.zeros(S, np.int64)
+        for s, g in enumerate(grids):
+            if g is not None:
+                self.shape[s], self.origin[s], self.spacing[s], sizes[s] = g.shape, g.origin, g.spacing, g.n_nodes
+        self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        if sizes.sum() * _REC >= 2**31:
+            raise HullcapError(f"likelihood grids too large ({int(sizes.sum())} nodes): use a coarser spacing")
+        self.records = _aligned_records(max(int(sizes.sum()), 1))
+        for s, g in enumerate(grids):
+            if g is not None:
+                view = self.records[self.offset[s]:self.offset[s] + sizes[s]]
+                view[:] = g.records
+                g.records = view  # one copy of the records, not two
+        self.flat = self.records.reshape(-1)
+
+    @property
+    def n_nodes(self) -> int:
+        return int(sum(g.n_nodes for g in self.grids if g is not None))
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.records.nbytes)
+
+
+# --------------------------------------------------------------------------- kernel
+
+@njit(inline="always", fastmath=True)
+def _sum_nearest(px, py, pz, a0, a1, m00, m01, m02, m03, m10, m11, m12, m13, m20, m21, m22, m23,
+                 rec, off, nx, ny, nz, node, u):
+    """Σ over points a0..a1 of the distance (grid units) from u = M p to the nearest of the 4
+    candidates of u's nearest node (clamped to the grid). Two passes so that LLVM vectorizes both:
+    the transform and node index (plain SIMD), then the record loads (gathers: the int32 node
+    offsets and unsigned indices are what let it emit them)."""
+    zero, half = np.float32(0.0), np.float32(0.5)
+    lx, ly, lz = np.float32(nx - 1), np.float32(ny - 1), np.float32(nz - 1)
+    o, sy, sz = np.int32(off), np.int32(ny), np.int32(nz)
+    n = a1 - a0
+    for q in range(n):
+        x, y, z = px[a0 + q], py[a0 + q], pz[a0 + q]
+        ux = m00 * x + m01 * y + m02 * z + m03
+        uy = m10 * x + m11 * y + m12 * z + m13
+        uz = m20 * x + m21 * y + m22 * z + m23
+        ix = np.int32(min(max(ux, zero), lx) + half)
+        iy = np.int32(min(max(uy, zero), ly) + half)
+        iz = np.int32(min(max(uz, zero), lz) + half)
+        node[q] = (o + (ix * sy + iy) * sz + iz) * np.int32(16)
+        u[0, q] = ux
+        u[1, q] = uy
+        u[2, q] = uz
+    acc = np.float32(0.0)
+    for q in range(n):
+        b = _U(node[q])
+        ux, uy, uz = u[0, q], u[1, q], u[2, q]
+        x0, x1, x2, x3 = ux - rec[b], ux - rec[b + _U1], ux - rec[b + _U2], ux - rec[b + _U3]
+        y0, y1, y2, y3 = uy - rec[b + _U4], uy - rec[b + _U5], uy - rec[b + _U6], uy - rec[b + _U7]
+        z0, z1, z2, z3 = uz - rec[b + _U8], uz - rec[b + _U9], uz - rec[b + _U10], uz - rec[b + _U11]
+        d0 = x0 * x0 + y0 * y0 + z0 * z0
+        d1 = x1 * x1 + y1 * y1 + z1 * z1
+        d2 = x2 * x2 + y2 * y2 + z2 * z2
+        d3 = x3 * x3 + y3 * y3 + z3 * z3
+        acc += np.sqrt(min(min(d0, d1), min(d2, d3)))
+    return np.float64(acc)
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def _dst_kernel(T, p1x, p1y, p1z, start1, p2x, p2y, p2z, start2,
+                ga_rec, ga_off, ga_shape, ga_origin, ga_h,
+                gb_rec, gb_off, gb_shape, gb_origin, gb_h, c1, c2, out):
+    """out[n, s] = Dst_s of particle n. Term A looks the template points, posed by T, up in the
+    target grids ga; term B looks the target points, mapped by T⁻¹, up in the template's rest-frame
+    grids gb. The grid scale and origin are folded into one affine map per (particle, segment)."""
+    N, S = out.shape
+    most = 1
+    for s in range(S):
+        most = max(most, start1[s + 1] - start1[s], start2[s + 1] - start2[s])
+    for n in prange(N):
+        node = np.empty(most, np.int32)
+        u = np.empty((3, most), np.float32)
+        for s in range(S):
+            a0, a1 = start1[s], start1[s + 1]
+            b0, b1 = start2[s], start2[s + 1]
+            n1, n2 = a1 - a0, b1 - b0
+            if n1 == 0 or n2 == 0:
+                out[n, s] = c1
+                continue
+            r00, r01, r02, t0 = T[n, s, 0, 0], T[n, s, 0, 1], T[n, s, 0, 2], T[n, s, 0, 3]
+            r10, r11, r12, t1 = T[n, s, 1, 0], T[n, s, 1, 1], T[n, s, 1, 2], T[n, s, 1, 3]
+            r20, r21, r22, t2 = T[n, s, 2, 0], T[n, s, 2, 1], T[n, s, 2, 2], T[n, s, 2, 3]
+            f = np.float32
+
+            # term A: u = (R p + t − origin) / h
+            ih = 1.0 / ga_h[s]
+            sum_a = _sum_nearest(
+                p1x, p1y, p1z, a0, a1,
+                f(r00 * ih), f(r01 * ih), f(r02 * ih), f((t0 - ga_origin[s, 0]) * ih),
+                f(r10 * ih), f(r11 * ih), f(r12 * ih), f((t1 - ga_origin[s, 1]) * ih),
+                f(r20 * ih), f(r21 * ih), f(r22 * ih), f((t2 - ga_origin[s, 2]) * ih),
+                ga_rec, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2], node, u) * ga_h[s]
+
+            # term B: u = (Rᵀ (v − t) − origin) / h
+            ih = 1.0 / gb_h[s]
+            q0 = -(r00 * t0 + r10 * t1 + r20 * t2) - gb_origin[s, 0]
+            q1 = -(r01 * t0 + r11 * t1 + r21 * t2) - gb_origin[s, 1]
+            q2 = -(r02 * t0 + r12 * t1 + r22 * t2) - gb_origin[s, 2]
+            sum_b = _sum_nearest(
+                p2x, p2y, p2z, b0, b1,
+                f(r00 * ih), f(r10 * ih), f(r20 * ih), f(q0 * ih),
+                f(r01 * ih), f(r11 * ih), f(r21 * ih), f(q1 * ih),
+                f(r02 * ih), f(r12 * ih), f(r22 * ih), f(q2 * ih),
+                gb_rec, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2], node, u) * gb_h[s]
+            out[n, s] = sum_a / n1 + c2 * abs(n1 - n2) / (n1 * n2) * sum_b
+
+
+def _lattice_spacing(P: np.ndarray) -> float | None:
+    """The spacing (metres) of the cubic lattice the points lie on (voxel centres), or None."""
+    if len(P) < 2:
+        return None
+    near = cKDTree(P).query(P[: min(len(P), 4096)], k=2)[0][:, 1]
+    h = float(f"{np.median(near):.9g}")  # 0.01, not 0.009999999999999995
+    if not h > 0:
+        return None
+    off = (P - P[0]) / h
+    return h if np.abs(off - np.rint(off)).max() < 1e-4 else None
+
+
+def _by_segment(P: np.ndarray, L: np.ndarray, n_segments: int):
+    """SoA float32 coordinates sorted by label, and start offsets (S + 1,)."""
+    order = np.argsort(L, kind="stable")
+    Ps = P[order].astype(np.float32)
+    start = np.concatenate([[0], np.cumsum(np.bincount(L, minlength=n_segments))]).astype(np.int64)
+    return Ps[:, 0].copy(), Ps[:, 1].copy(), Ps[:, 2].copy(), start
+
+
+# --------------------------------------------------------------------------- fast path
+
+class Likelihood:
+    """Fast eqs. 5–7 for batches of particles against one frame's target.
+
+    Built once per take from the template sample in the rest pose: ``tpl_points`` (M1, 3) metres,
+    ``tpl_labels`` (M1,) in 0..S-1, and optionally ``tpl_dense = (points, labels)``, the dense
+    labelled template voxels for the ``min_i`` search. ``spacing`` (metres) is the node spacing of
+    the sample grids (see the module docstring) and ``template_margin`` / ``target_margin``
+    (metres) how far they reach beyond their segment's points. Grids of dense sets use
+    ``dense_spacing`` (default: the sets' own voxel lattice spacing when they lie on one, where the
+    lookups are exact; else ``spacing``) and ``dense_margin``. Then per frame :meth:`set_target`,
+    and ``likelihood(T)`` for any number of particles.
+
+    Attributes: ``n1`` (S,) template sample count per segment, ``n2`` (S,) the target's (after
+    :meth:`set_target`), ``template_grids`` / ``target_grids`` (lists of :class:`KnnGrid`, None
+    for segments that are never looked up).
+    """
+
+    def __init__(self, tpl_points, tpl_labels, *, spacing: float = DEFAULT_SPACING,
+                 template_margin: float = DEFAULT_MARGIN, target_margin: float = DEFAULT_MARGIN,
+                 tpl_dense=None, dense_spacing: float | None = None, dense_margin: float = DENSE_MARGIN,
+                 c1: float = C1, c2: float = C2, n_segments: int = N_SEGMENTS):
+        P, L = _check_labelled(tpl_points, tpl_labels, "template sample", n_segments)
+        dense = _check_dense(tpl_dense, L, "dense template", n_segments)
+        if not (np.isfinite(spacing) and spacing > 0):
+            raise HullcapError(f"likelihood grid spacing {spacing!r} m must be positive")
+        self.n_segments, self.spacing = n_segments, float(spacing)
+        self.dense_spacing, self.dense_margin = dense_spacing, float(dense_margin)
+        self.target_margin, self.c1, self.c2 = float(target_margin), float(c1), float(c2)
+        self.tpl_points, self.tpl_labels, self.tpl_dense = P, L, dense
+        self.n1 = np.bincount(L, minlength=n_segments)
+        self._p1 = _by_segment(P, L, n_segments)
+        self.template_grids = self._grids(P, L, dense, self.n1 > 0, template_margin)
+        self._gb = _GridPack(self.template_grids)
+        self._ga = None
+
+    def _grids(self, P, L, dense, wanted, margin) -> list:
+        """Per-segment grids of the sample (P, L), or of the dense set when given."""
+        if dense is None:
+            return [KnnGrid(P[L == s], self.spacing, margin) if wanted[s] else None
+                    for s in range(self.n_segments)]
+        h = self.dense_spacing or _lattice_spacing(dense[0]) or self.spacing
+        return [KnnGrid(dense[0][dense[1] == s], h, self.dense_margin) if wanted[s] else None
+                for s in range(self.n_segments)]
+
+    def set_target(self, tgt_points, tgt_labels, tgt_dense=None) -> None:
+        """Set the frame's labelled target sample ``tgt_points`` (M2, 3) metres, ``tgt_labels``
+        (M2,) and optionally its dense labelled voxels ``tgt_dense = (points, labels)``; builds the
+        per-segment target grids (the per-frame cost that the benchmark reports)."""
+        P, L = _check_labelled(tgt_points, tgt_labels, "target sample", self.n_segments)
+        dense = _check_dense(tgt_dense, L, "dense target", self.n_segments)
+        self.tgt_points, self.tgt_labels, self.tgt_dense = P, L, dense
+        self.n2 = np.bincount(L, minlength=self.n_segments)
+        self._p2 = _by_segment(P, L, self.n_segments)
+        self.target_grids = self._grids(P, L, dense, (self.n2 > 0) & (self.n1 > 0), self.target_margin)
+        self._ga = _GridPack(self.target_grids)
+
+    def _need_target(self) -> None:
+        if self._ga is None:
+            raise HullcapError("likelihood: set_target() must be called before evaluating particles")
+
+    def __call__(self, T) -> tuple[np.ndarray, np.ndarray]:
+        """``(D (N,), Dst (N, S))`` metres for rigid segment transforms ``T`` (N, S, 4, 4)."""
+        self._need_target()
+        T = np.ascontiguousarray(_check_transforms(T, self.n_segments))
+        out = np.empty((len(T), self.n_segments))
+        ga, gb = self._ga, self._gb
+        _dst_kernel(T, *self._p1, *self._p2,
+                    ga.flat, ga.offset, ga.shape, ga.origin, ga.spacing,
+                    gb.flat, gb.offset, gb.shape, gb.origin, gb.spacing, self.c1, self.c2, out)
+        return out.mean(axis=1), out
+
+    def numpy_twin(self, T) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's arithmetic in plain float64 numpy (:meth:`KnnGrid.query`), for tests."""
+        self._need_target()
+        T = _check_transforms(T, self.n_segments)
+        N, S = len(T), self.n_segments
+        Dst = np.full((N, S), self.c1)
+        for s in range(S):
+            v1, v2 = self.tpl_points[self.tpl_labels == s], self.tgt_points[self.tgt_labels == s]
+            n1, n2 = len(v1), len(v2)
+            if n1 == 0 or n2 == 0:
+                continue
+            R, t = T[:, s, :3, :3], T[:, s, :3, 3]
+            posed = np.einsum("nij,mj->nmi", R, v1) + t[:, None, :]
+            mean_a = self.target_grids[s].query(posed.reshape(-1, 3)).reshape(N, n1).mean(axis=1)
+            rest = np.einsum("nji,nmj->nmi", R, v2[None] - t[:, None, :])
+            sum_b = self.template_grids[s].query(rest.reshape(-1, 3)).reshape(N, n2).sum(axis=1)
+            Dst[:, s] = mean_a + self.c2 * abs(n1 - n2) / (n1 * n2) * sum_b
+        return Dst.mean(axis=1), Dst
+
+    def reference(self, T) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`reference_distances` on this object's template and target (same options)."""
+        self._need_target()
+        return reference_distances(T, self.tpl_points, self.tpl_labels, self.tgt_points, self.tgt_labels,
+                                   self.c1, self.c2, tpl_dense=self.tpl_dense, tgt_dense=self.tgt_dense,
+                                   n_segments=self.n_segments)
+
+    @property
+    def grid_bytes(self) -> int:
+        """Memory (bytes) of the template and target candidate grids."""
+        return self._gb.nbytes + (0 if self._ga is None else self._ga.nbytes)
