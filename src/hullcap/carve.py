@@ -183,6 +183,26 @@ def _check_inputs(cameras: Sequence[Camera], masks: Sequence[np.ndarray], frame=
     return out
 
 
+def dilate_masks(masks: Sequence[np.ndarray], tolerance_px: float) -> list[np.ndarray]:
+    """Masks grown by a disc of ``tolerance_px`` pixels (unchanged when 0).
+
+    Carving with a tolerance keeps a voxel whose centre projects within that distance of a
+    silhouette: it absorbs the staircase of the voxel boundary (a 1 cm voxel spans ~3 px in a
+    1000-px studio view, so the strict centre rule leaves ~1 % of thin-part and outline pixels
+    uncovered) and sub-pixel calibration error, at the price of a slightly fatter hull.
+    """
+    if tolerance_px < 0 or not np.isfinite(tolerance_px):
+        raise HullcapError(f"tolerance_px must be >= 0, got {tolerance_px}")
+    r = int(np.floor(tolerance_px))
+    if r == 0:
+        return list(masks)
+    import cv2
+
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    disc = ((xx * xx + yy * yy) <= tolerance_px * tolerance_px).astype(np.uint8)
+    return [cv2.dilate(m.astype(np.uint8), disc).astype(bool) for m in masks]
+
+
 def _check_policy(max_misses: int, unseen: str, min_views: int) -> tuple[int, bool, int]:
     if unseen not in ("keep", "carve"):
         raise HullcapError(f"unseen must be 'keep' or 'carve', got {unseen!r}")
@@ -911,7 +931,7 @@ def _resolve_grid(cameras, cams, mp, bbox, voxel_size, max_misses, min_views, z_
 def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size: float = 0.01,
           bbox: np.ndarray | VoxelGrid | None = None, max_misses: int = 0, unseen: str = "keep",
           min_views: int = 2, min_component_fraction: float = 0.05, min_component_voxels: int = 0,
-          levels: int | None = None, z_range=(-0.5, 3.0), frame=None) -> Hull:
+          levels: int | None = None, z_range=(-0.5, 3.0), tolerance_px: float = 0.0, frame=None) -> Hull:
     """Visual hull of one frame, coarse to fine (same voxels as :func:`carve_dense_numpy`).
 
     cameras: C cameras; masks: C bool (height, width) silhouettes; voxel_size in metres;
@@ -919,10 +939,12 @@ def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size:
     ``voxel_size``), a :class:`VoxelGrid`, or None for :func:`bounding_box_from_cameras` (with
     ``z_range``). ``max_misses``, ``unseen``, ``min_views``, ``min_component_*``: the rule in the
     module docstring. ``levels``: top cells of ``2^levels`` voxels (default: about 16 cm).
+    ``tolerance_px``: a camera counts a voxel as inside when its centre projects within that many
+    pixels of the silhouette (:func:`dilate_masks`; 0 is the strict rule above).
     ``frame`` only names the frame in error messages. Returns a :class:`Hull`.
     """
     t0 = time.perf_counter()
-    masks = _check_inputs(cameras, masks, frame)
+    masks = dilate_masks(_check_inputs(cameras, masks, frame), tolerance_px)
     max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views)
     cams = _CamPack(cameras)
     mp = _MaskPack(masks)
@@ -953,14 +975,14 @@ def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size:
 def carve_dense_numpy(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size: float = 0.01,
                       bbox: np.ndarray | VoxelGrid | None = None, max_misses: int = 0, unseen: str = "keep",
                       min_views: int = 2, min_component_fraction: float = 0.05, min_component_voxels: int = 0,
-                      z_range=(-0.5, 3.0), chunk: int = 1 << 18, frame=None) -> Hull:
+                      z_range=(-0.5, 3.0), tolerance_px: float = 0.0, chunk: int = 1 << 18, frame=None) -> Hull:
     """Reference carve: every voxel centre tested in every camera with plain numpy (slow).
 
     Same parameters and result as :func:`carve`; blob removal by ``scipy.ndimage.label``.
     """
     from scipy import ndimage
 
-    masks = _check_inputs(cameras, masks, frame)
+    masks = dilate_masks(_check_inputs(cameras, masks, frame), tolerance_px)
     max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views)
     if isinstance(bbox, VoxelGrid):
         grid = bbox
@@ -1104,3 +1126,80 @@ def silhouette_coverage(hull: Hull, cameras: Sequence[Camera], masks: Sequence[n
         n = np.count_nonzero(m)
         cov.append(1.0 if n == 0 else np.count_nonzero(m & r) / n)
     return np.array(cov)
+
+
+# --------------------------------------------------------------------------- a take's frames
+
+#: The pipeline's silhouette tolerance (see :func:`dilate_masks`): one pixel.
+DEFAULT_TOLERANCE_PX = 1.0
+
+
+def carve_frame(take, frame: int, **kw) -> Hull:
+    """Visual hull of one frame of a :class:`hullcap.take.Take`; cameras whose mask is declared
+    missing for that frame are left out. ``kw`` as for :func:`carve`, with the pipeline's
+    ``tolerance_px`` default (:data:`DEFAULT_TOLERANCE_PX`)."""
+    kw.setdefault("tolerance_px", DEFAULT_TOLERANCE_PX)
+
+    masks = take.masks(frame)
+    keep = [i for i, m in enumerate(masks) if m is not None]
+    if len(keep) < 2:
+        raise TakeError(f"{take.root}: frame {frame} has masks in fewer than 2 cameras")
+    if not any(masks[i].any() for i in keep):
+        raise TakeError(f"{take.root}: frame {frame}: every silhouette is empty")
+    for i in keep:
+        if not masks[i].any():
+            raise TakeError(f"{take.root}: frame {frame}: the silhouette of camera {take.cameras[i].name!r} is empty")
+    hull = carve([take.cameras[i] for i in keep], [masks[i] for i in keep], frame=frame, **kw)
+    if hull.n_voxels == 0:
+        raise TakeError(f"{take.root}: frame {frame}: the visual hull is empty (silhouettes do not agree with "
+                        f"the calibration, or the subject left the carving volume)")
+    return hull
+
+
+def carve_take(take_path, out, *, frames: str | None = None, progress: bool = False, **kw) -> list[Path]:
+    """Carve the selected frames of a take into ``out/<frame:06d>.npz`` (one :class:`Hull` each).
+
+    Frames already written are not recomputed (a re-run resumes); each file is written atomically.
+    Returns the paths of all selected frames' files.
+    """
+    from .errors import TakeError
+    from .take import open_take, parse_frames
+
+    take = open_take(take_path)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise TakeError(f"{out}: output path is a file, not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    sel = parse_frames(frames, take.frames)
+    paths = [out / f"{f:06d}.npz" for f in sel]
+    todo = [(f, p) for f, p in zip(sel, paths) if not p.is_file()]
+    it = todo
+    if progress and todo:
+        from rich.progress import track
+
+        it = track(todo, description="carving")
+    for f, p in it:
+        carve_frame(take, f, **kw).save_npz(p)
+    return paths
+
+
+def configure_parser(p) -> None:
+    p.add_argument("take", help="take folder (docs/take-format.md)")
+    p.add_argument("--out", required=True, help="folder for one <frame>.npz hull per frame")
+    p.add_argument("--frames", help="START:STOP (STOP excluded) of the take's frame numbers")
+    p.add_argument("--voxel-size", type=float, default=0.01, help="metres (default 0.01)")
+    p.add_argument("--max-misses", type=int, default=0, help="silhouettes a voxel may miss and still be kept (default 0)")
+    p.add_argument("--tolerance-px", type=float, default=DEFAULT_TOLERANCE_PX,
+                   help=f"a voxel within this many pixels of a silhouette counts as inside (default {DEFAULT_TOLERANCE_PX})")
+    p.add_argument("--unseen", choices=["keep", "carve"], default="keep",
+                   help="what a camera that does not see a voxel does to it (default keep)")
+
+
+def cli_main(args) -> int:
+    import time
+
+    t0 = time.perf_counter()
+    paths = carve_take(args.take, args.out, frames=args.frames, progress=True, voxel_size=args.voxel_size,
+                       max_misses=args.max_misses, unseen=args.unseen, tolerance_px=args.tolerance_px)
+    print(f"wrote {len(paths)} hulls to {args.out} in {time.perf_counter() - t0:.1f} s")
+    return 0

@@ -1,0 +1,53 @@
+"""Carving a synthetic take: the issue's quality floors against ground truth, and `hullcap carve`."""
+
+import numpy as np
+import pytest
+
+from hullcap.carve import Hull, carve_frame, silhouette_coverage
+from hullcap.cli import main
+from hullcap.mesh.surface import voxelize_mesh
+from hullcap.synth import synthesize
+from hullcap.take import open_take
+
+
+@pytest.fixture(scope="module")
+def run_take(tmp_path_factory, shared_data):
+    out = tmp_path_factory.mktemp("carve") / "run"
+    synthesize(shared_data / "motion/cmu/09_11.bvh", out, frames=(1, 25), fps=30, rig="ring8", seed=1)
+    return out
+
+
+def test_hull_keeps_groundtruth_interior_and_covers_masks(run_take):
+    take = open_take(run_take)
+    with np.load(run_take / "groundtruth/meshes.npz") as z:
+        verts, faces = z["vertices"].astype(float), z["faces"]
+    for f in (0, 5):
+        hull = carve_frame(take, f, voxel_size=0.01)
+        # ground-truth interior voxels on the hull's own grid
+        occ, origin = voxelize_mesh(verts[f], faces, 0.01, origin=hull.grid.origin, shape=hull.grid.shape)
+        kept = hull.dense()[occ].mean()
+        assert kept >= 0.99, f"frame {f}: {kept:.4f} of ground-truth interior voxels kept"
+        cov = silhouette_coverage(hull, take.cameras, take.masks(f))
+        assert cov.min() >= 0.99, f"frame {f}: coverage {cov}"
+        # and the hull is a hull, not the room: at most ~1.6x the body's volume with 8 views
+        assert hull.n_voxels < 1.6 * occ.sum()
+
+
+def test_carve_command_writes_and_resumes(run_take, tmp_path, capsys):
+    out = tmp_path / "hulls"
+    assert main(["carve", str(run_take), "--out", str(out), "--frames", "2:5"]) == 0
+    files = sorted(out.glob("*.npz"))
+    assert [p.name for p in files] == ["000002.npz", "000003.npz", "000004.npz"]
+    h = Hull.load_npz(files[0])
+    assert h.n_voxels > 20000
+    stamp = files[0].stat().st_mtime_ns
+    assert main(["carve", str(run_take), "--out", str(out), "--frames", "2:5"]) == 0
+    assert files[0].stat().st_mtime_ns == stamp  # not recomputed
+
+
+def test_carve_command_errors(run_take, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert main(["carve", str(run_take), "--out", str(tmp_path / "file")]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert main(["carve", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    assert "does not exist" in capsys.readouterr().err
