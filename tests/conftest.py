@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # see hullcap/__init__.py
 from pathlib import Path
 
 import pytest

@@ -1,0 +1,382 @@
+"""The segmented template of a take (paper sections 2 and 3).
+
+:func:`build_template` makes, from one frame (the first by default):
+
+1. the visual hull (:func:`hullcap.carve.carve`);
+2. the template mesh: marching cubes of the hull, cleaned, smoothed and decimated
+   (:func:`hullcap.mesh.surface.mesh_from_occupancy`), or a user's closed PLY/OBJ;
+3. the skeleton's 20 named points: from a joints file (``hullcap.take.read_joints_json``
+   format), the take's ground truth (``joints="groundtruth"``, synthetic takes), or the
+   automatic fit of the default skeleton (``"auto"``, :mod:`hullcap.autofit`);
+4. the 15-part segmentation of the mesh (:mod:`hullcap.mesh.segment`). ``segmentation="auto"``
+   (the default) runs the paper's geodesic method and falls back to the cutting-plane baseline
+   when the geodesic result is degenerate: some segment's area is under 0.6 or over 1.6 times
+   what the planes give it. Measured on the first frames of 12 synthetic takes (7 CMU clips,
+   three body shapes; ground-truth joints; area agreeing with the rig's labels): geodesic 0.80
+   on average (0.47-0.94: its bands die where an arm or a thigh touches the body in the hull),
+   planes 0.88, auto 0.89;
+5. the labelled hull voxels: nearest template vertex (:func:`hullcap.labelling.label_voxels`),
+   then the extremity repair (:func:`hullcap.labelling.repair_extremities`);
+6. the octree sample of about 2 % of the voxels, every segment non-empty
+   (:func:`hullcap.sampling.octree_sample`).
+
+:class:`Template` holds the result; ``save(dir)`` writes ``template.npz`` (all arrays and a JSON
+``info``) and ``template.ply`` (the mesh, for viewing), each atomically; ``Template.load(dir)``
+reads it back.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import HullcapError
+
+__all__ = ["Template", "build_template", "cli_main", "configure_parser", "resolve_joints", "segment_mesh"]
+
+TEMPLATE_FORMAT = "hullcap-template"
+TEMPLATE_VERSION = 1
+
+
+@dataclass
+class Template:
+    """A segmented template (all geometry float64 metres, world frame of the take).
+
+    vertices (V, 3), faces (F, 3) int64, vertex_labels (V,) int64 segment per vertex;
+    points (20, 3) the skeleton's named points (spec order); voxel_ijk (N, 3) int64 indices of
+    the hull voxels in the grid (``grid_origin``, ``voxel_size``), voxel_labels (N,) int64;
+    sample (M,) int64 sorted indices into the voxels (the tracking sample); frame: the take
+    frame number; info: provenance and measurements (JSON-serializable).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    vertex_labels: np.ndarray
+    points: np.ndarray
+    voxel_ijk: np.ndarray
+    voxel_labels: np.ndarray
+    sample: np.ndarray
+    voxel_size: float
+    grid_origin: np.ndarray
+    frame: int = 0
+    segment_names: list[str] = field(default_factory=list)
+    point_names: list[str] = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.vertices = np.asarray(self.vertices, dtype=np.float64).reshape(-1, 3)
+        self.faces = np.asarray(self.faces, dtype=np.int64).reshape(-1, 3)
+        self.vertex_labels = np.asarray(self.vertex_labels, dtype=np.int64).reshape(-1)
+        self.points = np.asarray(self.points, dtype=np.float64).reshape(-1, 3)
+        self.voxel_ijk = np.asarray(self.voxel_ijk, dtype=np.int64).reshape(-1, 3)
+        self.voxel_labels = np.asarray(self.voxel_labels, dtype=np.int64).reshape(-1)
+        self.sample = np.asarray(self.sample, dtype=np.int64).reshape(-1)
+        self.grid_origin = np.asarray(self.grid_origin, dtype=np.float64).reshape(3)
+        self.voxel_size = float(self.voxel_size)
+        if len(self.vertex_labels) != len(self.vertices):
+            raise HullcapError(f"template: {len(self.vertex_labels)} vertex labels for {len(self.vertices)} vertices")
+        if len(self.voxel_labels) != len(self.voxel_ijk):
+            raise HullcapError(f"template: {len(self.voxel_labels)} voxel labels for {len(self.voxel_ijk)} voxels")
+        if len(self.sample) and (self.sample.min() < 0 or self.sample.max() >= len(self.voxel_ijk)):
+            raise HullcapError("template: sample indices fall outside the voxels")
+        if not self.segment_names:
+            from .skeleton_spec import segment_names
+
+            self.segment_names = segment_names()
+        if not self.point_names:
+            from .skeleton_spec import point_names
+
+            self.point_names = point_names()
+
+    # ------------------------------------------------------------------ views
+    @property
+    def voxel_centers(self) -> np.ndarray:
+        """(N, 3) centres of the labelled hull voxels, m."""
+        return self.grid_origin + (self.voxel_ijk + 0.5) * self.voxel_size
+
+    @property
+    def sample_centers(self) -> np.ndarray:
+        """(M, 3) centres of the sampled voxels, m."""
+        return self.voxel_centers[self.sample]
+
+    @property
+    def sample_labels(self) -> np.ndarray:
+        """(M,) segment of each sampled voxel."""
+        return self.voxel_labels[self.sample]
+
+    def skeleton(self):
+        """The :class:`hullcap.skeleton.Skeleton` whose rest configuration is :attr:`points`."""
+        from .skeleton import Skeleton
+
+        return Skeleton.from_points(self.points)
+
+    def joints_dict(self) -> dict[str, np.ndarray]:
+        return {n: p.copy() for n, p in zip(self.point_names, self.points)}
+
+    # ------------------------------------------------------------------ IO
+    def save(self, directory: str | Path) -> Path:
+        """Write ``template.npz`` and ``template.ply`` into ``directory`` (each atomically)."""
+        from .io_utils import save_npz
+        from .mesh.surface import save_mesh
+
+        d = Path(directory)
+        if d.exists() and not d.is_dir():
+            raise HullcapError(f"{d}: exists and is not a folder")
+        d.mkdir(parents=True, exist_ok=True)
+        save_npz(d / "template.npz", format=np.array(TEMPLATE_FORMAT), version=np.array(TEMPLATE_VERSION),
+                 vertices=self.vertices, faces=self.faces.astype(np.int32), vertex_labels=self.vertex_labels.astype(np.int16),
+                 points=self.points, point_names=np.array(self.point_names),
+                 segment_names=np.array(self.segment_names),
+                 voxel_ijk=self.voxel_ijk.astype(np.int32), voxel_labels=self.voxel_labels.astype(np.int16),
+                 sample=self.sample.astype(np.int64), voxel_size=np.array(self.voxel_size),
+                 grid_origin=self.grid_origin, frame=np.array(int(self.frame)),
+                 info=np.array(json.dumps(self.info, default=_json_default)))
+        save_mesh(d / "template.ply", self.vertices, self.faces)
+        return d
+
+    @classmethod
+    def load(cls, directory: str | Path) -> Template:
+        """Read a template written by :meth:`save`; HullcapError naming the file when bad."""
+        path = Path(directory)
+        if path.is_dir():
+            path = path / "template.npz"
+        if not path.is_file():
+            raise HullcapError(f"{path}: template file is missing")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "format" not in z or str(z["format"]) != TEMPLATE_FORMAT:
+                    raise HullcapError(f"{path}: not a hullcap template (no format tag)")
+                if int(z["version"]) > TEMPLATE_VERSION:
+                    raise HullcapError(f"{path}: template version {int(z['version'])} is newer than this hullcap")
+                return cls(vertices=z["vertices"], faces=z["faces"], vertex_labels=z["vertex_labels"],
+                           points=z["points"], voxel_ijk=z["voxel_ijk"], voxel_labels=z["voxel_labels"],
+                           sample=z["sample"], voxel_size=float(z["voxel_size"]), grid_origin=z["grid_origin"],
+                           frame=int(z["frame"]), segment_names=[str(s) for s in z["segment_names"]],
+                           point_names=[str(s) for s in z["point_names"]], info=json.loads(str(z["info"])))
+        except HullcapError:
+            raise
+        except Exception as exc:  # zip / key errors of a truncated or foreign file
+            raise HullcapError(f"{path}: cannot be read as a template ({type(exc).__name__}: {exc})") from exc
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+# ============================================================================ pieces
+
+def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0) -> tuple[np.ndarray, str]:
+    """The 20 named points (spec order) for ``frame`` and where they came from.
+
+    joints: ``None`` or ``"auto"`` (fit the default skeleton to ``hull``), ``"groundtruth"``
+    (the take's ground-truth points of that frame), a path to a joints JSON file, a mapping
+    name -> (3,), or a (20, 3) array. Raises HullcapError naming the file and the missing points.
+    """
+    from .skeleton_spec import point_names
+    from .take import read_joints_json
+
+    names = point_names()
+    if joints is None or (isinstance(joints, str) and joints == "auto"):
+        from .autofit import fit_skeleton_to_hull
+
+        if hull is None:
+            raise HullcapError("automatic joints need the frame's hull")
+        return fit_skeleton_to_hull(hull, rng=np.random.default_rng(seed)), "auto"
+    if isinstance(joints, str) and joints == "groundtruth":
+        gt_names, pos = take.groundtruth_joints()
+        if frame not in take.frames:
+            raise HullcapError(f"{take.root}: frame {frame} is not in the take")
+        pos = pos[take.frames.index(frame)]
+        missing = [n for n in names if n not in gt_names]
+        if missing:
+            raise HullcapError(f"{take.groundtruth_dir / 'joints.npz'}: ground truth lacks points {missing}")
+        return np.array([pos[gt_names.index(n)] for n in names]), "groundtruth"
+    if isinstance(joints, (str, Path)):
+        path = Path(joints)
+        pts = read_joints_json(path)
+        try:
+            doc_frame = json.loads(path.read_text()).get("frame")
+        except (ValueError, AttributeError):
+            doc_frame = None
+        # a file naming another frame of this take is a mistake worth stopping for
+        if doc_frame is not None and int(doc_frame) != int(frame) and int(doc_frame) in take.frames:
+            raise HullcapError(f"{path}: joints are for frame {doc_frame}, the template is built at frame {frame}")
+        missing = [n for n in names if n not in pts]
+        if missing:
+            raise HullcapError(f"{path}: joints file lacks points {missing} (needs all of: {', '.join(names)})")
+        return np.array([pts[n] for n in names]), str(path)
+    if isinstance(joints, dict):
+        missing = [n for n in names if n not in joints]
+        if missing:
+            raise HullcapError(f"joints: missing points {missing}")
+        return np.array([np.asarray(joints[n], dtype=np.float64).reshape(3) for n in names]), "given"
+    arr = np.asarray(joints, dtype=np.float64)
+    if arr.shape != (len(names), 3) or not np.all(np.isfinite(arr)):
+        raise HullcapError(f"joints: expected a ({len(names)}, 3) finite array, got {arr.shape}")
+    return arr.copy(), "given"
+
+
+def segment_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *,
+                 method: str = "auto", ratio_bounds: tuple[float, float] = (0.6, 1.6)) -> tuple[np.ndarray, dict]:
+    """Segment labels (V,) of a template mesh and a report ``{"method", "area_ratio"}``.
+
+    method: ``"geodesic"`` (:func:`hullcap.mesh.segment.segment_template`), ``"planes"``
+    (:func:`hullcap.mesh.segment.segment_by_planes`) or ``"auto"``: geodesic unless some
+    segment's area is outside ``ratio_bounds`` times the planes' area for it (module docstring).
+    """
+    from .mesh.segment import segment_by_planes, segment_template
+    from .mesh.surface import vertex_areas
+
+    if method not in ("auto", "geodesic", "planes"):
+        raise HullcapError(f"segmentation method must be auto, geodesic or planes, got {method!r}")
+    if method == "planes":
+        return segment_by_planes(vertices, faces, points), {"method": "planes"}
+    geo = segment_template(vertices, faces, points)
+    if method == "geodesic":
+        return geo, {"method": "geodesic"}
+    planes = segment_by_planes(vertices, faces, points)
+    a = vertex_areas(vertices, faces)
+    S = int(max(geo.max(), planes.max())) + 1
+    ag = np.bincount(geo, weights=a, minlength=S)
+    ap = np.bincount(planes, weights=a, minlength=S)
+    ratio = ag / np.maximum(ap, 1e-12)
+    bad = (ratio < ratio_bounds[0]) | (ratio > ratio_bounds[1])
+    rep = {"area_ratio": np.round(ratio, 3).tolist()}
+    if bad.any():
+        from .skeleton_spec import segment_names
+
+        names = segment_names()
+        rep.update(method="planes", fallback_because=[names[s] for s in np.flatnonzero(bad)])
+        return planes, rep
+    rep["method"] = "geodesic"
+    return geo, rep
+
+
+def _cropped_occupancy(hull) -> tuple[np.ndarray, np.ndarray]:
+    """The hull as a dense volume over its own box (not the carve grid's): (occ, origin)."""
+    lo = hull.ijk.min(0)
+    hi = hull.ijk.max(0) + 1
+    occ = np.zeros(tuple(hi - lo), dtype=bool)
+    occ[tuple((hull.ijk - lo).T)] = True
+    return occ, hull.grid.origin + lo * hull.grid.voxel_size
+
+
+def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, max_misses: int = 0,
+                   joints=None, mesh=None, target_vertices: int = 15000, seed: int = 0,
+                   segmentation: str = "auto", repair: bool = True, sample_rate: float = 0.02,
+                   carve_options: dict | None = None) -> Template:
+    """Build the segmented template of ``take`` (a :class:`hullcap.take.Take` or its folder).
+
+    frame: take frame number (default the first); voxel_size m and max_misses: the carve's;
+    joints: None / "auto", "groundtruth", a joints JSON path, a mapping or a (20, 3) array (see
+    :func:`resolve_joints`); mesh: a user's closed PLY/OBJ template (metres, the take's world
+    frame) instead of the hull's; target_vertices: the hull mesh's size after decimation;
+    seed: the auto-fit and the sample's randomness; segmentation: see :func:`segment_mesh`;
+    repair: apply :func:`hullcap.labelling.repair_extremities` to the voxel labels;
+    carve_options: more :func:`hullcap.carve.carve` keywords (e.g. ``tolerance_px``).
+    """
+    from .carve import carve
+    from .labelling import label_voxels, repair_extremities
+    from .mesh.surface import (
+        is_closed_manifold,
+        load_mesh,
+        mesh_from_occupancy,
+        repair_mesh,
+    )
+    from .sampling import octree_sample
+    from .skeleton_spec import segment_names
+    from .take import Take, open_take
+
+    t0 = time.perf_counter()
+    tk = take if isinstance(take, Take) else open_take(take)
+    frame = tk.frames[0] if frame is None else int(frame)
+    if frame not in tk.frames:
+        raise HullcapError(f"{tk.root}: frame {frame} is not in the take ({tk.frames[0]}..{tk.frames[-1]})")
+    hull = carve(tk.cameras, tk.masks(frame), voxel_size=voxel_size, max_misses=max_misses, frame=frame,
+                 **(carve_options or {}))
+    t_carve = time.perf_counter()
+    if mesh is not None:
+        v, f = load_mesh(mesh)
+        if not is_closed_manifold(f, v):
+            v, f = repair_mesh(v, f)
+            if not is_closed_manifold(f, v):
+                raise HullcapError(f"{mesh}: the template mesh is not a closed manifold and could not be repaired")
+        mesh_source = str(mesh)
+    else:
+        occ, origin = _cropped_occupancy(hull)
+        v, f = mesh_from_occupancy(occ, origin, hull.grid.voxel_size, target_vertices=target_vertices)
+        mesh_source = "hull"
+    t_mesh = time.perf_counter()
+    points, joints_source = resolve_joints(joints, tk, frame, hull, seed=seed)
+    t_joints = time.perf_counter()
+    vlab, seg_info = segment_mesh(v, f, points, method=segmentation)
+    t_seg = time.perf_counter()
+    centers = hull.centers
+    lab = label_voxels(centers, v, vlab)
+    changed = 0
+    if repair:
+        rep_lab = repair_extremities(centers, lab, points)
+        changed = int(np.count_nonzero(rep_lab != lab))
+        lab = rep_lab
+    S = len(segment_names())
+    counts = np.bincount(lab, minlength=S)
+    if np.any(counts == 0):
+        empty = [segment_names()[s] for s in np.flatnonzero(counts == 0)]
+        raise HullcapError(f"{tk.root} frame {frame}: no hull voxel took the labels {empty}; "
+                           "check the joints against the hull")
+    rng = np.random.default_rng(seed)
+    sample = octree_sample(hull.ijk, lab, rng, rate=sample_rate, n_segments=S)
+    t_end = time.perf_counter()
+    info = {
+        "take": str(tk.root), "frame": frame, "voxel_size": hull.grid.voxel_size, "max_misses": max_misses,
+        "joints": joints_source, "mesh": mesh_source, "segmentation": seg_info, "seed": seed,
+        "n_vertices": len(v), "n_voxels": len(lab), "n_sample": len(sample),
+        "voxels_per_segment": counts.tolist(), "sample_per_segment": np.bincount(lab[sample], minlength=S).tolist(),
+        "repair_changed": changed,
+        "seconds": {"carve": t_carve - t0, "mesh": t_mesh - t_carve, "joints": t_joints - t_mesh,
+                    "segment": t_seg - t_joints, "label_sample": t_end - t_seg, "total": t_end - t0},
+    }
+    return Template(vertices=v, faces=f, vertex_labels=vlab, points=points, voxel_ijk=hull.ijk,
+                    voxel_labels=lab, sample=sample, voxel_size=hull.grid.voxel_size,
+                    grid_origin=hull.grid.origin, frame=frame, info=info)
+
+
+# ============================================================================ CLI
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("take", help="take folder (docs/take-format.md)")
+    p.add_argument("--out", required=True, help="folder for template.npz and template.ply")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--init-joints", metavar="FILE",
+                   help="joints JSON of the template frame ({\"points\": {name: [x, y, z]}}), or 'groundtruth' "
+                        "for a synthetic take's own")
+    g.add_argument("--auto-init", action="store_true",
+                   help="fit the default skeleton to the hull automatically (the default)")
+    p.add_argument("--mesh", metavar="FILE", help="closed PLY/OBJ template mesh to use instead of the hull's")
+    p.add_argument("--voxel-size", type=float, default=0.01, help="metres (default 0.01)")
+    p.add_argument("--max-misses", type=int, default=0, help="silhouettes a voxel may miss (default 0)")
+    p.add_argument("--frame", type=int, help="take frame number to build from (default the first)")
+    p.add_argument("--segmentation", choices=["auto", "geodesic", "planes"], default="auto",
+                   help="mesh segmentation (default auto: geodesic, planes when geodesic degenerates)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    joints = "auto" if args.auto_init or not args.init_joints else args.init_joints
+    tpl = build_template(args.take, frame=args.frame, voxel_size=args.voxel_size, max_misses=args.max_misses,
+                         joints=joints, mesh=args.mesh, seed=args.seed, segmentation=args.segmentation)
+    tpl.save(args.out)
+    i = tpl.info
+    print(f"wrote {args.out}: {i['n_vertices']} vertices, {i['n_voxels']} voxels, sample {i['n_sample']} "
+          f"({100.0 * i['n_sample'] / max(i['n_voxels'], 1):.1f} %), joints {i['joints']}, "
+          f"segmentation {i['segmentation']['method']}, {i['seconds']['total']:.1f} s")
+    return 0

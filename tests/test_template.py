@@ -1,0 +1,199 @@
+"""The segmented template of a synthetic take (ring8, 1 cm, exact masks), measured against its
+ground truth: the true body of frame 0 (groundtruth/meshes.npz) and its rig labels."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+from pykdtree.kdtree import KDTree
+
+from hullcap.errors import HullcapError
+from hullcap.labelling import label_accuracy, label_voxels
+from hullcap.mesh.surface import (
+    is_closed_manifold,
+    load_mesh,
+    save_mesh,
+    vertex_areas,
+    voxelize_mesh,
+)
+from hullcap.skeleton_spec import point_names, segment_names
+from hullcap.take import open_take, write_joints_json
+from hullcap.template import (
+    Template,
+    build_template,
+    cli_main,
+    configure_parser,
+    segment_mesh,
+)
+
+S = segment_names()
+
+
+@pytest.fixture(scope="module")
+def take(tmp_path_factory, shared_data):
+    """CMU 13_26 (directing traffic), 2 frames at 30 fps."""
+    from hullcap.synth import synthesize
+
+    out = tmp_path_factory.mktemp("tpl") / "take"
+    synthesize(shared_data / "motion" / "cmu" / "13_26.bvh", out, frames=(1, 9))
+    return open_take(out)
+
+
+@pytest.fixture(scope="module")
+def truth(take):
+    with np.load(take.groundtruth_dir / "meshes.npz") as z:
+        return z["vertices"][0].astype(np.float64), z["faces"].astype(np.int64), z["labels"].astype(np.int64)
+
+
+@pytest.fixture(scope="module")
+def tpl_gt(take):
+    return build_template(take, joints="groundtruth")
+
+
+@pytest.fixture(scope="module")
+def tpl_auto(take):
+    return build_template(take, joints="auto")
+
+
+def _area_agreement(tpl, truth):
+    gv, _, gl = truth
+    _, i = KDTree(gv).query(tpl.vertices, k=1)
+    a = vertex_areas(tpl.vertices, tpl.faces)
+    return float(np.sum(a * (gl[i.astype(np.int64)] == tpl.vertex_labels)) / a.sum())
+
+
+def _voxel_truth(tpl, truth):
+    gv, gf, gl = truth
+    vs = tpl.voxel_size
+    lo = tpl.voxel_ijk.min(0) - 3
+    occ, _ = voxelize_mesh(gv, gf, vs, origin=tpl.grid_origin + lo * vs, shape=tpl.voxel_ijk.max(0) + 4 - lo)
+    inside = occ[tuple((tpl.voxel_ijk - lo).T)]
+    return inside, label_voxels(tpl.voxel_centers[inside], gv, gl)
+
+
+def test_template_mesh_is_a_closed_manifold_of_the_requested_size(tpl_gt):
+    assert is_closed_manifold(tpl_gt.faces, tpl_gt.vertices)
+    assert 13000 < len(tpl_gt.vertices) <= 15500
+    assert tpl_gt.info["mesh"] == "hull"
+
+
+@pytest.mark.parametrize("which, bound", [("tpl_gt", 0.92), ("tpl_auto", 0.89)])
+def test_segmentation_agrees_with_the_rig(request, truth, which, bound):
+    """Area of the template whose label is the nearest true vertex's: measured 0.935 with the
+    ground-truth joints, 0.910 with the automatic ones (geodesic method, no fallback needed)."""
+    tpl = request.getfixturevalue(which)
+    assert _area_agreement(tpl, truth) > bound
+    assert tpl.info["segmentation"]["method"] == "geodesic"
+
+
+def test_voxel_labels_before_and_after_the_repair(tpl_gt, truth):
+    """Hull voxels inside the true body against their true labels: nearest template vertex
+    0.914, after the extremity repair 0.916 (on frame 0 the template is right where the hull
+    is; the repair matters on tracked frames, tests/test_labelling.py)."""
+    inside, gt = _voxel_truth(tpl_gt, truth)
+    assert inside.mean() > 0.8  # the hull holds the body plus some phantom volume
+    before = label_voxels(tpl_gt.voxel_centers, tpl_gt.vertices, tpl_gt.vertex_labels)
+    a0 = label_accuracy(before[inside], gt)["overall"]
+    a1 = label_accuracy(tpl_gt.voxel_labels[inside], gt)["overall"]
+    assert a0 > 0.90
+    assert a1 >= a0 - 0.002
+    assert tpl_gt.info["repair_changed"] > 0
+
+
+def test_sample_is_two_percent_and_covers_every_segment(tpl_gt):
+    n, m = len(tpl_gt.voxel_ijk), len(tpl_gt.sample)
+    assert 0.018 < m / n < 0.024
+    assert np.all(np.diff(tpl_gt.sample) > 0)
+    counts = np.bincount(tpl_gt.sample_labels, minlength=len(S))
+    assert counts.min() >= 8
+    np.testing.assert_array_equal(counts, tpl_gt.info["sample_per_segment"])
+    assert np.all(np.bincount(tpl_gt.voxel_labels, minlength=len(S)) > 0)
+
+
+def test_points_come_from_where_they_were_asked(take, tpl_gt, tpl_auto):
+    gt = take.init_joints()
+    np.testing.assert_allclose(tpl_gt.points, [gt[n] for n in point_names()])
+    assert tpl_gt.info["joints"] == "groundtruth" and tpl_auto.info["joints"] == "auto"
+    e = np.linalg.norm(tpl_auto.points - tpl_gt.points, axis=1)
+    assert e.mean() < 0.04  # measured 2.5 cm (tests/test_autofit.py holds the bounds)
+
+
+def test_save_and_load_round_trip(tpl_gt, tmp_path):
+    d = tpl_gt.save(tmp_path / "t")
+    assert sorted(p.name for p in d.iterdir()) == ["template.npz", "template.ply"]  # no temp files
+    back = Template.load(d)
+    for name in ("vertices", "faces", "vertex_labels", "points", "voxel_ijk", "voxel_labels", "sample", "grid_origin"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(tpl_gt, name), err_msg=name)
+    assert back.voxel_size == tpl_gt.voxel_size and back.frame == tpl_gt.frame
+    assert back.segment_names == S and back.point_names == point_names()
+    assert back.info["n_sample"] == tpl_gt.info["n_sample"]
+    v, _ = load_mesh(d / "template.ply")
+    np.testing.assert_array_equal(v, tpl_gt.vertices)
+    sk = back.skeleton()
+    np.testing.assert_allclose(sk.rest_points, back.points)
+    with pytest.raises(HullcapError, match="missing"):
+        Template.load(tmp_path / "nothing")
+    (tmp_path / "bad").mkdir()
+    np.savez(tmp_path / "bad" / "template.npz", x=np.zeros(3))
+    with pytest.raises(HullcapError, match="not a hullcap template"):
+        Template.load(tmp_path / "bad")
+
+
+def test_joints_file_and_its_errors(take, tpl_gt, tmp_path):
+    names = point_names()
+    f = tmp_path / "joints.json"
+    write_joints_json(f, names, tpl_gt.points, frame=take.frames[0])
+    tpl = build_template(take, joints=f, segmentation="planes")
+    np.testing.assert_allclose(tpl.points, tpl_gt.points)
+    assert tpl.info["segmentation"]["method"] == "planes"
+    short = tmp_path / "short.json"
+    write_joints_json(short, names[:-1], tpl_gt.points[:-1], frame=take.frames[0])
+    with pytest.raises(HullcapError, match=r"short\.json.*right_toe_end"):
+        build_template(take, joints=short)
+    other = tmp_path / "other.json"
+    write_joints_json(other, names, tpl_gt.points, frame=take.frames[1])
+    with pytest.raises(HullcapError, match="frame"):
+        build_template(take, joints=other)
+    with pytest.raises(HullcapError, match="frame 99"):
+        build_template(take, frame=99, joints="groundtruth")
+
+
+def test_user_mesh(take, tpl_gt, tmp_path):
+    """A user's OBJ (here the hull template, shifted 1 mm) is used as the template mesh."""
+    path = tmp_path / "mine.obj"
+    save_mesh(path, tpl_gt.vertices + 0.001, tpl_gt.faces)
+    tpl = build_template(take, joints="groundtruth", mesh=path)
+    assert tpl.info["mesh"] == str(path)
+    assert len(tpl.vertices) == len(tpl_gt.vertices)
+    assert np.mean(tpl.vertex_labels == tpl_gt.vertex_labels) > 0.99
+    with pytest.raises(HullcapError, match="not found"):
+        build_template(take, joints="groundtruth", mesh=tmp_path / "none.ply")
+
+
+def test_segment_mesh_falls_back_to_planes_when_geodesic_degenerates(tpl_gt):
+    v, f, p = tpl_gt.vertices, tpl_gt.faces, tpl_gt.points
+    _, rep = segment_mesh(v, f, p, method="auto")
+    assert rep["method"] == "geodesic"
+    # squeeze the bounds so that any deviation from the planes counts as degenerate
+    _, rep2 = segment_mesh(v, f, p, method="auto", ratio_bounds=(0.999, 1.001))
+    assert rep2["method"] == "planes" and rep2["fallback_because"]
+    with pytest.raises(HullcapError, match="segmentation method"):
+        segment_mesh(v, f, p, method="magic")
+
+
+def test_cli(take, tmp_path, capsys):
+    p = argparse.ArgumentParser()
+    configure_parser(p)
+    out = tmp_path / "cli"
+    init = take.groundtruth_dir / "init_joints.json"
+    args = p.parse_args([str(take.root), "--out", str(out), "--init-joints", str(init)])
+    assert cli_main(args) == 0
+    assert "wrote" in capsys.readouterr().out
+    tpl = Template.load(out)
+    assert tpl.info["joints"] == str(init)
+    assert json.loads(json.dumps(tpl.info))["frame"] == take.frames[0]
+    with pytest.raises(SystemExit):
+        p.parse_args([str(take.root), "--out", str(out), "--init-joints", str(init), "--auto-init"])
