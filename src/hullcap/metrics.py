@@ -114,6 +114,13 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
         elif gt.shape[0] != est.shape[0]:
             raise HullcapError(f"{out}: {est.shape[0]} frames but the take has {gt.shape[0]}; record 'frames' in poses.npz")
         result.update(pose_metrics(names, est, gt_names, gt))
+        if (out / "joints_tracking.npz").is_file():
+            # the surface stage replaced joints.npz by the refined motion: report tracking alone too
+            tn, te = load_points(out / "joints_tracking.npz")
+            tm = pose_metrics(tn, te, gt_names, gt)
+            result["tracking_mpjpe_mm"] = tm["mpjpe_mm"]
+            result["tracking_max_joint_error_mm"] = tm["max_joint_error_mm"]
+            result["tracking_per_frame_mpjpe_mm"] = tm["per_frame_mpjpe_mm"]
     if (out / "surface_metrics.json").is_file():
         result.update(json.loads((out / "surface_metrics.json").read_text()))
     write_json(out / "metrics.json", result)

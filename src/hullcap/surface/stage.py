@@ -1,0 +1,171 @@
+"""The surface stage of a run: a time-consistent mesh sequence from the tracked motion.
+
+For every tracked frame: LBS of the template by the tracked pose (eq. 10), deformation to the
+silhouettes (eq. 11), per-segment rigid refinement (eq. 12) and a refined pose (the skeleton
+fitted to the refined segments' joints). Reads what ``hullcap track`` wrote in a run folder
+(``template/``, ``poses.npz``) and writes ``surfaces/`` and ``surface_metrics.json``; the
+refined poses and joints replace ``poses.npz`` / ``joints.npz`` and the tracking-only ones are
+kept as ``poses_tracking.npz`` / ``joints_tracking.npz``.
+
+Each finished frame is kept in ``surfaces/frames/<frame>.npz``, so a re-run resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import HullcapError
+from ..io_utils import save_npz, write_json
+
+
+@dataclass
+class SurfaceOptions:
+    """Parameters of the surface stage (paper defaults: alpha 0.01, 8 iterations)."""
+
+    alpha: float = 0.01
+    iterations: int = 8
+    refine: bool = True       # eq. 12 refinement and refined poses
+    ply: bool = True          # one PLY per frame besides surfaces.npz
+
+
+def _joint_points_from_segments(sk, T: np.ndarray) -> np.ndarray:
+    """(20, 3) named points moved by independent per-segment transforms T (15, 4, 4).
+
+    A joint is shared by its segment and the parent: both place it, and the two agree only when
+    T comes from forward kinematics; the mean of the two is the least-squares compromise.
+    """
+    rest = sk.rest_points
+    Rt = lambda s, p: T[s, :3, :3] @ p + T[s, :3, 3]  # noqa: E731
+    out = np.empty_like(rest)
+    for i, s in enumerate(sk.point_segment):
+        p = Rt(s, rest[i])
+        par = sk.parents[s]
+        is_joint = sk.point_names[i] == sk.spec["segments"][s]["joint"]
+        if is_joint and par >= 0:
+            p = 0.5 * (p + Rt(par, rest[i]))
+        out[i] = p
+    return out
+
+
+def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | None = None,
+                progress: bool = False) -> dict:
+    """Run the surface stage on a tracked run folder; returns the surface metrics (also written
+    to ``run_dir/surface_metrics.json``)."""
+    from ..mesh.surface import save_mesh
+    from ..skeleton import Skeleton
+    from ..take import open_take
+    from ..template import Template
+    from .deform import SilhouetteDeformer, pose_template, silhouette_mismatch, surface_distance
+    from .reference import refine_pose
+    from .weights import skeleton_bones, skin_weights
+
+    opt = options or SurfaceOptions()
+    run = Path(run_dir)
+    if not (run / "poses.npz").is_file() or not (run / "template").is_dir():
+        raise HullcapError(f"{run}: not a tracked run (needs poses.npz and template/; run hullcap track first)")
+    record = json.loads((run / "run.json").read_text()) if (run / "run.json").is_file() else {}
+    if take is None:
+        if not record.get("take"):
+            raise HullcapError(f"{run}/run.json does not say which take was tracked")
+        take = record["take"]
+    if not hasattr(take, "cameras"):
+        take = open_take(take)
+    tpl = Template.load(run / "template")
+    # the tracking-only motion is kept once, the first time the stage runs
+    for name in ("poses", "joints"):
+        if not (run / f"{name}_tracking.npz").is_file():
+            shutil.copyfile(run / f"{name}.npz", run / f"{name}_tracking.npz")
+    with np.load(run / "poses_tracking.npz", allow_pickle=False) as z:
+        chi_track, frames = z["chi"].astype(np.float64), [int(f) for f in z["frames"]]
+        dof_names = [str(n) for n in z["dof_names"]]
+    sk = Skeleton.from_points(tpl.points)
+    v0, faces, labels = tpl.vertices, tpl.faces, tpl.vertex_labels
+    W = skin_weights(v0, faces, labels, skeleton_bones(sk))
+    deformer = SilhouetteDeformer(v0, faces, alpha=opt.alpha, iterations=opt.iterations)
+    gt = None
+    if take.has_groundtruth and (take.groundtruth_dir / "meshes.npz").is_file():
+        gt = np.load(take.groundtruth_dir / "meshes.npz", allow_pickle=False)
+    frame_dir = run / "surfaces" / "frames"
+    frame_dir.mkdir(parents=True, exist_ok=True)
+    timing = {"skin": 0.0, "render+match+solve": 0.0, "refine": 0.0, "metrics": 0.0}
+    todo = [i for i, f in enumerate(frames) if not (frame_dir / f"{f:06d}.npz").is_file()]
+    it = todo
+    if progress and todo:
+        from rich.progress import track
+
+        it = track(todo, description="surfaces")
+    for i in it:
+        f = frames[i]
+        masks = take.masks(f)
+        cams = take.cameras
+        t0 = time.perf_counter()
+        T = sk.fk(chi_track[i][None])[0][0]
+        v_skin = pose_template(v0, W, T)
+        t1 = time.perf_counter()
+        v_def, info = deformer.deform(v_skin, cams, masks)
+        t2 = time.perf_counter()
+        chi_ref = chi_track[i]
+        if opt.refine:
+            T_ref, _ = refine_pose(v0, v_def, labels, W, T_init=T)
+            chi_ref = sk.fit_points(_joint_points_from_segments(sk, T_ref), chi0=chi_track[i], robust=False)
+        t3 = time.perf_counter()
+        per_cam, _ = silhouette_mismatch(v_def, faces, cams, masks)
+        before, _ = silhouette_mismatch(v_skin, faces, cams, masks)
+        rec = {"vertices": v_def.astype(np.float32), "chi": chi_ref, "mismatch": per_cam,
+               "mismatch_skinned": before}
+        if gt is not None:
+            gi = take.frames.index(f)
+            gv, gf = gt["vertices"][gi].astype(np.float64), gt["faces"]
+            rec["error_to_gt"] = np.array([surface_distance(v_def, gv, gf).mean(),
+                                           surface_distance(gv, v_def, faces).mean()])
+        save_npz(frame_dir / f"{f:06d}.npz", **rec)
+        t4 = time.perf_counter()
+        timing["skin"] += t1 - t0
+        timing["render+match+solve"] += t2 - t1
+        timing["refine"] += t3 - t2
+        timing["metrics"] += t4 - t3
+
+    # gather the per-frame results into the run's outputs
+    recs = [np.load(frame_dir / f"{f:06d}.npz", allow_pickle=False) for f in frames]
+    verts = np.stack([r["vertices"] for r in recs])
+    chi_ref = np.stack([r["chi"] for r in recs])
+    mism = np.stack([r["mismatch"] for r in recs])
+    mism_skin = np.stack([r["mismatch_skinned"] for r in recs])
+    save_npz(run / "surfaces" / "surfaces.npz", vertices=verts, faces=faces.astype(np.int32),
+             frames=np.array(frames), labels=labels.astype(np.int16), weights=W.astype(np.float32))
+    if opt.ply:
+        for f, v in zip(frames, verts):
+            p = run / "surfaces" / f"{f:06d}.ply"
+            if not p.is_file():
+                save_mesh(p, v.astype(np.float64), faces)
+    if opt.refine:
+        points = sk.fk(chi_ref)[1]
+        save_npz(run / "poses.npz", chi=chi_ref, dof_names=np.array(dof_names), frames=np.array(frames))
+        save_npz(run / "joints.npz", names=np.array(sk.point_names), positions=points)
+        from ..export_bvh import export_bvh
+
+        export_bvh(run / "motion.bvh", sk, chi_ref, fps=float(take.fps))
+    with np.errstate(invalid="ignore"):
+        per_frame = np.nanmean(mism, axis=1)
+        per_frame_skin = np.nanmean(mism_skin, axis=1)
+    metrics = {
+        "silhouette_mismatch": float(np.nanmean(per_frame)),
+        "silhouette_mismatch_skinned": float(np.nanmean(per_frame_skin)),
+        "per_frame_silhouette_mismatch": [float(x) for x in per_frame],
+        "per_camera_silhouette_mismatch": {c.name: float(np.nanmean(mism[:, k])) for k, c in enumerate(take.cameras)},
+        "surface_frames": frames,
+    }
+    if all("error_to_gt" in r for r in recs):
+        err = np.stack([r["error_to_gt"] for r in recs]) * 1000.0
+        metrics["surface_error_mm"] = float(err[:, 0].mean())
+        metrics["surface_error_reverse_mm"] = float(err[:, 1].mean())
+        metrics["per_frame_surface_error_mm"] = [float(x) for x in err[:, 0]]
+    metrics["surface_seconds"] = timing
+    write_json(run / "surface_metrics.json", metrics)
+    return metrics
