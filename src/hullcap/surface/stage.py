@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HullcapError
-from ..io_utils import save_npz, write_json
+from ..io_utils import atomic_path, save_npz, write_json
 
 
 @dataclass
@@ -77,10 +77,13 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
     if not hasattr(take, "cameras"):
         take = open_take(take)
     tpl = Template.load(run / "template")
-    # the tracking-only motion is kept once, the first time the stage runs
-    for name in ("poses", "joints"):
-        if not (run / f"{name}_tracking.npz").is_file():
-            shutil.copyfile(run / f"{name}.npz", run / f"{name}_tracking.npz")
+    # poses.npz straight from the tracker (no "stage" mark) is the tracking-only motion: keep it
+    with np.load(run / "poses.npz", allow_pickle=False) as z:
+        from_tracker = "stage" not in z
+    if from_tracker or not (run / "poses_tracking.npz").is_file():
+        for name in ("poses", "joints"):
+            with atomic_path(run / f"{name}_tracking.npz") as tmp:
+                shutil.copyfile(run / f"{name}.npz", tmp)
     with np.load(run / "poses_tracking.npz", allow_pickle=False) as z:
         chi_track, frames = z["chi"].astype(np.float64), [int(f) for f in z["frames"]]
         dof_names = [str(n) for n in z["dof_names"]]
@@ -146,7 +149,8 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
                 save_mesh(p, v.astype(np.float64), faces)
     if opt.refine:
         points = sk.fk(chi_ref)[1]
-        save_npz(run / "poses.npz", chi=chi_ref, dof_names=np.array(dof_names), frames=np.array(frames))
+        save_npz(run / "poses.npz", chi=chi_ref, dof_names=np.array(dof_names), frames=np.array(frames),
+                 stage=np.array("surface"))
         save_npz(run / "joints.npz", names=np.array(sk.point_names), positions=points)
         from ..export_bvh import export_bvh
 

@@ -1,0 +1,120 @@
+"""One take end to end: ``hullcap run`` (track → surface → metrics → exports → report).
+
+:func:`run_take` is the whole command as one importable function. Every stage resumes: the
+tracker keeps a checkpoint of finished frames, the surface stage one file per finished frame,
+and the exports are rewritten from those (all atomically), so re-running the same command after
+an interruption finishes the take without recomputing what was done.
+
+Parameters come from a TOML config (``hullcap config --default`` prints every one with its
+default); command-line options override it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from .config import default_config, load_config
+from .errors import HullcapError
+from .surface.stage import SurfaceOptions
+from .track.apf import APFConfig
+from .track.pipeline import TrackOptions
+
+def run_take(take, out, *, frames: str | None = None, config: dict | None = None, seed: int | None = None,
+             method: str | None = None, init_joints=None, progress: bool = True) -> dict:
+    """Run every stage on ``take`` into ``out``; returns the metrics (as ``hullcap eval`` computes them)."""
+    from .export.gltf import write_run_glb
+    from .export.tables import write_run_tables
+    from .metrics import evaluate_run
+    from .report import write_report
+    from .surface.stage import surface_run
+    from .take import open_take
+    from .track.pipeline import track_take
+
+    cfg = config or default_config()
+    r = dict(cfg["run"])
+    if seed is not None:
+        r["seed"] = seed
+    if method is not None:
+        r["method"] = method
+    if init_joints is not None:
+        r["init_joints"] = init_joints
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise HullcapError(f"{out}: output path is a file, not a folder")
+    take_obj = take if hasattr(take, "cameras") else open_take(take)
+    search = APFConfig(**{**cfg.get("search", {}), "method": r["method"], "seed": r["seed"]})
+    topt = TrackOptions(**cfg.get("tracking", {}))
+    t0 = time.perf_counter()
+    init = None if r["init_joints"] in (None, "auto") else r["init_joints"]
+    track_take(take_obj, out, frames=frames, method=r["method"], init_joints=init, config=search, options=topt,
+               seed=r["seed"], voxel_size=r["voxel_size"], progress=progress)
+    stages = {"track": time.perf_counter() - t0}
+    if r["surface"]:
+        t1 = time.perf_counter()
+        surface_run(out, take_obj, options=SurfaceOptions(**cfg.get("surface", {})), progress=progress)
+        stages["surface"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    metrics = evaluate_run(out, take_obj.root if take_obj.has_groundtruth else None)
+    stages["metrics"] = time.perf_counter() - t1
+    if r["exports"]:
+        t1 = time.perf_counter()
+        write_run_tables(out)
+        write_run_glb(out, fps=take_obj.fps)
+        stages["exports"] = time.perf_counter() - t1
+    if r["report"]:
+        t1 = time.perf_counter()
+        write_report(out, take_obj)
+        stages["report"] = time.perf_counter() - t1
+    _record_stages(out, stages, cfg)
+    if progress:
+        _print_summary(out, metrics, stages)
+    return metrics
+
+
+def _record_stages(out: Path, stages: dict, cfg: dict) -> None:
+    """Add the run's stage times and full config to run.json (written by the tracker)."""
+    import json
+
+    from .io_utils import write_json
+
+    p = out / "run.json"
+    rec = json.loads(p.read_text()) if p.is_file() else {}
+    rec["pipeline_seconds"] = {k: round(v, 3) for k, v in stages.items()}
+    rec["config"] = cfg
+    write_json(p, rec)
+
+
+def _print_summary(out: Path, metrics: dict, stages: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"hullcap run: {out}")
+    t.add_column("measure")
+    t.add_column("value", justify="right")
+    for key in ("frames", "mpjpe_mm", "tracking_mpjpe_mm", "ends_mm", "max_joint_error_mm", "segment_distance_cm",
+                "silhouette_mismatch", "surface_error_mm"):
+        if key in metrics:
+            v = metrics[key]
+            t.add_row(key, f"{v:.2f}" if isinstance(v, float) else str(v))
+    for k, v in stages.items():
+        t.add_row(f"time: {k}", f"{v:.1f} s")
+    Console().print(t)
+
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("take", help="take folder (docs/take-format.md; real captures: hullcap import)")
+    p.add_argument("--out", required=True, help="run folder (docs/outputs.md)")
+    p.add_argument("--config", help="TOML config (hullcap config --default prints one)")
+    p.add_argument("--frames", help="START:STOP of the take's frames; the first is the template frame")
+    p.add_argument("--method", choices=["apf", "apf-lm"], help="search method (default apf-lm)")
+    p.add_argument("--init-joints", help="frame-0 joints JSON, 'truth' for a synthetic take's, or 'auto' (default)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--no-progress", action="store_true")
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    run_take(args.take, args.out, frames=args.frames, config=load_config(args.config), seed=args.seed,
+             method=args.method, init_joints=args.init_joints, progress=not args.no_progress)
+    return 0
