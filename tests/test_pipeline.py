@@ -1,0 +1,73 @@
+"""`hullcap run` end to end on a short synthetic take: every stage, its floors, resume, config."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hullcap.cli import main
+from hullcap.config import default_config, load_config
+from hullcap.demo import demo_clip_path
+from hullcap.errors import HullcapError
+from hullcap.pipeline import run_take
+from hullcap.synth import synthesize
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipe")
+    take = synthesize(demo_clip_path(), root / "take", frames=(0, 7), fps=30, rig="ring8", seed=0).out
+    metrics = run_take(take, root / "run", init_joints="truth", progress=False)
+    return root, metrics
+
+
+def test_every_stage_wrote_its_outputs(run):
+    root, _ = run
+    out = root / "run"
+    for name in ("joints.npz", "poses.npz", "tracking.npz", "motion.bvh", "run.json", "metrics.json",
+                 "surface_metrics.json", "joints.csv", "metrics.csv", "animation.glb", "report.html",
+                 "surfaces/surfaces.npz", "surfaces/000003.ply", "template/template.npz",
+                 "joints_tracking.npz", "poses_tracking.npz"):
+        assert (out / name).is_file(), name
+    rec = json.loads((out / "run.json").read_text())
+    assert set(rec["pipeline_seconds"]) >= {"track", "surface", "metrics", "exports", "report"}
+    assert rec["config"]["run"]["method"] == "apf-lm"
+
+
+def test_quality_against_ground_truth(run):
+    _, m = run
+    assert m["frames"] == 7
+    assert m["mpjpe_mm"] < 35.0
+    assert m["segment_distance_cm"] < 2.0
+    assert m["silhouette_mismatch"] < 0.05
+    assert m["silhouette_mismatch"] < 0.5 * m["silhouette_mismatch_skinned"]  # the deformation does the work
+    assert m["surface_error_mm"] < 15.0
+    # the surface-based refinement (eq. 12) improves on tracking alone
+    assert m["mpjpe_mm"] < m["tracking_mpjpe_mm"]
+
+
+def test_rerun_resumes_without_recomputing(run):
+    root, m = run
+    out = root / "run"
+    stamps = {p: p.stat().st_mtime_ns for p in (out / "surfaces/frames").glob("*.npz")}
+    m2 = run_take(root / "take", out, init_joints="truth", progress=False)
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    assert json.loads((out / "run.json").read_text())["frames_computed_this_run"] == 0
+    assert m2["mpjpe_mm"] == pytest.approx(m["mpjpe_mm"], abs=1e-9)
+
+
+def test_config_file_and_errors(tmp_path, capsys):
+    assert main(["config", "--default"]) == 0
+    text = capsys.readouterr().out
+    (tmp_path / "c.toml").write_text(text.replace("n_particles = 100", "n_particles = 40"))
+    cfg = load_config(tmp_path / "c.toml")
+    assert cfg["search"]["n_particles"] == 40
+    assert cfg["surface"] == default_config()["surface"]
+    (tmp_path / "bad.toml").write_text("[search]\nparticles = 3\n")
+    with pytest.raises(HullcapError, match=r"bad.toml: unknown key\(s\) in \[search\]: particles"):
+        load_config(tmp_path / "bad.toml")
+    (tmp_path / "worse.toml").write_text("[search\n")
+    with pytest.raises(HullcapError, match="not valid TOML"):
+        load_config(tmp_path / "worse.toml")
+    (tmp_path / "afile").write_text("")
+    assert main(["run", str(tmp_path), "--out", str(tmp_path / "afile")]) == 2
