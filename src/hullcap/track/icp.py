@@ -1,0 +1,417 @@
+"""Pose refinement by ICP of the segmented template against the labelled target (paper section 6.3).
+
+After the particle search, the pose is refined by registering each segment's template points to
+the frame's target voxels of the same label (iterative closest points). Two variants:
+
+- ``method="segments"`` (the paper's reading): per segment ``s``, from the search's transform
+  ``T_s``, rigid ICP of its template points against the target points labelled ``s``
+  (:meth:`SegmentICP.register`); then every segment's proximal joint and distal points moved by
+  its registered transform (:func:`joint_targets`: each joint gets one estimate from each side)
+  and the pose fitted to them by ``skeleton.fit_points(..., robust=False)``. Repeated ``rounds``
+  times (each round from the previous fit), because the segments' independent answers disagree
+  at the joints and the fit only meets them half way.
+- ``method="articulated"`` (the default): the same closest-point pairs, but the pose ``chi`` itself
+  is the unknown: a bounded Gauss–Newton / Levenberg–Marquardt step on all 42 DOFs per pairing,
+  ``iterations`` pairings. Each segment's pairs constrain only its rigid motion ``T_s``, so the
+  normal equations are assembled per segment in twist coordinates (a 6 × 6 block) and chained to
+  the DOFs by the segment's twist Jacobian ``B_s`` (6 × 42, from a batched finite difference of
+  ``skeleton.fk``): ``H = Σ_s B_sᵀ H_s B_s``. It converges in a few pairings where the joint fit
+  of the segment variant needs several rounds (measured: see :mod:`hullcap.track.pipeline`).
+
+Pairs: both ways, as in symmetric ICP. Each template query point (posed) is paired with its
+nearest target point of the same label, and each target query point with its nearest posed
+template point; pairs longer than ``max(min_reject, reject_factor × median)`` of the segment are
+dropped (mislabelled voxels, a hand against the thigh). The two-way pairing keeps a limb whose
+labelled target is shorter or longer than the template segment from sliding along the bone. Every
+segment contributes at most ``max_points`` query points per direction, so small segments (hands,
+feet) weigh as much as the torso, as they do in the likelihood's ``D``.
+
+Nearest points come from the likelihood's candidate grids (:class:`hullcap.track.likelihood.
+KnnGrid`): the template grid of each segment in its rest frame and the frame's target grid, both
+already built; with dense voxel sets these lookups are exact (a numba kernel,
+:func:`grid_nearest`; :func:`grid_nearest_numpy` its twin). Queries beyond a grid's margin get a
+real but not necessarily nearest point; the pair rejection then drops them.
+
+:func:`refine_pose` keeps the refinement only when the likelihood's ``D`` improves.
+Units: metres, radians; transforms (4, 4) rigid, rest-pose template coordinates → posed world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..errors import HullcapError
+
+__all__ = ["SegmentICP", "ICPResult", "kabsch_weighted", "grid_nearest", "grid_nearest_numpy",
+           "joint_targets", "segment_twist_jacobian", "refine_pose", "METHODS"]
+
+METHODS = ("articulated", "segments")
+
+
+# --------------------------------------------------------------------------- nearest points
+
+@njit(cache=True, fastmath=False)
+def _grid_nearest_kernel(P, M, rec, origin, h, nx, ny, nz, out_p, out_d):
+    """For each row p of P (K, 3): u = (M[:, :3] p + M[:, 3] − origin) / h, its nearest node
+    (clamped to the grid), the nearest of that node's 4 candidates; out_p (K, 3) the candidate in
+    world metres (the grid's frame), out_d (K,) its distance to the mapped point."""
+    for q in range(P.shape[0]):
+        x, y, z = P[q, 0], P[q, 1], P[q, 2]
+        wx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
+        wy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
+        wz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+        ux = (wx - origin[0]) / h
+        uy = (wy - origin[1]) / h
+        uz = (wz - origin[2]) / h
+        ix = int(np.floor(min(max(ux, 0.0), nx - 1.0) + 0.5))
+        iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
+        iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
+        g = (ix * ny + iy) * nz + iz
+        best = 1e300
+        bx, by, bz = 0.0, 0.0, 0.0
+        for t in range(4):
+            cx = np.float64(rec[g, t])
+            cy = np.float64(rec[g, 4 + t])
+            cz = np.float64(rec[g, 8 + t])
+            d = (cx - ux) ** 2 + (cy - uy) ** 2 + (cz - uz) ** 2
+            if d < best:
+                best, bx, by, bz = d, cx, cy, cz
+        out_p[q, 0] = origin[0] + bx * h
+        out_p[q, 1] = origin[1] + by * h
+        out_p[q, 2] = origin[2] + bz * h
+        out_d[q] = np.sqrt(best) * h
+
+
+def grid_nearest(grid, points: np.ndarray, M: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest candidate of a :class:`~hullcap.track.likelihood.KnnGrid` for points (K, 3) first
+    mapped by the rigid ``M`` (3, 4) or (4, 4) (None: identity). Returns ``(nearest (K, 3) metres
+    in the grid's frame, distance (K,) metres)`` (numba; :func:`grid_nearest_numpy` the twin)."""
+    P = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    Mx = np.eye(4)[:3] if M is None else np.ascontiguousarray(np.asarray(M, dtype=np.float64)[:3, :4])
+    out_p = np.empty((len(P), 3))
+    out_d = np.empty(len(P))
+    sh = grid.shape
+    _grid_nearest_kernel(P, Mx, grid.records, np.asarray(grid.origin, np.float64), float(grid.spacing),
+                         int(sh[0]), int(sh[1]), int(sh[2]), out_p, out_d)
+    return out_p, out_d
+
+
+def grid_nearest_numpy(grid, points: np.ndarray, M: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Plain numpy twin of :func:`grid_nearest` (same inputs and outputs)."""
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    Mx = np.eye(4)[:3] if M is None else np.asarray(M, dtype=np.float64)[:3, :4]
+    W = P @ Mx[:, :3].T + Mx[:, 3]
+    u = (W - grid.origin) / grid.spacing
+    node = np.floor(np.clip(u, 0, grid.shape - 1) + 0.5).astype(np.int64)
+    g = (node[:, 0] * grid.shape[1] + node[:, 1]) * grid.shape[2] + node[:, 2]
+    r = grid.records[g].astype(np.float64)
+    cand = np.stack([r[:, 0:4], r[:, 4:8], r[:, 8:12]], axis=-1)  # (K, 4, 3)
+    d2 = ((cand - u[:, None, :]) ** 2).sum(-1)
+    k = np.argmin(d2, axis=1)  # first of equals, as the kernel
+    best = cand[np.arange(len(P)), k]
+    return grid.origin + best * grid.spacing, np.sqrt(d2[np.arange(len(P)), k]) * grid.spacing
+
+
+# --------------------------------------------------------------------------- small geometry
+
+def kabsch_weighted(A: np.ndarray, B: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """The rigid transform (4, 4) minimizing ``Σ w_i |R a_i + t − b_i|²`` (A, B (K, 3), w (K,))."""
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    w = np.ones(len(A)) if w is None else np.asarray(w, dtype=np.float64)
+    ws = float(w.sum())
+    if len(A) < 3 or ws <= 0:
+        raise HullcapError("kabsch: at least 3 weighted point pairs are needed")
+    ca = (w @ A) / ws
+    cb = (w @ B) / ws
+    H = ((A - ca) * w[:, None]).T @ (B - cb)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = cb - R @ ca
+    return T
+
+
+def _rigid_inv(T: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def _spread(n: int, k: int) -> np.ndarray:
+    """Indices of at most k of n items, evenly spread (deterministic)."""
+    if n <= k:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, k).round().astype(np.int64))
+
+
+def segment_twist_jacobian(skeleton, chi: np.ndarray, eps: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
+    """Segment transforms ``T`` (S, 4, 4) at ``chi`` (42,) and their twist Jacobian ``B``
+    (S, 6, 42): a change ``dchi`` moves segment s by the spatial twist ``(ω, v) = B[s] @ dchi``
+    (``dp = ω × p + v`` for a posed point p). Central finite differences of one batched
+    ``skeleton.fk`` call (85 poses)."""
+    chi = np.asarray(chi, dtype=np.float64)
+    n = skeleton.n_dofs
+    X = np.repeat(chi[None], 2 * n + 1, axis=0)
+    X[1:n + 1] += eps * np.eye(n)
+    X[n + 1:] -= eps * np.eye(n)
+    Tall, _ = skeleton.fk(X)
+    T = Tall[0]
+    dT = (Tall[1:n + 1] - Tall[n + 1:]) / (2 * eps)  # (n, S, 4, 4)
+    Rt = np.swapaxes(T[:, :3, :3], 1, 2)  # (S, 3, 3)
+    W = np.einsum("ksij,sjl->ksil", dT[:, :, :3, :3], Rt)  # dR Rᵀ: skew(ω)
+    om = np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0],
+                   W[..., 1, 0] - W[..., 0, 1]], axis=-1) * 0.5  # (n, S, 3)
+    v = dT[:, :, :3, 3] - np.cross(om, T[None, :, :3, 3])  # dt − ω × t
+    B = np.concatenate([om, v], axis=-1).transpose(1, 2, 0)  # (S, 6, n)
+    return T, B
+
+
+# --------------------------------------------------------------------------- the registration
+
+@dataclass
+class ICPResult:
+    """What one registration did: ``T`` (S, 4, 4) final segment transforms, per segment the RMS
+    pair distance ``rms`` (S,) metres (nan: not registered) and the fraction of pairs kept
+    ``inliers`` (S,); ``chi`` (42,) the pose (articulated method or after the joint fit),
+    ``iterations`` pairings run."""
+
+    T: np.ndarray
+    rms: np.ndarray
+    inliers: np.ndarray
+    chi: np.ndarray | None = None
+    iterations: int = 0
+
+
+class SegmentICP:
+    """Per-segment closest-point registration of the take's template against a frame's target.
+
+    tpl_points (M, 3) metres: rest-pose template points to query with (e.g. the template's
+    labelled voxels), tpl_labels (M,) their segments. Settings: ``max_points`` query points per
+    segment and direction, ``iterations`` pairings, ``reject_factor`` / ``min_reject`` (metres)
+    for the pair rejection, ``tolerance`` (metres: stop when no query point moves more),
+    ``min_points`` (fewer template or target points: the segment is left alone), ``damping``
+    (the LM damping of the articulated step, relative to the diagonal).
+    """
+
+    def __init__(self, tpl_points, tpl_labels, *, n_segments: int = 15, iterations: int = 10,
+                 max_points: int = 300, reject_factor: float = 2.5, min_reject: float = 0.02,
+                 tolerance: float = 2e-4, min_points: int = 12, damping: float = 1e-3):
+        P = np.asarray(tpl_points, dtype=np.float64).reshape(-1, 3)
+        L = np.asarray(tpl_labels).astype(np.int64).reshape(-1)
+        if len(L) != len(P):
+            raise HullcapError(f"ICP: {len(L)} labels for {len(P)} template points")
+        self.n_segments = int(n_segments)
+        self.iterations, self.max_points = int(iterations), int(max_points)
+        self.reject_factor, self.min_reject = float(reject_factor), float(min_reject)
+        self.tolerance, self.min_points, self.damping = float(tolerance), int(min_points), float(damping)
+        self.tpl_query = []
+        for s in range(self.n_segments):
+            a = P[L == s]
+            self.tpl_query.append(a[_spread(len(a), self.max_points)])
+
+    # -- pairs
+    def _target_queries(self, tgt_points, tgt_labels) -> list[np.ndarray]:
+        Q = np.asarray(tgt_points, dtype=np.float64).reshape(-1, 3)
+        QL = np.asarray(tgt_labels).astype(np.int64).reshape(-1)
+        if len(QL) != len(Q):
+            raise HullcapError(f"ICP: {len(QL)} labels for {len(Q)} target points")
+        out = []
+        for s in range(self.n_segments):
+            b = Q[QL == s]
+            out.append(b[_spread(len(b), self.max_points)])
+        return out
+
+    def _active(self, likelihood, tq) -> list[int]:
+        tg, gg = likelihood.template_grids, likelihood.target_grids
+        return [s for s in range(self.n_segments)
+                if tg[s] is not None and gg[s] is not None and len(self.tpl_query[s]) >= self.min_points
+                and len(tq[s]) >= self.min_points]
+
+    def _pairs(self, s: int, T: np.ndarray, likelihood, tq_s: np.ndarray):
+        """Trimmed two-way pairs of segment s at its transform T: (src rest (K, 3), dst world
+        (K, 3), distance (K,), kept fraction)."""
+        A = self.tpl_query[s]
+        b_near, d1 = grid_nearest(likelihood.target_grids[s], A, T)
+        a_near, d2 = grid_nearest(likelihood.template_grids[s], tq_s, _rigid_inv(T))
+        src = np.concatenate([A, a_near])
+        dst = np.concatenate([b_near, tq_s])
+        d = np.concatenate([d1, d2])
+        tau = max(self.min_reject, self.reject_factor * float(np.median(d)))
+        keep = d <= tau
+        return src[keep], dst[keep], d[keep], float(keep.mean())
+
+    # -- the two methods
+    def register(self, T0: np.ndarray, likelihood, tgt_points, tgt_labels) -> ICPResult:
+        """Independent rigid ICP per segment from ``T0`` (S, 4, 4); ``likelihood`` after its
+        ``set_target`` (its grids answer the nearest-point queries); target points (K, 3) and
+        labels (K,) of the frame to query with. Returns an :class:`ICPResult` (``chi`` None)."""
+        T0 = np.asarray(T0, dtype=np.float64)
+        S = self.n_segments
+        if T0.shape != (S, 4, 4):
+            raise HullcapError(f"ICP: start transforms must have shape ({S}, 4, 4), got {T0.shape}")
+        tq = self._target_queries(tgt_points, tgt_labels)
+        T = T0.copy()
+        rms = np.full(S, np.nan)
+        inl = np.full(S, np.nan)
+        it_max = 0
+        for s in self._active(likelihood, tq):
+            A = self.tpl_query[s]
+            for it in range(1, self.iterations + 1):
+                src, dst, d, frac = self._pairs(s, T[s], likelihood, tq[s])
+                if len(src) < 3:
+                    break
+                Tn = kabsch_weighted(src, dst)
+                rms[s], inl[s] = float(np.sqrt(np.mean(d ** 2))), frac
+                move = np.abs(A @ (Tn[:3, :3] - T[s, :3, :3]).T + (Tn[:3, 3] - T[s, :3, 3])).max()
+                T[s] = Tn
+                it_max = max(it_max, it)
+                if move < self.tolerance:
+                    break
+        return ICPResult(T, rms, inl, None, it_max)
+
+    def register_articulated(self, skeleton, chi0: np.ndarray, likelihood, tgt_points, tgt_labels) -> ICPResult:
+        """ICP over the pose: ``iterations`` pairings from ``chi0`` (42,), each followed by one
+        bounded Levenberg–Marquardt step on all DOFs (see the module docstring)."""
+        chi = skeleton.clip(np.asarray(chi0, dtype=np.float64))
+        S = self.n_segments
+        tq = self._target_queries(tgt_points, tgt_labels)
+        active = self._active(likelihood, tq)
+        rms = np.full(S, np.nan)
+        inl = np.full(S, np.nan)
+        lo, hi = skeleton._solve_lower, skeleton._solve_upper
+        lam = self.damping
+        it = 0
+        T = skeleton.fk(chi)[0]
+        for it in range(1, self.iterations + 1):
+            T, B = segment_twist_jacobian(skeleton, chi)
+            H = np.zeros((skeleton.n_dofs, skeleton.n_dofs))
+            g = np.zeros(skeleton.n_dofs)
+            pairs = {}
+            cost0 = 0.0
+            for s in active:
+                src, dst, d, frac = self._pairs(s, T[s], likelihood, tq[s])
+                if len(src) < 3:
+                    continue
+                # weight: each segment's pairs as one mean, as D averages segments
+                w = 1.0 / len(src)
+                p = src @ T[s, :3, :3].T + T[s, :3, 3]
+                r = p - dst
+                rms[s], inl[s] = float(np.sqrt(np.mean(d ** 2))), frac
+                pairs[s] = (src, dst, w)
+                cost0 += w * float((r * r).sum())
+                # twist block: dp = ω × p + v = −[p]× ω + v
+                Hs = np.zeros((6, 6))
+                sx = p.sum(0)
+                # Σ [p]×ᵀ[p]× = Σ (|p|² I − p pᵀ)
+                Hs[:3, :3] = np.eye(3) * float((p * p).sum()) - p.T @ p
+                Hs[:3, 3:] = _skew(sx)  # Σ [p]×ᵀ I = −Σ [p]× = [Σ p]×ᵀ ... sign below
+                Hs[3:, :3] = Hs[:3, 3:].T
+                Hs[3:, 3:] = np.eye(3) * len(p)
+                gs = np.concatenate([np.cross(p, r).sum(0), r.sum(0)])
+                H += w * (B[s].T @ Hs @ B[s])
+                g += w * (B[s].T @ gs)
+            if not pairs:
+                break
+            # LM step with the bounds: a few damping tries against the same pairs
+            diag = np.maximum(np.diag(H), 1e-12)
+            improved = False
+            for _ in range(8):
+                A = H + lam * np.diag(diag) + 1e-12 * np.eye(len(g))
+                step = np.linalg.solve(A, -g)
+                cand = skeleton.clip(np.clip(chi + step, lo, hi))
+                Tc = skeleton.fk(cand)[0]
+                cost = sum(w * float(((src @ Tc[s, :3, :3].T + Tc[s, :3, 3] - dst) ** 2).sum())
+                           for s, (src, dst, w) in pairs.items())
+                if cost < cost0:
+                    improved = True
+                    lam = max(lam / 3.0, 1e-7)
+                    break
+                lam *= 4.0
+            if not improved:
+                break
+            move = float(np.abs(skeleton.points(cand) - skeleton.points(chi)).max())
+            chi = cand
+            T = Tc
+            if move < self.tolerance:
+                break
+        return ICPResult(T, rms, inl, chi, it)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def joint_targets(skeleton, T: np.ndarray, segments=None) -> tuple[np.ndarray, np.ndarray]:
+    """Named points placed by per-segment transforms ``T`` (S, 4, 4): for each segment (or the
+    given ones) its proximal joint and distal points (children's joints, or its end point), moved
+    by its own transform. Returns ``(targets (P, 3), point_idx (P,))`` for
+    ``skeleton.fit_points``; a joint appears once per segment that touches it."""
+    wanted = set(range(len(skeleton.segment_names)) if segments is None else segments)
+    X, idx = [], []
+    rest = skeleton.rest_points
+    for s, sp in enumerate(skeleton.segment_points_rest()):
+        if s not in wanted:
+            continue
+        pts = np.concatenate([[sp.proximal_index], sp.distal_index]).astype(np.int64)
+        X.append(rest[pts] @ T[s, :3, :3].T + T[s, :3, 3])
+        idx.append(pts)
+    if not X:
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
+    return np.concatenate(X), np.concatenate(idx)
+
+
+def refine_pose(skeleton, chi, icp: SegmentICP, likelihood, tgt_points, tgt_labels, *,
+                method: str = "articulated", D0: float | None = None, rounds: int = 3,
+                max_iter: int = 30):
+    """The search's pose ``chi`` (42,) refined by ICP (see the module docstring).
+
+    icp: a :class:`SegmentICP` for the take's template; likelihood: a
+    :class:`hullcap.track.likelihood.Likelihood` after ``set_target`` (its grids answer the
+    nearest-point queries, its ``D`` decides whether the refinement is kept); tgt_points (K, 3),
+    tgt_labels (K,): the frame's labelled target voxels to query with; method: "articulated" or
+    "segments"; D0: ``D`` of ``chi`` (None: evaluated); rounds: ICP + joint-fit repetitions of
+    the "segments" method (the best D of them is kept). Returns ``(chi (42,), D, Dst (S,),
+    info)``, ``info = {"accepted": bool, "D_before": m, "D_after": m, "icp_rms": (S,) m}``.
+    """
+    if method not in METHODS:
+        raise HullcapError(f"ICP: method {method!r} is not one of {METHODS}")
+    chi = np.asarray(chi, dtype=np.float64)
+    if D0 is None:
+        D, Dst = likelihood(skeleton.fk(chi)[0][None])
+        D0, Dst0 = float(D[0]), Dst[0]
+    else:
+        Dst0 = None
+    best = [chi, float(D0), Dst0]
+    rms = np.full(len(skeleton.segment_names), np.nan)
+    accepted = False
+    cands = []
+    if method == "articulated":
+        res = icp.register_articulated(skeleton, chi, likelihood, tgt_points, tgt_labels)
+        cands.append(res.chi)
+        rms = res.rms
+    else:
+        cur = chi
+        for _ in range(max(1, rounds)):
+            res = icp.register(skeleton.fk(cur)[0], likelihood, tgt_points, tgt_labels)
+            rms = res.rms
+            X, idx = joint_targets(skeleton, res.T)
+            cur = skeleton.fit_points(X, idx, chi0=cur, robust=False, max_iter=max_iter)
+            cands.append(cur)
+    if cands:
+        Dc, Dstc = likelihood(skeleton.fk(np.array(cands))[0])
+        k = int(np.argmin(Dc))
+        if float(Dc[k]) < best[1]:
+            best = [cands[k], float(Dc[k]), Dstc[k]]
+            accepted = True
+    if best[2] is None:
+        best[2] = likelihood(skeleton.fk(chi)[0][None])[1][0]
+    return best[0], best[1], best[2], {"accepted": accepted, "D_before": float(D0),
+                                       "D_after": best[1], "icp_rms": rms}

@@ -1,0 +1,554 @@
+"""Articulated tracking of a take, frame by frame (paper sections 4–6), and ``hullcap track``.
+
+:func:`track_take` builds (or reloads) the segmented template at the first tracked frame, whose
+skeleton's rest configuration is that frame's pose (``chi = 0``), and then for every following
+frame ``t``:
+
+1. **carve** the visual hull (:func:`hullcap.carve.carve_frame`: cameras whose mask is declared
+   missing are left out; the pipeline's 1-pixel silhouette tolerance, as the template's);
+2. **label** its voxels by the model posed at the *prediction* for ``t`` (constant velocity from
+   ``t−1`` and ``t−2``): every template voxel is moved rigidly by its segment's transform and each
+   hull voxel takes the label of the nearest moved template voxel (``labels_from="voxels"``, the
+   paper's section 5 rule; ``"vertices"``: the nearest template *mesh vertex*, section 2.2);
+   optionally the extremity repair (:func:`hullcap.labelling.repair_extremities`);
+3. **sample** the labelled hull (2 % octree sample, :func:`hullcap.sampling.octree_sample`);
+4. **target**: :meth:`hullcap.track.likelihood.Likelihood.set_target` with the sample and the
+   dense labelled voxels;
+5. **search**: the annealed particle filter (with local memorization for ``method="apf-lm"``)
+   from the prediction, with self-intersection rejection (:mod:`hullcap.track.apf`);
+6. **icp**: the pose refined by ICP of each segment's template voxels against the target voxels
+   of its label and a fit of the pose to the registered segments' joints
+   (:mod:`hullcap.track.icp`), kept only when ``D`` improves.
+
+Recorded per frame: the pose ``chi`` (42,), the 20 named points by forward kinematics, ``D`` and
+the per-segment distances ``Dst`` (15,) (eqs. 5–7, metres) of the final pose, and the time of
+each stage. Every random step uses a generator seeded by ``(seed, frame)``, so a run is
+reproducible from its seed and a resumed run gives the same numbers as an uninterrupted one.
+
+What the choices above rest on (synthetic ring8 takes, 1 cm voxels, ground-truth init; the
+commands and numbers are in the project's report and ``benchmarks/bench_track.py``):
+
+- voxel labels beat vertex labels: at the true pose, ``D`` is 0.6 cm with voxel labels against
+  0.7–1.4 cm with vertex labels (a hand against the thigh takes thigh voxels: the nearest mesh
+  vertex of a voxel inside the thigh near its surface can be the hand's);
+- the search alone stops 10–20 mm from the pose that minimizes ``D`` (39 joint angles, 1000
+  poses); the ICP refinement roughly halves that, and repeating ICP + joint fit (``icp_rounds``)
+  helps because the segments' independent answers disagree at the joints;
+- labelling by the prediction rather than by ``t−1`` removes the lag of the labels behind the
+  motion (labels from ``t−1`` hold the model back by a fraction of the inter-frame motion);
+- the extremity repair is off by default: on these takes it raised ``D`` at the true pose and
+  the tracking error (it cannot give back thigh voxels a hand took: it relabels only within the
+  hand's own chain).
+
+Outputs (atomic, see docs/outputs.md): ``joints.npz``, ``poses.npz``, ``tracking.npz``,
+``motion.bvh`` (:mod:`hullcap.export_bvh`), ``run.json``, ``template/``. ``checkpoint.npz``
+holds the finished frames (every ``checkpoint_every`` frames and at the end); a re-run with the
+same parameters resumes after them without recomputing them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import platform
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import HullcapError
+from .apf import APFConfig, annealed_search, predict_constant_velocity
+
+__all__ = ["STAGES", "TrackOptions", "TrackResult", "FrameResult", "Tracker", "track_take",
+           "configure_parser", "cli_main"]
+
+#: The timed stages of a frame, in order.
+STAGES = ("carve", "label", "sample", "target", "search", "icp")
+
+CHECKPOINT = "checkpoint.npz"
+RUN_FORMAT = "hullcap-run"
+
+
+@dataclass
+class TrackOptions:
+    """Per-frame choices of the tracker besides the search settings (:class:`APFConfig`).
+
+    label_pose: "prediction" (constant velocity, ``label_damping`` × the last step) or
+    "previous" (the pose of t−1); labels_from: "voxels" (nearest template voxel moved with its
+    segment) or "vertices" (nearest template mesh vertex moved with its segment); repair: apply
+    the extremity repair to the labels; prediction_damping: the search's constant-velocity
+    factor (0: search around t−1); icp: "segments", "articulated" or "none"; icp_rounds: ICP +
+    joint-fit rounds of the "segments" method; relabel: a second pass per frame (the hull
+    labelled again by the first pass's pose, a second annealing of ``relabel_layers`` layers
+    from it with ``relabel_std`` × the configured diffusion, ICP again; kept when its ``D``
+    against the new labels is lower than the first pass's pose has there); sample_rate: the
+    target's octree sample;
+    collision_rate: the template sample for the self-intersection test; checkpoint_every:
+    frames between checkpoints.
+    """
+
+    label_pose: str = "prediction"
+    label_damping: float = 1.0
+    labels_from: str = "voxels"
+    repair: bool = False
+    prediction_damping: float = 1.0
+    icp: str = "segments"
+    icp_rounds: int = 3
+    relabel: bool = True
+    relabel_layers: int = 5
+    relabel_std: float = 0.5
+    sample_rate: float = 0.02
+    collision_rate: float = 0.25
+    checkpoint_every: int = 10
+
+    def validate(self) -> None:
+        if self.label_pose not in ("prediction", "previous"):
+            raise HullcapError(f"track: label_pose must be 'prediction' or 'previous', got {self.label_pose!r}")
+        if self.labels_from not in ("voxels", "vertices"):
+            raise HullcapError(f"track: labels_from must be 'voxels' or 'vertices', got {self.labels_from!r}")
+        if self.icp not in ("segments", "articulated", "none"):
+            raise HullcapError(f"track: icp must be 'segments', 'articulated' or 'none', got {self.icp!r}")
+        if self.icp_rounds < 1:
+            raise HullcapError(f"track: icp_rounds must be ≥ 1, got {self.icp_rounds}")
+        if not 0.0 < self.sample_rate <= 1.0 or not 0.0 < self.collision_rate <= 1.0:
+            raise HullcapError("track: sample rates must be in (0, 1]")
+        if self.relabel and (self.relabel_layers < 1 or not self.relabel_std > 0):
+            raise HullcapError("track: relabel_layers must be ≥ 1 and relabel_std > 0")
+        if self.checkpoint_every < 1:
+            raise HullcapError(f"track: checkpoint_every must be ≥ 1, got {self.checkpoint_every}")
+
+
+@dataclass
+class FrameResult:
+    """One tracked frame: ``chi`` (42,), ``points`` (20, 3) metres, ``D`` metres, ``Dst`` (15,)
+    metres, ``seconds`` {stage: s}, ``info`` (search and ICP diagnostics)."""
+
+    chi: np.ndarray
+    points: np.ndarray
+    D: float
+    Dst: np.ndarray
+    seconds: dict
+    info: dict = field(default_factory=dict)
+
+
+@dataclass
+class TrackResult:
+    """What :func:`track_take` produced: ``out`` folder, ``frames`` take frame numbers (F,),
+    ``chi`` (F, 42), ``joints`` (F, 20, 3) metres, ``D`` (F,) and ``Dst`` (F, 15) metres,
+    ``seconds`` (F, 6) per frame and stage (:data:`STAGES`), ``computed`` frames computed by this
+    call (the others came from the checkpoint), ``fps`` tracked frames per second (stage time of
+    all tracked frames), ``run`` the run record (run.json)."""
+
+    out: Path
+    frames: list
+    chi: np.ndarray
+    joints: np.ndarray
+    D: np.ndarray
+    Dst: np.ndarray
+    seconds: np.ndarray
+    computed: int
+    fps: float
+    run: dict
+
+
+# =========================================================================== one frame
+
+class Tracker:
+    """The per-take tracking state: skeleton, likelihood, self-intersection test and ICP built
+    from a :class:`hullcap.template.Template`; :meth:`step` tracks one frame.
+
+    config: the search settings (:class:`APFConfig`); options: :class:`TrackOptions`; seed:
+    the run's seed (the collision sample's generator is seeded by ``(seed, 0)``).
+    """
+
+    def __init__(self, template, config: APFConfig | None = None, options: TrackOptions | None = None,
+                 seed: int = 0):
+        from ..sampling import octree_sample
+        from .collision import SelfIntersection
+        from .icp import SegmentICP
+        from .likelihood import Likelihood
+
+        self.template = template
+        self.config = APFConfig() if config is None else config
+        self.options = TrackOptions() if options is None else options
+        self.options.validate()
+        self.sk = template.skeleton()
+        self.config.validate(self.sk.n_dofs)
+        self.n_segments = len(self.sk.segment_names)
+        centres, labels = template.voxel_centers, template.voxel_labels
+        self.centres, self.labels = centres, labels
+        self.likelihood = Likelihood(template.sample_centers, template.sample_labels,
+                                     tpl_dense=(centres, labels))
+        rng = np.random.default_rng([int(seed) % 2**32, 0])
+        pick = octree_sample(template.voxel_ijk, labels, rng, rate=self.options.collision_rate,
+                             n_segments=self.n_segments)
+        self.collision = SelfIntersection(self.sk, centres[pick], labels[pick])
+        self.icp = SegmentICP(centres, labels, n_segments=self.n_segments)
+        self.expected_counts = np.bincount(labels, minlength=self.n_segments)
+
+    # -- labelling
+    def label(self, centres: np.ndarray, chi: np.ndarray) -> np.ndarray:
+        """Labels (N,) of hull voxel centres (N, 3) by the template posed at ``chi`` (42,)."""
+        from scipy.spatial import cKDTree
+
+        from ..labelling import repair_extremities
+
+        T, P = self.sk.fk(chi)
+        if self.options.labels_from == "voxels":
+            src, src_lab = self.centres, self.labels
+        else:
+            src, src_lab = self.template.vertices, self.template.vertex_labels
+        posed = np.einsum("nij,nj->ni", T[src_lab, :3, :3], src) + T[src_lab, :3, 3]
+        # scipy's single-threaded tree: pykdtree's OpenMP pool stalls right after numba's
+        # parallel kernels on a small machine (measured 20-40x slower queries in this loop)
+        lab = src_lab[cKDTree(posed).query(centres, k=1)[1]]
+        if self.options.repair:
+            lab = repair_extremities(centres, lab, P, spec=self.sk.spec, expected_counts=self.expected_counts)
+        return np.asarray(lab, dtype=np.int64)
+
+    def set_target(self, hull, labels: np.ndarray, rng: np.random.Generator) -> None:
+        from ..sampling import octree_sample
+
+        pick = octree_sample(hull.ijk, labels, rng, rate=self.options.sample_rate, n_segments=self.n_segments)
+        centres = hull.centers
+        self.likelihood.set_target(centres[pick], labels[pick], (centres, labels))
+
+    def evaluate(self, chi: np.ndarray) -> tuple[float, np.ndarray]:
+        """``(D, Dst (15,))`` of pose ``chi`` against the current target, metres."""
+        D, Dst = self.likelihood(self.sk.fk(chi)[0][None])
+        return float(D[0]), Dst[0]
+
+    def first(self, hull, rng: np.random.Generator) -> FrameResult:
+        """The template frame: ``chi = 0`` by construction; its D against the frame's target."""
+        t0 = time.perf_counter()
+        chi = np.zeros(self.sk.n_dofs)
+        lab = self.label(hull.centers, chi)
+        t1 = time.perf_counter()
+        self.set_target(hull, lab, rng)
+        t2 = time.perf_counter()
+        D, Dst = self.evaluate(chi)
+        sec = {"carve": 0.0, "label": t1 - t0, "sample": 0.0, "target": t2 - t1, "search": 0.0, "icp": 0.0}
+        return FrameResult(chi, self.sk.points(chi), D, Dst, sec, {"template_frame": True})
+
+    def step(self, hull, chi_prev: np.ndarray, chi_prev2: np.ndarray, rng: np.random.Generator) -> FrameResult:
+        """Track one frame from its hull and the two previous poses (see the module docstring).
+        ``seconds["carve"]`` is left 0 (the caller carves)."""
+        from ..sampling import octree_sample
+        from .icp import refine_pose
+
+        o = self.options
+        sec = dict.fromkeys(STAGES, 0.0)
+        clock = [time.perf_counter()]
+
+        def lap(stage):
+            now = time.perf_counter()
+            sec[stage] += now - clock[0]
+            clock[0] = now
+
+        pred = predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.prediction_damping)
+        label_at = chi_prev if o.label_pose == "previous" else \
+            predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.label_damping)
+        centres = hull.centers
+        info = {}
+
+        def one_pass(label_pose, start, prediction, config, tag):
+            lab = self.label(centres, label_pose)
+            lap("label")
+            pick = octree_sample(hull.ijk, lab, rng, rate=o.sample_rate, n_segments=self.n_segments)
+            lap("sample")
+            self.likelihood.set_target(centres[pick], lab[pick], (centres, lab))
+            lap("target")
+            res = annealed_search(start, self.sk, self.likelihood, config, rng, chi_pred=prediction,
+                                  collision=self.collision)
+            lap("search")
+            chi, D, Dst = res.chi, float(res.D), np.asarray(res.Dst)
+            info[f"D_search{tag}"] = D
+            info[f"rejected{tag}"] = int(res.n_rejected)
+            if o.icp != "none":
+                chi, D, Dst, ri = refine_pose(self.sk, chi, self.icp, self.likelihood, centres, lab,
+                                              method=o.icp, D0=D, rounds=o.icp_rounds)
+                info[f"icp_accepted{tag}"] = bool(ri["accepted"])
+            lap("icp")
+            return chi, D, Dst
+
+        chi, D, Dst = one_pass(label_at, chi_prev, pred, self.config, "")
+        if o.relabel:
+            # labels from this frame's own estimate: the first pass's labels lag behind the motion
+            # by the prediction's error, and the pose found for them inherits part of it
+            cfg2 = replace(self.config, n_layers=o.relabel_layers,
+                           std_translation=self.config.std_translation * o.relabel_std,
+                           std_root_rotation=self.config.std_root_rotation * o.relabel_std,
+                           std_joint=self.config.std_joint * o.relabel_std)
+            chi1 = chi
+            chi2, D2, Dst2 = one_pass(chi1, chi1, chi1, cfg2, "_relabel")
+            D1, Dst1 = self.evaluate(chi1)  # the first pose against the new labels
+            lap("icp")
+            if D2 <= D1:
+                chi, D, Dst = chi2, D2, Dst2
+            else:
+                chi, D, Dst = chi1, D1, Dst1
+            info["relabel_kept"] = bool(D2 <= D1)
+        return FrameResult(chi, self.sk.points(chi), float(D), np.asarray(Dst, dtype=np.float64), sec, info)
+
+
+# =========================================================================== a take
+
+def _versions() -> dict:
+    import numba
+    import scipy
+
+    from .. import __version__
+
+    return {"hullcap": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "numba": numba.__version__}
+
+
+def _config_dict(cfg: APFConfig) -> dict:
+    d = asdict(cfg)
+    if d.get("std_scale") is not None:
+        d["std_scale"] = [float(v) for v in np.asarray(d["std_scale"]).ravel()]
+    return d
+
+
+def _joints_arg(init_joints):
+    """(argument for build_template, JSON-able description)."""
+    if init_joints is None or (isinstance(init_joints, str) and init_joints == "auto"):
+        return "auto", "auto"
+    if isinstance(init_joints, str) and init_joints in ("truth", "groundtruth"):
+        return "groundtruth", "groundtruth"
+    if isinstance(init_joints, (str, Path)):
+        p = Path(init_joints)
+        if not p.is_file():
+            raise HullcapError(f"{p}: joints file is missing")
+        digest = hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+        return str(p), {"file": str(p.resolve()), "sha256": digest}
+    arr = np.asarray(init_joints, dtype=np.float64)
+    return arr, {"array_sha256": hashlib.sha256(arr.tobytes()).hexdigest()[:16]}
+
+
+def _select_frames(take, frames) -> list[int]:
+    from ..take import parse_frames
+
+    if frames is None or isinstance(frames, str):
+        return list(parse_frames(frames, take.frames))
+    sel = [int(f) for f in frames]
+    bad = [f for f in sel if f not in take.frames]
+    if bad:
+        raise HullcapError(f"{take.root}: frames {bad[:5]} are not in the take ({take.frames[0]}..{take.frames[-1]})")
+    if not sel or sorted(set(sel)) != sel:
+        raise HullcapError("track: frames must be a non-empty increasing list of take frame numbers")
+    return sel
+
+
+def _fingerprint(params: dict) -> str:
+    return hashlib.sha256(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[int]):
+    """The finished prefix of ``frames`` from a checkpoint: (n, chi, D, Dst, seconds) or None."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            fp = str(z["fingerprint"])
+            old = json.loads(str(z["params"]))
+            done = [int(f) for f in z["frames"]]
+            arrays = (z["chi"].copy(), z["D"].copy(), z["Dst"].copy(), z["seconds"].copy())
+    except Exception as exc:
+        raise HullcapError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); delete it to start over") from exc
+    if fp != fingerprint:
+        diff = sorted(k for k in set(old) | set(params) if old.get(k) != params.get(k))
+        raise HullcapError(f"{path}: the run in this folder used other parameters ({', '.join(diff)}); "
+                           f"use another --out or delete the folder to start over")
+    n = 0
+    while n < min(len(done), len(frames)) and done[n] == frames[n]:
+        n += 1
+    if n == 0:
+        raise HullcapError(f"{path}: the run in this folder starts at frame {done[0] if done else '?'}, "
+                           f"not at {frames[0]}; use another --out")
+    chi, D, Dst, sec = arrays
+    return n, chi[:n], D[:n], Dst[:n], sec[:n]
+
+
+def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, run: dict, fps: float) -> None:
+    from ..export_bvh import export_bvh
+    from ..io_utils import save_npz, write_json
+
+    frames_a = np.asarray(frames, dtype=np.int64)
+    P = sk.points(chi) if len(chi) else np.zeros((0, len(sk.point_names), 3))
+    save_npz(out / "joints.npz", names=np.array(sk.point_names), positions=P, frames=frames_a)
+    save_npz(out / "poses.npz", chi=chi, dof_names=np.array(sk.dof_names), frames=frames_a)
+    save_npz(out / "tracking.npz", segment_distance=Dst, D=D, frames=frames_a,
+             segment_names=np.array(sk.segment_names), seconds=seconds, stages=np.array(STAGES))
+    export_bvh(out / "motion.bvh", sk, chi, fps)
+    write_json(out / "run.json", run)
+
+
+def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=None,
+               config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
+               options: TrackOptions | None = None, progress: bool = True) -> TrackResult:
+    """Track the skeleton through ``take`` (a :class:`hullcap.take.Take` or its folder) into ``out``.
+
+    frames: None (all), ``"A:B"`` (take frame numbers, B excluded) or a list; the first is the
+    template frame. method: "apf" or "apf-lm" (overrides ``config.method``). init_joints: the
+    template frame's 20 points: None / "auto" (automatic fit), "truth" (a synthetic take's
+    ground truth), a joints JSON path (``groundtruth/init_joints.json`` format) or a (20, 3)
+    array. config: the search settings (:class:`APFConfig`; M = 10, N = 100 by default); seed:
+    every random step (per frame ``default_rng((seed, 1, frame))``); voxel_size: metres;
+    options: :class:`TrackOptions`; progress: a progress bar.
+
+    Re-running with the same parameters resumes from ``out/checkpoint.npz`` (finished frames
+    are not recomputed); other parameters raise :class:`HullcapError`. Returns a
+    :class:`TrackResult`.
+    """
+    from ..carve import DEFAULT_TOLERANCE_PX, carve_frame
+    from ..take import Take, open_take
+    from ..template import Template, build_template
+    from ..io_utils import save_npz
+
+    t_start = time.perf_counter()
+    tk = take if isinstance(take, Take) else open_take(take)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise HullcapError(f"{out}: output path is a file, not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    sel = _select_frames(tk, frames)
+    cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
+    opts = TrackOptions() if options is None else options
+    opts.validate()
+    joints_arg, joints_desc = _joints_arg(init_joints)
+    params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
+              "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
+              "tolerance_px": DEFAULT_TOLERANCE_PX, "apf": _config_dict(cfg),
+              "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}}
+    fingerprint = _fingerprint(params)
+
+    # the template (reused when a previous run of these parameters left it)
+    tpl_dir = out / "template"
+    t0 = time.perf_counter()
+    tpl = None
+    ckpt = _load_checkpoint(out / CHECKPOINT, fingerprint, params, sel)
+    if ckpt is not None and (tpl_dir / "template.npz").is_file():
+        tpl = Template.load(tpl_dir)
+        if tpl.frame != sel[0] or abs(tpl.voxel_size - voxel_size) > 1e-12:
+            tpl = None
+    if tpl is None:
+        tpl = build_template(tk, frame=sel[0], voxel_size=voxel_size, joints=joints_arg, seed=seed,
+                             carve_options={"tolerance_px": DEFAULT_TOLERANCE_PX})
+        tpl.save(tpl_dir)
+        ckpt = None
+    t_template = time.perf_counter() - t0
+    tracker = Tracker(tpl, cfg, opts, seed)
+    sk = tracker.sk
+    S, nd = tracker.n_segments, sk.n_dofs
+
+    F = len(sel)
+    chi = np.zeros((F, nd))
+    D = np.zeros(F)
+    Dst = np.zeros((F, S))
+    sec = np.zeros((F, len(STAGES)))
+    n0 = 0
+    if ckpt is not None:
+        n0, chi[:ckpt[0]], D[:ckpt[0]], Dst[:ckpt[0]], sec[:ckpt[0]] = ckpt
+    n_checkpointed = n0
+
+    def run_record(n_done: int) -> dict:
+        tot = sec[:n_done].sum(axis=0)
+        per = sec[:n_done].mean(axis=0) if n_done else tot
+        tracked = float(sec[1:n_done].sum()) if n_done > 1 else 0.0
+        fps = (n_done - 1) / tracked if tracked > 0 else 0.0
+        return {"format": RUN_FORMAT, "command": "track", "take": str(tk.root), "out": str(out),
+                "frames": {"first": sel[0], "last": sel[n_done - 1] if n_done else None, "count": n_done,
+                           "selected": F},
+                "params": params, "seed": int(seed), "versions": _versions(),
+                "template": {"frame": tpl.frame, "joints": tpl.info.get("joints"),
+                             "seconds": tpl.info.get("seconds"), "n_voxels": int(len(tpl.voxel_labels)),
+                             "n_sample": int(len(tpl.sample))},
+                "seconds": {"template_and_setup": t_template, **{s: float(v) for s, v in zip(STAGES, tot)},
+                            "total_tracking": float(tot.sum())},
+                "seconds_per_frame": {s: float(v) for s, v in zip(STAGES, per)},
+                "fps": fps, "frames_computed_this_run": n_done - n0,
+                "mean_D_cm": float(D[:n_done].mean() * 100.0) if n_done else None}
+
+    def checkpoint(n_done: int) -> None:
+        save_npz(out / CHECKPOINT, fingerprint=np.array(fingerprint), params=np.array(json.dumps(params, default=str)),
+                 frames=np.asarray(sel[:n_done], np.int64), chi=chi[:n_done], D=D[:n_done], Dst=Dst[:n_done],
+                 seconds=sec[:n_done])
+        rec = run_record(n_done)
+        _write_outputs(out, sk, sel[:n_done], chi[:n_done], D[:n_done], Dst[:n_done], sec[:n_done], rec,
+                       tk.fps)
+
+    todo = range(n0, F)
+    bar = None
+    if progress and len(todo):
+        from rich.progress import Progress
+
+        bar = Progress(transient=False)
+        bar.start()
+        task = bar.add_task("tracking", total=F, completed=n0)
+    try:
+        for i in todo:
+            f = sel[i]
+            rng = np.random.default_rng([int(seed) % 2**32, 1, int(f) % 2**32])
+            t0 = time.perf_counter()
+            hull = carve_frame(tk, f, voxel_size=voxel_size)
+            t_carve = time.perf_counter() - t0
+            if i == 0:
+                r = tracker.first(hull, rng)
+            else:
+                r = tracker.step(hull, chi[i - 1], chi[i - 2] if i >= 2 else chi[i - 1], rng)
+            r.seconds["carve"] = t_carve
+            chi[i], D[i], Dst[i] = r.chi, r.D, r.Dst
+            sec[i] = [r.seconds[s] for s in STAGES]
+            if (i + 1 - n_checkpointed) >= opts.checkpoint_every:
+                checkpoint(i + 1)
+                n_checkpointed = i + 1
+            if bar is not None:
+                bar.update(task, advance=1, description=f"tracking (D {100 * r.D:.2f} cm)")
+    finally:
+        if bar is not None:
+            bar.stop()
+    checkpoint(F)
+    rec = run_record(F)
+    rec["seconds"]["wall"] = time.perf_counter() - t_start
+    from ..io_utils import write_json
+
+    write_json(out / "run.json", rec)
+    return TrackResult(out=out, frames=list(sel), chi=chi, joints=sk.points(chi), D=D, Dst=Dst, seconds=sec,
+                       computed=F - n0, fps=rec["fps"], run=rec)
+
+
+# =========================================================================== CLI
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("take", help="take folder (docs/take-format.md)")
+    p.add_argument("--out", required=True, help="run folder (joints.npz, poses.npz, tracking.npz, motion.bvh, run.json)")
+    p.add_argument("--frames", help="START:STOP of the take's frame numbers (STOP excluded; default all); "
+                                    "the first is the template frame")
+    p.add_argument("--method", choices=["apf", "apf-lm"], default="apf-lm",
+                   help="plain annealed particle filter or with local memorization (default)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--init-joints", metavar="FILE",
+                   help="joints JSON of the first frame ({\"points\": {name: [x, y, z]}}, e.g. a synthetic take's "
+                        "groundtruth/init_joints.json), or 'truth' for a synthetic take's own")
+    g.add_argument("--auto-init", action="store_true", help="fit the default skeleton to the first hull (the default)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--particles", type=int, default=100, help="particles per layer, N (default 100)")
+    p.add_argument("--layers", type=int, default=10, help="annealing layers, M (default 10)")
+    p.add_argument("--voxel-size", type=float, default=0.01, help="metres (default 0.01)")
+    p.add_argument("--icp", choices=["segments", "articulated", "none"], default="segments",
+                   help="pose refinement after the search (default segments)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    init = "auto" if args.auto_init or not args.init_joints else args.init_joints
+    cfg = APFConfig(n_particles=args.particles, n_layers=args.layers)
+    res = track_take(args.take, args.out, frames=args.frames, method=args.method, init_joints=init, config=cfg,
+                     seed=args.seed, voxel_size=args.voxel_size, options=TrackOptions(icp=args.icp),
+                     progress=not args.no_progress)
+    print(f"tracked {len(res.frames)} frames ({res.computed} computed) into {res.out}: "
+          f"{res.fps:.2f} frames/s, mean D {100 * float(res.D.mean()):.2f} cm")
+    return 0
