@@ -84,6 +84,7 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
     run = {}
     if (out / "run.json").is_file():
         run = json.loads((out / "run.json").read_text())
+    explicit = truth is not None
     if truth is None and run.get("take"):
         truth = run["take"]
     result: dict = {"run": str(out)}
@@ -105,8 +106,9 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
                 frames = [int(f) for f in z["frames"]]
     if truth is not None:
         take = open_take(truth, check_files=False)
-        if not take.has_groundtruth:
+        if not take.has_groundtruth and explicit:
             raise HullcapError(f"{truth}: take has no ground truth to evaluate against")
+    if truth is not None and take.has_groundtruth:
         gt_names, gt = take.groundtruth_joints()
         if frames is not None:
             idx = [take.frames.index(f) for f in frames]
