@@ -82,11 +82,12 @@ def test_template_mesh_is_a_closed_manifold_of_the_requested_size(tpl_gt):
 
 @pytest.mark.parametrize("which, bound", [("tpl_gt", 0.92), ("tpl_auto", 0.89)])
 def test_segmentation_agrees_with_the_rig(request, truth, which, bound):
-    """Area of the template whose label is the nearest true vertex's: measured 0.935 with the
-    ground-truth joints, 0.910 with the automatic ones (geodesic method, no fallback needed)."""
+    """Area of the template whose label is the nearest true vertex's: measured 0.949 with the
+    ground-truth joints, 0.939 with the automatic ones (bones method; the paper's geodesic one
+    0.934 and 0.910)."""
     tpl = request.getfixturevalue(which)
     assert _area_agreement(tpl, truth) > bound
-    assert tpl.info["segmentation"]["method"] == "geodesic"
+    assert tpl.info["segmentation"]["method"] == "bones"
 
 
 def test_voxel_labels_before_and_after_the_repair(tpl_gt, truth):
@@ -173,13 +174,14 @@ def test_user_mesh(take, tpl_gt, tmp_path):
         build_template(take, joints="groundtruth", mesh=tmp_path / "none.ply")
 
 
-def test_segment_mesh_falls_back_to_planes_when_geodesic_degenerates(tpl_gt):
+def test_segment_mesh_methods(tpl_gt):
     v, f, p = tpl_gt.vertices, tpl_gt.faces, tpl_gt.points
-    _, rep = segment_mesh(v, f, p, method="auto")
-    assert rep["method"] == "geodesic"
-    # squeeze the bounds so that any deviation from the planes counts as degenerate
-    _, rep2 = segment_mesh(v, f, p, method="auto", ratio_bounds=(0.999, 1.001))
-    assert rep2["method"] == "planes" and rep2["fallback_because"]
+    lab, rep = segment_mesh(v, f, p, method="auto")
+    assert rep["method"] == "bones" and len(rep["radius"]) == len(S)
+    np.testing.assert_array_equal(lab, tpl_gt.vertex_labels)
+    for m in ("geodesic", "planes"):
+        lab_m, rep_m = segment_mesh(v, f, p, method=m)
+        assert rep_m["method"] == m and lab_m.shape == lab.shape
     with pytest.raises(HullcapError, match="segmentation method"):
         segment_mesh(v, f, p, method="magic")
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import HullcapError
-from .mesh.segment import SegmentGeometry
+from .mesh.segment import BOUNDARY_ADJUST, SegmentGeometry
 from .skeleton_spec import load_spec
 
 __all__ = ["label_accuracy", "label_voxels", "repair_extremities"]
@@ -124,6 +124,9 @@ def repair_extremities(centers: np.ndarray, labels: np.ndarray, points: np.ndarr
     if levels not in (1, 2):
         raise HullcapError(f"repair_extremities: levels must be 1 or 2, got {levels}")
     geo = SegmentGeometry(spec, points, plane_blend=plane_blend)
+    # the template segmentation's planes (hullcap.mesh.segment.segment_by_bones), so that the
+    # repair does not move the ankle boundary it measured back to the joint
+    plane_pt, plane_n = geo.cutting_planes(BOUNDARY_ADJUST)
     S = len(geo.names)
     if expected_counts is not None:
         expected_counts = np.asarray(expected_counts, dtype=np.float64).reshape(-1)
@@ -139,7 +142,7 @@ def repair_extremities(centers: np.ndarray, labels: np.ndarray, points: np.ndarr
         x = c[region]
         J, E = geo.proximal[s], geo.leaf_end[s]
         L = float(np.linalg.norm(E - J))
-        h_s = (x - J) @ geo.normal[s]
+        h_s = (x - plane_pt[s]) @ plane_n[s]
         reach = (np.linalg.norm(x - J, axis=1) <= (1.0 + length_margin) * L) & \
                 (_point_segment_distance(x, J, E) <= radius_factor * L)
         tau = 0.0
@@ -151,7 +154,7 @@ def repair_extremities(centers: np.ndarray, labels: np.ndarray, points: np.ndarr
                 tau = float(hs[min(n, len(hs)) - 1]) if n > 0 else float(hs[0])
             tau = float(np.clip(tau, -max_shift * L, max_shift * L))
         shifts[geo.names[s]] = tau
-        Js = J + tau * geo.normal[s]
+        Js = plane_pt[s] + tau * plane_n[s]
         # Admissibility per chain member (slabs between consecutive cutting planes).
         dist = np.full((len(region), len(chain)), np.inf)
         dist[:, 0] = np.where((h_s >= tau) & reach, _point_segment_distance(x, Js, E), np.inf)
@@ -162,7 +165,7 @@ def repair_extremities(centers: np.ndarray, labels: np.ndarray, points: np.ndarr
             if k == len(chain) - 1:
                 ok = upper_ok
             else:
-                h_a = (x - pa) @ geo.normal[a]
+                h_a = (x - plane_pt[a]) @ plane_n[a]
                 ok = upper_ok & (h_a >= 0)
                 upper_ok = upper_ok & (h_a < 0)
             dist[:, k] = np.where(ok, _point_segment_distance(x, pa, da), np.inf)

@@ -9,12 +9,12 @@
    format), the take's ground truth (``joints="groundtruth"``, synthetic takes), or the
    automatic fit of the default skeleton (``"auto"``, :mod:`hullcap.autofit`);
 4. the 15-part segmentation of the mesh (:mod:`hullcap.mesh.segment`). ``segmentation="auto"``
-   (the default) runs the paper's geodesic method and falls back to the cutting-plane baseline
-   when the geodesic result is degenerate: some segment's area is under 0.6 or over 1.6 times
-   what the planes give it. Measured on the first frames of 12 synthetic takes (7 CMU clips,
-   three body shapes; ground-truth joints; area agreeing with the rig's labels): geodesic 0.80
-   on average (0.47-0.94: its bands die where an arm or a thigh touches the body in the hull),
-   planes 0.88, auto 0.89;
+   (the default) is :func:`hullcap.mesh.segment.segment_by_bones` (radius-normalized bone
+   distance with soft cutting planes). Measured on the first frames of 87 synthetic takes (CMU
+   and Neo clips, 7 body shapes, 8- and 4-camera rigs; ground-truth joints; area agreeing with
+   the rig's labels, ``benchmarks/bench_segmentation.py``): bones 0.937 on average (0.84-0.96;
+   8-camera takes 0.89-0.96), planes 0.88, the paper's geodesic method 0.82 (its bands die where
+   an arm or a thigh touches the body in the hull);
 5. the labelled hull voxels: nearest template vertex (:func:`hullcap.labelling.label_voxels`),
    then the extremity repair (:func:`hullcap.labelling.repair_extremities`);
 6. the octree sample of about 2 % of the voxels, every segment non-empty
@@ -226,39 +226,24 @@ def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0) -> tup
 
 
 def segment_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *,
-                 method: str = "auto", ratio_bounds: tuple[float, float] = (0.6, 1.6)) -> tuple[np.ndarray, dict]:
-    """Segment labels (V,) of a template mesh and a report ``{"method", "area_ratio"}``.
+                 method: str = "auto") -> tuple[np.ndarray, dict]:
+    """Segment labels (V,) of a template mesh and a report ``{"method", ...}``.
 
-    method: ``"geodesic"`` (:func:`hullcap.mesh.segment.segment_template`), ``"planes"``
-    (:func:`hullcap.mesh.segment.segment_by_planes`) or ``"auto"``: geodesic unless some
-    segment's area is outside ``ratio_bounds`` times the planes' area for it (module docstring).
+    method: ``"auto"`` or ``"bones"`` (:func:`hullcap.mesh.segment.segment_by_bones`; the report
+    adds the per-segment ``radius`` in m), ``"geodesic"`` (the paper's,
+    :func:`hullcap.mesh.segment.segment_template`) or ``"planes"``
+    (:func:`hullcap.mesh.segment.segment_by_planes`).
     """
-    from .mesh.segment import segment_by_planes, segment_template
-    from .mesh.surface import vertex_areas
+    from .mesh.segment import segment_by_bones, segment_by_planes, segment_template
 
-    if method not in ("auto", "geodesic", "planes"):
-        raise HullcapError(f"segmentation method must be auto, geodesic or planes, got {method!r}")
+    if method not in ("auto", "bones", "geodesic", "planes"):
+        raise HullcapError(f"segmentation method must be auto, bones, geodesic or planes, got {method!r}")
     if method == "planes":
         return segment_by_planes(vertices, faces, points), {"method": "planes"}
-    geo = segment_template(vertices, faces, points)
     if method == "geodesic":
-        return geo, {"method": "geodesic"}
-    planes = segment_by_planes(vertices, faces, points)
-    a = vertex_areas(vertices, faces)
-    S = int(max(geo.max(), planes.max())) + 1
-    ag = np.bincount(geo, weights=a, minlength=S)
-    ap = np.bincount(planes, weights=a, minlength=S)
-    ratio = ag / np.maximum(ap, 1e-12)
-    bad = (ratio < ratio_bounds[0]) | (ratio > ratio_bounds[1])
-    rep = {"area_ratio": np.round(ratio, 3).tolist()}
-    if bad.any():
-        from .skeleton_spec import segment_names
-
-        names = segment_names()
-        rep.update(method="planes", fallback_because=[names[s] for s in np.flatnonzero(bad)])
-        return planes, rep
-    rep["method"] = "geodesic"
-    return geo, rep
+        return segment_template(vertices, faces, points), {"method": "geodesic"}
+    lab, info = segment_by_bones(vertices, faces, points, return_info=True)
+    return lab, {"method": "bones", "radius": info["radius"]}
 
 
 def _cropped_occupancy(hull) -> tuple[np.ndarray, np.ndarray]:
@@ -365,8 +350,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--voxel-size", type=float, default=0.01, help="metres (default 0.01)")
     p.add_argument("--max-misses", type=int, default=0, help="silhouettes a voxel may miss (default 0)")
     p.add_argument("--frame", type=int, help="take frame number to build from (default the first)")
-    p.add_argument("--segmentation", choices=["auto", "geodesic", "planes"], default="auto",
-                   help="mesh segmentation (default auto: geodesic, planes when geodesic degenerates)")
+    p.add_argument("--segmentation", choices=["auto", "bones", "geodesic", "planes"], default="auto",
+                   help="mesh segmentation (default auto: bones, the radius-normalized nearest bone)")
     p.add_argument("--seed", type=int, default=0)
 
 

@@ -1,6 +1,13 @@
 """Template mesh: surfaces from voxel occupancy, repair and checks, IO, 15-part segmentation."""
 
-from .segment import SegmentGeometry, segment_by_planes, segment_geometry, segment_template
+from .segment import (
+    BOUNDARY_ADJUST,
+    SegmentGeometry,
+    segment_by_bones,
+    segment_by_planes,
+    segment_geometry,
+    segment_template,
+)
 from .surface import (
     decimate,
     edge_graph,
@@ -19,10 +26,8 @@ from .surface import (
 )
 
 __all__ = [
+    "BOUNDARY_ADJUST",
     "SegmentGeometry",
-    "segment_by_planes",
-    "segment_geometry",
-    "segment_template",
     "decimate",
     "edge_graph",
     "face_areas",
@@ -34,6 +39,10 @@ __all__ = [
     "mesh_volume",
     "repair_mesh",
     "save_mesh",
+    "segment_by_bones",
+    "segment_by_planes",
+    "segment_geometry",
+    "segment_template",
     "taubin_smooth",
     "vertex_areas",
     "voxelize_mesh",

@@ -9,7 +9,56 @@ Geometry taken from the spec: every segment has a proximal joint (``joint``); it
 its *distal point*: the ``end`` point for leaves (head, hands, feet), the joint of its only
 child, or for a segment with several children (the two torso segments) the joint of the child
 that is not one of a left/right pair (lower torso -> waist, upper torso -> neck). The *cutting
-plane* of a segment passes through its proximal joint; the *near side* is the bone's side.
+plane* of a segment passes through its proximal joint; the *near side* is the bone's side. The
+left-to-right axis comes from the limb roots only (shoulders, hips): in a walk the knees and
+ankles of the two legs are far apart front to back and would tilt it.
+
+Three methods, measured on templates built from visual hulls (1 cm voxels, 15k vertices) of
+the first frame of 87 synthetic takes (``benchmarks/bench_segmentation.py``): 7 CMU clips at
+frames 1, 60-200 and 280-1500, 6 Neo clips, 7 body shapes, the 8-camera ring and, for 8 takes,
+4-camera rigs. Score: the surface area whose label is the rig's part label of the nearest
+ground-truth body vertex.
+
+:func:`segment_by_bones` (the template stage's default) labels every vertex with the segment of
+lowest cost ``(d_s + w * v_s) / r_s``: ``d_s`` the distance to the segment's bone, ``v_s`` how
+far the vertex lies on the wrong side of the segment's cutting planes (its own, and its
+children's), ``r_s`` the segment's radius estimated from the mesh. 8-camera takes: mean 0.94
+(0.89-0.96; 2 of 79 below 0.90, both one breakdance pose with the hands clasped before the
+face); 4-camera takes 0.91 (0.84-0.95); the MakeHuman body itself 0.95. Its parameters were
+chosen on 61 of the 8-camera takes; the other 18 (new poses and shapes) score 0.934. Choices,
+each measured on those 61 (mean; the final 0.941):
+
+- *radius-normalized distance*: a hull merges an arm hanging against the flank or a hand on the
+  thigh into one surface, where geodesics shortcut through the contact and a plain nearest bone
+  hands the flank to the forearm (whose bone is nearer than the spine); in units of each
+  segment's own radius the flank is nearer the torso. Ratio rather than the capsule distance
+  ``d - r``: 0.936 against 0.931 (at an earlier stage of the design). The radius is the 25th
+  percentile of the bone distance of the mid-bone vertices (bone parameter 0.2-0.8) that the
+  hard slabs give the segment: low enough to ignore the hull's phantom volume and contacts
+  (10th: 0.938, 50th: 0.939 with a worst take of 0.890).
+- *soft slabs* (``slab_weight`` w = 5): the rig's part boundaries are not quite the planes
+  (hard slabs 0.939, w = 1: 0.906, w = 30: 0.940; hard and w = 30 lose 0.3-0.7 % on the other
+  takes). The root (lower torso) has no plane of its own: buttocks and crotch lie below the
+  pelvis point.
+- *pelvic girdle*: the lower torso's distance is to the pelvis bone or to the segments from the
+  pelvis to the hip joints: the hip flanks beside the joints belong to it (+0.35 % at the design
+  stage; the same for the shoulder girdle lost 0.3 %).
+- *no mid-sagittal test*: with :meth:`SegmentGeometry.wrong_half` a thigh crossing the midline
+  (crossed legs in a dance, 55_01) lost half of itself to the other thigh (+0.5 % without, at
+  the design stage).
+- *boundary adjustments* (:data:`BOUNDARY_ADJUST`; ``adjust=None``: 0.930): the rig's thigh
+  boundary lies 2 cm below the hip joint, the knee's 2 cm below it and tilted 15 degrees about
+  the hinge, the ankle's 2 cm above it and tilted 25 degrees, consistently over takes and
+  shapes (interquartile ranges under 1 cm and 5 degrees). The elbow, wrist, shoulder and neck
+  show no consistent offset or tilt.
+- *clean-up*: a stray piece of a label smaller than ``keep_fraction`` (0.1) of its largest
+  piece goes to the neighbouring label of lowest total cost. One piece per label costs 2.6 % on
+  the 4-camera takes, where legs merged in the hull split a shank's label into two real pieces.
+- measured and left out: smoothing the costs or a majority vote over the 1-ring (no gain: the
+  errors sit on boundaries, not in speckle), a geodesic term from each segment's confident core
+  (no gain), a surface-normal term (+0.1 %), an elliptic torso section (+0.05 %).
+- joint errors: with the automatic skeleton fit (:mod:`hullcap.autofit`, 3-11 cm mean point
+  error on the 21 first frames) 0.87 on average (planes 0.81, geodesic 0.66).
 
 :func:`segment_template` follows the paper (as docs/PAPER-NOTES read it):
 
@@ -23,6 +72,10 @@ plane* of a segment passes through its proximal joint; the *near side* is the bo
    up the chain: hand -> forearm -> upper arm, foot -> shank -> thigh;
 4. the trunk: the head is a leaf (step 2 from the head top with the neck plane); what is left
    is split by the waist plane into upper and lower torso.
+
+It scores 0.946 on the MakeHuman body but only 0.82 on average (0.47-0.95) on the hull
+templates: where an upper arm or a thigh touches the body in the hull, the geodesics shortcut
+through the contact, the band collapses (k close to 0) and the trunk takes the limb.
 
 Where the paper is vague or, measured against the MakeHuman rig's own labels, wrong, this
 implementation chooses:
@@ -38,8 +91,10 @@ implementation chooses:
   the unlabelled near-side vertices connected to it with ``d < grow * k``; the geodesic cap
   keeps a plane that cuts the surface twice from leaking. ``grow=1`` is the paper's rule.
 - *limb roots* (upper arms, thighs): the far side also includes the other body half (beyond
-  the mid-sagittal plane through the pelvis), so a thigh's band cannot run across the crotch
-  into the other thigh when the legs are close together.
+  the mid-sagittal plane through the pelvis) along the upper half of the bone, so a thigh's
+  band cannot run across the crotch into the other thigh when the legs are close together
+  (knees and feet reach the midline in a walk; the upper-half limit with the limb-root side
+  axis took the hull templates from 0.79 to 0.82).
 - *clean-up*: each label keeps only its largest connected piece; stray pieces and vertices no
   step labelled take the label of the nearest labelled vertex along mesh edges (multi-source
   Dijkstra), which keeps every segment connected;
@@ -48,10 +103,11 @@ implementation chooses:
 
 Measured on the MakeHuman body voxelized at 1 cm (tests/test_segment.py), surface area with the
 rig's label: about 0.945 with the defaults, 0.89 with the paper's literal rule
-(``plane_blend=0, grow=1``), 0.935 for the planes baseline.
+(``plane_blend=0, grow=1``).
 
 :func:`segment_by_planes` is the plain baseline: each vertex goes to the nearest bone among the
-segments whose slab (between its cutting plane and its children's) contains it.
+segments whose slab (between its cutting plane and its children's; the root has no plane of
+its own) contains it. 0.946 on the body, 0.88 on the hull templates.
 """
 
 from __future__ import annotations
@@ -64,7 +120,26 @@ from ..errors import HullcapError
 from ..skeleton_spec import load_spec
 from .surface import edge_graph
 
-__all__ = ["segment_template", "segment_by_planes", "SegmentGeometry", "segment_geometry"]
+__all__ = [
+    "BOUNDARY_ADJUST",
+    "SegmentGeometry",
+    "segment_by_bones",
+    "segment_by_planes",
+    "segment_geometry",
+    "segment_template",
+]
+
+#: Where the rig's part boundaries lie relative to the cutting planes, by segment-name suffix:
+#: ``(offset, tilt)``, the plane moved along its normal (towards the segment) by ``offset``
+#: times the segment's bone length and turned by ``tilt`` degrees about the joint's hinge axis
+#: (:meth:`SegmentGeometry.hinge_axis`). Measured on hull templates of synthetic takes (module
+#: docstring): thigh 2.1 cm below the hip joint (bone 42 cm), the knee boundary 2.2 cm below the
+#: knee, the ankle boundary 2 cm above the ankle (foot bone 19 cm).
+BOUNDARY_ADJUST: dict[str, tuple[float, float]] = {
+    "thigh": (0.05, 0.0),
+    "shank": (0.055, -15.0),
+    "foot": (-0.10, -25.0),
+}
 
 
 class SegmentGeometry:
@@ -126,11 +201,14 @@ class SegmentGeometry:
         self.bone_length = blen
         axis = bone / blen[:, None]
 
-        # Left-to-right axis from the mirrored joints (shoulders, hips, ...).
+        # Left-to-right axis from the mirrored limb roots (shoulders, hips): the joints further
+        # down the limbs (knees, ankles in a walk) point anywhere.
         side = np.zeros(3)
         for i in np.flatnonzero(self.lateral == 1):
-            j = idx["left_" + names[i][6:]]
-            side += self.proximal[i] - self.proximal[j]
+            p = self.parent[i]
+            if p >= 0 and self.lateral[p] == 0:
+                j = idx["left_" + names[i][6:]]
+                side += self.proximal[i] - self.proximal[j]
         if np.linalg.norm(side) < 1e-9:
             side = np.array([1.0, 0.0, 0.0])
         self.side_axis = side / np.linalg.norm(side)
@@ -160,12 +238,52 @@ class SegmentGeometry:
         """(V,) bool: vertex lies in the other body half than limb-root segment ``s``.
 
         Only limb roots (a lateral segment with a central parent: upper arms, thighs) use the
-        mid-sagittal plane; a hand may well cross the midline.
+        mid-sagittal plane, and only along the upper half of their bone, where a geodesic band
+        leaks across the crotch or the armpit: knees and feet come to the midline in a walk and
+        cross it in a dance, and a hand may well cross it.
         """
         p = self.parent[s]
         if self.lateral[s] == 0 or p < 0 or self.lateral[p] != 0:
             return np.zeros(len(vertices), dtype=bool)
-        return ((vertices - self.mid_point) @ self.side_axis) * self.lateral[s] < 0
+        ab = self.distal[s] - self.proximal[s]
+        upper = (vertices - self.proximal[s]) @ ab < 0.5 * (ab @ ab)
+        return upper & (((vertices - self.mid_point) @ self.side_axis) * self.lateral[s] < 0)
+
+    def hinge_axis(self, s: int) -> np.ndarray:
+        """(3,) unit axis of the joint at segment ``s``'s proximal end, signed along the side axis.
+
+        The normal of the plane of the parent's and this segment's bones (a knee's or an
+        ankle's flexion axis); the side axis where the two bones are within about 12 degrees of
+        parallel (a straight knee) or for the root.
+        """
+        p = self.parent[s]
+        if p < 0:
+            return self.side_axis.copy()
+        h = np.cross(self.axis[p], self.axis[s])
+        n = np.linalg.norm(h)
+        if n < 0.2:
+            return self.side_axis.copy()
+        h = h / n
+        return -h if h @ self.side_axis < 0 else h
+
+    def cutting_planes(self, adjust: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``(S, 3)`` m and unit normals ``(S, 3)`` of the cutting planes.
+
+        Without ``adjust`` the planes through the proximal joints with :attr:`normal`; with it
+        (segment-name suffix -> ``(offset, tilt_deg)``, e.g. :data:`BOUNDARY_ADJUST`) each
+        matching plane is turned by ``tilt_deg`` about :meth:`hinge_axis` and moved along its
+        new normal by ``offset`` times the bone length.
+        """
+        pts = self.proximal.copy()
+        nrm = self.normal.copy()
+        for s, name in enumerate(self.names):
+            for suffix, (offset, tilt) in (adjust or {}).items():
+                if not name.endswith(suffix):
+                    continue
+                if tilt:
+                    nrm[s] = _rotate(nrm[s], self.hinge_axis(s), np.radians(tilt))
+                pts[s] = self.proximal[s] + offset * self.bone_length[s] * nrm[s]
+        return pts, nrm
 
     def bone_distance(self, vertices: np.ndarray) -> np.ndarray:
         """(V, S) Euclidean distance (m) from each vertex to each bone segment."""
@@ -175,6 +293,20 @@ class SegmentGeometry:
         t = np.clip(t, 0.0, 1.0)
         closest = a[None] + t[..., None] * ab[None]
         return np.linalg.norm(vertices[:, None, :] - closest, axis=2)
+
+
+def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """``v (3,)`` turned by ``angle`` radians about the unit ``axis`` (Rodrigues)."""
+    a = axis / np.linalg.norm(axis)
+    return (v * np.cos(angle) + np.cross(a, v) * np.sin(angle)
+            + a * (a @ v) * (1.0 - np.cos(angle)))
+
+
+def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) distance (m) from points ``x (N, 3)`` to the segment ``a``-``b``."""
+    ab = b - a
+    t = np.clip((x - a) @ ab / max(float(ab @ ab), 1e-18), 0.0, 1.0)
+    return np.linalg.norm(x - (a + t[:, None] * ab), axis=1)
 
 
 def segment_geometry(points: np.ndarray, spec: dict | None = None, **kw) -> SegmentGeometry:
@@ -198,7 +330,8 @@ def segment_by_planes(vertices: np.ndarray, faces: np.ndarray, points: np.ndarra
     """Baseline labels ``(V,)``: nearest bone among the segments whose slab holds the vertex.
 
     A vertex is admissible for segment ``s`` when it is on the near side of ``s``'s cutting plane
-    and on the far side of every child's plane; it goes to the admissible segment with the
+    (any side for the root) and on the far side of every child's plane (and, for limb roots, in
+    their body half: :meth:`SegmentGeometry.wrong_half`); it goes to the admissible segment with the
     nearest bone (to the nearest bone of all when none is admissible). With ``connect`` the
     same clean-up as :func:`segment_template` makes each segment one connected piece.
     """
@@ -208,6 +341,7 @@ def segment_by_planes(vertices: np.ndarray, faces: np.ndarray, points: np.ndarra
     dist = geo.bone_distance(v)
     side = np.stack([geo.near_side(v, s) for s in range(S)], axis=1)  # (V, S)
     ok = side >= 0
+    ok[:, geo.root] = True  # the buttocks and the crotch lie below the pelvis point
     for s in range(S):
         for c in geo.children[s]:
             ok[:, s] &= side[:, c] < 0
@@ -219,6 +353,146 @@ def segment_by_planes(vertices: np.ndarray, faces: np.ndarray, points: np.ndarra
     if connect:
         lab = _clean_labels(edge_graph(v, f), lab, S)
     return lab.astype(np.int64)
+
+
+def segment_by_bones(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                     spec: dict | None = None, *, plane_blend: float = 0.5,
+                     slab_weight: float = 5.0, radius_quantile: float = 25.0,
+                     keep_fraction: float = 0.1, adjust: dict | None = BOUNDARY_ADJUST,
+                     return_info: bool = False):
+    """Labels ``(V,) int64``: lowest radius-normalized bone distance with soft cutting planes.
+
+    vertices ``(V, 3)`` m and faces ``(F, 3)`` of a closed template mesh (a visual hull's);
+    points ``(20, 3)`` m the spec's named points for this mesh's pose. The cost of segment ``s``
+    at a vertex is ``(d_s + slab_weight * v_s) / r_s`` (module docstring): ``d_s`` the distance
+    to its bone (the lower torso's also to the pelvis-hip segments), ``v_s`` the distance (m)
+    by which the vertex lies behind ``s``'s cutting plane or beyond one of its children's
+    (planes adjusted by ``adjust``, :data:`BOUNDARY_ADJUST`; None: through the joints),
+    ``r_s`` (m) the ``radius_quantile`` percentile of ``d_s`` over the mid-bone vertices the
+    hard slabs give ``s``. Pieces of a label smaller than ``keep_fraction`` of its largest piece
+    (by area) go to the neighbouring label of lowest total cost; a segment no vertex chose
+    takes the vertices where choosing it costs least, so every segment is non-empty. With
+    ``return_info`` also returns ``{"radius": {name: m}, "filled": [names]}``.
+    """
+    from .surface import vertex_areas
+
+    v, f = _check_mesh(vertices, faces)
+    if not (slab_weight >= 0 and 0 < radius_quantile <= 100 and keep_fraction >= 0):
+        raise HullcapError(f"segment_by_bones: need slab_weight >= 0, 0 < radius_quantile <= 100 "
+                           f"and keep_fraction >= 0, got {slab_weight}, {radius_quantile}, "
+                           f"{keep_fraction}")
+    geo = segment_geometry(points, spec, plane_blend=plane_blend)
+    S = len(geo.names)
+    cost, radius = _bone_costs(v, geo, adjust, slab_weight, radius_quantile)
+    lab = np.argmin(cost, axis=1)
+    graph = edge_graph(v, f)
+    area = vertex_areas(v, f)
+    lab = _absorb_stray_pieces(graph, lab, cost, area, S, keep_fraction)
+    lab, filled = _fill_empty(graph, lab, cost, S)
+    if np.any(np.bincount(lab, minlength=S) == 0):
+        missing = [geo.names[s] for s in np.flatnonzero(np.bincount(lab, minlength=S) == 0)]
+        raise HullcapError(f"segmentation left segments empty: {missing}; check the skeleton "
+                           "points against the template")
+    lab = lab.astype(np.int64)
+    if return_info:
+        return lab, {"radius": dict(zip(geo.names, radius.round(4).tolist())),
+                     "filled": [geo.names[i] for i in filled]}
+    return lab
+
+
+def _bone_costs(v: np.ndarray, geo: SegmentGeometry, adjust: dict | None, slab_weight: float,
+                radius_quantile: float) -> tuple[np.ndarray, np.ndarray]:
+    """Costs ``(V, S)`` of :func:`segment_by_bones` and the radii ``(S,)`` m behind them."""
+    S = len(geo.names)
+    root = geo.root
+    dist = geo.bone_distance(v)
+    for c in geo.children[root]:
+        if geo.lateral[c] != 0:
+            dist[:, root] = np.minimum(dist[:, root],
+                                       _point_segment_distance(v, geo.proximal[root], geo.proximal[c]))
+    plane_pt, plane_n = geo.cutting_planes(adjust)
+    side = np.einsum("vsk,sk->vs", v[:, None, :] - plane_pt[None], plane_n)  # (V, S), >= 0 near
+    viol = np.zeros_like(dist)
+    for s in range(S):
+        if s != root:
+            viol[:, s] += np.maximum(0.0, -side[:, s])
+        for c in geo.children[s]:
+            viol[:, s] += np.maximum(0.0, side[:, c])
+
+    # Radii from the hard slabs' nearest-bone labels, on the middle of each bone (the ends mix
+    # with the neighbours' surfaces).
+    ok = viol <= 0.0
+    hard = np.argmin(np.where(ok, dist, np.inf), axis=1)
+    none = ~ok.any(axis=1)
+    hard[none] = np.argmin(dist[none], axis=1)
+    a, b = geo.proximal, geo.distal
+    ab = b - a
+    tpar = np.einsum("vsk,sk->vs", v[:, None, :] - a[None], ab) / np.sum(ab * ab, axis=1)
+    radius = np.empty(S)
+    for s in range(S):
+        mine = hard == s
+        mid = mine & (tpar[:, s] > 0.2) & (tpar[:, s] < 0.8)
+        pick = mid if mid.sum() >= 10 else mine
+        # no vertex at all: a limb's typical radius (about 0.15 of its bone) as a prior
+        radius[s] = (np.percentile(dist[pick, s], radius_quantile) if pick.any()
+                     else 0.15 * geo.bone_length[s])
+    radius = np.maximum(radius, np.maximum(0.005, 0.02 * geo.bone_length))
+    return (dist + slab_weight * viol) / radius[None], radius
+
+
+def _fill_empty(graph: sp.csr_matrix, lab: np.ndarray, cost: np.ndarray, S: int,
+                fraction: float = 0.002) -> tuple[np.ndarray, list[int]]:
+    """Give each segment no vertex chose the connected patch where choosing it costs least.
+
+    The patch: the ``fraction`` of vertices with the least regret ``cost[:, s] - cost[:, lab]``
+    that is connected to the least-regret vertex, minus the vertices of any label it would
+    empty. Returns the labels and the segments filled.
+    """
+    lab = lab.copy()
+    filled = []
+    idx = np.arange(len(lab))
+    for s in np.flatnonzero(np.bincount(lab, minlength=S) == 0):
+        regret = cost[:, s] - cost[idx, lab]
+        seed = int(np.argmin(regret))
+        near = regret <= np.quantile(regret, fraction)
+        _, comp = _components_within(graph, near)
+        take = np.flatnonzero(near & (comp == comp[seed]))
+        counts = np.bincount(lab, minlength=S)
+        taken = np.bincount(lab[take], minlength=S)
+        take = take[taken[lab[take]] < counts[lab[take]]]
+        lab[take] = s
+        filled.append(int(s))
+    return lab, filled
+
+
+def _absorb_stray_pieces(graph: sp.csr_matrix, lab: np.ndarray, cost: np.ndarray,
+                         area: np.ndarray, S: int, keep_fraction: float,
+                         rounds: int = 8) -> np.ndarray:
+    """Give each label piece smaller than ``keep_fraction`` of its label's largest piece (by
+    area) to the neighbouring label with the lowest summed ``cost (V, S)`` over the piece."""
+    lab = lab.copy()
+    for _ in range(rounds):
+        changed = False
+        for s in range(S):
+            n, comp = _components_within(graph, lab == s)
+            if n <= 1:
+                continue
+            idx = np.flatnonzero(comp >= 0)
+            piece_area = np.bincount(comp[idx], weights=area[idx], minlength=n)
+            small = piece_area < keep_fraction * piece_area.max()
+            small[int(np.argmax(piece_area))] = False
+            for k in np.flatnonzero(small):
+                members = idx[comp[idx] == k]
+                nb = np.unique(graph[members].indices)
+                others = np.unique(lab[nb])
+                others = others[others != s]
+                if len(others) == 0:
+                    continue
+                lab[members] = others[int(np.argmin(cost[members][:, others].sum(axis=0)))]
+                changed = True
+        if not changed:
+            break
+    return lab
 
 
 def _components_within(graph: sp.csr_matrix, mask: np.ndarray) -> tuple[int, np.ndarray]:
@@ -328,14 +602,14 @@ def segment_template(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
         cand = free & (d < k)
         cand[src] = True
         # Only the part connected to the sources belongs to this segment.
-        n, comp = _components_within(graph, cand)
+        _, comp = _components_within(graph, cand)
         keep = np.isin(comp, np.unique(comp[src]))
         keep &= cand
         if grow > 1.0 and np.isfinite(k):
             # Let the boundary settle on the cutting plane: extend over free near-side vertices
             # connected to the band, up to grow * k from the sources.
             ext = keep | (free & (side >= 0) & ~geo.wrong_half(v, s) & (d < grow * k))
-            n, comp = _components_within(graph, ext)
+            _, comp = _components_within(graph, ext)
             keep = ext & np.isin(comp, np.unique(comp[src]))
         lab[keep] = s
         # Boundary ring: free vertices adjacent to the new segment.
