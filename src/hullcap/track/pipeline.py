@@ -6,39 +6,59 @@ frame ``t``:
 
 1. **carve** the visual hull (:func:`hullcap.carve.carve_frame`: cameras whose mask is declared
    missing are left out; the pipeline's 1-pixel silhouette tolerance, as the template's);
-2. **label** its voxels by the model posed at the *prediction* for ``t`` (constant velocity from
-   ``t−1`` and ``t−2``): every template voxel is moved rigidly by its segment's transform and each
-   hull voxel takes the label of the nearest moved template voxel (``labels_from="voxels"``, the
-   paper's section 5 rule; ``"vertices"``: the nearest template *mesh vertex*, section 2.2);
-   optionally the extremity repair (:func:`hullcap.labelling.repair_extremities`);
+2. **label** its voxels by the template posed at a *label pose*: every template voxel moved
+   rigidly by its segment's transform, each hull voxel takes the label of the nearest moved
+   template voxel (``labels_from="voxels"``, the paper's section 5 rule, through the template's
+   candidate grids: :class:`GridLabeller`; ``"vertices"``: the nearest template *mesh vertex*,
+   section 2.2); optionally the extremity repair (:func:`hullcap.labelling.repair_extremities`).
+   The label pose (``label_pose="best"``) is whichever of ``χ_{t−1}``, the damped
+   constant-velocity prediction and the undamped one the hull fits best by a label-free chamfer
+   distance (:meth:`Tracker.hull_fit`);
 3. **sample** the labelled hull (2 % octree sample, :func:`hullcap.sampling.octree_sample`);
 4. **target**: :meth:`hullcap.track.likelihood.Likelihood.set_target` with the sample and the
    dense labelled voxels;
 5. **search**: the annealed particle filter (with local memorization for ``method="apf-lm"``)
-   from the prediction, with self-intersection rejection (:mod:`hullcap.track.apf`);
+   from the damped constant-velocity prediction, with self-intersection rejection
+   (:mod:`hullcap.track.apf`);
 6. **icp**: the pose refined by ICP of each segment's template voxels against the target voxels
-   of its label and a fit of the pose to the registered segments' joints
-   (:mod:`hullcap.track.icp`), kept only when ``D`` improves.
+   of its label and a fit of the pose to the registered segments' joints, ``icp_rounds`` times
+   (:mod:`hullcap.track.icp`), kept only when ``D`` improves;
+7. **relabel** (``relabel=True``): steps 2–6 once more with the labels of this frame's own
+   estimate, a shorter annealing (``relabel_layers``) with half the diffusion, kept when its ``D``
+   is lower than the first estimate's against the same labels.
 
 Recorded per frame: the pose ``chi`` (42,), the 20 named points by forward kinematics, ``D`` and
 the per-segment distances ``Dst`` (15,) (eqs. 5–7, metres) of the final pose, and the time of
-each stage. Every random step uses a generator seeded by ``(seed, frame)``, so a run is
-reproducible from its seed and a resumed run gives the same numbers as an uninterrupted one.
+each stage (``label``, ``sample``, ``target``, ``search``, ``icp`` summed over both passes).
+Every random step uses a generator seeded by ``(seed, 1, frame)``, so a run is reproducible from
+its seed and a resumed run gives the same numbers as an uninterrupted one.
 
-What the choices above rest on (synthetic ring8 takes, 1 cm voxels, ground-truth init; the
-commands and numbers are in the project's report and ``benchmarks/bench_track.py``):
+Why (measured on synthetic ring8 takes of CMU 07_01, 1 cm voxels, ground-truth init, 30–40
+frames, seeds 0 and 1; the full floors and commands are in the project's report):
 
-- voxel labels beat vertex labels: at the true pose, ``D`` is 0.6 cm with voxel labels against
-  0.7–1.4 cm with vertex labels (a hand against the thigh takes thigh voxels: the nearest mesh
-  vertex of a voxel inside the thigh near its surface can be the hand's);
-- the search alone stops 10–20 mm from the pose that minimizes ``D`` (39 joint angles, 1000
-  poses); the ICP refinement roughly halves that, and repeating ICP + joint fit (``icp_rounds``)
-  helps because the segments' independent answers disagree at the joints;
-- labelling by the prediction rather than by ``t−1`` removes the lag of the labels behind the
-  motion (labels from ``t−1`` hold the model back by a fraction of the inter-frame motion);
-- the extremity repair is off by default: on these takes it raised ``D`` at the true pose and
-  the tracking error (it cannot give back thigh voxels a hand took: it relabels only within the
-  hand's own chain).
+- The labels are the crux. Labelled by the pose being sought they make ``D`` prefer that pose:
+  a label pose off by a perturbation keeps 0.2–0.8 of it in the estimate (per mode: global
+  translation and rotation worst), so label errors are inherited frame to frame. With labels
+  from the true mesh the same tracker gives 13 mm MPJPE (30 frames), with labels from its own
+  previous estimates 26–270 mm.
+- The undamped constant-velocity prediction extrapolates the last frame's error into the labels:
+  on 30 frames it failed (lost arms, 270 mm) for one seed of three; damping it by 0.5 and
+  choosing the label pose by the label-free hull fit kept every run on track.
+- The relabel pass is the largest single gain: 112 → 30 mm (30 frames, same seed) with the
+  take's own template, 270 → 23 mm with a ground-truth-labelled one.
+- Voxel labels beat vertex labels: at the true pose ``D`` is 0.6 cm with voxel labels against
+  0.7–1.4 cm with vertex labels (a hand against the thigh: the nearest mesh vertex of a voxel
+  inside the thigh can be the hand's).
+- The search alone stops 10–20 mm from the pose that minimizes ``D``; ICP with 3 rounds of
+  segment ICP + joint fit takes that to 13 mm with exact labels, better than the articulated
+  variant (18 mm) and than 1 round (18 mm).
+- The extremity repair is off: it raised ``D`` at the true pose and the tracking error (55 vs
+  30 mm over 30 frames); it relabels only inside the hand's own chain, so thigh voxels a hand
+  took cannot go back.
+- What limits accuracy most on these takes is the template's segmentation where a hand or an
+  arm touches the body at the template frame (07_01: the right hand's segment takes part of the
+  thigh, the left upper arm part of the chest): 40 frames track to 19–20 mm with a template
+  labelled from the true mesh against 22–36 mm with the take's own.
 
 Outputs (atomic, see docs/outputs.md): ``joints.npz``, ``poses.npz``, ``tracking.npz``,
 ``motion.bvh`` (:mod:`hullcap.export_bvh`), ``run.json``, ``template/``. ``checkpoint.npz``
@@ -57,11 +77,12 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from numba import njit, prange
 
 from ..errors import HullcapError
 from .apf import APFConfig, annealed_search, predict_constant_velocity
 
-__all__ = ["STAGES", "TrackOptions", "TrackResult", "FrameResult", "Tracker", "track_take",
+__all__ = ["STAGES", "GridLabeller", "TrackOptions", "TrackResult", "FrameResult", "Tracker", "track_take",
            "configure_parser", "cli_main"]
 
 #: The timed stages of a frame, in order.
@@ -75,8 +96,10 @@ RUN_FORMAT = "hullcap-run"
 class TrackOptions:
     """Per-frame choices of the tracker besides the search settings (:class:`APFConfig`).
 
-    label_pose: "prediction" (constant velocity, ``label_damping`` × the last step) or
-    "previous" (the pose of t−1); labels_from: "voxels" (nearest template voxel moved with its
+    label_pose: "best" (of the pose of t−1 and its constant-velocity predictions with
+    ``prediction_damping`` and 1, the one the hull fits best, :meth:`Tracker.hull_fit`),
+    "prediction" (constant velocity, ``label_damping`` × the last step) or "previous" (the pose
+    of t−1); labels_from: "voxels" (nearest template voxel moved with its
     segment) or "vertices" (nearest template mesh vertex moved with its segment); repair: apply
     the extremity repair to the labels; prediction_damping: the search's constant-velocity
     factor (0: search around t−1); icp: "segments", "articulated" or "none"; icp_rounds: ICP +
@@ -89,11 +112,11 @@ class TrackOptions:
     frames between checkpoints.
     """
 
-    label_pose: str = "prediction"
-    label_damping: float = 1.0
+    label_pose: str = "best"
+    label_damping: float = 0.5
     labels_from: str = "voxels"
     repair: bool = False
-    prediction_damping: float = 1.0
+    prediction_damping: float = 0.5
     icp: str = "segments"
     icp_rounds: int = 3
     relabel: bool = True
@@ -104,8 +127,8 @@ class TrackOptions:
     checkpoint_every: int = 10
 
     def validate(self) -> None:
-        if self.label_pose not in ("prediction", "previous"):
-            raise HullcapError(f"track: label_pose must be 'prediction' or 'previous', got {self.label_pose!r}")
+        if self.label_pose not in ("best", "prediction", "previous"):
+            raise HullcapError(f"track: label_pose must be 'best', 'prediction' or 'previous', got {self.label_pose!r}")
         if self.labels_from not in ("voxels", "vertices"):
             raise HullcapError(f"track: labels_from must be 'voxels' or 'vertices', got {self.labels_from!r}")
         if self.icp not in ("segments", "articulated", "none"):
@@ -153,6 +176,115 @@ class TrackResult:
     run: dict
 
 
+# =========================================================================== labelling kernel
+
+@njit(parallel=True, cache=True)
+def _label_kernel(X, M, rec, off, shape, origin, h, active, centre, radius, out_lab, out_d):
+    """For each point X[q] (N, 3): per active segment s, the point mapped into s's rest frame by
+    M[s] (3, 4), looked up in s's candidate grid (records ``rec[off[s]:]``, ``shape[s]``,
+    ``origin[s]``, spacing ``h[s]``); out_lab[q] the segment with the nearest candidate,
+    out_d[q] that distance (metres). A segment whose bounding sphere (rest ``centre[s]``,
+    ``radius[s]``) is further than the best distance so far is skipped (it cannot be nearer)."""
+    S = M.shape[0]
+    for q in prange(X.shape[0]):
+        x, y, z = X[q, 0], X[q, 1], X[q, 2]
+        best = 1e300
+        bl = -1
+        for s in range(S):
+            if not active[s]:
+                continue
+            # the point in s's rest frame, against s's bounding sphere
+            rx = M[s, 0, 0] * x + M[s, 0, 1] * y + M[s, 0, 2] * z + M[s, 0, 3]
+            ry = M[s, 1, 0] * x + M[s, 1, 1] * y + M[s, 1, 2] * z + M[s, 1, 3]
+            rz = M[s, 2, 0] * x + M[s, 2, 1] * y + M[s, 2, 2] * z + M[s, 2, 3]
+            lb = np.sqrt((rx - centre[s, 0]) ** 2 + (ry - centre[s, 1]) ** 2 + (rz - centre[s, 2]) ** 2) - radius[s]
+            if lb > 0.0 and lb * lb >= best:
+                continue
+            ux = (rx - origin[s, 0]) / h[s]
+            uy = (ry - origin[s, 1]) / h[s]
+            uz = (rz - origin[s, 2]) / h[s]
+            nx, ny, nz = shape[s, 0], shape[s, 1], shape[s, 2]
+            ix = int(np.floor(min(max(ux, 0.0), nx - 1.0) + 0.5))
+            iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
+            iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
+            g = off[s] + (ix * ny + iy) * nz + iz
+            for t in range(4):
+                d = ((rec[g, t] - ux) ** 2 + (rec[g, 4 + t] - uy) ** 2 + (rec[g, 8 + t] - uz) ** 2) * h[s] * h[s]
+                if d < best:
+                    best = d
+                    bl = s
+        out_lab[q] = bl
+        out_d[q] = np.sqrt(best)
+
+
+class GridLabeller:
+    """Nearest posed template voxel through the template's candidate grids (one per segment, in
+    its rest frame: :attr:`hullcap.track.likelihood.Likelihood.template_grids`): a hull voxel is
+    mapped into every segment's rest frame and looked up there, and takes the segment whose
+    candidate is nearest. With the likelihood's dense template grids this is the nearest
+    template voxel moved rigidly by its segment (exact inside each grid's 3 cm margin, the
+    distance to a real voxel of the segment beyond it), without building a search tree per
+    frame. grids: per segment a :class:`~hullcap.track.likelihood.KnnGrid` or None; points
+    (M, 3), labels (M,): the rest-pose points the grids were built from (bounding spheres).
+    :meth:`label_numpy` is the plain numpy twin (no pruning: the same answer)."""
+
+    def __init__(self, grids: list, points: np.ndarray, labels: np.ndarray):
+        S = len(grids)
+        self.grids = grids
+        self.active = np.array([g is not None for g in grids])
+        if not self.active.any():
+            raise HullcapError("labelling: the template has no segment grids")
+        sizes = np.array([g.n_nodes if g is not None else 0 for g in grids], np.int64)
+        self.off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.rec = np.zeros((max(int(sizes.sum()), 1), 16), np.float32)
+        self.shape = np.full((S, 3), 2, np.int64)
+        self.origin = np.zeros((S, 3))
+        self.h = np.ones(S)
+        for s, g in enumerate(grids):
+            if g is not None:
+                self.rec[self.off[s]:self.off[s] + sizes[s]] = g.records
+                self.shape[s], self.origin[s], self.h[s] = g.shape, g.origin, g.spacing
+        # bounding spheres of the segments' points (rest frame), for pruning
+        P = np.asarray(points, dtype=np.float64)
+        L = np.asarray(labels)
+        self.centre = np.zeros((S, 3))
+        self.radius = np.full(S, 1e9)
+        for s in range(S):
+            own = P[L == s]
+            if len(own):
+                self.centre[s] = 0.5 * (own.min(axis=0) + own.max(axis=0))
+                self.radius[s] = float(np.linalg.norm(own - self.centre[s], axis=1).max())
+
+    @staticmethod
+    def _inverse(T: np.ndarray) -> np.ndarray:
+        R = T[:, :3, :3]
+        Rt = np.swapaxes(R, 1, 2)
+        return np.ascontiguousarray(np.concatenate([Rt, -np.einsum("sij,sj->si", Rt, T[:, :3, 3])[:, :, None]], axis=2))
+
+    def label(self, points: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Labels (N,) int64 and distances (N,) metres of world points (N, 3) for segment
+        transforms T (S, 4, 4) (rest → posed)."""
+        X = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        lab = np.empty(len(X), np.int64)
+        d = np.empty(len(X))
+        _label_kernel(X, self._inverse(np.asarray(T, dtype=np.float64)), self.rec, self.off, self.shape,
+                      self.origin, self.h, self.active, self.centre, self.radius, lab, d)
+        return lab, d
+
+    def label_numpy(self, points: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Plain numpy twin of :meth:`label`."""
+        from .icp import grid_nearest_numpy
+
+        X = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        Minv = self._inverse(np.asarray(T, dtype=np.float64))
+        D = np.full((len(X), len(self.grids)), np.inf)
+        for s, g in enumerate(self.grids):
+            if g is not None:
+                D[:, s] = grid_nearest_numpy(g, X, Minv[s])[1]
+        lab = np.argmin(D, axis=1).astype(np.int64)
+        return lab, D[np.arange(len(X)), lab]
+
+
 # =========================================================================== one frame
 
 class Tracker:
@@ -186,6 +318,7 @@ class Tracker:
                              n_segments=self.n_segments)
         self.collision = SelfIntersection(self.sk, centres[pick], labels[pick])
         self.icp = SegmentICP(centres, labels, n_segments=self.n_segments)
+        self.labeller = GridLabeller(self.likelihood.template_grids, centres, labels)
         self.expected_counts = np.bincount(labels, minlength=self.n_segments)
 
     # -- labelling
@@ -197,13 +330,13 @@ class Tracker:
 
         T, P = self.sk.fk(chi)
         if self.options.labels_from == "voxels":
-            src, src_lab = self.centres, self.labels
+            lab = self.labeller.label(centres, T)[0]
         else:
             src, src_lab = self.template.vertices, self.template.vertex_labels
-        posed = np.einsum("nij,nj->ni", T[src_lab, :3, :3], src) + T[src_lab, :3, 3]
-        # scipy's single-threaded tree: pykdtree's OpenMP pool stalls right after numba's
-        # parallel kernels on a small machine (measured 20-40x slower queries in this loop)
-        lab = src_lab[cKDTree(posed).query(centres, k=1)[1]]
+            posed = np.einsum("nij,nj->ni", T[src_lab, :3, :3], src) + T[src_lab, :3, 3]
+            # scipy's single-threaded tree: pykdtree's OpenMP pool stalls right after numba's
+            # parallel kernels on a small machine (measured 20-40x slower queries in this loop)
+            lab = src_lab[cKDTree(posed).query(centres, k=1)[1]]
         if self.options.repair:
             lab = repair_extremities(centres, lab, P, spec=self.sk.spec, expected_counts=self.expected_counts)
         return np.asarray(lab, dtype=np.int64)
@@ -219,6 +352,35 @@ class Tracker:
         """``(D, Dst (15,))`` of pose ``chi`` against the current target, metres."""
         D, Dst = self.likelihood(self.sk.fk(chi)[0][None])
         return float(D[0]), Dst[0]
+
+    def hull_fit(self, hull, chis: np.ndarray, cap: float = 0.05, n_hull: int = 3000) -> np.ndarray:
+        """Label-free distance (K,) metres between the template posed by each pose ``chis`` (K, 42)
+        and the hull: the mean over (up to ``n_hull``) hull voxels of the distance to the nearest
+        posed template voxel, plus the mean over the template sample of the posed points'
+        distance outside the hull, each distance capped at ``cap`` (a chamfer distance)."""
+        from scipy import ndimage
+
+        ijk = hull.ijk
+        lo = ijk.min(axis=0) - 6
+        hi = ijk.max(axis=0) + 7
+        occ = np.zeros(tuple(hi - lo), dtype=bool)
+        occ[tuple((ijk - lo).T)] = True
+        vs = hull.grid.voxel_size
+        outside = ndimage.distance_transform_edt(~occ) * vs
+        step = max(1, len(ijk) // n_hull)
+        hp = hull.centers[::step]
+        tp, tl = self.template.sample_centers, self.template.sample_labels
+        out = np.empty(len(chis))
+        for k, chi in enumerate(np.atleast_2d(chis)):
+            T = self.sk.fk(chi)[0]
+            cov = np.minimum(self.labeller.label(hp, T)[1], cap).mean()
+            posed = np.einsum("nij,nj->ni", T[tl, :3, :3], tp) + T[tl, :3, 3]
+            idx = np.floor((posed - hull.grid.origin) / vs).astype(np.int64) - lo
+            inside = np.all((idx >= 0) & (idx < occ.shape), axis=1)
+            d = np.full(len(posed), cap)
+            d[inside] = np.minimum(outside[tuple(idx[inside].T)], cap)
+            out[k] = cov + d.mean()
+        return out
 
     def first(self, hull, rng: np.random.Generator) -> FrameResult:
         """The template frame: ``chi = 0`` by construction; its D against the frame's target."""
@@ -248,10 +410,19 @@ class Tracker:
             clock[0] = now
 
         pred = predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.prediction_damping)
-        label_at = chi_prev if o.label_pose == "previous" else \
-            predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.label_damping)
         centres = hull.centers
         info = {}
+        if o.label_pose == "previous":
+            label_at = chi_prev
+        elif o.label_pose == "prediction":
+            label_at = predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.label_damping)
+        else:
+            # the candidate that the hull itself supports best (label-free score): a wrong
+            # velocity extrapolates the last frame's error, no velocity lags behind the motion
+            cands = np.array([chi_prev, pred, predict_constant_velocity(chi_prev, chi_prev2, self.sk, 1.0)])
+            scores = self.hull_fit(hull, cands)
+            label_at = cands[int(np.argmin(scores))]
+            info["label_candidate"] = int(np.argmin(scores))
 
         def one_pass(label_pose, start, prediction, config, tag):
             lab = self.label(centres, label_pose)
@@ -388,7 +559,7 @@ def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, run: dict, fps: 
 
 def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=None,
                config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
-               options: TrackOptions | None = None, progress: bool = True) -> TrackResult:
+               options: TrackOptions | None = None, template=None, progress: bool = True) -> TrackResult:
     """Track the skeleton through ``take`` (a :class:`hullcap.take.Take` or its folder) into ``out``.
 
     frames: None (all), ``"A:B"`` (take frame numbers, B excluded) or a list; the first is the
@@ -397,7 +568,9 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     ground truth), a joints JSON path (``groundtruth/init_joints.json`` format) or a (20, 3)
     array. config: the search settings (:class:`APFConfig`; M = 10, N = 100 by default); seed:
     every random step (per frame ``default_rng((seed, 1, frame))``); voxel_size: metres;
-    options: :class:`TrackOptions`; progress: a progress bar.
+    options: :class:`TrackOptions`; template: a prebuilt :class:`hullcap.template.Template` (or
+    its folder, from ``hullcap template``) of the first tracked frame instead of building one
+    (``init_joints`` is then unused); progress: a progress bar.
 
     Re-running with the same parameters resumes from ``out/checkpoint.npz`` (finished frames
     are not recomputed); other parameters raise :class:`HullcapError`. Returns a
@@ -418,7 +591,20 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
     opts = TrackOptions() if options is None else options
     opts.validate()
-    joints_arg, joints_desc = _joints_arg(init_joints)
+    given = None
+    if template is not None:
+        given = template if isinstance(template, Template) else Template.load(template)
+        if given.frame != sel[0]:
+            raise HullcapError(f"track: the template was built at frame {given.frame}, but tracking starts at "
+                               f"frame {sel[0]}; pass --frames starting at {given.frame}")
+        if abs(given.voxel_size - voxel_size) > 1e-12:
+            raise HullcapError(f"track: the template's voxels are {given.voxel_size} m, not {voxel_size} m")
+        digest = hashlib.sha256(np.ascontiguousarray(given.voxel_labels).tobytes()
+                                + np.ascontiguousarray(given.points).tobytes()
+                                + np.ascontiguousarray(given.sample).tobytes()).hexdigest()[:16]
+        joints_arg, joints_desc = None, {"template": digest}
+    else:
+        joints_arg, joints_desc = _joints_arg(init_joints)
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
               "tolerance_px": DEFAULT_TOLERANCE_PX, "apf": _config_dict(cfg),
@@ -434,7 +620,10 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         tpl = Template.load(tpl_dir)
         if tpl.frame != sel[0] or abs(tpl.voxel_size - voxel_size) > 1e-12:
             tpl = None
-    if tpl is None:
+    if given is not None:
+        tpl = given
+        tpl.save(tpl_dir)
+    elif tpl is None:
         tpl = build_template(tk, frame=sel[0], voxel_size=voxel_size, joints=joints_arg, seed=seed,
                              carve_options={"tolerance_px": DEFAULT_TOLERANCE_PX})
         tpl.save(tpl_dir)
@@ -534,6 +723,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
                    help="joints JSON of the first frame ({\"points\": {name: [x, y, z]}}, e.g. a synthetic take's "
                         "groundtruth/init_joints.json), or 'truth' for a synthetic take's own")
     g.add_argument("--auto-init", action="store_true", help="fit the default skeleton to the first hull (the default)")
+    p.add_argument("--template", metavar="DIR", help="a template folder from 'hullcap template' (built at the first "
+                                                     "tracked frame) instead of building one")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--particles", type=int, default=100, help="particles per layer, N (default 100)")
     p.add_argument("--layers", type=int, default=10, help="annealing layers, M (default 10)")
@@ -548,7 +739,7 @@ def cli_main(args: argparse.Namespace) -> int:
     cfg = APFConfig(n_particles=args.particles, n_layers=args.layers)
     res = track_take(args.take, args.out, frames=args.frames, method=args.method, init_joints=init, config=cfg,
                      seed=args.seed, voxel_size=args.voxel_size, options=TrackOptions(icp=args.icp),
-                     progress=not args.no_progress)
+                     template=args.template, progress=not args.no_progress)
     print(f"tracked {len(res.frames)} frames ({res.computed} computed) into {res.out}: "
           f"{res.fps:.2f} frames/s, mean D {100 * float(res.D.mean()):.2f} cm")
     return 0

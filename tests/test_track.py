@@ -1,0 +1,252 @@
+"""Articulated tracking end to end (hullcap.track.pipeline) on a short synthetic walk, and its
+pieces: grid labelling, ICP refinement, resume, reproducibility, outputs, ``hullcap track``.
+
+The take: CMU 07_01 (walk) on the ring8 rig, 1 cm voxels, clean masks, 8 frames at 30 fps; the
+template from its first frame with the ground-truth joints (built once, reused by every run).
+Reduced search budget (M = 5 layers, N = 40 particles) to keep the file fast.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hullcap.bvh import fk, read_bvh
+from hullcap.cli import main
+from hullcap.errors import HullcapError
+from hullcap.metrics import evaluate_run
+from hullcap.synth import synthesize
+from hullcap.take import open_take
+from hullcap.template import build_template
+from hullcap.track.apf import APFConfig
+from hullcap.track.icp import (
+    SegmentICP,
+    grid_nearest,
+    grid_nearest_numpy,
+    joint_targets,
+    kabsch_weighted,
+    refine_pose,
+    segment_twist_jacobian,
+)
+from hullcap.track.pipeline import STAGES, Tracker, TrackOptions, track_take
+
+N_FRAMES = 8
+CFG = APFConfig(n_layers=5, n_particles=40)
+OPTS = TrackOptions(relabel_layers=2)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory, shared_data):
+    root = tmp_path_factory.mktemp("track")
+    take = synthesize(shared_data / "motion" / "cmu" / "07_01.bvh", root / "take",
+                      frames=(1, 1 + 4 * N_FRAMES), fps=30.0, rig="ring8").out
+    tk = open_take(take)
+    tpl = build_template(tk, joints="groundtruth", carve_options={"tolerance_px": 1.0})
+    return root, tk, tpl
+
+
+@pytest.fixture(scope="module")
+def run_a(scene):
+    root, tk, tpl = scene
+    res = track_take(tk, root / "a", method="apf-lm", config=CFG, options=OPTS, seed=3, template=tpl,
+                     progress=False)
+    return res, evaluate_run(root / "a", tk.root)
+
+
+def test_tracking_accuracy_and_outputs(scene, run_a):
+    root, tk, tpl = scene
+    res, m = run_a
+    assert res.frames == tk.frames and res.computed == N_FRAMES
+    # measured 9-14 mm mean, worst joint 30-45 mm over seeds (M 6, N 60)
+    assert m["mpjpe_mm"] < 25.0
+    assert m["max_joint_error_mm"] < 70.0
+    assert m["segment_distance_cm"] < 1.2
+    out = root / "a"
+    with np.load(out / "joints.npz") as z:
+        names, P = list(z["names"]), z["positions"]
+    assert P.shape == (N_FRAMES, 20, 3) and names == list(tpl.point_names)
+    with np.load(out / "poses.npz") as z:
+        assert z["chi"].shape == (N_FRAMES, 42) and list(z["frames"]) == tk.frames
+        assert len(z["dof_names"]) == 42
+    with np.load(out / "tracking.npz") as z:
+        assert z["segment_distance"].shape == (N_FRAMES, 15) and z["D"].shape == (N_FRAMES,)
+        assert np.allclose(z["segment_distance"].mean(axis=1), z["D"])
+    # the template frame is the rest pose
+    assert np.abs(res.chi[0]).max() == 0.0 and np.allclose(P[0], tpl.points)
+    run = json.loads((out / "run.json").read_text())
+    assert set(run["seconds_per_frame"]) == set(STAGES) and run["fps"] > 0
+    assert run["seed"] == 3 and run["params"]["apf"]["n_particles"] == 40
+    assert "numpy" in run["versions"] and run["frames"]["count"] == N_FRAMES
+
+
+def test_bvh_reproduces_the_joints(scene, run_a):
+    root, _, _ = scene
+    res, _ = run_a
+    m = read_bvh(root / "a" / "motion.bvh")
+    r = fk(m)
+    sk = scene[2].skeleton()
+    assert np.abs(r.positions - res.joints[:, sk.segment_joint]).max() < 1e-6
+    leaf = [s for s in range(15) if not np.any(sk.parents == s)]
+    ends = [[p for p in range(20) if sk.point_segment[p] == s and p != sk.segment_joint[s]][0] for s in leaf]
+    assert np.abs(r.end_sites[:, leaf] - res.joints[:, ends]).max() < 1e-6
+
+
+def test_resume_and_reproducibility(scene, run_a):
+    """Half the take, then the whole take into the same folder: only the second half is computed
+    and every number equals an uninterrupted run's with the same seed; a re-run of a finished
+    folder computes nothing and changes nothing."""
+    root, tk, tpl = scene
+    res_a, _ = run_a
+    half = f"{tk.frames[0]}:{tk.frames[N_FRAMES // 2]}"
+    r1 = track_take(tk, root / "b", frames=half, config=CFG, options=OPTS, seed=3, template=tpl, progress=False)
+    assert r1.computed == N_FRAMES // 2
+    r2 = track_take(tk, root / "b", config=CFG, options=OPTS, seed=3, template=tpl, progress=False)
+    assert r2.computed == N_FRAMES - N_FRAMES // 2
+    assert np.array_equal(r2.chi, res_a.chi) and np.array_equal(r2.D, res_a.D)
+    assert np.array_equal(r2.Dst, res_a.Dst)
+    with np.load(root / "a" / "joints.npz") as za, np.load(root / "b" / "joints.npz") as zb:
+        assert np.array_equal(za["positions"], zb["positions"])
+    r3 = track_take(tk, root / "b", config=CFG, options=OPTS, seed=3, template=tpl, progress=False)
+    assert r3.computed == 0 and np.array_equal(r3.chi, res_a.chi)
+    assert json.loads((root / "b" / "run.json").read_text())["frames_computed_this_run"] == 0
+    # other parameters in the same folder: refused, with the parameter named
+    with pytest.raises(HullcapError, match="seed"):
+        track_take(tk, root / "b", config=CFG, options=OPTS, seed=4, template=tpl, progress=False)
+
+
+def test_plain_apf_run_and_local_memorization(scene, run_a):
+    """Plain APF tracks the take too; and frame by frame, from the previous frame's true pose and
+    the same labelled target, the search with local memorization ends at a lower D than plain
+    APF at the same budget (M × N poses), seed for seed on nearly every frame."""
+    from hullcap.carve import carve_frame
+    from hullcap.track.apf import annealed_search
+
+    root, tk, tpl = scene
+    res = track_take(tk, root / "apf", frames=f"{tk.frames[0]}:{tk.frames[5]}", method="apf", config=CFG,
+                     options=OPTS, seed=3, template=tpl, progress=False)
+    m = evaluate_run(root / "apf", tk.root)
+    assert res.run["params"]["method"] == "apf" and m["frames"] == 5 and m["mpjpe_mm"] < 30.0
+    tr = Tracker(tpl, CFG, OPTS)
+    names, gt = tk.groundtruth_joints()
+    chi_t = [tr.sk.fit_points(gt[0])]
+    for f in range(1, N_FRAMES):
+        chi_t.append(tr.sk.fit_points(gt[f], chi0=chi_t[-1], robust=False))
+    wins, gaps = 0, []
+    for f in range(1, N_FRAMES):
+        hull = carve_frame(tk, tk.frames[f])
+        tr.set_target(hull, tr.label(hull.centers, chi_t[f]), np.random.default_rng(f))
+        D = {}
+        for method in ("apf", "apf-lm"):
+            cfg = APFConfig(n_layers=CFG.n_layers, n_particles=CFG.n_particles, method=method)
+            D[method] = [annealed_search(chi_t[f - 1], tr.sk, tr.likelihood, cfg, np.random.default_rng(k),
+                                         collision=tr.collision).D for k in range(2)]
+        wins += sum(a < b for a, b in zip(D["apf-lm"], D["apf"]))
+        gaps.append(np.mean(D["apf"]) - np.mean(D["apf-lm"]))
+    # measured: 14 of 14, D lower by 4.6-14 mm (mean 8.7 mm)
+    assert np.mean(gaps) > 0.002
+    assert wins >= 10  # of 2 × 7 searches
+
+
+def test_eval_json(scene, run_a, capsys):
+    root, tk, _ = scene
+    assert main(["eval", str(root / "a"), "--truth", str(tk.root), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for key in ("frames", "mpjpe_mm", "max_joint_error_mm", "per_joint_mm", "per_frame_mpjpe_mm",
+                "segment_distance_cm", "per_segment_distance_cm", "ends_mm"):
+        assert key in doc
+    assert doc["frames"] == N_FRAMES and len(doc["per_frame_mpjpe_mm"]) == N_FRAMES
+
+
+def test_grid_labeller_is_nearest_posed_voxel(scene):
+    """The grid labeller gives each hull voxel the label of the nearest template voxel moved by
+    its segment (the k-d tree answer), and its numpy twin the same."""
+    from scipy.spatial import cKDTree
+
+    _, tk, tpl = scene
+    tr = Tracker(tpl, CFG, OPTS)
+    names, gt = tk.groundtruth_joints()
+    chi = tr.sk.fit_points(gt[5])
+    T = tr.sk.fk(chi)[0]
+    from hullcap.carve import carve_frame
+
+    c = carve_frame(tk, tk.frames[5]).centers
+    lab, d = tr.labeller.label(c, T)
+    posed = np.einsum("nij,nj->ni", T[tr.labels, :3, :3], tr.centres) + T[tr.labels, :3, 3]
+    dk, ik = cKDTree(posed).query(c)
+    near = dk < 0.025  # inside the grids' margin the lookups are (nearly always) exact
+    assert (lab[near] == tr.labels[ik][near]).mean() > 0.999
+    err = np.abs(d[near] - dk[near])
+    assert (err < 1e-9).mean() > 0.995 and err.max() < 0.01
+    lab2, d2 = tr.labeller.label_numpy(c[::7], T)
+    assert np.array_equal(lab2, lab[::7]) and np.allclose(d2, d[::7], atol=1e-9)
+
+
+def test_icp_pieces(scene):
+    _, tk, tpl = scene
+    tr = Tracker(tpl, CFG, OPTS)
+    sk = tr.sk
+    rng = np.random.default_rng(0)
+    # Kabsch recovers a rigid motion
+    A = rng.normal(size=(50, 3))
+    ang = 0.4
+    R = np.array([[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1]])
+    T = kabsch_weighted(A, A @ R.T + [0.1, -0.2, 0.3])
+    assert np.allclose(T[:3, :3], R) and np.allclose(T[:3, 3], [0.1, -0.2, 0.3])
+    # the twist Jacobian predicts small pose changes
+    chi = sk.clip(rng.normal(0, 0.2, sk.n_dofs))
+    T0, B = segment_twist_jacobian(sk, chi)
+    d = rng.normal(0, 1e-4, sk.n_dofs)
+    T1 = sk.fk(chi + d)[0]
+    tw = np.einsum("sij,j->si", B, d)
+    p = sk.rest_points[sk.segment_joint] @ np.eye(3)  # any points: the joints
+    for s in range(15):
+        x = T0[s, :3, :3] @ p[s] + T0[s, :3, 3]
+        pred = x + np.cross(tw[s, :3], x) + tw[s, 3:]
+        assert np.linalg.norm(pred - (T1[s, :3, :3] @ p[s] + T1[s, :3, 3])) < 1e-7
+    # refinement from a perturbed pose on a frame's labelled hull: D drops, joints get closer
+    from hullcap.carve import carve_frame
+
+    names, gt = tk.groundtruth_joints()
+    f = 4
+    chi_t = sk.fit_points(gt[f])
+    hull = carve_frame(tk, tk.frames[f])
+    lab = tr.label(hull.centers, chi_t)
+    tr.set_target(hull, lab, np.random.default_rng(1))
+    start = chi_t.copy()
+    start[:3] += [0.02, -0.015, 0.01]
+    start[6:] += np.deg2rad(4.0) * rng.standard_normal(36)
+    start = sk.clip(start)
+    e0 = np.linalg.norm(sk.points(start)[:15] - gt[f, :15], axis=1).mean()
+    for method in ("segments", "articulated"):
+        chi, D, Dst, info = refine_pose(sk, start, tr.icp, tr.likelihood, hull.centers, lab, method=method)
+        e1 = np.linalg.norm(sk.points(chi)[:15] - gt[f, :15], axis=1).mean()
+        assert info["accepted"] and D < info["D_before"]
+        assert e1 < 0.7 * e0, method
+    # grid lookups: kernel and numpy twin agree
+    g = tr.likelihood.target_grids[1]
+    x = hull.centers[::50] + rng.normal(0, 0.02, (len(hull.centers[::50]), 3))
+    a, b = grid_nearest(g, x), grid_nearest_numpy(g, x)
+    assert np.allclose(a[0], b[0]) and np.allclose(a[1], b[1])
+    # joint targets: two estimates per joint, one per end
+    X, idx = joint_targets(sk, sk.fk(chi_t)[0])
+    assert np.bincount(idx, minlength=20).tolist().count(1) == 5 + 1  # 5 ends + the pelvis
+    assert np.abs(X - sk.points(chi_t)[idx]).max() < 1e-9
+    assert isinstance(tr.icp, SegmentICP)
+
+
+def test_cli_and_errors(scene, tmp_path, capsys):
+    root, tk, tpl = scene
+    tpl.save(tmp_path / "tpl")
+    assert main(["track", str(tk.root), "--out", str(tmp_path / "c"), "--frames", f"{tk.frames[0]}:{tk.frames[3]}",
+                 "--template", str(tmp_path / "tpl"), "--particles", "30", "--layers", "3", "--no-progress"]) == 0
+    assert "tracked 3 frames" in capsys.readouterr().out
+    with np.load(tmp_path / "c" / "poses.npz") as z:
+        assert list(z["frames"]) == tk.frames[:3]
+    # a template of another frame is refused
+    assert main(["track", str(tk.root), "--out", str(tmp_path / "d"), "--frames", f"{tk.frames[2]}:",
+                 "--template", str(tmp_path / "tpl"), "--no-progress"]) == 2
+    assert "frame" in capsys.readouterr().err
+    with pytest.raises(HullcapError, match="icp"):
+        TrackOptions(icp="nope").validate()
