@@ -119,14 +119,14 @@ class Hull:
 
     def save_npz(self, path: str | Path) -> None:
         """Write ``path`` (.npz) atomically: a reader sees the old file or the complete new one."""
-        from .io_utils import atomic_path
+        from .io_utils import atomic_path, json_default
 
         with atomic_path(path, suffix=".npz") as tmp:
             np.savez_compressed(
                 tmp, format=np.array("hullcap-hull"), version=np.array(1),
                 origin=self.grid.origin, voxel_size=np.array(self.grid.voxel_size),
                 shape=self.grid.shape, ijk=self.ijk.astype(np.int32 if self._fits32() else np.int64),
-                info=np.array(json.dumps(self.info, default=_json_default)),
+                info=np.array(json.dumps(self.info, default=json_default)),
             )
 
     def _fits32(self) -> bool:
@@ -152,14 +152,6 @@ class Hull:
         if len(ijk) and (ijk.min() < 0 or np.any(ijk.max(0) >= grid.shape)):
             raise HullcapError(f"{path}: voxel indices fall outside the grid {grid.shape.tolist()}")
         return cls(grid, ijk, info)
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
 
 
 # =========================================================================== inputs

@@ -121,7 +121,7 @@ class Template:
     # ------------------------------------------------------------------ IO
     def save(self, directory: str | Path) -> Path:
         """Write ``template.npz`` and ``template.ply`` into ``directory`` (each atomically)."""
-        from .io_utils import save_npz
+        from .io_utils import json_default, save_npz
         from .mesh.surface import save_mesh
 
         d = Path(directory)
@@ -135,7 +135,7 @@ class Template:
                  voxel_ijk=self.voxel_ijk.astype(np.int32), voxel_labels=self.voxel_labels.astype(np.int16),
                  sample=self.sample.astype(np.int64), voxel_size=np.array(self.voxel_size),
                  grid_origin=self.grid_origin, frame=np.array(int(self.frame)),
-                 info=np.array(json.dumps(self.info, default=_json_default)))
+                 info=np.array(json.dumps(self.info, default=json_default)))
         save_mesh(d / "template.ply", self.vertices, self.faces)
         return d
 
@@ -162,14 +162,6 @@ class Template:
             raise
         except Exception as exc:  # zip / key errors of a truncated or foreign file
             raise HullcapError(f"{path}: cannot be read as a template ({type(exc).__name__}: {exc})") from exc
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
 
 
 # ============================================================================ pieces
