@@ -22,7 +22,6 @@ import tempfile
 from pathlib import Path
 
 import numba
-import numpy as np
 
 FLOOR_FPS = 5.0
 
@@ -58,7 +57,7 @@ def main() -> None:
         ms = {s: round(1000.0 * float(sec[:, k].mean()), 1) for k, s in enumerate(STAGES)}
         ms["total"] = round(1000.0 * float(sec.sum(axis=1).mean()), 1)
         m = evaluate_run(out, take)
-        print(json.dumps({"bench": "track", "method": method, "frames": int(len(sec)), "M": args.layers,
+        print(json.dumps({"bench": "track", "method": method, "frames": len(sec), "M": args.layers,
                           "N": args.particles, "relabel": opts.relabel, "fps": round(res.fps, 3),
                           "ms_per_frame": ms, "mpjpe_mm": round(m["mpjpe_mm"], 1),
                           "template_s": round(res.run["seconds"]["template_and_setup"], 2),

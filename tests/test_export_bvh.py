@@ -8,7 +8,12 @@ import pytest
 from hullcap.body import load_body
 from hullcap.bvh import fk, read_bvh
 from hullcap.errors import HullcapError
-from hullcap.export_bvh import BVH_ROTATION_ORDER, ROOT_ROTATION_ORDER, export_bvh, skeleton_motion
+from hullcap.export_bvh import (
+    BVH_ROTATION_ORDER,
+    ROOT_ROTATION_ORDER,
+    export_bvh,
+    skeleton_motion,
+)
 from hullcap.skeleton import Skeleton
 
 

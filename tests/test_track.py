@@ -59,7 +59,7 @@ def test_tracking_accuracy_and_outputs(scene, run_a):
     root, tk, tpl = scene
     res, m = run_a
     assert res.frames == tk.frames and res.computed == N_FRAMES
-    # measured 9-14 mm mean, worst joint 30-45 mm over seeds (M 6, N 60)
+    # measured (seed 3): 14.9 mm mean, worst joint 54 mm, segment distance 0.52 cm
     assert m["mpjpe_mm"] < 25.0
     assert m["max_joint_error_mm"] < 70.0
     assert m["segment_distance_cm"] < 1.2
@@ -89,7 +89,7 @@ def test_bvh_reproduces_the_joints(scene, run_a):
     sk = scene[2].skeleton()
     assert np.abs(r.positions - res.joints[:, sk.segment_joint]).max() < 1e-6
     leaf = [s for s in range(15) if not np.any(sk.parents == s)]
-    ends = [[p for p in range(20) if sk.point_segment[p] == s and p != sk.segment_joint[s]][0] for s in leaf]
+    ends = [next(p for p in range(20) if sk.point_segment[p] == s and p != sk.segment_joint[s]) for s in leaf]
     assert np.abs(r.end_sites[:, leaf] - res.joints[:, ends]).max() < 1e-6
 
 
@@ -129,7 +129,7 @@ def test_plain_apf_run_and_local_memorization(scene, run_a):
     m = evaluate_run(root / "apf", tk.root)
     assert res.run["params"]["method"] == "apf" and m["frames"] == 5 and m["mpjpe_mm"] < 30.0
     tr = Tracker(tpl, CFG, OPTS)
-    names, gt = tk.groundtruth_joints()
+    _names, gt = tk.groundtruth_joints()
     chi_t = [tr.sk.fit_points(gt[0])]
     for f in range(1, N_FRAMES):
         chi_t.append(tr.sk.fit_points(gt[f], chi0=chi_t[-1], robust=False))
@@ -166,7 +166,7 @@ def test_grid_labeller_is_nearest_posed_voxel(scene):
 
     _, tk, tpl = scene
     tr = Tracker(tpl, CFG, OPTS)
-    names, gt = tk.groundtruth_joints()
+    _names, gt = tk.groundtruth_joints()
     chi = tr.sk.fit_points(gt[5])
     T = tr.sk.fk(chi)[0]
     from hullcap.carve import carve_frame
@@ -208,7 +208,7 @@ def test_icp_pieces(scene):
     # refinement from a perturbed pose on a frame's labelled hull: D drops, joints get closer
     from hullcap.carve import carve_frame
 
-    names, gt = tk.groundtruth_joints()
+    _names, gt = tk.groundtruth_joints()
     f = 4
     chi_t = sk.fit_points(gt[f])
     hull = carve_frame(tk, tk.frames[f])
@@ -220,7 +220,7 @@ def test_icp_pieces(scene):
     start = sk.clip(start)
     e0 = np.linalg.norm(sk.points(start)[:15] - gt[f, :15], axis=1).mean()
     for method in ("segments", "articulated"):
-        chi, D, Dst, info = refine_pose(sk, start, tr.icp, tr.likelihood, hull.centers, lab, method=method)
+        chi, D, _Dst, info = refine_pose(sk, start, tr.icp, tr.likelihood, hull.centers, lab, method=method)
         e1 = np.linalg.norm(sk.points(chi)[:15] - gt[f, :15], axis=1).mean()
         assert info["accepted"] and D < info["D_before"]
         assert e1 < 0.7 * e0, method
@@ -237,7 +237,7 @@ def test_icp_pieces(scene):
 
 
 def test_cli_and_errors(scene, tmp_path, capsys):
-    root, tk, tpl = scene
+    _root, tk, tpl = scene
     tpl.save(tmp_path / "tpl")
     assert main(["track", str(tk.root), "--out", str(tmp_path / "c"), "--frames", f"{tk.frames[0]}:{tk.frames[3]}",
                  "--template", str(tmp_path / "tpl"), "--particles", "30", "--layers", "3", "--no-progress"]) == 0

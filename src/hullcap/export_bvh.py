@@ -44,7 +44,7 @@ from scipy.spatial.transform import Rotation
 from .bvh import Motion, _nearest_euler, up_rotation, write_bvh
 from .errors import HullcapError
 
-__all__ = ["skeleton_motion", "export_bvh", "BVH_ROTATION_ORDER", "ROOT_ROTATION_ORDER"]
+__all__ = ["BVH_ROTATION_ORDER", "ROOT_ROTATION_ORDER", "export_bvh", "skeleton_motion"]
 
 #: Rotation channels of every non-root joint, in file order (R = Rz @ Ry @ Rx).
 BVH_ROTATION_ORDER = ("Zrotation", "Yrotation", "Xrotation")

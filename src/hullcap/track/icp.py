@@ -45,8 +45,17 @@ from numba import njit
 
 from ..errors import HullcapError
 
-__all__ = ["SegmentICP", "ICPResult", "kabsch_weighted", "grid_nearest", "grid_nearest_numpy",
-           "joint_targets", "segment_twist_jacobian", "refine_pose", "METHODS"]
+__all__ = [
+    "METHODS",
+    "ICPResult",
+    "SegmentICP",
+    "grid_nearest",
+    "grid_nearest_numpy",
+    "joint_targets",
+    "kabsch_weighted",
+    "refine_pose",
+    "segment_twist_jacobian",
+]
 
 METHODS = ("articulated", "segments")
 

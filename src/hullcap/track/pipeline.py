@@ -42,8 +42,9 @@ frames, seeds 0 and 1; the full floors and commands are in the project's report)
   from the true mesh the same tracker gives 13 mm MPJPE (30 frames), with labels from its own
   previous estimates 26–270 mm.
 - The undamped constant-velocity prediction extrapolates the last frame's error into the labels:
-  on 30 frames it failed (lost arms, 270 mm) for one seed of three; damping it by 0.5 and
-  choosing the label pose by the label-free hull fit kept every run on track.
+  on 30 frames it failed (lost arms, 270 mm) for one seed of three; damped by 0.5 it gave
+  30–33 mm on 40 frames (two seeds), and choosing the label pose by the label-free hull fit
+  22–36 mm.
 - The relabel pass is the largest single gain: 112 → 30 mm (30 frames, same seed) with the
   take's own template, 270 → 23 mm with a ground-truth-labelled one.
 - Voxel labels beat vertex labels: at the true pose ``D`` is 0.6 cm with voxel labels against
@@ -58,7 +59,9 @@ frames, seeds 0 and 1; the full floors and commands are in the project's report)
 - What limits accuracy most on these takes is the template's segmentation where a hand or an
   arm touches the body at the template frame (07_01: the right hand's segment takes part of the
   thigh, the left upper arm part of the chest): 40 frames track to 19–20 mm with a template
-  labelled from the true mesh against 22–36 mm with the take's own.
+  labelled from the true mesh against 22–36 mm with the take's own, and the whole 79-frame walk
+  to 22 mm against 36–59 mm. The failures that remain are a forearm and hand that leave the
+  data for good (their labels then follow the model): the worst joint reaches 0.1–0.5 m.
 
 Outputs (atomic, see docs/outputs.md): ``joints.npz``, ``poses.npz``, ``tracking.npz``,
 ``motion.bvh`` (:mod:`hullcap.export_bvh`), ``run.json``, ``template/``. ``checkpoint.npz``
@@ -82,8 +85,17 @@ from numba import njit, prange
 from ..errors import HullcapError
 from .apf import APFConfig, annealed_search, predict_constant_velocity
 
-__all__ = ["STAGES", "GridLabeller", "TrackOptions", "TrackResult", "FrameResult", "Tracker", "track_take",
-           "configure_parser", "cli_main"]
+__all__ = [
+    "STAGES",
+    "FrameResult",
+    "GridLabeller",
+    "TrackOptions",
+    "TrackResult",
+    "Tracker",
+    "cli_main",
+    "configure_parser",
+    "track_take",
+]
 
 #: The timed stages of a frame, in order.
 STAGES = ("carve", "label", "sample", "target", "search", "icp")
@@ -577,9 +589,9 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     :class:`TrackResult`.
     """
     from ..carve import DEFAULT_TOLERANCE_PX, carve_frame
+    from ..io_utils import save_npz
     from ..take import Take, open_take
     from ..template import Template, build_template
-    from ..io_utils import save_npz
 
     t_start = time.perf_counter()
     tk = take if isinstance(take, Take) else open_take(take)
@@ -653,8 +665,8 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                            "selected": F},
                 "params": params, "seed": int(seed), "versions": _versions(),
                 "template": {"frame": tpl.frame, "joints": tpl.info.get("joints"),
-                             "seconds": tpl.info.get("seconds"), "n_voxels": int(len(tpl.voxel_labels)),
-                             "n_sample": int(len(tpl.sample))},
+                             "seconds": tpl.info.get("seconds"), "n_voxels": len(tpl.voxel_labels),
+                             "n_sample": len(tpl.sample)},
                 "seconds": {"template_and_setup": t_template, **{s: float(v) for s, v in zip(STAGES, tot)},
                             "total_tracking": float(tot.sum())},
                 "seconds_per_frame": {s: float(v) for s, v in zip(STAGES, per)},
