@@ -261,7 +261,7 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     repair: apply :func:`hullcap.labelling.repair_extremities` to the voxel labels;
     carve_options: more :func:`hullcap.carve.carve` keywords (e.g. ``tolerance_px``).
     """
-    from .carve import carve
+    from .carve import carve_frame
     from .labelling import label_voxels, repair_extremities
     from .mesh.surface import (
         is_closed_manifold,
@@ -278,8 +278,10 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     frame = tk.frames[0] if frame is None else int(frame)
     if frame not in tk.frames:
         raise HullcapError(f"{tk.root}: frame {frame} is not in the take ({tk.frames[0]}..{tk.frames[-1]})")
-    hull = carve(tk.cameras, tk.masks(frame), voxel_size=voxel_size, max_misses=max_misses, frame=frame,
-                 **(carve_options or {}))
+    # carve_frame leaves out cameras whose mask is declared missing and names empty silhouettes;
+    # the template keeps the strict centre rule unless carve_options asks for a tolerance
+    hull = carve_frame(tk, frame, voxel_size=voxel_size, max_misses=max_misses,
+                       **{"tolerance_px": 0.0, **(carve_options or {})})
     t_carve = time.perf_counter()
     if mesh is not None:
         v, f = load_mesh(mesh)
