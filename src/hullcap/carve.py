@@ -955,7 +955,7 @@ def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size:
     t3 = time.perf_counter()
     info = dict(method="hierarchical", voxel_size=grid.voxel_size, max_misses=max_misses, unseen=unseen,
                 min_views=min_views, min_component_fraction=min_component_fraction,
-                min_component_voxels=min_component_voxels, top_block=1 << L,
+                min_component_voxels=min_component_voxels, top_block=1 << L, tolerance_px=float(tolerance_px),
                 voxels_before_blob_removal=int(np.count_nonzero(vol)),
                 seconds={"prepare_and_bbox": t1 - t0, "carve": t2 - t1, "components": t3 - t2,
                          "total": t3 - t0}, **stats)

@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "track": ("hullcap.track.pipeline", "track the skeleton through a take"),
     "eval": ("hullcap.metrics", "compare a run against ground truth"),
     "run": ("hullcap.pipeline", "carve, template, track, surface and metrics end to end"),
+    "batch": ("hullcap.batch", "process many takes on a dask cluster (local by default)"),
     "view": ("hullcap.viewer", "browse a run in a local 3D web viewer (viser)"),
     "config": ("hullcap.config", "print the default run configuration (TOML) or check a config file"),
     "report": ("hullcap.report", "write the self-contained HTML report of a run"),

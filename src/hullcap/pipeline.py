@@ -22,8 +22,11 @@ from .track.apf import APFConfig
 from .track.pipeline import TrackOptions
 
 def run_take(take, out, *, frames: str | None = None, config: dict | None = None, seed: int | None = None,
-             method: str | None = None, init_joints=None, progress: bool = True) -> dict:
-    """Run every stage on ``take`` into ``out``; returns the metrics (as ``hullcap eval`` computes them)."""
+             method: str | None = None, init_joints=None, hulls=None, progress: bool = True) -> dict:
+    """Run every stage on ``take`` into ``out``; returns the metrics (as ``hullcap eval`` computes them).
+
+    hulls: optional folder of pre-carved frames (:func:`hullcap.carve.carve_take`), used where present.
+    """
     from .export.gltf import write_run_glb
     from .export.tables import write_run_tables
     from .metrics import evaluate_run
@@ -49,7 +52,7 @@ def run_take(take, out, *, frames: str | None = None, config: dict | None = None
     t0 = time.perf_counter()
     init = None if r["init_joints"] in (None, "auto") else r["init_joints"]
     track_take(take_obj, out, frames=frames, method=r["method"], init_joints=init, config=search, options=topt,
-               seed=r["seed"], voxel_size=r["voxel_size"], progress=progress)
+               seed=r["seed"], voxel_size=r["voxel_size"], hulls=hulls, progress=progress)
     stages = {"track": time.perf_counter() - t0}
     if r["surface"]:
         t1 = time.perf_counter()

@@ -571,7 +571,8 @@ def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, run: dict, fps: 
 
 def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=None,
                config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
-               options: TrackOptions | None = None, template=None, progress: bool = True) -> TrackResult:
+               options: TrackOptions | None = None, template=None, hulls=None,
+               progress: bool = True) -> TrackResult:
     """Track the skeleton through ``take`` (a :class:`hullcap.take.Take` or its folder) into ``out``.
 
     frames: None (all), ``"A:B"`` (take frame numbers, B excluded) or a list; the first is the
@@ -582,7 +583,9 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     every random step (per frame ``default_rng((seed, 1, frame))``); voxel_size: metres;
     options: :class:`TrackOptions`; template: a prebuilt :class:`hullcap.template.Template` (or
     its folder, from ``hullcap template``) of the first tracked frame instead of building one
-    (``init_joints`` is then unused); progress: a progress bar.
+    (``init_joints`` is then unused); hulls: a folder of pre-carved frames
+    (``<frame:06d>.npz`` from :func:`hullcap.carve.carve_take`) used where present; progress: a
+    progress bar.
 
     Re-running with the same parameters resumes from ``out/checkpoint.npz`` (finished frames
     are not recomputed); other parameters raise :class:`HullcapError`. Returns a
@@ -694,7 +697,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
             f = sel[i]
             rng = np.random.default_rng([int(seed) % 2**32, 1, int(f) % 2**32])
             t0 = time.perf_counter()
-            hull = carve_frame(tk, f, voxel_size=voxel_size)
+            hull = _frame_hull(tk, f, voxel_size, hulls)
             t_carve = time.perf_counter() - t0
             if i == 0:
                 r = tracker.first(hull, rng)
@@ -722,6 +725,25 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
 
 
 # =========================================================================== CLI
+
+def _frame_hull(tk, frame: int, voxel_size: float, hulls):
+    """The visual hull of ``frame``: from ``hulls/<frame:06d>.npz`` when a pre-carved folder
+    (:func:`hullcap.carve.carve_take`, e.g. spread over workers by ``hullcap batch``) has it with
+    this run's voxel size and tolerance, otherwise carved here (the same rule either way)."""
+    from ..carve import DEFAULT_TOLERANCE_PX, Hull, carve_frame
+
+    if hulls is not None:
+        path = Path(hulls) / f"{int(frame):06d}.npz"
+        if path.is_file():
+            hull = Hull.load_npz(path)
+            tol = hull.info.get("tolerance_px")
+            if (abs(hull.grid.voxel_size - voxel_size) > 1e-12 or tol is None
+                    or abs(float(tol) - DEFAULT_TOLERANCE_PX) > 1e-12):
+                raise HullcapError(f"{path}: carved with {hull.grid.voxel_size} m voxels and {tol} px tolerance, "
+                                   f"this run needs {voxel_size} m and {DEFAULT_TOLERANCE_PX} px")
+            return hull
+    return carve_frame(tk, frame, voxel_size=voxel_size)
+
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("take", help="take folder (docs/take-format.md)")
