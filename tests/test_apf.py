@@ -245,11 +245,14 @@ def test_search_rejects_self_intersecting_particles(scene):
     chi_prev = chi_true.copy()
     chi_prev[sk.dof_names.index("left_shoulder_ry")] = np.deg2rad(-75)
     assert scene.collision.scores(sk.fk(chi_prev)[0])[0][0] > 0.2
-    r = annealed_search(chi_prev, sk, scene.lik, APFConfig(), np.random.default_rng(0),
-                        collision=scene.collision)
-    assert r.n_rejected > 20
-    assert scene.collision.scores(sk.fk(r.chi)[0])[0][0] <= 0.2
-    assert scene.joint_error(r.chi, chi_true) < 0.03
+    errors = []
+    for seed in range(3):  # one search's error varies 10-33 mm with the seed: judge three
+        r = annealed_search(chi_prev, sk, scene.lik, APFConfig(), np.random.default_rng(seed),
+                            collision=scene.collision)
+        assert r.n_rejected > 20
+        assert scene.collision.scores(sk.fk(r.chi)[0])[0][0] <= 0.2
+        errors.append(scene.joint_error(r.chi, chi_true))
+    assert np.median(errors) < 0.025 and max(errors) < 0.04, errors
     # when every particle collides the test is suspended: the same search as without it
     cfg = APFConfig(n_layers=3, collision_threshold=-1.0, output="best")
     a = annealed_search(chi_prev, sk, scene.lik, cfg, np.random.default_rng(1), collision=scene.collision)

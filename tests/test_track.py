@@ -224,6 +224,14 @@ def test_icp_pieces(scene):
         e1 = np.linalg.norm(sk.points(chi)[:15] - gt[f, :15], axis=1).mean()
         assert info["accepted"] and D < info["D_before"]
         assert e1 < 0.7 * e0, method
+    # the numba registration is its plain reference, segment for segment
+    T_start = sk.fk(start)[0]
+    fast = tr.icp.register(T_start, tr.likelihood, hull.centers, lab)
+    ref = tr.icp.register_reference(T_start, tr.likelihood, hull.centers, lab)
+    assert np.abs(fast.T - ref.T).max() < 1e-9 and fast.iterations == ref.iterations
+    np.testing.assert_allclose(fast.rms, ref.rms, atol=1e-12)
+    np.testing.assert_allclose(fast.inliers, ref.inliers, atol=1e-12)
+    assert np.nanmax(fast.rms) < 0.02
     # grid lookups: kernel and numpy twin agree
     g = tr.likelihood.target_grids[1]
     x = hull.centers[::50] + rng.normal(0, 0.02, (len(hull.centers[::50]), 3))

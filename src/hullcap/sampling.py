@@ -13,45 +13,72 @@ from __future__ import annotations
 import numpy as np
 
 
-def octree_leaves(ijk: np.ndarray, fill: float = 0.75) -> np.ndarray:
-    """Leaf id (N,) int64 of each voxel in the octree decomposition of the voxel set ``ijk`` (N, 3) int.
-
-    Leaves are numbered 0..n_leaves-1; voxels of one leaf share an id.
-    """
-    ijk = np.asarray(ijk, dtype=np.int64)
-    n = len(ijk)
-    if n == 0:
-        return np.zeros(0, np.int64)
-    rel = ijk - ijk.min(axis=0)
-    side = int(rel.max()) + 1
-    levels = max(0, int(np.ceil(np.log2(side))))
-    leaf = np.full(n, -1, np.int64)
-    next_id = 0
-    for level in range(levels, -1, -1):
-        todo = np.nonzero(leaf < 0)[0]
-        if len(todo) == 0:
-            break
-        cell = rel[todo] >> level
-        key = (cell[:, 0] << 42) | (cell[:, 1] << 21) | cell[:, 2]
-        uniq, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
-        full = counts >= fill * (8.0 ** level) if level > 0 else np.ones(len(uniq), bool)
-        if not np.any(full):
-            continue
-        ids = np.full(len(uniq), -1, np.int64)
-        ids[full] = next_id + np.arange(int(full.sum()))
-        next_id += int(full.sum())
-        leaf[todo] = ids[inv]
-    return leaf
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """Bits of v (uint64, < 2^21) moved to every third position (bit b → bit 3b)."""
+    v = v & np.uint64(0x1FFFFF)
+    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return v
 
 
 def _morton(ijk: np.ndarray) -> np.ndarray:
-    """Morton (z-order) code (N,) int64 of non-negative voxel indices below 2^21."""
-    rel = (np.asarray(ijk, np.int64) - np.asarray(ijk, np.int64).min(axis=0)).astype(np.uint64)
-    code = np.zeros(len(rel), np.uint64)
-    for b in range(21):
-        for a in range(3):
-            code |= ((rel[:, a] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + a)
+    """Morton (z-order) code (N,) int64 of voxel indices relative to their minimum (below 2^21):
+    bit b of axis a goes to bit 3b + a, so ``code >> 3L`` is the voxel's octree cell at level L."""
+    ijk = np.asarray(ijk, np.int64)
+    rel = (ijk - ijk.min(axis=0)).astype(np.uint64)
+    code = _spread_bits(rel[:, 0]) | (_spread_bits(rel[:, 1]) << np.uint64(1)) | (_spread_bits(rel[:, 2]) << np.uint64(2))
     return code.astype(np.int64)
+
+
+def _leaves_sorted(code: np.ndarray, levels: int, fill: float) -> np.ndarray:
+    """Leaf id (N,) of voxels sorted by Morton code ``code`` (N,): the cells of level L are the
+    runs of equal ``code >> 3L``, and a cell inside a leaf of a coarser level is wholly inside it,
+    so each level only looks at the first voxel of each run. Leaves are numbered coarse to fine."""
+    n = len(code)
+    leaf = np.full(n, -1, np.int64)
+    next_id = 0
+    for level in range(levels, -1, -1):
+        key = code >> (3 * level)
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        counts = np.diff(np.r_[starts, n])
+        new = leaf[starts] < 0
+        if level > 0:
+            new &= counts >= fill * (8.0 ** level)
+        if not new.any():
+            continue
+        ids = np.full(len(starts), -1, np.int64)
+        ids[new] = next_id + np.arange(int(new.sum()))
+        next_id += int(new.sum())
+        run = np.repeat(ids, counts)
+        leaf = np.where(run >= 0, run, leaf)
+        if level > 0 and not (leaf < 0).any():
+            break
+    return leaf
+
+
+def _levels(ijk: np.ndarray) -> int:
+    side = int((ijk.max(axis=0) - ijk.min(axis=0)).max()) + 1
+    return max(0, int(np.ceil(np.log2(side))))
+
+
+def octree_leaves(ijk: np.ndarray, fill: float = 0.75) -> np.ndarray:
+    """Leaf id (N,) int64 of each voxel in the octree decomposition of the voxel set ``ijk`` (N, 3) int.
+
+    The voxels' bounding box (from its minimum corner) is a cube of side ``2^L``; a cell whose
+    occupied fraction reaches ``fill`` is a leaf. Leaves are numbered 0..n_leaves-1; voxels of
+    one leaf share an id.
+    """
+    ijk = np.asarray(ijk, dtype=np.int64)
+    if len(ijk) == 0:
+        return np.zeros(0, np.int64)
+    code = _morton(ijk)
+    order = np.argsort(code, kind="stable")
+    leaf = np.empty(len(ijk), np.int64)
+    leaf[order] = _leaves_sorted(code[order], _levels(ijk), fill)
+    return leaf
 
 
 def _allocate(counts: np.ndarray, total: int) -> np.ndarray:
@@ -81,17 +108,22 @@ def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Gen
     ijk = np.asarray(ijk)
     labels = np.zeros(len(ijk), np.int64) if labels is None else np.asarray(labels, np.int64)
     chosen = []
+    # one stable sort by label (radix on small ints), then one Morton sort per segment
+    by_label = np.argsort(labels.astype(np.int16) if labels.max(initial=0) < 2**15 else labels, kind="stable")
+    lab_sorted = labels[by_label]
     segs = np.unique(labels) if n_segments is None else np.arange(n_segments)
     for s in segs:
-        idx = np.nonzero(labels == s)[0]
+        idx = by_label[np.searchsorted(lab_sorted, s):np.searchsorted(lab_sorted, s, side="right")]
         if len(idx) == 0:
             continue
         want = min(len(idx), max(min_per_segment, int(round(rate * len(idx)))))
-        leaf = octree_leaves(ijk[idx], fill)
-        # inside each leaf: voxels in Morton (z-curve) order, `share` picks evenly spaced along it with a
-        # random phase, so the picks are spread through the leaf rather than clumped (stratified sampling)
-        order = np.lexsort((_morton(ijk[idx]), leaf))
-        leaf_sorted = leaf[order]
+        sub = ijk[idx]
+        code = _morton(sub)
+        # inside each leaf: voxels in Morton (z-curve) order (leaves are runs of it), `share`
+        # picks evenly spaced along it with a random phase, so the picks are spread through the
+        # leaf rather than clumped (stratified sampling)
+        order = np.argsort(code, kind="stable")
+        leaf_sorted = _leaves_sorted(code[order], _levels(sub), fill)
         starts = np.flatnonzero(np.r_[True, leaf_sorted[1:] != leaf_sorted[:-1]])
         counts = np.diff(np.r_[starts, len(idx)])
         share = _allocate(counts, want)

@@ -27,8 +27,9 @@ segment. A particle is rejected when ``w`` exceeds a threshold (0.2 by default i
 Points: any labelled rest-pose set works; the detector counts points, so it wants a few hundred
 per limb at least for a meaningful fraction (e.g. a 5–10 % octree sample of the template voxels,
 denser than the likelihood's 2 %). The hot path is a numba kernel, parallel over particles, with
-a bounding-sphere test per (cylinder, segment) pair; :func:`collision_scores_numpy` is its plain
-numpy twin.
+a bounding-sphere test per (cylinder, segment) pair and then per 5 cm chunk of the segment's
+points (the same scores, ~Nx fewer point tests); :func:`collision_scores_numpy` is its plain numpy
+twin.
 """
 
 from __future__ import annotations
@@ -49,10 +50,11 @@ class SelfIntersection:
     (S, 3) a point on each axis, ``axis`` (S, 3) unit directions, ``t_lo``/``t_hi`` (S,) axial
     extent from ``base``, ``radius`` (S,), ``capacity`` (S,) own points inside the cylinder at
     rest, ``excluded`` (S, S) bool pairs that are never counted (self, parent, child).
+    ``chunk_size`` (metres): the cells the points are grouped in for culling (no effect on scores).
     """
 
     def __init__(self, skeleton, points, labels, *, radius_quantile: float = 0.5,
-                 joint_margin: float = 0.03):
+                 joint_margin: float = 0.03, chunk_size: float = 0.05):
         P = np.asarray(points, dtype=np.float64)
         L = np.asarray(labels)
         S = len(skeleton.segment_names)
@@ -95,10 +97,30 @@ class SelfIntersection:
             if p >= 0:
                 excl[s, p] = excl[p, s] = True
         self.excluded = excl
-        # points sorted by segment for the kernel
-        order = np.argsort(L, kind="stable")
+        # points sorted by segment, and within a segment by cells of ``chunk_size``: each cell
+        # is a chunk with its own bounding sphere, so the kernel skips whole chunks that cannot
+        # reach a cylinder (most of them: the cylinders sit inside their segments)
+        cell = np.floor(P / chunk_size).astype(np.int64)
+        cell -= cell.min(axis=0)
+        dims = cell.max(axis=0) + 1
+        key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+        order = np.lexsort((key, L))
         self.points, self.labels = P[order], L[order]
         self.start = np.concatenate([[0], np.cumsum(np.bincount(L, minlength=S))]).astype(np.int64)
+        ks = key[order]
+        brk = np.flatnonzero((np.diff(ks) != 0) | (np.diff(self.labels) != 0)) + 1
+        cstart = np.concatenate([[0], brk, [len(P)]]).astype(np.int64)
+        self.chunk_start = cstart
+        # chunk range of each segment: chunks never straddle segments
+        self.seg_chunks = np.searchsorted(cstart, self.start).astype(np.int64)
+        nc = len(cstart) - 1
+        self.chunk_centre = np.zeros((nc, 3))
+        self.chunk_radius = np.zeros(nc)
+        for c in range(nc):
+            pc = self.points[cstart[c]:cstart[c + 1]]
+            cen = 0.5 * (pc.min(axis=0) + pc.max(axis=0))
+            self.chunk_centre[c] = cen
+            self.chunk_radius[c] = np.sqrt(((pc - cen) ** 2).sum(axis=1).max())
         # bounding spheres (rest frame): each segment's points, each cylinder
         self.seg_centre = np.zeros((S, 3))
         self.seg_radius = np.zeros(S)
@@ -142,7 +164,8 @@ class SelfIntersection:
         worst = np.full(N, -1, np.int64)
         _scores_kernel(T, self.points, self.start, self.base, self.axis, self.t_lo, self.t_hi,
                        self.radius, self.capacity, self.excluded, self.seg_centre, self.seg_radius,
-                       self.cyl_centre, self.cyl_radius, w, worst)
+                       self.cyl_centre, self.cyl_radius, self.chunk_start, self.seg_chunks, self.chunk_centre,
+                       self.chunk_radius, w, worst)
         return w, worst
 
     def reference(self, T) -> tuple[np.ndarray, np.ndarray]:
@@ -176,7 +199,8 @@ def collision_scores_numpy(model: SelfIntersection, T) -> tuple[np.ndarray, np.n
 
 @njit(parallel=True, cache=True)
 def _scores_kernel(T, pts, start, base, axis, t_lo, t_hi, radius, capacity, excluded,
-                   seg_centre, seg_radius, cyl_centre, cyl_radius, w_out, worst_out):
+                   seg_centre, seg_radius, cyl_centre, cyl_radius, chunk_start, seg_chunks, chunk_centre,
+                   chunk_radius, w_out, worst_out):
     N = T.shape[0]
     S = start.shape[0] - 1
     for n in prange(N):
@@ -218,16 +242,28 @@ def _scores_kernel(T, pts, start, base, axis, t_lo, t_hi, radius, capacity, excl
                             acc -= base[i, a]
                         m[a, b] = acc
                 ux, uy, uz = axis[i, 0], axis[i, 1], axis[i, 2]
-                for j in range(start[g], start[g + 1]):
-                    x, y, z = pts[j, 0], pts[j, 1], pts[j, 2]
+                for c in range(seg_chunks[g], seg_chunks[g + 1]):
+                    x, y, z = chunk_centre[c, 0], chunk_centre[c, 1], chunk_centre[c, 2]
                     vx = m[0, 0] * x + m[0, 1] * y + m[0, 2] * z + m[0, 3]
                     vy = m[1, 0] * x + m[1, 1] * y + m[1, 2] * z + m[1, 3]
                     vz = m[2, 0] * x + m[2, 1] * y + m[2, 2] * z + m[2, 3]
                     ta = vx * ux + vy * uy + vz * uz
-                    if ta < t_lo[i] or ta > t_hi[i]:
+                    rc = chunk_radius[c]
+                    if ta < t_lo[i] - rc or ta > t_hi[i] + rc:
                         continue
-                    if vx * vx + vy * vy + vz * vz - ta * ta <= r2max:
-                        cnt += 1
+                    rr = radius[i] + rc
+                    if vx * vx + vy * vy + vz * vz - ta * ta > rr * rr:
+                        continue
+                    for j in range(chunk_start[c], chunk_start[c + 1]):
+                        x, y, z = pts[j, 0], pts[j, 1], pts[j, 2]
+                        vx = m[0, 0] * x + m[0, 1] * y + m[0, 2] * z + m[0, 3]
+                        vy = m[1, 0] * x + m[1, 1] * y + m[1, 2] * z + m[1, 3]
+                        vz = m[2, 0] * x + m[2, 1] * y + m[2, 2] * z + m[2, 3]
+                        ta = vx * ux + vy * uy + vz * uz
+                        if ta < t_lo[i] or ta > t_hi[i]:
+                            continue
+                        if vx * vx + vy * vy + vz * vz - ta * ta <= r2max:
+                            cnt += 1
             if cnt > 0:
                 f = cnt / capacity[i]
                 if f > best or best_i < 0:

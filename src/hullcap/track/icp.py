@@ -41,7 +41,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..errors import HullcapError
 
@@ -122,6 +122,118 @@ def grid_nearest_numpy(grid, points: np.ndarray, M: np.ndarray | None = None) ->
     k = np.argmin(d2, axis=1)  # first of equals, as the kernel
     best = cand[np.arange(len(P)), k]
     return grid.origin + best * grid.spacing, np.sqrt(d2[np.arange(len(P)), k]) * grid.spacing
+
+
+@njit(inline="always")
+def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, wx, wy, wz):
+    """The kernel rule of :func:`_grid_nearest_kernel` on one grid of a pack (records from row
+    ``off``): ``(x, y, z, d)`` the nearest candidate (metres, the grid's frame) and its distance."""
+    ux = (wx - ox) / h
+    uy = (wy - oy) / h
+    uz = (wz - oz) / h
+    ix = int(np.floor(min(max(ux, 0.0), nx - 1.0) + 0.5))
+    iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
+    iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
+    g = off + (ix * ny + iy) * nz + iz
+    best = 1e300
+    bx, by, bz = 0.0, 0.0, 0.0
+    for t in range(4):
+        cx = np.float64(rec[g, t])
+        cy = np.float64(rec[g, 4 + t])
+        cz = np.float64(rec[g, 8 + t])
+        d = (cx - ux) ** 2 + (cy - uy) ** 2 + (cz - uz) ** 2
+        if d < best:
+            best, bx, by, bz = d, cx, cy, cz
+    return ox + bx * h, oy + by * h, oz + bz * h, np.sqrt(best) * h
+
+
+@njit(parallel=True, cache=True)
+def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape, ga_origin, ga_h,
+                     gb_rec, gb_off, gb_shape, gb_origin, gb_h, iterations, reject_factor, min_reject,
+                     tolerance, rms, inl, iters):
+    """:meth:`SegmentICP.register_reference`'s loop for all active segments at once (parallel
+    over segments): T (S, 4, 4) updated in place; A / Q the template / target query points by
+    segment (start offsets a_start / q_start); ga_* the target grids (world), gb_* the template
+    grids (rest frames), as packed by the likelihood."""
+    S = T.shape[0]
+    for s in prange(S):
+        if not active[s]:
+            continue
+        a0, a1 = a_start[s], a_start[s + 1]
+        q0, q1 = q_start[s], q_start[s + 1]
+        n = (a1 - a0) + (q1 - q0)
+        src = np.empty((n, 3))
+        dst = np.empty((n, 3))
+        d = np.empty(n)
+        M = T[s].copy()
+        for it in range(1, iterations + 1):
+            k = 0
+            for j in range(a0, a1):
+                x, y, z = A[j, 0], A[j, 1], A[j, 2]
+                wx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
+                wy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
+                wz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+                bx, by, bz, dd = _pack_lookup(ga_rec, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2],
+                                              ga_origin[s, 0], ga_origin[s, 1], ga_origin[s, 2], ga_h[s], wx, wy, wz)
+                src[k, 0], src[k, 1], src[k, 2] = x, y, z
+                dst[k, 0], dst[k, 1], dst[k, 2] = bx, by, bz
+                d[k] = dd
+                k += 1
+            for j in range(q0, q1):
+                # into the rest frame: Mᵀ (q − t)
+                vx, vy, vz = Q[j, 0] - M[0, 3], Q[j, 1] - M[1, 3], Q[j, 2] - M[2, 3]
+                rx = M[0, 0] * vx + M[1, 0] * vy + M[2, 0] * vz
+                ry = M[0, 1] * vx + M[1, 1] * vy + M[2, 1] * vz
+                rz = M[0, 2] * vx + M[1, 2] * vy + M[2, 2] * vz
+                bx, by, bz, dd = _pack_lookup(gb_rec, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2],
+                                              gb_origin[s, 0], gb_origin[s, 1], gb_origin[s, 2], gb_h[s], rx, ry, rz)
+                src[k, 0], src[k, 1], src[k, 2] = bx, by, bz
+                dst[k, 0], dst[k, 1], dst[k, 2] = Q[j, 0], Q[j, 1], Q[j, 2]
+                d[k] = dd
+                k += 1
+            tau = max(min_reject, reject_factor * np.median(d))
+            m = 0
+            ca = np.zeros(3)
+            cb = np.zeros(3)
+            ss = 0.0
+            for j in range(n):
+                if d[j] <= tau:
+                    m += 1
+                    ss += d[j] * d[j]
+                    for e in range(3):
+                        ca[e] += src[j, e]
+                        cb[e] += dst[j, e]
+            if m < 3:
+                break
+            ca /= m
+            cb /= m
+            H = np.zeros((3, 3))
+            for j in range(n):
+                if d[j] <= tau:
+                    for e in range(3):
+                        for f in range(3):
+                            H[e, f] += (src[j, e] - ca[e]) * (dst[j, f] - cb[f])
+            U, _, Vt = np.linalg.svd(H)
+            R = Vt.T @ U.T
+            if np.linalg.det(R) < 0:
+                Dm = np.eye(3)
+                Dm[2, 2] = -1.0
+                R = Vt.T @ Dm @ U.T
+            tn = cb - R @ ca
+            rms[s] = np.sqrt(ss / m)
+            inl[s] = m / n
+            move = 0.0
+            for j in range(a0, a1):
+                for e in range(3):
+                    v = ((R[e, 0] - M[e, 0]) * A[j, 0] + (R[e, 1] - M[e, 1]) * A[j, 1]
+                         + (R[e, 2] - M[e, 2]) * A[j, 2] + (tn[e] - M[e, 3]))
+                    move = max(move, abs(v))
+            M[:3, :3] = R
+            M[:3, 3] = tn
+            iters[s] = it
+            if move < tolerance:
+                break
+        T[s] = M
 
 
 # --------------------------------------------------------------------------- small geometry
@@ -225,18 +337,20 @@ class SegmentICP:
         for s in range(self.n_segments):
             a = P[L == s]
             self.tpl_query.append(a[_spread(len(a), self.max_points)])
+        self._A = np.ascontiguousarray(np.concatenate(self.tpl_query) if self.tpl_query else np.zeros((0, 3)))
+        self._a_start = np.concatenate([[0], np.cumsum([len(a) for a in self.tpl_query])]).astype(np.int64)
 
     # -- pairs
-    def _target_queries(self, tgt_points, tgt_labels) -> list[np.ndarray]:
+    def target_queries(self, tgt_points, tgt_labels) -> list[np.ndarray]:
+        """Per segment, at most ``max_points`` of its target points, evenly spread in input order."""
         Q = np.asarray(tgt_points, dtype=np.float64).reshape(-1, 3)
-        QL = np.asarray(tgt_labels).astype(np.int64).reshape(-1)
+        QL = np.asarray(tgt_labels).reshape(-1)
         if len(QL) != len(Q):
             raise HullcapError(f"ICP: {len(QL)} labels for {len(Q)} target points")
-        out = []
-        for s in range(self.n_segments):
-            b = Q[QL == s]
-            out.append(b[_spread(len(b), self.max_points)])
-        return out
+        # one stable sort (radix on small ints) instead of a mask per segment
+        order = np.argsort(QL.astype(np.int16 if self.n_segments < 2**15 else np.int64), kind="stable")
+        cut = np.searchsorted(QL[order], np.arange(self.n_segments + 1))
+        return [Q[order[cut[s] + _spread(int(cut[s + 1] - cut[s]), self.max_points)]] for s in range(self.n_segments)]
 
     def _active(self, likelihood, tq) -> list[int]:
         tg, gg = likelihood.template_grids, likelihood.target_grids
@@ -258,15 +372,42 @@ class SegmentICP:
         return src[keep], dst[keep], d[keep], float(keep.mean())
 
     # -- the two methods
-    def register(self, T0: np.ndarray, likelihood, tgt_points, tgt_labels) -> ICPResult:
+    def register(self, T0: np.ndarray, likelihood, tgt_points, tgt_labels, *, queries=None) -> ICPResult:
         """Independent rigid ICP per segment from ``T0`` (S, 4, 4); ``likelihood`` after its
         ``set_target`` (its grids answer the nearest-point queries); target points (K, 3) and
-        labels (K,) of the frame to query with. Returns an :class:`ICPResult` (``chi`` None)."""
+        labels (K,) of the frame to query with (or ``queries``, what :meth:`target_queries` made
+        of them, to reuse across calls). Returns an :class:`ICPResult` (``chi`` None).
+        One numba kernel over all segments (:meth:`register_reference` is its plain twin)."""
         T0 = np.asarray(T0, dtype=np.float64)
         S = self.n_segments
         if T0.shape != (S, 4, 4):
             raise HullcapError(f"ICP: start transforms must have shape ({S}, 4, 4), got {T0.shape}")
-        tq = self._target_queries(tgt_points, tgt_labels)
+        tq = self.target_queries(tgt_points, tgt_labels) if queries is None else queries
+        active = np.zeros(S, np.bool_)
+        active[self._active(likelihood, tq)] = True
+        Q = np.concatenate(tq) if S else np.zeros((0, 3))
+        q_start = np.concatenate([[0], np.cumsum([len(x) for x in tq])]).astype(np.int64)
+        T = np.ascontiguousarray(T0.copy())
+        rms = np.full(S, np.nan)
+        inl = np.full(S, np.nan)
+        iters = np.zeros(S, np.int64)
+        ga, gb = likelihood._ga, likelihood._gb
+        _register_kernel(T, active, self._A, self._a_start, np.ascontiguousarray(Q, dtype=np.float64), q_start,
+                         ga.records, ga.offset, ga.shape, ga.origin, ga.spacing,
+                         gb.records, gb.offset, gb.shape, gb.origin, gb.spacing,
+                         self.iterations, self.reject_factor, self.min_reject, self.tolerance, rms, inl, iters)
+        return ICPResult(T, rms, inl, None, int(iters.max()) if S else 0)
+
+    def register_reference(self, T0: np.ndarray, likelihood, tgt_points, tgt_labels) -> ICPResult:
+        """Independent rigid ICP per segment from ``T0`` (S, 4, 4); ``likelihood`` after its
+        ``set_target`` (its grids answer the nearest-point queries); target points (K, 3) and
+        labels (K,) of the frame to query with. Returns an :class:`ICPResult` (``chi`` None).
+        Plain numpy/Python: the reference :meth:`register` (one numba kernel) is tested against."""
+        T0 = np.asarray(T0, dtype=np.float64)
+        S = self.n_segments
+        if T0.shape != (S, 4, 4):
+            raise HullcapError(f"ICP: start transforms must have shape ({S}, 4, 4), got {T0.shape}")
+        tq = self.target_queries(tgt_points, tgt_labels)
         T = T0.copy()
         rms = np.full(S, np.nan)
         inl = np.full(S, np.nan)
@@ -291,7 +432,7 @@ class SegmentICP:
         bounded Levenberg–Marquardt step on all DOFs (see the module docstring)."""
         chi = skeleton.clip(np.asarray(chi0, dtype=np.float64))
         S = self.n_segments
-        tq = self._target_queries(tgt_points, tgt_labels)
+        tq = self.target_queries(tgt_points, tgt_labels)
         active = self._active(likelihood, tq)
         rms = np.full(S, np.nan)
         inl = np.full(S, np.nan)
@@ -408,8 +549,9 @@ def refine_pose(skeleton, chi, icp: SegmentICP, likelihood, tgt_points, tgt_labe
         rms = res.rms
     else:
         cur = chi
+        tq = icp.target_queries(tgt_points, tgt_labels)
         for _ in range(max(1, rounds)):
-            res = icp.register(skeleton.fk(cur)[0], likelihood, tgt_points, tgt_labels)
+            res = icp.register(skeleton.fk(cur)[0], likelihood, tgt_points, tgt_labels, queries=tq)
             rms = res.rms
             X, idx = joint_targets(skeleton, res.T)
             cur = skeleton.fit_points(X, idx, chi0=cur, robust=False, max_iter=max_iter)

@@ -40,7 +40,12 @@ and equal to it whenever the query's nearest point is among its node's 4 nearest
 and 0.6 mm for 30° off; particle ranking Spearman ≥ 0.9998; 8 MB of grids; ~20 µs per particle on
 one core. A query outside the grid uses the nearest boundary node: still the distance to a real
 point, only less often the nearest one. Dense voxel sets get grids at their own voxel spacing,
-stored as solids (:meth:`KnnGrid._solid`), where lookups are exact.
+built as solids from an exact feature transform (:func:`hullcap.distance.feature_transform`,
+:func:`_solid_records`):
+an occupied node answers itself, any other node holds its own nearest voxel and those of its face
+neighbours. Lookups are then exact for 99.3–99.7 % of queries within 2 cm of a segment (the rest
+0.008 mm too far on average), and a whole labelled hull (15 grids, ~570 k nodes) takes ~35 ms
+instead of the ~300 ms of the z-sorted sweep.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ from numba import njit, prange
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from ..distance import feature_transform
 from ..errors import HullcapError
 
 __all__ = ["C1", "C2", "DEFAULT_MARGIN", "DEFAULT_SPACING", "DENSE_MARGIN", "K", "N_SEGMENTS", "KnnGrid",
@@ -72,7 +78,7 @@ K = 4
 
 # A node's record: x[0:4], y[4:8], z[8:12] in grid units, padded to one 64-byte cache line.
 _REC = 16
-# Above this many points a set on the node lattice is treated as a solid (see KnnGrid._solid).
+# Above this many points a set on the node lattice is treated as a solid (see _solid_records).
 _SOLID_MIN_POINTS = 256
 
 
@@ -240,13 +246,12 @@ def _grow(r):
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def _knn_kernel(qx, qy, qz, nx, ny, nz, k, rec, skip, hint):
+def _knn_kernel(qx, qy, qz, nx, ny, nz, k, rec):
     """rec[g, t], rec[g, k + t], rec[g, 2k + t] = the t-th nearest of the points q to node
-    g = (i·ny + j)·nz + l (grid units; q sorted by z), for every node with skip[g] == 0 (the
-    others are left alone; hint[g] is then an estimate of their k-th distance). Exact: the search
-    of a node is bounded by its neighbours' k-th distance + 1 (triangle inequality), a row (i, j, ·)
-    only looks at the points within its largest bound, and a node that finds fewer than k points
-    under its bound (possible only after a skipped node's estimate) is searched again unbounded."""
+    g = (i·ny + j)·nz + l (grid units; q sorted by z). Exact: the search of a node is bounded by
+    its neighbours' k-th distance + 1 (triangle inequality), a row (i, j, ·) only looks at the
+    points within its largest bound, and a node that finds fewer than k points under its bound
+    (float rounding at the bound) is searched again unbounded."""
     n = len(qx)
     kk = min(k, n)
     for i in prange(nx):
@@ -279,10 +284,6 @@ def _knn_kernel(qx, qy, qz, nx, ny, nz, k, rec, skip, hint):
                 while mid < m and qz[sel[mid]] < fl:
                     mid += 1
                 g = (i * ny + j) * nz + l
-                if skip[g]:
-                    last = hint[g]
-                    prev[l] = last
-                    continue
                 b = min(last, prev[l])
                 bound = _grow(b) if b < _BIG else _BIG
                 _sweep(sel, m, dxy, qz, mid, fl, bd, bi, k, bound)
@@ -295,6 +296,66 @@ def _knn_kernel(qx, qy, qz, nx, ny, nz, k, rec, skip, hint):
                     rec[g, 2 * k + t] = qz[p]
                 last = np.sqrt(bd[kk - 1])
                 prev[l] = last
+
+
+@njit(parallel=True, cache=True)
+def _solid_records(occ, ft, k, rec, nbr):
+    """Candidate records of a dense set on the node lattice from its feature transform ``ft``:
+    an occupied node holds itself (the exact answer for every query in its cell); any other node
+    its own nearest occupied node and the nearest (to it) distinct ones of its 26 neighbours'
+    nearest nodes: where the nearest point changes inside a node's cell, it is one of those."""
+    nx, ny, nz = occ.shape
+    NB = nbr.shape[0]
+    for i in prange(nx):
+        cand = np.empty((NB, 3), np.int32)
+        cd = np.empty(NB, np.int64)
+        for j in range(ny):
+            for l in range(nz):
+                g = (i * ny + j) * nz + l
+                if occ[i, j, l]:
+                    for t in range(k):
+                        rec[g, t] = i
+                        rec[g, k + t] = j
+                        rec[g, 2 * k + t] = l
+                    continue
+                m = 0
+                for e in range(NB):
+                    a = i + nbr[e, 0]
+                    b = j + nbr[e, 1]
+                    c = l + nbr[e, 2]
+                    if a < 0 or a >= nx or b < 0 or b >= ny or c < 0 or c >= nz:
+                        continue
+                    x, y, w = ft[a, b, c, 0], ft[a, b, c, 1], ft[a, b, c, 2]
+                    dup = False
+                    for u in range(m):
+                        if cand[u, 0] == x and cand[u, 1] == y and cand[u, 2] == w:
+                            dup = True
+                            break
+                    if dup:
+                        continue
+                    cand[m, 0], cand[m, 1], cand[m, 2] = x, y, w
+                    cd[m] = (x - i) * (x - i) + (y - j) * (y - j) + (w - l) * (w - l)
+                    m += 1
+                # the k nearest of the m distinct candidates to this node (partial selection)
+                for t in range(min(k, m)):
+                    b = t
+                    for u in range(t + 1, m):
+                        if cd[u] < cd[b]:
+                            b = u
+                    if b != t:
+                        for e in range(3):
+                            cand[t, e], cand[b, e] = cand[b, e], cand[t, e]
+                        cd[t], cd[b] = cd[b], cd[t]
+                for t in range(k):
+                    u = t if t < m else 0
+                    rec[g, t] = cand[u, 0]
+                    rec[g, k + t] = cand[u, 1]
+                    rec[g, 2 * k + t] = cand[u, 2]
+
+
+#: The node itself first, then its 6 face neighbours (the candidates of a node outside a solid).
+_NBR = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], np.int64)
+_NBR26 = np.array([[a, b, c] for a in (0, -1, 1) for b in (0, -1, 1) for c in (0, -1, 1)], np.int64)
 
 
 def _aligned_records(n: int) -> np.ndarray:
@@ -312,12 +373,40 @@ class KnnGrid:
     the lattice of spacing ``spacing`` through the first point), ``spacing``, ``shape`` (3,) node
     counts (each ≥ 2), ``records`` (X·Y·Z, 16) float32: row ``(i·Y + j)·Z + l`` holds the node's 4
     nearest points in grid units ``(p − origin) / spacing`` as x[0:4], y[4:8], z[8:12] (nearest
-    first; a set of fewer than 4 points repeats its nearest). For a set of more than 256 points
-    all on the node lattice, a node that is one of the points holds itself 4 times instead (see
-    :meth:`_solid`: the exact answer for every query nearest to that node).
+    first; a set of fewer than 4 points repeats its nearest). A set of more than 256 points all on
+    the node lattice (voxel centres) is a *solid* instead (:func:`_solid_records`): a node that is
+    one of the points holds itself 4 times (the exact answer for every query nearest to it), any
+    other node its nearest point and the nearest of its face neighbours' nearest points.
+    ``records``: optional (X·Y·Z, 16) float32 array to fill (a slice of a pack of grids).
     """
 
-    def __init__(self, points, spacing: float = DEFAULT_SPACING, margin: float = DEFAULT_MARGIN):
+    def __init__(self, points, spacing: float = DEFAULT_SPACING, margin: float = DEFAULT_MARGIN, *,
+                 records: np.ndarray | None = None):
+        P, h, lo, shape = self.layout(points, spacing, margin)
+        self.origin, self.spacing, self.shape = lo, h, shape
+        n_nodes = int(np.prod(shape))
+        if records is None:
+            records = _aligned_records(n_nodes)
+        elif records.shape != (n_nodes, _REC) or records.dtype != np.float32:
+            raise HullcapError(f"candidate grid: records must be ({n_nodes}, {_REC}) float32")
+        self.records = records
+        ijk = np.rint((P - lo) / h).astype(np.int64)
+        on_lattice = np.abs((P - lo) / h - ijk).max() < 1e-4
+        if on_lattice and len(P) > _SOLID_MIN_POINTS:
+            occ = np.zeros(tuple(int(v) for v in shape), bool)
+            occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+            _solid_records(occ, feature_transform(occ), K, self.records, _NBR)
+            return
+        q = ((P - lo) / h).astype(np.float32)
+        q = q[np.argsort(q[:, 2], kind="stable")]
+        _knn_kernel(q[:, 0].copy(), q[:, 1].copy(), q[:, 2].copy(), int(shape[0]), int(shape[1]), int(shape[2]),
+                    K, self.records)
+
+    @staticmethod
+    def layout(points, spacing: float, margin: float):
+        """``(points (M, 3) float64, spacing, origin (3,), shape (3,))`` of the grid around
+        ``points``: nodes on the lattice through the first point, so that points on a voxel
+        lattice of this spacing (hull voxel centres) sit on nodes, where lookups are exact."""
         P = np.asarray(points, dtype=np.float64)
         if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0:
             raise HullcapError(f"candidate grid: need (M ≥ 1, 3) points, got {P.shape}")
@@ -326,45 +415,9 @@ class KnnGrid:
         if not (np.isfinite(margin) and margin >= 0):
             raise HullcapError(f"candidate grid margin {margin!r} m must be ≥ 0")
         h = float(spacing)
-        # nodes on the lattice through the first point: points on a voxel lattice of this spacing
-        # (hull voxel centres) then sit on nodes, where a dense set's lookups are exact
         lo = P[0] + np.floor((P.min(axis=0) - margin - P[0]) / h) * h
         shape = np.maximum(np.ceil((P.max(axis=0) + margin - lo) / h - 1e-9).astype(np.int64) + 1, 2)
-        self.origin, self.spacing, self.shape = lo, h, shape
-        n_nodes = int(np.prod(shape))
-        self.records = _aligned_records(n_nodes)
-        skip = np.zeros(n_nodes, np.uint8)
-        hint = np.zeros(n_nodes, np.float32)
-        ijk = np.rint((P - lo) / h).astype(np.int64)
-        on_lattice = np.abs((P - lo) / h - ijk).max() < 1e-4
-        if on_lattice and len(P) > _SOLID_MIN_POINTS:
-            P = self._solid(P, ijk, skip, hint)
-        q = ((P - lo) / h).astype(np.float32)
-        q = q[np.argsort(q[:, 2], kind="stable")]
-        _knn_kernel(q[:, 0].copy(), q[:, 1].copy(), q[:, 2].copy(),
-                    int(shape[0]), int(shape[1]), int(shape[2]), K, self.records, skip, hint)
-
-    def _solid(self, P: np.ndarray, ijk: np.ndarray, skip: np.ndarray, hint: np.ndarray) -> np.ndarray:
-        """A dense set on the node lattice (voxel centres at this spacing): the nearest point of a
-        query whose nearest node is occupied is that node (its cube is the node's Voronoi cell), and
-        of any other query it is a boundary voxel (one with a 6-neighbour outside the set: from an
-        interior voxel a step towards the query gets closer). So occupied nodes store themselves and
-        the search runs over the boundary voxels only. Returns the points to search."""
-        shape = tuple(int(v) for v in self.shape)
-        occ = np.zeros(shape, bool)
-        occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
-        inner = ndimage.binary_erosion(occ, ndimage.generate_binary_structure(3, 1), border_value=0)
-        flat = np.flatnonzero(occ)
-        node = np.stack(np.unravel_index(flat, shape), 1).astype(np.float32)
-        self.records[flat, 0:K] = node[:, 0:1]
-        self.records[flat, K:2 * K] = node[:, 1:2]
-        self.records[flat, 2 * K:3 * K] = node[:, 2:3]
-        skip[flat] = 1
-        # an occupied node's k-th distance to the boundary set: about its distance to the outside
-        hint[flat] = ndimage.distance_transform_edt(occ).ravel()[flat] + 2.0
-        boundary = occ & ~inner
-        keep = boundary[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
-        return P[keep]
+        return P, h, lo, shape
 
     @property
     def n_nodes(self) -> int:
@@ -383,27 +436,27 @@ class KnnGrid:
 
 
 class _GridPack:
-    """The segments' grids concatenated for the kernel (segments without a grid are never looked up)."""
+    """The segments' grids built into one record array for the kernel: ``sets[s]`` is
+    ``(points, spacing, margin)`` or None (a segment that is never looked up)."""
 
-    def __init__(self, grids: list):
-        S = len(grids)
-        self.grids = grids
+    def __init__(self, sets: list):
+        S = len(sets)
         self.shape = np.full((S, 3), 2, np.int64)
         self.origin = np.zeros((S, 3))
         self.spacing = np.ones(S)
         sizes = np.zeros(S, np.int64)
-        for s, g in enumerate(grids):
-            if g is not None:
-                self.shape[s], self.origin[s], self.spacing[s], sizes[s] = g.shape, g.origin, g.spacing, g.n_nodes
+        for s, spec in enumerate(sets):
+            if spec is not None:
+                _, self.spacing[s], self.origin[s], self.shape[s] = KnnGrid.layout(*spec)
+                sizes[s] = int(np.prod(self.shape[s]))
         self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         if sizes.sum() * _REC >= 2**31:
             raise HullcapError(f"likelihood grids too large ({int(sizes.sum())} nodes): use a coarser spacing")
         self.records = _aligned_records(max(int(sizes.sum()), 1))
-        for s, g in enumerate(grids):
-            if g is not None:
-                view = self.records[self.offset[s]:self.offset[s] + sizes[s]]
-                view[:] = g.records
-                g.records = view  # one copy of the records, not two
+        # each grid fills its own slice of the pack: one copy of the records, none made
+        self.grids = [None if spec is None else
+                      KnnGrid(*spec, records=self.records[self.offset[s]:self.offset[s] + sizes[s]])
+                      for s, spec in enumerate(sets)]
         self.flat = self.records.reshape(-1)
 
     @property
@@ -557,18 +610,32 @@ class Likelihood:
         self.tpl_points, self.tpl_labels, self.tpl_dense = P, L, dense
         self.n1 = np.bincount(L, minlength=n_segments)
         self._p1 = _by_segment(P, L, n_segments)
-        self.template_grids = self._grids(P, L, dense, self.n1 > 0, template_margin)
-        self._gb = _GridPack(self.template_grids)
+        self._h_dense = None if dense is None else _lattice_spacing(dense[0])
+        self._gb = self._grids(P, L, dense, self.n1 > 0, template_margin)
+        self.template_grids = self._gb.grids
         self._ga = None
 
-    def _grids(self, P, L, dense, wanted, margin) -> list:
+    def _grids(self, P, L, dense, wanted, margin) -> "_GridPack":
         """Per-segment grids of the sample (P, L), or of the dense set when given."""
         if dense is None:
-            return [KnnGrid(P[L == s], self.spacing, margin) if wanted[s] else None
-                    for s in range(self.n_segments)]
-        h = self.dense_spacing or _lattice_spacing(dense[0]) or self.spacing
-        return [KnnGrid(dense[0][dense[1] == s], h, self.dense_margin) if wanted[s] else None
-                for s in range(self.n_segments)]
+            pts, lab, h, m = P, L, self.spacing, margin
+        else:
+            pts, lab, m = dense[0], dense[1], self.dense_margin
+            h = self.dense_spacing or self._dense_h(pts) or self.spacing
+        order = np.argsort(lab, kind="stable")
+        cut = np.searchsorted(lab[order], np.arange(self.n_segments + 1))
+        return _GridPack([(pts[order[cut[s]:cut[s + 1]]], h, m) if wanted[s] else None
+                          for s in range(self.n_segments)])
+
+    def _dense_h(self, P: np.ndarray) -> float | None:
+        """The lattice spacing of a dense set: the template's, when the set lies on a lattice of
+        that spacing (hull voxels of the same take), else measured (:func:`_lattice_spacing`)."""
+        h = getattr(self, "_h_dense", None)
+        if h is not None and len(P):
+            off = (P - P[0]) / h
+            if np.abs(off - np.rint(off)).max() < 1e-4:
+                return h
+        return _lattice_spacing(P)
 
     def set_target(self, tgt_points, tgt_labels, tgt_dense=None) -> None:
         """Set the frame's labelled target sample ``tgt_points`` (M2, 3) metres, ``tgt_labels``
@@ -579,8 +646,8 @@ class Likelihood:
         self.tgt_points, self.tgt_labels, self.tgt_dense = P, L, dense
         self.n2 = np.bincount(L, minlength=self.n_segments)
         self._p2 = _by_segment(P, L, self.n_segments)
-        self.target_grids = self._grids(P, L, dense, (self.n2 > 0) & (self.n1 > 0), self.target_margin)
-        self._ga = _GridPack(self.target_grids)
+        self._ga = self._grids(P, L, dense, (self.n2 > 0) & (self.n1 > 0), self.target_margin)
+        self.target_grids = self._ga.grids
 
     def _need_target(self) -> None:
         if self._ga is None:

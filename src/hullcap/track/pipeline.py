@@ -370,15 +370,14 @@ class Tracker:
         and the hull: the mean over (up to ``n_hull``) hull voxels of the distance to the nearest
         posed template voxel, plus the mean over the template sample of the posed points'
         distance outside the hull, each distance capped at ``cap`` (a chamfer distance)."""
-        from scipy import ndimage
+        from ..distance import capped_distance
 
         ijk = hull.ijk
-        lo = ijk.min(axis=0) - 6
-        hi = ijk.max(axis=0) + 7
-        occ = np.zeros(tuple(hi - lo), dtype=bool)
+        lo = ijk.min(axis=0)
+        occ = np.zeros(tuple(ijk.max(axis=0) - lo + 1), dtype=bool)
         occ[tuple((ijk - lo).T)] = True
         vs = hull.grid.voxel_size
-        outside = ndimage.distance_transform_edt(~occ) * vs
+        r = int(np.ceil(cap / vs))
         step = max(1, len(ijk) // n_hull)
         hp = hull.centers[::step]
         tp, tl = self.template.sample_centers, self.template.sample_labels
@@ -388,9 +387,7 @@ class Tracker:
             cov = np.minimum(self.labeller.label(hp, T)[1], cap).mean()
             posed = np.einsum("nij,nj->ni", T[tl, :3, :3], tp) + T[tl, :3, 3]
             idx = np.floor((posed - hull.grid.origin) / vs).astype(np.int64) - lo
-            inside = np.all((idx >= 0) & (idx < occ.shape), axis=1)
-            d = np.full(len(posed), cap)
-            d[inside] = np.minimum(outside[tuple(idx[inside].T)], cap)
+            d = np.minimum(capped_distance(occ, idx, r) * vs, cap)
             out[k] = cov + d.mean()
         return out
 

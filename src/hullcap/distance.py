@@ -1,0 +1,190 @@
+"""Exact Euclidean distance and feature transforms of voxel volumes (numba).
+
+Felzenszwalb and Huttenlocher's separable algorithm: three passes of the exact 1-D squared
+distance transform (the lower envelope of parabolas), along z, y and x, each parallel over lines.
+Distances are in voxels (multiply by the voxel size for metres). The results equal
+``scipy.ndimage.distance_transform_edt(~occ, return_indices=True)`` (distances exactly; where two
+voxels are equally near, the index may be either), at a fraction of its cost on the volumes of
+the tracker (measured in tests/test_distance.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .errors import HullcapError
+
+__all__ = ["capped_distance", "distance_transform", "feature_transform"]
+
+_INF = 3e38
+
+
+@njit(inline="always")
+def _envelope_1d(f, n, v, z, out_d, out_a):
+    """Lower envelope of the parabolas ``(q − i)² + f[i]`` over the finite f[i] (Felzenszwalb and
+    Huttenlocher's exact 1-D squared distance transform): out_d[q] the minimum, out_a[q] the
+    minimizing i (−1 and _INF when no f[i] is finite). v (n,) int, z (n + 1,) scratch."""
+    k = -1
+    for q in range(n):
+        fq = f[q]
+        if fq >= _INF:
+            continue
+        if k < 0:
+            k = 0
+            v[0] = q
+            z[0] = -_INF
+            z[1] = _INF
+            continue
+        s = ((fq + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+        while s <= z[k]:
+            k -= 1
+            s = ((fq + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = _INF
+    if k < 0:
+        for q in range(n):
+            out_d[q] = _INF
+            out_a[q] = -1
+        return
+    k = 0
+    for q in range(n):
+        while z[k + 1] < q:
+            k += 1
+        out_d[q] = (q - v[k]) * (q - v[k]) + f[v[k]]
+        out_a[q] = v[k]
+
+
+@njit(parallel=True, cache=True)
+def _feature_kernel(occ):
+    """Exact nearest occupied node of every node of ``occ`` (nx, ny, nz) bool (at least one
+    occupied): (nx, ny, nz, 3) int32 node indices, by three separable 1-D passes (z, y, x)."""
+    nx, ny, nz = occ.shape
+    d = np.empty((nx, ny, nz), np.float64)
+    fz = np.empty((nx, ny, nz), np.int32)
+    fy = np.empty((nx, ny, nz), np.int32)
+    fx = np.empty((nx, ny, nz), np.int32)
+    for i in prange(nx):
+        f = np.empty(nz)
+        v = np.empty(nz, np.int64)
+        z = np.empty(nz + 1)
+        od = np.empty(nz)
+        oa = np.empty(nz, np.int64)
+        for j in range(ny):
+            for l in range(nz):
+                f[l] = 0.0 if occ[i, j, l] else _INF
+            _envelope_1d(f, nz, v, z, od, oa)
+            for l in range(nz):
+                d[i, j, l] = od[l]
+                fz[i, j, l] = oa[l]
+    for i in prange(nx):
+        f = np.empty(ny)
+        v = np.empty(ny, np.int64)
+        z = np.empty(ny + 1)
+        od = np.empty(ny)
+        oa = np.empty(ny, np.int64)
+        col = np.empty(ny, np.int32)
+        for l in range(nz):
+            for j in range(ny):
+                f[j] = d[i, j, l]
+                col[j] = fz[i, j, l]
+            _envelope_1d(f, ny, v, z, od, oa)
+            for j in range(ny):
+                d[i, j, l] = od[j]
+                fy[i, j, l] = oa[j]
+                fz[i, j, l] = col[oa[j]] if oa[j] >= 0 else -1
+    out = np.empty((nx, ny, nz, 3), np.int32)
+    for j in prange(ny):
+        f = np.empty(nx)
+        v = np.empty(nx, np.int64)
+        z = np.empty(nx + 1)
+        od = np.empty(nx)
+        oa = np.empty(nx, np.int64)
+        for l in range(nz):
+            for i in range(nx):
+                f[i] = d[i, j, l]
+            _envelope_1d(f, nx, v, z, od, oa)
+            for i in range(nx):
+                a = oa[i]
+                out[i, j, l, 0] = a
+                out[i, j, l, 1] = fy[a, j, l]
+                out[i, j, l, 2] = fz[a, j, l]
+    return out
+
+
+
+@njit(parallel=True, cache=True)
+def _distance_kernel(ft, out):
+    nx, ny, nz = out.shape
+    for i in prange(nx):
+        for j in range(ny):
+            for l in range(nz):
+                a = ft[i, j, l, 0] - i
+                b = ft[i, j, l, 1] - j
+                c = ft[i, j, l, 2] - l
+                out[i, j, l] = np.sqrt(np.float64(a * a + b * b + c * c))
+
+
+def _check(occ) -> np.ndarray:
+    occ = np.ascontiguousarray(occ, dtype=np.bool_)
+    if occ.ndim != 3:
+        raise HullcapError(f"distance transform: need a 3-D volume, got shape {occ.shape}")
+    if not occ.any():
+        raise HullcapError("distance transform: the volume has no occupied voxel")
+    return occ
+
+
+def feature_transform(occ) -> np.ndarray:
+    """Nearest occupied voxel of every voxel of ``occ`` (X, Y, Z) bool (at least one occupied):
+    (X, Y, Z, 3) int32 voxel indices (an occupied voxel is its own)."""
+    return _feature_kernel(_check(occ))
+
+
+def distance_transform(occ) -> np.ndarray:
+    """Distance (X, Y, Z) float64, in voxels, from every voxel centre to the nearest occupied
+    voxel centre of ``occ`` (0 on occupied voxels)."""
+    ft = feature_transform(occ)
+    out = np.empty(ft.shape[:3])
+    _distance_kernel(ft, out)
+    return out
+
+
+@njit(cache=True)
+def _capped_kernel(occ, ijk, r, out):
+    nx, ny, nz = occ.shape
+    cap2 = r * r
+    for q in range(ijk.shape[0]):
+        i, j, l = ijk[q, 0], ijk[q, 1], ijk[q, 2]
+        if 0 <= i < nx and 0 <= j < ny and 0 <= l < nz and occ[i, j, l]:
+            out[q] = 0.0
+            continue
+        best = cap2
+        for a in range(max(i - r, 0), min(i + r + 1, nx)):
+            da = (a - i) * (a - i)
+            if da >= best:
+                continue
+            for b in range(max(j - r, 0), min(j + r + 1, ny)):
+                db = da + (b - j) * (b - j)
+                if db >= best:
+                    continue
+                for c in range(max(l - r, 0), min(l + r + 1, nz)):
+                    dc = db + (c - l) * (c - l)
+                    if dc < best and occ[a, b, c]:
+                        best = dc
+        out[q] = np.sqrt(np.float64(best))
+
+
+def capped_distance(occ, ijk, cap: int) -> np.ndarray:
+    """Distance (N,) in voxels from voxel centres ``ijk`` (N, 3) int (may lie outside the volume)
+    to the nearest occupied voxel centre of ``occ``, capped at ``cap`` voxels: the same numbers as
+    ``np.minimum(distance_transform(occ)[ijk], cap)`` for voxels inside, found by searching only
+    the ``cap`` neighbourhood of each voxel (cheap when a few thousand points need it)."""
+    occ = np.ascontiguousarray(occ, dtype=np.bool_)
+    ijk = np.ascontiguousarray(np.asarray(ijk, dtype=np.int64).reshape(-1, 3))
+    if occ.ndim != 3:
+        raise HullcapError(f"capped distance: need a 3-D volume, got shape {occ.shape}")
+    out = np.empty(len(ijk))
+    _capped_kernel(occ, ijk, int(cap), out)
+    return out

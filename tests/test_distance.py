@@ -1,0 +1,50 @@
+"""The numba distance / feature transforms against scipy's exact EDT."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from hullcap.distance import capped_distance, distance_transform, feature_transform
+from hullcap.errors import HullcapError
+
+
+@pytest.mark.parametrize("shape, density, seed", [((17, 23, 9), 0.02, 0), ((40, 31, 52), 0.3, 1),
+                                                   ((1, 5, 70), 0.1, 2), ((30, 30, 30), 0.0005, 3)])
+def test_matches_scipy(shape, density, seed):
+    rng = np.random.default_rng(seed)
+    occ = rng.random(shape) < density
+    occ[tuple(rng.integers(0, s) for s in shape)] = True
+    d_ref, idx = ndimage.distance_transform_edt(~occ, return_indices=True)
+    np.testing.assert_allclose(distance_transform(occ), d_ref, rtol=0, atol=1e-9)
+    ft = feature_transform(occ)
+    # every feature is occupied and exactly as near as scipy's (ties may pick another voxel)
+    assert occ[ft[..., 0], ft[..., 1], ft[..., 2]].all()
+    grid = np.indices(shape).transpose(1, 2, 3, 0)
+    np.testing.assert_allclose(np.linalg.norm(ft - grid, axis=-1), d_ref, atol=1e-9)
+
+
+def test_solid_blob():
+    """A body-like solid (an ellipsoid): zero inside, the exact distance outside."""
+    g = np.indices((60, 40, 90)).astype(float)
+    occ = ((g[0] - 30) / 20) ** 2 + ((g[1] - 20) / 12) ** 2 + ((g[2] - 45) / 40) ** 2 <= 1
+    d = distance_transform(occ)
+    assert np.all(d[occ] == 0)
+    np.testing.assert_allclose(d, ndimage.distance_transform_edt(~occ), atol=1e-9)
+
+
+def test_errors():
+    with pytest.raises(HullcapError, match="no occupied"):
+        distance_transform(np.zeros((3, 3, 3), bool))
+    with pytest.raises(HullcapError, match="3-D"):
+        feature_transform(np.ones((3, 3), bool))
+
+
+def test_capped_distance_matches_the_full_transform():
+    rng = np.random.default_rng(4)
+    occ = rng.random((25, 30, 35)) < 0.01
+    q = rng.integers(-8, 33, (3000, 3))
+    pad = 12  # the full transform of a padded volume reaches the queries outside the box
+    big = np.pad(occ, pad)
+    full = distance_transform(big)[tuple((q + pad).T)]
+    for cap in (1, 3, 5):
+        np.testing.assert_allclose(capped_distance(occ, q, cap), np.minimum(full, cap), atol=1e-12)
