@@ -239,7 +239,9 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Motion:
     if motion_line is None:
         raise MotionError(f"{source}: no MOTION section")
     hier = _parse_hierarchy(lines[:motion_line], source)
-    frames, frame_time, values = _parse_motion(lines, motion_line, hier["n_channels"], source)
+    bare = [n for n, ch in zip(hier["names"], hier["channels"]) if not ch]
+    hint = f" (joints without CHANNELS: {', '.join(bare[:5])}{'…' if len(bare) > 5 else ''})" if bare else ""
+    frames, frame_time, values = _parse_motion(lines, motion_line, hier["n_channels"], source, hint)
     try:
         return Motion(
             names=hier["names"],
@@ -401,8 +403,9 @@ def _parse_joint(tk: _Tokens, out: dict, parent: int) -> None:
         raise MotionError(f"{source}:{n}: joint {name!r} has no OFFSET")
 
 
-def _parse_motion(lines: Sequence[str], motion_line: int, n_channels: int, source: str):
-    """Parse the MOTION section starting at 0-based line ``motion_line``."""
+def _parse_motion(lines: Sequence[str], motion_line: int, n_channels: int, source: str, hint: str = ""):
+    """Parse the MOTION section starting at 0-based line ``motion_line``; ``hint`` ends channel-count
+    messages (the joints without CHANNELS, a likely cause)."""
     i = motion_line + 1
 
     def next_nonblank(i):
@@ -434,7 +437,7 @@ def _parse_motion(lines: Sequence[str], motion_line: int, n_channels: int, sourc
             row_lines.append(k + 1)
     if n_channels == 0:
         if rows:
-            raise MotionError(f"{source}:{row_lines[0]}: the hierarchy has no channels but frame data follows")
+            raise MotionError(f"{source}:{row_lines[0]}: the hierarchy has no channels but frame data follows{hint}")
         return n_frames, frame_time, np.zeros((n_frames, 0))
     if len(rows) < n_frames:
         last = row_lines[-1] if row_lines else data_start
@@ -450,7 +453,7 @@ def _parse_motion(lines: Sequence[str], motion_line: int, n_channels: int, sourc
         parts = line.split()
         if len(parts) != n_channels:
             raise MotionError(
-                f"{source}:{ln}: frame has {len(parts)} values, the hierarchy declares {n_channels} channels"
+                f"{source}:{ln}: frame has {len(parts)} values, the hierarchy declares {n_channels} channels{hint}"
             )
         if _NOT_NUMERIC.search(line):
             bad = next(p for p in parts if _NOT_NUMERIC.search(p))

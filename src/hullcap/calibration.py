@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import inspect
 import json
-import math
 import re
 import tomllib
 import xml.etree.ElementTree as ET
@@ -130,7 +129,7 @@ def _image_size_param(path, image_size) -> tuple[int, int]:
         w, h = (int(v) for v in image_size)
         if (w, h) != tuple(float(v) for v in image_size):
             raise ValueError
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise CalibrationError(f"{path}: image size must be (width, height) integers, got {image_size!r}") from None
     if w <= 0 or h <= 0:
         raise CalibrationError(f"{path}: image size {w}x{h} is not positive")
@@ -399,29 +398,66 @@ def _fs_open(path: Path):
         raise CalibrationError(f"{path}: malformed OpenCV FileStorage file ({str(cause).strip()[:200]})") from None
     if not fs.isOpened():
         raise CalibrationError(f"{path}: cannot open as an OpenCV FileStorage file")
+    if not fs.root().isMap():
+        fs.release()
+        raise CalibrationError(f"{path}: not an OpenCV FileStorage file of named nodes (its top level is not a map)")
     return fs
+
+
+def _fs_numbers(path: Path, key: str, node) -> list[float]:
+    """The items of a sequence node as floats; CalibrationError naming ``key`` for a non-number."""
+    vals = []
+    for i in range(node.size()):
+        it = node.at(i)
+        if not (it.isReal() or it.isInt()):
+            raise CalibrationError(f"{path}: {key}: item {i} is not a number")
+        vals.append(it.real())
+    return vals
+
+
+def _fs_matrix(path: Path, key: str, node) -> np.ndarray:
+    """An ``!!opencv-matrix`` map node (rows, cols, dt, data) as a float64 (rows, cols·channels) array.
+
+    Parsed here rather than with ``FileNode.mat()``: on a malformed matrix (a missing ``cols``, a
+    ``data`` of the wrong length) OpenCV 5.1's ``mat()`` raises and leaves the heap corrupted, so
+    the process later aborts (double free) instead of reporting the file.
+    """
+    rows, cols, dt, data = (node.getNode(k) for k in ("rows", "cols", "dt", "data"))
+    if rows.empty() or cols.empty() or data.empty() or not (rows.isInt() and cols.isInt()) or not data.isSeq():
+        raise CalibrationError(f"{path}: {key} is not a well-formed opencv-matrix "
+                               "(needs integer rows and cols and a data sequence)")
+    r, c = int(rows.real()), int(cols.real())
+    code = dt.string() if dt.isString() else "d"
+    m = re.fullmatch(r"(\d*)([ucwsifdh])", code or "")
+    if m is None:
+        raise CalibrationError(f"{path}: {key}: unknown matrix element type dt={code!r}")
+    ch = int(m.group(1) or 1)
+    vals = _fs_numbers(path, f"{key} data", data)
+    if r < 0 or c < 0 or ch < 1 or len(vals) != r * c * ch:
+        raise CalibrationError(f"{path}: {key}: a {r}x{c} matrix of {ch} channel(s) needs {max(r * c * ch, 0)} "
+                               f"numbers, its data holds {len(vals)}")
+    arr = np.array(vals, dtype=np.float64).reshape(r, c * ch)
+    # what FileNode.mat() would give: single-precision elements keep their float32 value
+    return arr.astype(np.float32).astype(np.float64) if m.group(2) == "f" else arr
 
 
 def _fs_value(path: Path, fs, key: str):
     """The numbers under ``key`` as a float64 array, or None when the key is absent."""
     import cv2
 
-    node = fs.getNode(key)
-    if node.empty() or node.isNone():
-        return None
     try:
+        node = fs.getNode(key)
+        if node.empty() or node.isNone():
+            return None
         if node.isSeq():
-            vals = [node.at(i).real() if node.at(i).isReal() or node.at(i).isInt() else math.nan
-                    for i in range(node.size())]
-            return np.array(vals, dtype=np.float64)
+            return np.array(_fs_numbers(path, key, node), dtype=np.float64)
         if node.isInt() or node.isReal():
             return np.array([node.real()], dtype=np.float64)
-        m = node.mat()
-    except cv2.error as exc:
+        if node.isMap():
+            return _fs_matrix(path, key, node)
+    except (cv2.error, SystemError, UnicodeDecodeError) as exc:
         raise CalibrationError(f"{path}: {key}: cannot read as numbers ({str(exc).strip()[:160]})") from None
-    if m is None:
-        raise CalibrationError(f"{path}: {key} is not a matrix or a number sequence")
-    return np.asarray(m, dtype=np.float64)
+    raise CalibrationError(f"{path}: {key} is not a matrix or a number sequence")
 
 
 def _fs_first(path: Path, fs, keys: Sequence[str]):
@@ -527,7 +563,10 @@ def _fs_names(path: Path, fs) -> list[str]:
     for i in range(node.size()):
         it = node.at(i)
         if it.isString():
-            names.append(it.string())
+            try:
+                names.append(it.string())
+            except UnicodeDecodeError:
+                raise CalibrationError(f"{path}: names[{i}] is not valid UTF-8 text") from None
         elif it.isInt() or it.isReal():
             v = it.real()  # unquoted numeric names such as `- 1`
             names.append(str(int(v)) if float(v).is_integer() else str(v))

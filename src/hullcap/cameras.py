@@ -120,6 +120,10 @@ def project_point_nb(X, Y, Z, R, t, K, dist):
     return u, v, zc
 
 
+#: Distortion vector lengths OpenCV defines (none; k1 k2 p1 p2; + k3; + k4 k5 k6; + s1..s4; + tx ty).
+_DIST_SIZES = (0, 4, 5, 8, 12, 14)
+
+
 @dataclass
 class Camera:
     """A calibrated camera.
@@ -143,6 +147,12 @@ class Camera:
         self.t = np.asarray(self.t, dtype=np.float64).reshape(3)
         d = np.zeros(5)
         given = np.asarray(self.dist, dtype=np.float64).ravel()
+        if given.size not in _DIST_SIZES:
+            # 1-3 or 6-7 terms match no OpenCV model: padding them with zeros would guess a meaning
+            raise CalibrationError(
+                f"camera {self.name!r}: distortion has {given.size} coefficients; OpenCV models have "
+                f"{', '.join(map(str, _DIST_SIZES[1:]))} (k1 k2 p1 p2 [k3 ...]) or none"
+            )
         if given.size > 5 and np.any(given[5:]):
             raise CalibrationError(
                 f"camera {self.name!r}: only the 5-term OpenCV distortion model is supported, "

@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,7 +45,7 @@ import numba
 from numba import njit, prange
 
 from .cameras import Camera, project_point_nb
-from .errors import HullcapError, TakeError
+from .errors import HullcapError, HullcapWarning, TakeError
 from .volume import VoxelGrid, grid_covering
 
 __all__ = [
@@ -1126,25 +1127,86 @@ def silhouette_coverage(hull: Hull, cameras: Sequence[Camera], masks: Sequence[n
 DEFAULT_TOLERANCE_PX = 1.0
 
 
+def _border_cut_cameras(cameras: Sequence[Camera], masks: Sequence[np.ndarray]) -> list[str]:
+    """``"cam (left edge, N px)"`` for each camera whose silhouette is cut by its image border.
+
+    A silhouette counts as cut when a connected part of it at least a tenth the size of its largest
+    part touches the outermost pixel rows or columns; small specks there (segmentation noise, as
+    in the INRIA dancer's silhouettes) do not count. Only cameras whose border holds subject pixels
+    are labelled, so the usual case costs four edge reads per mask.
+    """
+    import cv2
+
+    out = []
+    for cam, m in zip(cameras, masks):
+        edges = {"top": m[0], "bottom": m[-1], "left": m[:, 0], "right": m[:, -1]}
+        if not any(e.any() for e in edges.values()):
+            continue
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(m.view(np.uint8), connectivity=8)
+        area = stats[1:, cv2.CC_STAT_AREA]
+        big = 1 + np.flatnonzero(area >= 0.1 * area.max())
+        touched = np.zeros(n, bool)
+        touched[np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))] = True
+        if touched[big].any():
+            sides = [f"{k} edge, {int(e.sum())} px" for k, e in edges.items() if e.any()]
+            out.append(f"{cam.name} ({'; '.join(sides)})")
+    return out
+
+
 def carve_frame(take, frame: int, **kw) -> Hull:
     """Visual hull of one frame of a :class:`hullcap.take.Take`; cameras whose mask is declared
     missing for that frame are left out. ``kw`` as for :func:`carve`, with the pipeline's
-    ``tolerance_px`` default (:data:`DEFAULT_TOLERANCE_PX`)."""
-    kw.setdefault("tolerance_px", DEFAULT_TOLERANCE_PX)
+    ``tolerance_px`` default (:data:`DEFAULT_TOLERANCE_PX`).
 
+    Raises :class:`TakeError` naming the take and the frame when the frame cannot be carved: fewer
+    than 2 cameras, an empty silhouette, silhouettes that meet nowhere (the subject outside the
+    cameras' common view, or a wrong calibration), an empty hull. Warns
+    (:class:`~hullcap.errors.HullcapWarning`) when the subject is cut by the image border of some
+    camera or the hull reaches the edge of the carving volume: the hull is then cut there too.
+    """
+    kw.setdefault("tolerance_px", DEFAULT_TOLERANCE_PX)
+    where = f"{take.root}: frame {frame}"
     masks = take.masks(frame)
     keep = [i for i, m in enumerate(masks) if m is not None]
     if len(keep) < 2:
-        raise TakeError(f"{take.root}: frame {frame} has masks in fewer than 2 cameras")
+        raise TakeError(f"{where}: masks in {len(keep)} camera(s) only (the others are declared missing); "
+                        "carving needs at least 2")
     if not any(masks[i].any() for i in keep):
-        raise TakeError(f"{take.root}: frame {frame}: every silhouette is empty")
+        raise TakeError(f"{where}: every silhouette is empty (no subject in this frame?)")
     for i in keep:
         if not masks[i].any():
-            raise TakeError(f"{take.root}: frame {frame}: the silhouette of camera {take.cameras[i].name!r} is empty")
-    hull = carve([take.cameras[i] for i in keep], [masks[i] for i in keep], frame=frame, **kw)
+            raise TakeError(f"{where}: the silhouette of camera {take.cameras[i].name!r} is empty (the subject is "
+                            f"outside its view, or the mask is blank); declare frame {frame} missing for "
+                            f"{take.cameras[i].name!r} in take.json to carve it without that camera")
+    cams = [take.cameras[i] for i in keep]
+    cut = _border_cut_cameras(cams, [masks[i] for i in keep])
+    if cut:
+        warnings.warn(f"{where}: the subject is cut by the image border in camera(s) {', '.join(cut)}: it is "
+                      "partly outside those views and the hull loses what they cannot see", HullcapWarning,
+                      stacklevel=2)
+    try:
+        hull = carve(cams, [masks[i] for i in keep], frame=frame, **kw)
+    except HullcapError as exc:
+        msg = str(exc)
+        if msg.startswith(f"frame {frame}: "):
+            msg = msg[len(f"frame {frame}: "):]
+        if "no volume" in msg:
+            msg = (msg[:-2] + ", or" if msg.endswith("?)") else msg + " (") + \
+                " is the subject outside the cameras' common view?)"
+        raise TakeError(f"{where}: {msg}") from None
     if hull.n_voxels == 0:
-        raise TakeError(f"{take.root}: frame {frame}: the visual hull is empty (silhouettes do not agree with "
+        raise TakeError(f"{where}: the visual hull is empty (silhouettes do not agree with "
                         f"the calibration, or the subject left the carving volume)")
+    if kw.get("bbox") is None:
+        box = capture_box_from_cameras(cams, z_range=kw.get("z_range", (-0.5, 3.0)))
+        lo, hi = hull.bounds()
+        tol = 1.5 * hull.grid.voxel_size
+        # the box search snaps outwards to coarse cells, so a cut hull can end a little beyond the box
+        faces = [f"{'xyz'[a]} = {box[0, a]:.2f} m" for a in range(3) if lo[a] < box[0, a] + tol]
+        faces += [f"{'xyz'[a]} = {box[1, a]:.2f} m" for a in range(3) if hi[a] > box[1, a] - tol]
+        if faces:
+            warnings.warn(f"{where}: the hull reaches the edge of the carving volume at {', '.join(faces)}: the "
+                          "subject leaves it and is cut there", HullcapWarning, stacklevel=2)
     return hull
 
 

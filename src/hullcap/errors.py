@@ -20,3 +20,8 @@ class TakeError(HullcapError):
 
 class MotionError(HullcapError):
     """A motion file (BVH) is malformed or cannot be retargeted."""
+
+
+class HullcapWarning(UserWarning):
+    """Input that can be processed but probably gives a poor result (the message names the frame,
+    camera or file); the CLI prints it as ``hullcap CMD: warning: ...`` and goes on."""

@@ -30,9 +30,12 @@ the background), unless told not to, and record what they did in ``take.json`` (
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
-from collections.abc import Callable, Sequence
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -96,8 +99,8 @@ def detect_layout(src: str | Path, *, video_name: str = "video.avi") -> str:
 
 # =========================================================================== output folder
 
-def _prepare_out(out: Path, overwrite: bool) -> None:
-    """Make ``out`` ready for a new take; never deletes anything but a previous take's own files."""
+def _check_out(out: Path, overwrite: bool) -> bool:
+    """Whether ``out`` holds a previous take to replace; TakeError if it cannot take a new one."""
     if out.exists() and not out.is_dir():
         raise TakeError(f"{out}: exists and is a file, not a take folder")
     if out.is_dir() and any(out.iterdir()):
@@ -106,13 +109,48 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
                             "to replace a previous take there)")
         if not (out / "take.json").is_file() and not (out / "masks").is_dir():
             raise TakeError(f"{out}: not empty and not a hullcap take; refusing to overwrite it")
-        # take.json first: from here on the folder no longer claims to be a complete take
-        (out / "take.json").unlink(missing_ok=True)
-        for sub in ("masks", "images"):
-            if (out / sub).is_dir():
-                shutil.rmtree(out / sub)
-        (out / "cameras.json").unlink(missing_ok=True)
+        return True
+    return False
+
+
+#: A take's own files, in the order they are set aside (take.json first: from then on the folder no
+#: longer claims to be a complete take) and put back in reverse (take.json last).
+_TAKE_FILES = ("take.json", "cameras.json", "masks", "images")
+
+
+@contextmanager
+def _replacing(out: Path, overwrite: bool) -> Iterator[None]:
+    """Make ``out`` ready for a new take for the duration of the block; never deletes anything but a
+    previous take's own files, and only once the new take is complete.
+
+    A previous take's files are moved aside (into a hidden folder inside ``out``, a rename); if the
+    block fails, what it wrote is removed and the previous take is put back, so a failed
+    ``--overwrite`` import leaves the take that was there as it was.
+    """
+    parked = None
+    if _check_out(out, overwrite):
+        parked = Path(tempfile.mkdtemp(prefix=".previous-take.", dir=out))
+        for name in _TAKE_FILES:
+            if (out / name).exists():
+                os.replace(out / name, parked / name)
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        yield
+    except BaseException:
+        for name in _TAKE_FILES:
+            q = out / name
+            if q.is_dir():
+                shutil.rmtree(q, ignore_errors=True)
+            else:
+                q.unlink(missing_ok=True)
+        if parked is not None:
+            for name in reversed(_TAKE_FILES):
+                if (parked / name).exists():
+                    os.replace(parked / name, out / name)
+            shutil.rmtree(parked, ignore_errors=True)
+        raise
+    if parked is not None:
+        shutil.rmtree(parked, ignore_errors=True)
 
 
 def _select(frames: FrameSel, available: list[int]) -> list[int]:
@@ -230,6 +268,22 @@ def _read_silhouette(path: Path) -> np.ndarray:
     return img > 127
 
 
+def _header_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from a PNM (P1-P6) or PNG header without decoding; None for other files."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+    except OSError as exc:
+        raise TakeError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and len(head) >= 24:
+        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    if len(head) >= 2 and head[:1] == b"P" and head[1:2] in b"123456":
+        fields = re.sub(rb"#[^\n]*", b" ", head[2:]).split()
+        if len(fields) >= 2 and fields[0].isdigit() and fields[1].isdigit():
+            return int(fields[0]), int(fields[1])
+    return None
+
+
 def _image_size(path: Path) -> tuple[int, int]:
     import cv2
 
@@ -289,47 +343,55 @@ def import_dancer(src: str | Path, out: str | Path, *, frames: FrameSel = None, 
         cameras += read_projection_xml(calib[cam], w, h, name=cam)
         log(f"{cam}: {w}x{h} (size from {size_from[cam].name})")
 
-    _prepare_out(out, overwrite)
-    write_cameras_json(out / "cameras.json", cameras, world_note="INRIA projection matrices, as is (metres, z up)")
-    dropped = {c.name: 0 for c in cameras}
-    filled = {c.name: 0 for c in cameras}
-    n_images = 0
+    # every silhouette's size before anything is written: a bad file must not cost the previous take
     for f in sel:
-        masks = []
         for cam in cameras:
             p = silh[cam.name][f]
-            m = _read_silhouette(p)
-            if m.shape != (cam.height, cam.width):
-                raise TakeError(f"{p}: silhouette is {m.shape[1]}x{m.shape[0]} but camera {cam.name!r} is "
-                                f"{cam.width}x{cam.height} (size of {size_from[cam.name]})")
-            masks.append(m)
-        if support:
-            masks, d = prune_unsupported(cameras, masks, frame=f)
-            for cam, k in zip(cameras, d):
-                dropped[cam.name] += k
-        if fill_holes > 0:
-            from .bgsub import _fill_small_holes
+            size = _header_size(p)
+            if size is not None and size != (cam.width, cam.height):
+                raise TakeError(f"{p}: silhouette is {size[0]}x{size[1]} but camera {cam.name!r} is "
+                                f"{cam.width}x{cam.height} (frame {f}; size of {size_from[cam.name]})")
+    with _replacing(out, overwrite):
+        write_cameras_json(out / "cameras.json", cameras, world_note="INRIA projection matrices, as is (metres, z up)")
+        dropped = {c.name: 0 for c in cameras}
+        filled = {c.name: 0 for c in cameras}
+        n_images = 0
+        for f in sel:
+            masks = []
+            for cam in cameras:
+                p = silh[cam.name][f]
+                m = _read_silhouette(p)
+                if m.shape != (cam.height, cam.width):
+                    raise TakeError(f"{p}: silhouette is {m.shape[1]}x{m.shape[0]} but camera {cam.name!r} is "
+                                    f"{cam.width}x{cam.height} (size of {size_from[cam.name]})")
+                masks.append(m)
+            if support:
+                masks, d = prune_unsupported(cameras, masks, frame=f)
+                for cam, k in zip(cameras, d):
+                    dropped[cam.name] += k
+            if fill_holes > 0:
+                from .bgsub import _fill_small_holes
 
-            for i, cam in enumerate(cameras):
-                new = _fill_small_holes(masks[i], fill_holes)
-                filled[cam.name] += int(np.count_nonzero(new) - np.count_nonzero(masks[i]))
-                masks[i] = new
-        for cam, m in zip(cameras, masks):
-            write_mask(mask_path(out, cam.name, f), m)
-            ip = imgs.get(cam.name, {}).get(f) if images else None
-            if ip is not None:
-                w, h = _image_size(ip)
-                if (w, h) != (cam.width, cam.height):
-                    raise TakeError(f"{ip}: image is {w}x{h} but camera {cam.name!r} is {cam.width}x{cam.height}")
-                _copy_image(ip, mask_path(out, cam.name, f, "images"))
-                n_images += 1
-    source = {"kind": "masks", "layout": "dancer", "path": str(src.resolve()), "sequence": seq,
-              "images": n_images, "fps_assumed": fps is None,
-              "cleanup": {"support_check": bool(support), "pixels_dropped": dropped,
-                          "hole_fill_max_pixels": int(fill_holes), "pixels_filled": filled}}
-    write_take_meta(out, fps=30.0 if fps is None else float(fps), frames=sel, cameras=cameras, source=source,
-                    groundtruth=False)
-    log(f"{out}: {len(cameras)} cameras, {len(sel)} frames, {n_images} images")
+                for i, cam in enumerate(cameras):
+                    new = _fill_small_holes(masks[i], fill_holes)
+                    filled[cam.name] += int(np.count_nonzero(new) - np.count_nonzero(masks[i]))
+                    masks[i] = new
+            for cam, m in zip(cameras, masks):
+                write_mask(mask_path(out, cam.name, f), m)
+                ip = imgs.get(cam.name, {}).get(f) if images else None
+                if ip is not None:
+                    w, h = _image_size(ip)
+                    if (w, h) != (cam.width, cam.height):
+                        raise TakeError(f"{ip}: image is {w}x{h} but camera {cam.name!r} is {cam.width}x{cam.height}")
+                    _copy_image(ip, mask_path(out, cam.name, f, "images"))
+                    n_images += 1
+        source = {"kind": "masks", "layout": "dancer", "path": str(src.resolve()), "sequence": seq,
+                  "images": n_images, "fps_assumed": fps is None,
+                  "cleanup": {"support_check": bool(support), "pixels_dropped": dropped,
+                              "hole_fill_max_pixels": int(fill_holes), "pixels_filled": filled}}
+        write_take_meta(out, fps=30.0 if fps is None else float(fps), frames=sel, cameras=cameras, source=source,
+                        groundtruth=False)
+        log(f"{out}: {len(cameras)} cameras, {len(sel)} frames, {n_images} images")
     return out
 
 
@@ -441,79 +503,79 @@ def import_video(src: str | Path, out: str | Path, *, frames: FrameSel = None, i
         fps = float(vals[0])
     start, stop, step, explicit = _frame_window(frames)
 
-    _prepare_out(out, overwrite)
-    write_cameras_json(out / "cameras.json", cameras,
-                       world_note="OpenCV FileStorage (mm, checkerboard world with -z up) -> metres, z up")
-    centres = np.array([c.center for c in cameras])
-    # the room's size: the largest horizontal distance between two cameras
-    room = float(max(np.hypot(*(a[:2] - b[:2])) for a in centres for b in centres)) if len(cameras) > 1 else 10.0
-    models, per_cam = [], {}
-    for cam in cameras:
-        model = background_model(src / cam.name / background_name, background_frames, params=params)
-        if threshold is not None:
-            model = replace(model, threshold=float(threshold))
-        if shadow_distance is None or shadow_distance > 0:  # 0: shadows explained anywhere
-            model.shadow_region = floor_shadow_region(cam, room if shadow_distance is None else shadow_distance)
-        models.append(model)
-    # decode every camera in lockstep: one frame of masks in memory at a time
-    readers = [read_video_frames(src / c.name / video_name, start=start, stop=stop, step=step) for c in cameras]
-    dropped = {c.name: 0 for c in cameras}
-    fg: dict[str, list[float]] = {c.name: [] for c in cameras}
-    done: list[int] = []
-    ended: list[str] = []
-    k = 0
-    while True:
-        imgs = []
-        for c, r in zip(cameras, readers):
-            img = next(r, None)
-            if img is None:
-                ended.append(c.name)
-            imgs.append(img)
-        if ended:
-            break
-        f = start + k * step
-        k += 1
-        if explicit is not None and f not in explicit:
-            continue
-        if not done and align:
-            models = [m.aligned_to(img) for m, img in zip(models, imgs)]
-        masks = [subtract(img, m, params=params) for img, m in zip(imgs, models)]
-        if support:
-            masks, dd = prune_unsupported(cameras, masks, frame=f)
-            for c, n in zip(cameras, dd):
-                dropped[c.name] += n
-        for c, m, img in zip(cameras, masks, imgs):
-            write_mask(mask_path(out, c.name, f), m)
-            if images:
-                _write_png(mask_path(out, c.name, f, "images"), img)
-            fg[c.name].append(float(np.count_nonzero(m)) / m.size)
-        done.append(f)
-        if explicit is not None and len(done) == len(explicit):
-            break
-    for r in readers:
-        r.close()
-    want = sorted(explicit) if explicit is not None else (list(range(start, stop, step)) if stop is not None else None)
-    if not done or (want is not None and done != want):
-        missing = sorted(set(want or [start]) - set(done))
-        raise TakeError(f"{src / ended[0] / video_name}: frames {missing[:5]}{'…' if len(missing) > 5 else ''} "
-                        f"are past the end of the video (camera(s) {', '.join(ended)} end before frame "
-                        f"{start + k * step})")
-    for c, m in zip(cameras, models):
-        per_cam[c.name] = m.info()
-        per_cam[c.name]["pixels_dropped_by_support_check"] = dropped[c.name]
-        per_cam[c.name]["foreground_fraction_mean"] = round(float(np.mean(fg[c.name])), 6)
-        q = "unmeasured" if m.noise_q is None else f"{m.noise_q:.1f}"
-        log(f"{c.name}: threshold {m.threshold:.1f} (noise q {q}), plate shift "
-            f"({m.shift[0]:.2f}, {m.shift[1]:.2f}) px, foreground {100 * per_cam[c.name]['foreground_fraction_mean']:.1f} %")
-    common = done
-    source = {"kind": "video", "layout": "video", "path": str(src.resolve()), "video": video_name,
-              "background": background_name, "images": bool(images), "support_check": bool(support),
-              "align": bool(align), "background_frames": int(background_frames),
-              "shadow_distance_m": None if shadow_distance == 0 else round(room if shadow_distance is None
-                                                                           else float(shadow_distance), 3),
-              "bgsub_params": params.as_dict(), "cameras": per_cam}
-    write_take_meta(out, fps=fps, frames=common, cameras=cameras, source=source, groundtruth=False)
-    log(f"{out}: {len(cameras)} cameras, {len(common)} frames ({common[0]}..{common[-1]}), {fps:g} fps")
+    with _replacing(out, overwrite):
+        write_cameras_json(out / "cameras.json", cameras,
+                           world_note="OpenCV FileStorage (mm, checkerboard world with -z up) -> metres, z up")
+        centres = np.array([c.center for c in cameras])
+        # the room's size: the largest horizontal distance between two cameras
+        room = float(max(np.hypot(*(a[:2] - b[:2])) for a in centres for b in centres)) if len(cameras) > 1 else 10.0
+        models, per_cam = [], {}
+        for cam in cameras:
+            model = background_model(src / cam.name / background_name, background_frames, params=params)
+            if threshold is not None:
+                model = replace(model, threshold=float(threshold))
+            if shadow_distance is None or shadow_distance > 0:  # 0: shadows explained anywhere
+                model.shadow_region = floor_shadow_region(cam, room if shadow_distance is None else shadow_distance)
+            models.append(model)
+        # decode every camera in lockstep: one frame of masks in memory at a time
+        readers = [read_video_frames(src / c.name / video_name, start=start, stop=stop, step=step) for c in cameras]
+        dropped = {c.name: 0 for c in cameras}
+        fg: dict[str, list[float]] = {c.name: [] for c in cameras}
+        done: list[int] = []
+        ended: list[str] = []
+        k = 0
+        while True:
+            imgs = []
+            for c, r in zip(cameras, readers):
+                img = next(r, None)
+                if img is None:
+                    ended.append(c.name)
+                imgs.append(img)
+            if ended:
+                break
+            f = start + k * step
+            k += 1
+            if explicit is not None and f not in explicit:
+                continue
+            if not done and align:
+                models = [m.aligned_to(img) for m, img in zip(models, imgs)]
+            masks = [subtract(img, m, params=params) for img, m in zip(imgs, models)]
+            if support:
+                masks, dd = prune_unsupported(cameras, masks, frame=f)
+                for c, n in zip(cameras, dd):
+                    dropped[c.name] += n
+            for c, m, img in zip(cameras, masks, imgs):
+                write_mask(mask_path(out, c.name, f), m)
+                if images:
+                    _write_png(mask_path(out, c.name, f, "images"), img)
+                fg[c.name].append(float(np.count_nonzero(m)) / m.size)
+            done.append(f)
+            if explicit is not None and len(done) == len(explicit):
+                break
+        for r in readers:
+            r.close()
+        want = sorted(explicit) if explicit is not None else (list(range(start, stop, step)) if stop is not None else None)
+        if not done or (want is not None and done != want):
+            missing = sorted(set(want or [start]) - set(done))
+            raise TakeError(f"{src / ended[0] / video_name}: frames {missing[:5]}{'…' if len(missing) > 5 else ''} "
+                            f"are past the end of the video (camera(s) {', '.join(ended)} end before frame "
+                            f"{start + k * step})")
+        for c, m in zip(cameras, models):
+            per_cam[c.name] = m.info()
+            per_cam[c.name]["pixels_dropped_by_support_check"] = dropped[c.name]
+            per_cam[c.name]["foreground_fraction_mean"] = round(float(np.mean(fg[c.name])), 6)
+            q = "unmeasured" if m.noise_q is None else f"{m.noise_q:.1f}"
+            log(f"{c.name}: threshold {m.threshold:.1f} (noise q {q}), plate shift "
+                f"({m.shift[0]:.2f}, {m.shift[1]:.2f}) px, foreground {100 * per_cam[c.name]['foreground_fraction_mean']:.1f} %")
+        common = done
+        source = {"kind": "video", "layout": "video", "path": str(src.resolve()), "video": video_name,
+                  "background": background_name, "images": bool(images), "support_check": bool(support),
+                  "align": bool(align), "background_frames": int(background_frames),
+                  "shadow_distance_m": None if shadow_distance == 0 else round(room if shadow_distance is None
+                                                                               else float(shadow_distance), 3),
+                  "bgsub_params": params.as_dict(), "cameras": per_cam}
+        write_take_meta(out, fps=fps, frames=common, cameras=cameras, source=source, groundtruth=False)
+        log(f"{out}: {len(cameras)} cameras, {len(common)} frames ({common[0]}..{common[-1]}), {fps:g} fps")
     return out
 
 

@@ -59,16 +59,40 @@ def write_mask(path: Path, mask: np.ndarray) -> None:
             raise TakeError(f"{path}: could not write mask")
 
 
-def _image_size(path: Path) -> tuple[int, int] | None:
-    """(width, height) from the PNG header without decoding; None if not a readable PNG."""
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_IEND = b"IEND\xaeB`\x82"  # the IEND chunk type and its CRC: the last 8 bytes of every complete PNG
+
+
+def _png_check(path: Path) -> tuple[tuple[int, int] | None, bool]:
+    """``((width, height) or None, complete)`` of a PNG from its header and its tail, without decoding.
+
+    The size is None when the file is not a readable PNG. ``complete`` is False when the file lacks
+    the closing IEND chunk near its end (cut short: an interrupted copy or write).
+    """
     try:
         with open(path, "rb") as fh:
             head = fh.read(24)
+            fh.seek(0, 2)
+            n = fh.tell()
+            fh.seek(max(0, n - 1024))
+            tail = fh.read()
     except OSError:
-        return None
-    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
-        return None
-    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        return None, False
+    if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None, False
+    return (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")), _PNG_IEND in tail
+
+
+def _frame_list(meta_path: Path, key: str, value) -> list[int]:
+    """``value`` as a list of frame numbers (integers >= 0); TakeError naming ``key`` otherwise."""
+    if not isinstance(value, list):
+        raise TakeError(f"{meta_path}: {key!r} must be a list of frame numbers, got {type(value).__name__}")
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer() or v < 0:
+            raise TakeError(f"{meta_path}: {key!r} holds {v!r}, not a frame number (an integer >= 0)")
+        out.append(int(v))
+    return out
 
 
 @dataclass
@@ -201,54 +225,96 @@ def open_take(path: str | Path, *, check_files: bool = True) -> Take:
         raise TakeError(f"{meta_path}: missing (not a hullcap take; see docs/take-format.md)")
     try:
         meta = json.loads(meta_path.read_text())
-    except ValueError as exc:
+    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
         raise TakeError(f"{meta_path}: not valid JSON ({exc})") from None
+    except OSError as exc:
+        raise TakeError(f"{meta_path}: cannot read ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != TAKE_FORMAT:
         raise TakeError(f"{meta_path}: 'format' is not {TAKE_FORMAT!r}")
-    try:
-        frames = [int(f) for f in meta["frames"]]
-        fps = float(meta["fps"])
-        names = [str(n) for n in meta["cameras"]]
-    except (KeyError, TypeError, ValueError) as exc:
-        raise TakeError(f"{meta_path}: missing or invalid field ({exc})") from None
+    ver = meta.get("version")
+    if isinstance(ver, bool) or not isinstance(ver, int) or ver < 1:
+        raise TakeError(f"{meta_path}: bad or missing format 'version' {ver!r} (expected {TAKE_VERSION})")
+    if ver > TAKE_VERSION:
+        raise TakeError(f"{meta_path}: format version {ver} is newer than this hullcap reads ({TAKE_VERSION})")
+    for key in ("frames", "fps", "cameras"):
+        if key not in meta:
+            raise TakeError(f"{meta_path}: missing field {key!r}")
+    frames = _frame_list(meta_path, "frames", meta["frames"])
+    fps = meta["fps"]
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)):
+        raise TakeError(f"{meta_path}: 'fps' must be a number, got {fps!r}")
+    fps = float(fps)
+    if not isinstance(meta["cameras"], list) or not all(isinstance(n, str) and n for n in meta["cameras"]):
+        raise TakeError(f"{meta_path}: 'cameras' must be a list of camera names (non-empty strings)")
+    names = list(meta["cameras"])
     if len(frames) == 0:
         raise TakeError(f"{meta_path}: the take has no frames")
     if sorted(set(frames)) != frames:
         raise TakeError(f"{meta_path}: frame numbers must be increasing and unique")
     if not np.isfinite(fps) or fps <= 0:
         raise TakeError(f"{meta_path}: fps must be positive, got {fps}")
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise TakeError(f"{meta_path}: camera names {dup} appear more than once")
+    bad = [n for n in names if n in (".", "..") or "/" in n or "\\" in n]
+    if bad:
+        raise TakeError(f"{meta_path}: camera name {bad[0]!r} cannot be a folder name under masks/")
     cameras = read_cameras_json(root / "cameras.json")
     cam_names = [c.name for c in cameras]
     if sorted(cam_names) != sorted(names):
+        only_meta = [n for n in names if n not in cam_names]
+        only_cal = [n for n in cam_names if n not in names]
+        detail = "; ".join(x for x in (
+            f"not calibrated: {', '.join(only_meta)}" if only_meta else "",
+            f"not in take.json: {', '.join(only_cal)}" if only_cal else "") if x)
         raise TakeError(
-            f"{root}: take.json lists cameras {names} but cameras.json has {cam_names}"
+            f"{root}: camera count mismatch: take.json lists {len(names)} cameras, cameras.json has "
+            f"{len(cam_names)} ({detail})"
         )
     cameras = [cameras[cam_names.index(n)] for n in names]
     missing = meta.get("missing") or {}
     if not isinstance(missing, dict) or any(k not in names for k in missing):
         raise TakeError(f"{meta_path}: 'missing' must map camera names of the take to frame lists")
+    missing = {k: _frame_list(meta_path, f"missing/{k}", v) for k, v in missing.items()}
+    meta = {**meta, "missing": missing}
     if check_files:
+        masks_dir = root / "masks"
+        if not masks_dir.is_dir():
+            raise TakeError(f"{masks_dir}: the take has no masks folder")
+        # a masks folder of a camera the calibration does not know: the calibration is probably
+        # that of another setup (or lost a camera), and carving without that view would hide it
+        extra = sorted(p.name for p in masks_dir.iterdir() if p.is_dir() and not p.name.startswith(".")
+                       and p.name not in names)
+        if extra:
+            raise TakeError(f"{masks_dir / extra[0]}: masks of camera {extra[0]!r}, which is not in cameras.json "
+                            f"({len(extra)} such folder(s): {', '.join(extra[:5])}; the take's {len(names)} "
+                            f"cameras: {', '.join(names)})")
         for cam in cameras:
-            skip = {int(f) for f in missing.get(cam.name, ())}
-            d = root / "masks" / cam.name
+            skip = set(missing.get(cam.name, ()))
+            d = masks_dir / cam.name
             if not d.is_dir():
                 raise TakeError(f"{d}: camera {cam.name!r} has no masks folder")
             present = {p.name for p in d.iterdir()}
             for f in frames:
                 fname = f"{f:06d}.png"
                 if fname not in present and f not in skip:
-                    raise TakeError(f"{d / fname}: frame {f} is missing for camera {cam.name!r}")
+                    raise TakeError(f"{d / fname}: frame {f} is missing for camera {cam.name!r} (list it under "
+                                    f"'missing' in take.json if that camera has no image there)")
             # Header-only size check of every mask: cheap, and catches a wrong file before hours of work.
             for f in frames:
                 if f in skip:
                     continue
                 p = d / f"{f:06d}.png"
-                size = _image_size(p)
+                size, complete = _png_check(p)
                 if size is None:
                     raise TakeError(f"{p}: not a readable PNG (corrupt or truncated?)")
+                if not complete:
+                    raise TakeError(f"{p}: truncated PNG (camera {cam.name!r}, frame {f}: the file ends before "
+                                    "its IEND chunk; an interrupted copy or write?)")
                 if size != (cam.width, cam.height):
                     raise TakeError(
-                        f"{p}: mask is {size[0]}x{size[1]} but camera {cam.name!r} is {cam.width}x{cam.height}"
+                        f"{p}: mask is {size[0]}x{size[1]} but camera {cam.name!r} is {cam.width}x{cam.height} "
+                        f"(frame {f}; width x height)"
                     )
     return Take(root=root, cameras=cameras, frames=frames, fps=fps, meta=meta)
 
