@@ -1,15 +1,111 @@
-"""Atomic file writing: a reader sees either the previous complete file or the new complete one."""
+"""Atomic file writing: a reader sees either the previous complete file or the new complete one.
+
+Every output of the package goes through :func:`atomic_path` (directly or through
+:func:`write_text`, :func:`write_bytes`, :func:`write_json`, :func:`save_npz`): the content is
+written to a temporary file beside the target and moved over it with one ``os.replace``, so a
+process killed at any point (SIGKILL included) leaves the target either as it was or complete.
+
+Temporary files are hidden and named ``.<target name>.<host>.<pid>.<random>.tmp<suffix>``
+(:data:`TEMP_NAME`; the name cut to 120 characters, ``<host>`` the host name and pid namespace),
+e.g. ``.joints.npz.myhost-4026531836.4242.k3j9x_2a.tmp.npz``. A writer that is killed
+leaves its temporary file behind; no reader of the package takes it for an output (they open
+exact names; the report's file list skips hidden files). The first atomic write of a process
+into a folder removes the temporary files there that were left by dead processes of the same
+host (a live writer's, or another host's on a shared disk, are never touched), so re-running an
+interrupted command cleans up after the interruption.
+
+Not covered: durability across a power cut (no ``fsync``): the guarantee is for processes
+that die, not machines.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import socket
 import tempfile
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+
+__all__ = ["TEMP_NAME", "atomic_path", "is_temp_file", "json_default", "save_npz", "sweep_stale_temps",
+           "write_bytes", "write_json", "write_text"]
+
+#: The temporary files :func:`atomic_path` makes (match a file *name*, not a path).
+TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.(?P<host>[A-Za-z0-9-]+)\.(?P<pid>\d+)\.[A-Za-z0-9_]+\.tmp(\.[^.]*)?$")
+
+
+
+def _host_tag() -> str:
+    """This host and pid namespace: pids are only comparable within one (containers sharing a
+    host name and a folder have their own)."""
+    host = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname() or "host")[:40] or "host"
+    try:
+        ns = os.stat("/proc/self/ns/pid").st_ino
+    except OSError:
+        ns = 0
+    return f"{host}-{ns}"
+
+
+_HOST = _host_tag()
+_swept: set[str] = set()
+_swept_lock = threading.Lock()
+
+
+def is_temp_file(path: str | os.PathLike) -> bool:
+    """Whether ``path``'s name is one of :func:`atomic_path`'s temporary files."""
+    return TEMP_NAME.match(Path(path).name) is not None
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # someone else's process, or cannot tell: leave its file alone
+    return True
+
+
+def sweep_stale_temps(folder: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files in ``folder`` left by dead processes of this host; returns them.
+
+    A file counts as stale only when its name says it was made on this host (and pid namespace)
+    by a process id that no longer exists (a recycled pid keeps its file: the sweep errs on the side of keeping).
+    """
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for e in entries:
+        if not e.name.startswith("."):
+            continue
+        m = TEMP_NAME.match(e.name)
+        if m is None or m["host"] != _HOST or _pid_alive(int(m["pid"])):
+            continue
+        try:
+            os.unlink(e.path)
+            removed.append(Path(e.path))
+        except OSError:
+            pass  # gone already (another sweeper) or not ours to remove
+    return removed
+
+
+def _sweep_once(folder: Path) -> None:
+    # once per folder and process: a listing per write would make writing N frame files O(N^2)
+    key = os.path.abspath(folder)
+    with _swept_lock:
+        if key in _swept:
+            return
+        _swept.add(key)
+    sweep_stale_temps(folder)
 
 
 @contextmanager
@@ -17,12 +113,15 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     """Yield a temporary path beside ``path``; on success it replaces ``path`` in one rename.
 
     The temporary name keeps ``path``'s suffix (or ``suffix``) so writers that pick a format from
-    the extension (cv2.imwrite, np.savez) behave.
+    the extension (cv2.imwrite, np.savez) behave. On an exception the temporary file is removed
+    and ``path`` is left as it was; a killed process leaves it behind (see the module docstring).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _sweep_once(path.parent)
     sfx = path.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{sfx}", dir=path.parent)
+    name = path.name[:120]  # the temporary name must stay within the file system's 255 bytes
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.{_HOST}.{os.getpid()}.", suffix=f".tmp{sfx}", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -46,9 +145,17 @@ def json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def write_text(path, text: str) -> None:
+def write_text(path, text: str, *, encoding: str = "utf-8", newline: str | None = None) -> None:
+    """Write ``text`` to ``path`` atomically (UTF-8 unless told; ``newline`` as for ``open``)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        with open(tmp, "w", encoding=encoding, newline=newline) as fh:
+            fh.write(text)
+
+
+def write_bytes(path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def write_json(path, obj, indent: int = 1) -> None:
