@@ -250,3 +250,40 @@ def test_report_with_poses_but_no_surfaces(run_folder, tmp_path):
     ov = [i for i in p.imgs if i["alt"].startswith("overlay frame")]
     assert len(ov) == 2 and np.all(_decode(ov[0]["src"]) == CONTOUR_RGB, axis=2).sum() > 1000
     assert re.search(r"Silhouette mismatch \(measured here on 4 of 10 frames", text)
+
+
+def test_report_marks_lost_frames(run_folder, tmp_path):
+    """Frames the tracker reported lost are listed in the summary, named in the tracking caption
+    and drawn as red bands on the per-frame plots."""
+    import shutil
+
+    from hullcap.io_utils import save_npz
+
+    run_dir, take_dir, _ = run_folder
+    run2 = tmp_path / "lost"
+    shutil.copytree(run_dir, run2, ignore=shutil.ignore_patterns("report.html"))
+    with np.load(run2 / "tracking.npz") as z:
+        t = {k: z[k] for k in z.files}
+    n = len(t["D"])
+    t["confidence"], t["lost"] = np.full(n, 0.9), np.zeros(n, bool)  # as the tracker writes them
+    save_npz(run2 / "tracking.npz", **t)
+    clean = write_report(run2, take=take_dir, overlay_frames=1, mismatch_frames=2, tile_height=120,
+                         picture_height=150)
+    text0, p0 = _parse(clean)
+    assert "frames with tracking lost" in text0 and "no frame lost" in text0
+    t["confidence"] = t["confidence"].copy()
+    t["confidence"][[3, 4, 7]] = 0.2
+    t["lost"] = t["confidence"] < 0.6
+    save_npz(run2 / "tracking.npz", **t)
+    text, p = _parse(write_report(run2, take=take_dir, overlay_frames=1, mismatch_frames=2, tile_height=120,
+                                  picture_height=150))
+    f = [int(x) for x in t["frames"]]
+    assert f"3: {f[3]}–{f[4]}, {f[7]}" in text and f"tracking lost (red bands) in 3 frames" in text
+    # the bands: the per-segment plot gains reddish pixels
+    def reddish(img):
+        r, g, b = (img[..., i].astype(int) for i in range(3))
+        return int(((r - g > 25) & (r - b > 25) & (g > 150)).sum())
+    key = "per-segment distance over frames"
+    a = next(_decode(i["src"]) for i in p0.imgs if i["alt"] == key)
+    b = next(_decode(i["src"]) for i in p.imgs if i["alt"] == key)
+    assert reddish(b) > reddish(a) + 2000

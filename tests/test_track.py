@@ -73,6 +73,11 @@ def test_tracking_accuracy_and_outputs(scene, run_a):
     with np.load(out / "tracking.npz") as z:
         assert z["segment_distance"].shape == (N_FRAMES, 15) and z["D"].shape == (N_FRAMES,)
         assert np.allclose(z["segment_distance"].mean(axis=1), z["D"])
+        # a clean take tracked well: confident everywhere (the loss detector is tested in
+        # test_confidence.py), the template frame agrees with its own hull exactly
+        assert z["confidence"].shape == (N_FRAMES,) and z["outside"].shape == (N_FRAMES, 15)
+        assert z["confidence"][0] > 0.95 and z["confidence"].min() > 0.7 and not z["lost"].any()
+    assert m["lost_frames"] == [] and len(m["per_frame_confidence"]) == N_FRAMES
     # the template frame is the rest pose
     assert np.abs(res.chi[0]).max() == 0.0 and np.allclose(P[0], tpl.points)
     run = json.loads((out / "run.json").read_text())

@@ -102,6 +102,13 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
                 seg_names = [s["name"] for s in load_spec()["segments"]]
                 result["per_segment_distance_cm"] = {n: float(v * 100.0) for n, v in zip(seg_names, sd.mean(0))}
                 result["per_frame_segment_distance_cm"] = [float(x) for x in sd.mean(1) * 100.0]
+            if "confidence" in z:
+                conf = z["confidence"]
+                fr = [int(f) for f in z["frames"]] if "frames" in z else list(range(len(conf)))
+                result["per_frame_confidence"] = [None if not np.isfinite(c) else float(c) for c in conf]
+                result["lost_frames"] = [f for f, c, lost in zip(fr, conf, z["lost"]) if np.isfinite(c) and lost]
+                finite = conf[np.isfinite(conf)]
+                result["mean_confidence"] = float(finite.mean()) if len(finite) else None
             if "frames" in z and frames is None:
                 frames = [int(f) for f in z["frames"]]
     if truth is not None:

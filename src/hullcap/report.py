@@ -319,6 +319,8 @@ class _Run:
     chi: np.ndarray | None = None
     seg_dist: np.ndarray | None = None
     D: np.ndarray | None = None
+    confidence: np.ndarray | None = None
+    lost: np.ndarray | None = None
     surf_vertices: np.ndarray | None = None
     surf_faces: np.ndarray | None = None
     surf_frames: np.ndarray | None = None
@@ -368,6 +370,8 @@ def _load_run(root: Path) -> _Run:
     if t is not None:
         r.seg_dist = t.get("segment_distance")
         r.D = t.get("D")
+        r.confidence = t.get("confidence")
+        r.lost = t.get("lost")
         if r.frames is None and "frames" in t:
             r.frames = t["frames"].astype(np.int64)
     s = _load_npz(root / "surfaces" / "surfaces.npz", r.problems)
@@ -504,6 +508,37 @@ def _note(text: str) -> str:
 
 
 # =============================================================================== sections
+def _lost_frames(run: _Run, frames) -> list[int] | None:
+    """Frame numbers the tracker reported lost (tracking.npz ``lost``), None when not recorded."""
+    if run.lost is None or run.confidence is None:
+        return None
+    x = frames if frames is not None and len(frames) == len(run.lost) else np.arange(len(run.lost))
+    ok = np.isfinite(np.asarray(run.confidence, dtype=np.float64))
+    return [int(f) for f, lost, k in zip(x, run.lost, ok) if lost and k]
+
+
+def _ranges(frames: list[int]) -> str:
+    """"3–7, 12, 15–16" for a sorted list of frame numbers (consecutive runs joined)."""
+    out, start, prev = [], None, None
+    for f in frames + [None]:
+        if start is not None and (f is None or f != prev + 1):
+            out.append(f"{start}" if start == prev else f"{start}–{prev}")
+            start = None
+        if f is not None and start is None:
+            start = f
+        prev = f
+    return ", ".join(out)
+
+
+def _shade_lost(ax, run: _Run, x) -> None:
+    """Red bands over the frames the tracker reported lost."""
+    if run.lost is None or len(run.lost) != len(x):
+        return
+    for f, lost in zip(x, run.lost):
+        if lost:
+            ax.axvspan(f - 0.5, f + 0.5, color="tab:red", alpha=0.15, lw=0)
+
+
 def _section_summary(run: _Run, take, take_note: str, frames) -> str:
     parts = []
     rr = run.run
@@ -528,6 +563,9 @@ def _section_summary(run: _Run, take, take_note: str, frames) -> str:
             basic.append((label, _fmt(v)))
     if isinstance(rr.get("fps"), (int, float)):
         basic.append(("tracking speed (frames/s)", _fmt(rr["fps"])))
+    lost = _lost_frames(run, frames)
+    if lost is not None:
+        basic.append(("frames with tracking lost", (f"{len(lost)}: " + _ranges(lost)) if lost else "none"))
     secs = rr.get("seconds") if isinstance(rr.get("seconds"), dict) else {}
     if isinstance(secs.get("wall"), (int, float)):
         basic.append(("wall time (s)", _fmt(secs["wall"])))
@@ -591,15 +629,32 @@ def _section_tracking(run: _Run, frames) -> str:
     ax3.invert_yaxis()
     ax3.set_xlabel("mean over frames (cm)")
     ax3.grid(alpha=0.3, axis="x")
+    has_c = run.confidence is not None and np.shape(run.confidence) == (len(sd),)
     if has_d:
         ax4 = fig.add_subplot(gs[2, 0])
-        ax4.plot(x, np.asarray(run.D, float), color="tab:blue")
-        ax4.set_ylabel("D")
+        ax4.plot(x, np.asarray(run.D, float) * 100.0, color="tab:blue", label="D (cm)")
+        ax4.set_ylabel("D (cm)", color="tab:blue")
         ax4.set_xlabel("frame")
         ax4.grid(alpha=0.3)
+        if has_c:
+            from .track.confidence import LOST_BELOW
+
+            ax5 = ax4.twinx()
+            ax5.plot(x, np.asarray(run.confidence, float), color="tab:green", lw=1.4)
+            ax5.axhline(LOST_BELOW, color="tab:red", lw=0.8, ls=":")
+            ax5.set_ylim(0, 1.05)
+            ax5.set_ylabel("confidence", color="tab:green")
+            _shade_lost(ax4, run, x)
+    _shade_lost(ax, run, x)
     cap = (f"Mean {sd.mean():.2f} cm over {len(sd)} frames and 15 segments; worst segment "
            f"{names[int(np.argmax(sd.mean(0)))]} ({sd.mean(0).max():.2f} cm), worst frame "
            f"{int(x[int(np.argmax(sd.mean(1)))])} ({sd.mean(1).max():.2f} cm).")
+    if has_c:
+        lost = _lost_frames(run, x) or []
+        cap += (f" Confidence (green, the pose against the hull without labels: the share of each segment "
+                f"outside the hull and of the hull far from the model) mean {np.nanmean(run.confidence):.2f}; "
+                + (f"tracking lost (red bands) in {len(lost)} frames: {_ranges(lost)}." if lost
+                   else "no frame lost."))
     return _img(_fig_png(fig), "per-segment distance over frames", cap)
 
 
@@ -701,6 +756,7 @@ def _section_joint_error(run: _Run, take, frames) -> str:
     ax.set_ylabel("error (mm)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    _shade_lost(ax, run, fr)
     ax2 = fig.add_subplot(gs[1])
     means = err.mean(0)
     cols = ["#4a6fa5" if n not in END_POINTS else "#a5a5a5" for n in names]

@@ -25,10 +25,15 @@ frame ``t``:
    (:mod:`hullcap.track.icp`), kept only when ``D`` improves;
 7. **relabel** (``relabel=True``): steps 2–6 once more with the labels of this frame's own
    estimate, a shorter annealing (``relabel_layers``) with half the diffusion, kept when its ``D``
-   is lower than the first estimate's against the same labels.
+   is lower than the first estimate's against the same labels;
+8. **confidence** (:mod:`hullcap.track.confidence`): the pose against the hull without labels
+   (the share of each segment's template sample outside the hull, the share of the hull far
+   from the model); below :data:`~hullcap.track.confidence.LOST_BELOW` the frame is reported
+   *lost* (tracking.npz, metrics.json, the report).
 
 Recorded per frame: the pose ``chi`` (42,), the 20 named points by forward kinematics, ``D`` and
-the per-segment distances ``Dst`` (15,) (eqs. 5–7, metres) of the final pose, and the time of
+the per-segment distances ``Dst`` (15,) (eqs. 5–7, metres) of the final pose, its agreement with
+the hull (``outside`` (15,), ``unexplained``; ``confidence`` and ``lost`` in tracking.npz), and the time of
 each stage (``label``, ``sample``, ``target``, ``search``, ``icp`` summed over both passes).
 Every random step uses a generator seeded by ``(seed, 1, frame)``, so a run is reproducible from
 its seed and a resumed run gives the same numbers as an uninterrupted one.
@@ -273,14 +278,22 @@ class GridLabeller:
         Rt = np.swapaxes(R, 1, 2)
         return np.ascontiguousarray(np.concatenate([Rt, -np.einsum("sij,sj->si", Rt, T[:, :3, 3])[:, :, None]], axis=2))
 
-    def label(self, points: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def label(self, points: np.ndarray, T: np.ndarray, segments=None) -> tuple[np.ndarray, np.ndarray]:
         """Labels (N,) int64 and distances (N,) metres of world points (N, 3) for segment
-        transforms T (S, 4, 4) (rest → posed)."""
+        transforms T (S, 4, 4) (rest → posed); ``segments``: only these (a bool mask (S,) or
+        indices; None: all)."""
         X = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
         lab = np.empty(len(X), np.int64)
         d = np.empty(len(X))
+        active = self.active
+        if segments is not None:
+            want = np.zeros(len(self.grids), bool)
+            want[np.asarray(segments)] = True
+            active = active & want
+            if not active.any():
+                return np.full(len(X), -1, np.int64), np.full(len(X), np.inf)
         _label_kernel(X, self._inverse(np.asarray(T, dtype=np.float64)), self.rec, self.off, self.shape,
-                      self.origin, self.h, self.active, self.centre, self.radius, lab, d)
+                      self.origin, self.h, active, self.centre, self.radius, lab, d)
         return lab, d
 
     def label_numpy(self, points: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -365,6 +378,32 @@ class Tracker:
         D, Dst = self.likelihood(self.sk.fk(chi)[0][None])
         return float(D[0]), Dst[0]
 
+    def agreement(self, hull, chi: np.ndarray, n_hull: int = 6000) -> tuple[np.ndarray, float]:
+        """Label-free agreement of pose ``chi`` (42,) with the hull
+        (:mod:`hullcap.track.confidence`): ``(outside (S,), unexplained)``, the fraction of each
+        segment's template sample more than 2 cm outside the hull and of (up to ``n_hull``)
+        hull voxels more than 4 cm from every posed template voxel."""
+        from ..distance import capped_distance
+        from .confidence import OUTSIDE_M, UNEXPLAINED_M
+
+        ijk = hull.ijk
+        lo = ijk.min(axis=0)
+        occ = np.zeros(tuple(ijk.max(axis=0) - lo + 1), dtype=bool)
+        occ[tuple((ijk - lo).T)] = True
+        vs = hull.grid.voxel_size
+        T = self.sk.fk(chi)[0]
+        tp, tl = self.template.sample_centers, self.template.sample_labels
+        posed = np.einsum("nij,nj->ni", T[tl, :3, :3], tp) + T[tl, :3, 3]
+        idx = np.floor((posed - hull.grid.origin) / vs).astype(np.int64) - lo
+        r = int(np.ceil(OUTSIDE_M / vs)) + 1
+        out_pt = capped_distance(occ, idx, r) * vs > OUTSIDE_M + 1e-9
+        S = self.n_segments
+        n = np.bincount(tl, minlength=S)
+        outside = np.bincount(tl, weights=out_pt, minlength=S) / np.maximum(n, 1)
+        step = max(1, len(ijk) // n_hull)
+        far = self.labeller.label(hull.centers[::step], T)[1] > UNEXPLAINED_M
+        return outside, float(far.mean())
+
     def hull_fit(self, hull, chis: np.ndarray, cap: float = 0.05, n_hull: int = 3000) -> np.ndarray:
         """Label-free distance (K,) metres between the template posed by each pose ``chis`` (K, 42)
         and the hull: the mean over (up to ``n_hull``) hull voxels of the distance to the nearest
@@ -401,7 +440,9 @@ class Tracker:
         t2 = time.perf_counter()
         D, Dst = self.evaluate(chi)
         sec = {"carve": 0.0, "label": t1 - t0, "sample": 0.0, "target": t2 - t1, "search": 0.0, "icp": 0.0}
-        return FrameResult(chi, self.sk.points(chi), D, Dst, sec, {"template_frame": True})
+        outside, unexplained = self.agreement(hull, chi)
+        return FrameResult(chi, self.sk.points(chi), D, Dst, sec,
+                           {"template_frame": True, "outside": outside, "unexplained": unexplained})
 
     def step(self, hull, chi_prev: np.ndarray, chi_prev2: np.ndarray, rng: np.random.Generator) -> FrameResult:
         """Track one frame from its hull and the two previous poses (see the module docstring).
@@ -470,6 +511,9 @@ class Tracker:
             else:
                 chi, D, Dst = chi1, D1, Dst1
             info["relabel_kept"] = bool(D2 <= D1)
+        outside, unexplained = self.agreement(hull, chi)
+        info["outside"], info["unexplained"] = outside, unexplained
+        lap("icp")
         return FrameResult(chi, self.sk.points(chi), float(D), np.asarray(Dst, dtype=np.float64), sec, info)
 
 
@@ -527,7 +571,8 @@ def _fingerprint(params: dict) -> str:
 
 
 def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[int]):
-    """The finished prefix of ``frames`` from a checkpoint: (n, chi, D, Dst, seconds) or None."""
+    """The finished prefix of ``frames`` from a checkpoint: (n, chi, D, Dst, seconds, outside,
+    unexplained) or None."""
     if not path.is_file():
         return None
     try:
@@ -536,6 +581,10 @@ def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[in
             old = json.loads(str(z["params"]))
             done = [int(f) for f in z["frames"]]
             arrays = (z["chi"].copy(), z["D"].copy(), z["Dst"].copy(), z["seconds"].copy())
+            # the agreement arrays came later: a checkpoint without them resumes with NaN there
+            F0 = len(arrays[0])
+            fit = (z["outside"].copy() if "outside" in z else np.full((F0, arrays[2].shape[1]), np.nan),
+                   z["unexplained"].copy() if "unexplained" in z else np.full(F0, np.nan))
     except Exception as exc:
         raise HullcapError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); delete it to start over") from exc
     if fp != fingerprint:
@@ -549,19 +598,23 @@ def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[in
         raise HullcapError(f"{path}: the run in this folder starts at frame {done[0] if done else '?'}, "
                            f"not at {frames[0]}; use another --out")
     chi, D, Dst, sec = arrays
-    return n, chi[:n], D[:n], Dst[:n], sec[:n]
+    return n, chi[:n], D[:n], Dst[:n], sec[:n], fit[0][:n], fit[1][:n]
 
 
-def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, run: dict, fps: float) -> None:
+def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexplained, run: dict,
+                   fps: float) -> None:
     from ..export_bvh import export_bvh
     from ..io_utils import save_npz, write_json
+    from .confidence import LOST_BELOW, confidence
 
     frames_a = np.asarray(frames, dtype=np.int64)
     P = sk.points(chi) if len(chi) else np.zeros((0, len(sk.point_names), 3))
     save_npz(out / "joints.npz", names=np.array(sk.point_names), positions=P, frames=frames_a)
     save_npz(out / "poses.npz", chi=chi, dof_names=np.array(sk.dof_names), frames=frames_a)
+    conf = confidence(outside, unexplained) if len(D) else np.zeros(0)
     save_npz(out / "tracking.npz", segment_distance=Dst, D=D, frames=frames_a,
-             segment_names=np.array(sk.segment_names), seconds=seconds, stages=np.array(STAGES))
+             segment_names=np.array(sk.segment_names), seconds=seconds, stages=np.array(STAGES),
+             outside=outside, unexplained=unexplained, confidence=conf, lost=conf < LOST_BELOW)
     export_bvh(out / "motion.bvh", sk, chi, fps)
     write_json(out / "run.json", run)
 
@@ -588,7 +641,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     are not recomputed); other parameters raise :class:`HullcapError`. Returns a
     :class:`TrackResult`.
     """
-    from ..carve import DEFAULT_TOLERANCE_PX, carve_frame
+    from ..carve import DEFAULT_TOLERANCE_PX
     from ..io_utils import save_npz
     from ..take import Take, open_take
     from ..template import Template, build_template
@@ -650,9 +703,12 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     D = np.zeros(F)
     Dst = np.zeros((F, S))
     sec = np.zeros((F, len(STAGES)))
+    outside = np.full((F, S), np.nan)
+    unexplained = np.full(F, np.nan)
     n0 = 0
     if ckpt is not None:
-        n0, chi[:ckpt[0]], D[:ckpt[0]], Dst[:ckpt[0]], sec[:ckpt[0]] = ckpt
+        n0 = ckpt[0]
+        chi[:n0], D[:n0], Dst[:n0], sec[:n0], outside[:n0], unexplained[:n0] = ckpt[1:]
     n_checkpointed = n0
 
     def run_record(n_done: int) -> dict:
@@ -676,10 +732,10 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     def checkpoint(n_done: int) -> None:
         save_npz(out / CHECKPOINT, fingerprint=np.array(fingerprint), params=np.array(json.dumps(params, default=str)),
                  frames=np.asarray(sel[:n_done], np.int64), chi=chi[:n_done], D=D[:n_done], Dst=Dst[:n_done],
-                 seconds=sec[:n_done])
+                 seconds=sec[:n_done], outside=outside[:n_done], unexplained=unexplained[:n_done])
         rec = run_record(n_done)
-        _write_outputs(out, sk, sel[:n_done], chi[:n_done], D[:n_done], Dst[:n_done], sec[:n_done], rec,
-                       tk.fps)
+        _write_outputs(out, sk, sel[:n_done], chi[:n_done], D[:n_done], Dst[:n_done], sec[:n_done],
+                       outside[:n_done], unexplained[:n_done], rec, tk.fps)
 
     todo = range(n0, F)
     bar = None
@@ -702,6 +758,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                 r = tracker.step(hull, chi[i - 1], chi[i - 2] if i >= 2 else chi[i - 1], rng)
             r.seconds["carve"] = t_carve
             chi[i], D[i], Dst[i] = r.chi, r.D, r.Dst
+            outside[i], unexplained[i] = r.info["outside"], r.info["unexplained"]
             sec[i] = [r.seconds[s] for s in STAGES]
             if (i + 1 - n_checkpointed) >= opts.checkpoint_every:
                 checkpoint(i + 1)
