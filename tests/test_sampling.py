@@ -63,3 +63,13 @@ def test_allocate_exact_total():
     c = np.array([5, 1, 0, 30, 2])
     share = _allocate(c, 7)
     assert share.sum() == 7 and np.all(share <= c)
+
+
+def test_leaf_kernel_matches_numpy_reference():
+    from hullcap.sampling import _leaves, _leaves_sorted, _levels, _morton
+
+    ijk, _ = _body_like_voxels()
+    code = _morton(ijk)
+    code = code[np.argsort(code, kind="stable")]
+    for fill in (0.5, 0.75, 1.0):
+        np.testing.assert_array_equal(_leaves(code, _levels(ijk), fill), _leaves_sorted(code, _levels(ijk), fill))

@@ -11,6 +11,7 @@ proportion to its volume and at least ``min_per_segment``.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 def _spread_bits(v: np.ndarray) -> np.ndarray:
@@ -36,7 +37,8 @@ def _morton(ijk: np.ndarray) -> np.ndarray:
 def _leaves_sorted(code: np.ndarray, levels: int, fill: float) -> np.ndarray:
     """Leaf id (N,) of voxels sorted by Morton code ``code`` (N,): the cells of level L are the
     runs of equal ``code >> 3L``, and a cell inside a leaf of a coarser level is wholly inside it,
-    so each level only looks at the first voxel of each run. Leaves are numbered coarse to fine."""
+    so each level only looks at the first voxel of each run. Leaves are numbered coarse to fine.
+    Plain numpy: the reference of the numba :func:`_leaves_kernel` the sampler uses."""
     n = len(code)
     leaf = np.full(n, -1, np.int64)
     next_id = 0
@@ -59,6 +61,35 @@ def _leaves_sorted(code: np.ndarray, levels: int, fill: float) -> np.ndarray:
     return leaf
 
 
+@njit(cache=True)
+def _leaves_kernel(code, levels, fill, leaf):
+    """:func:`_leaves_sorted` in one scan of the sorted codes per level (numba)."""
+    n = len(code)
+    for q in range(n):
+        leaf[q] = -1
+    next_id = 0
+    for level in range(levels, -1, -1):
+        sh = 3 * level
+        need = fill * 8.0 ** level
+        i = 0
+        while i < n:
+            key = code[i] >> sh
+            j = i + 1
+            while j < n and (code[j] >> sh) == key:
+                j += 1
+            if leaf[i] < 0 and (level == 0 or j - i >= need):
+                for q in range(i, j):
+                    leaf[q] = next_id
+                next_id += 1
+            i = j
+
+
+def _leaves(code_sorted: np.ndarray, levels: int, fill: float) -> np.ndarray:
+    leaf = np.empty(len(code_sorted), np.int64)
+    _leaves_kernel(np.ascontiguousarray(code_sorted, dtype=np.int64), int(levels), float(fill), leaf)
+    return leaf
+
+
 def _levels(ijk: np.ndarray) -> int:
     side = int((ijk.max(axis=0) - ijk.min(axis=0)).max()) + 1
     return max(0, int(np.ceil(np.log2(side))))
@@ -77,7 +108,7 @@ def octree_leaves(ijk: np.ndarray, fill: float = 0.75) -> np.ndarray:
     code = _morton(ijk)
     order = np.argsort(code, kind="stable")
     leaf = np.empty(len(ijk), np.int64)
-    leaf[order] = _leaves_sorted(code[order], _levels(ijk), fill)
+    leaf[order] = _leaves(code[order], _levels(ijk), fill)
     return leaf
 
 
@@ -123,7 +154,7 @@ def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Gen
         # picks evenly spaced along it with a random phase, so the picks are spread through the
         # leaf rather than clumped (stratified sampling)
         order = np.argsort(code, kind="stable")
-        leaf_sorted = _leaves_sorted(code[order], _levels(sub), fill)
+        leaf_sorted = _leaves(code[order], _levels(sub), fill)
         starts = np.flatnonzero(np.r_[True, leaf_sorted[1:] != leaf_sorted[:-1]])
         counts = np.diff(np.r_[starts, len(idx)])
         share = _allocate(counts, want)

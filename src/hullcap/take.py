@@ -16,6 +16,8 @@ so that a long run never dies on frame 250 because of a bad file.
 from __future__ import annotations
 
 import json
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -124,8 +126,14 @@ class Take:
         """
         if frame not in self._frame_set:
             raise TakeError(f"{self.root}: frame {frame} is not in the take (frames {self.frames[0]}..{self.frames[-1]})")
-        return [None if frame in self.missing.get(c.name, ()) else self.mask(frame, i)
-                for i, c in enumerate(self.cameras)]
+        missing = self.missing
+        want = [i for i, c in enumerate(self.cameras) if frame not in missing.get(c.name, ())]
+        out: list[np.ndarray | None] = [None] * len(self.cameras)
+        # PNG decoding releases the GIL: the cameras' masks are read side by side
+        with ThreadPoolExecutor(max(1, min(len(want), os.cpu_count() or 1))) as pool:
+            for i, m in zip(want, pool.map(lambda i: self.mask(frame, i), want)):
+                out[i] = m
+        return out
 
     @property
     def missing(self) -> dict[str, set[int]]:

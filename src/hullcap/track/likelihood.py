@@ -50,9 +50,11 @@ instead of the ~300 ms of the z-sorted sweep.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
+import numba
 import numpy as np
 from numba import njit, prange
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from ..distance import feature_transform
@@ -298,7 +300,7 @@ def _knn_kernel(qx, qy, qz, nx, ny, nz, k, rec):
                 prev[l] = last
 
 
-@njit(parallel=True, cache=True)
+@njit(nogil=True, cache=True)
 def _solid_records(occ, ft, k, rec, nbr):
     """Candidate records of a dense set on the node lattice from its feature transform ``ft``:
     an occupied node holds itself (the exact answer for every query in its cell); any other node
@@ -306,7 +308,7 @@ def _solid_records(occ, ft, k, rec, nbr):
     nearest nodes: where the nearest point changes inside a node's cell, it is one of those."""
     nx, ny, nz = occ.shape
     NB = nbr.shape[0]
-    for i in prange(nx):
+    for i in range(nx):
         cand = np.empty((NB, 3), np.int32)
         cd = np.empty(NB, np.int64)
         for j in range(ny):
@@ -453,10 +455,19 @@ class _GridPack:
         if sizes.sum() * _REC >= 2**31:
             raise HullcapError(f"likelihood grids too large ({int(sizes.sum())} nodes): use a coarser spacing")
         self.records = _aligned_records(max(int(sizes.sum()), 1))
-        # each grid fills its own slice of the pack: one copy of the records, none made
-        self.grids = [None if spec is None else
-                      KnnGrid(*spec, records=self.records[self.offset[s]:self.offset[s] + sizes[s]])
-                      for s, spec in enumerate(sets)]
+        # each grid fills its own slice of the pack (one copy of the records, none made), on a
+        # thread pool: the solid builds are serial kernels that release the GIL
+        def build(s):
+            if sets[s] is None:
+                return None
+            return KnnGrid(*sets[s], records=self.records[self.offset[s]:self.offset[s] + sizes[s]])
+
+        workers = min(numba.get_num_threads(), sum(spec is not None for spec in sets))
+        if workers > 1:
+            with ThreadPoolExecutor(workers) as pool:
+                self.grids = list(pool.map(build, range(S)))
+        else:
+            self.grids = [build(s) for s in range(S)]
         self.flat = self.records.reshape(-1)
 
     @property
