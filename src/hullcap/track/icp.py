@@ -41,7 +41,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..errors import HullcapError
 
@@ -147,16 +147,17 @@ def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, wx, wy, wz):
     return ox + bx * h, oy + by * h, oz + bz * h, np.sqrt(best) * h
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True)
 def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape, ga_origin, ga_h,
                      gb_rec, gb_off, gb_shape, gb_origin, gb_h, iterations, reject_factor, min_reject,
                      tolerance, rms, inl, iters):
-    """:meth:`SegmentICP.register_reference`'s loop for all active segments at once (parallel
-    over segments): T (S, 4, 4) updated in place; A / Q the template / target query points by
+    """:meth:`SegmentICP.register_reference`'s loop for all active segments at once:
+    T (S, 4, 4) updated in place; A / Q the template / target query points by
     segment (start offsets a_start / q_start); ga_* the target grids (world), gb_* the template
-    grids (rest frames), as packed by the likelihood."""
+    grids (rest frames), as packed by the likelihood. Serial: parallel over 15 segments saved
+    ~2 ms a frame and cost 18 s of compilation on a fresh machine."""
     S = T.shape[0]
-    for s in prange(S):
+    for s in range(S):
         if not active[s]:
             continue
         a0, a1 = a_start[s], a_start[s + 1]
