@@ -62,38 +62,6 @@ METHODS = ("articulated", "segments")
 
 # --------------------------------------------------------------------------- nearest points
 
-@njit(cache=True, fastmath=False)
-def _grid_nearest_kernel(P, M, rec, origin, h, nx, ny, nz, out_p, out_d):
-    """For each row p of P (K, 3): u = (M[:, :3] p + M[:, 3] − origin) / h, its nearest node
-    (clamped to the grid), the nearest of that node's 4 candidates; out_p (K, 3) the candidate in
-    world metres (the grid's frame), out_d (K,) its distance to the mapped point."""
-    for q in range(P.shape[0]):
-        x, y, z = P[q, 0], P[q, 1], P[q, 2]
-        wx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
-        wy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
-        wz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
-        ux = (wx - origin[0]) / h
-        uy = (wy - origin[1]) / h
-        uz = (wz - origin[2]) / h
-        ix = int(np.floor(min(max(ux, 0.0), nx - 1.0) + 0.5))
-        iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
-        iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
-        g = (ix * ny + iy) * nz + iz
-        best = 1e300
-        bx, by, bz = 0.0, 0.0, 0.0
-        for t in range(4):
-            cx = np.float64(rec[g, t])
-            cy = np.float64(rec[g, 4 + t])
-            cz = np.float64(rec[g, 8 + t])
-            d = (cx - ux) ** 2 + (cy - uy) ** 2 + (cz - uz) ** 2
-            if d < best:
-                best, bx, by, bz = d, cx, cy, cz
-        out_p[q, 0] = origin[0] + bx * h
-        out_p[q, 1] = origin[1] + by * h
-        out_p[q, 2] = origin[2] + bz * h
-        out_d[q] = np.sqrt(best) * h
-
-
 def grid_nearest(grid, points: np.ndarray, M: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Nearest candidate of a :class:`~hullcap.track.likelihood.KnnGrid` for points (K, 3) first
     mapped by the rigid ``M`` (3, 4) or (4, 4) (None: identity). Returns ``(nearest (K, 3) metres
@@ -145,6 +113,20 @@ def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, wx, wy, wz):
         if d < best:
             best, bx, by, bz = d, cx, cy, cz
     return ox + bx * h, oy + by * h, oz + bz * h, np.sqrt(best) * h
+
+
+@njit(cache=True, fastmath=False)
+def _grid_nearest_kernel(P, M, rec, origin, h, nx, ny, nz, out_p, out_d):
+    """For each row p of P (K, 3): u = (M[:, :3] p + M[:, 3] − origin) / h, its nearest node
+    (clamped to the grid), the nearest of that node's 4 candidates; out_p (K, 3) the candidate in
+    world metres (the grid's frame), out_d (K,) its distance to the mapped point."""
+    for q in range(P.shape[0]):
+        x, y, z = P[q, 0], P[q, 1], P[q, 2]
+        wx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
+        wy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
+        wz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+        out_p[q, 0], out_p[q, 1], out_p[q, 2], out_d[q] = _pack_lookup(
+            rec, 0, nx, ny, nz, origin[0], origin[1], origin[2], h, wx, wy, wz)
 
 
 @njit(cache=True)
