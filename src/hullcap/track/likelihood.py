@@ -393,8 +393,7 @@ class KnnGrid:
             raise HullcapError(f"candidate grid: records must be ({n_nodes}, {_REC}) float32")
         self.records = records
         ijk = np.rint((P - lo) / h).astype(np.int64)
-        on_lattice = np.abs((P - lo) / h - ijk).max() < 1e-4
-        if on_lattice and len(P) > _SOLID_MIN_POINTS:
+        if self._solid_ijk(P, ijk, lo, h):
             occ = np.zeros(tuple(int(v) for v in shape), bool)
             occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
             _solid_records(occ, feature_transform(occ), K, self.records, _NBR)
@@ -403,6 +402,16 @@ class KnnGrid:
         q = q[np.argsort(q[:, 2], kind="stable")]
         _knn_kernel(q[:, 0].copy(), q[:, 1].copy(), q[:, 2].copy(), int(shape[0]), int(shape[1]), int(shape[2]),
                     K, self.records)
+
+    @staticmethod
+    def _solid_ijk(P, ijk, lo, h) -> bool:
+        return len(P) > _SOLID_MIN_POINTS and np.abs((P - lo) / h - ijk).max() < 1e-4
+
+    @classmethod
+    def is_solid(cls, points, spacing: float, margin: float) -> bool:
+        """Whether a grid of these points is built as a solid (see the class docstring)."""
+        P, h, lo, _ = cls.layout(points, spacing, margin)
+        return cls._solid_ijk(P, np.rint((P - lo) / h), lo, h)
 
     @staticmethod
     def layout(points, spacing: float, margin: float):
@@ -462,12 +471,19 @@ class _GridPack:
                 return None
             return KnnGrid(*sets[s], records=self.records[self.offset[s]:self.offset[s] + sizes[s]])
 
-        workers = min(numba.get_num_threads(), sum(spec is not None for spec in sets))
+        # only solids go to the pool: the sweep (_knn_kernel) is a parallel kernel, and numba's
+        # workqueue threading layer must not be entered from two threads at once
+        solid = [spec is not None and KnnGrid.is_solid(*spec) for spec in sets]
+        self.grids = [None if solid[s] else build(s) for s in range(S)]
+        workers = min(numba.get_num_threads(), sum(solid))
         if workers > 1:
             with ThreadPoolExecutor(workers) as pool:
-                self.grids = list(pool.map(build, range(S)))
+                for s, g in zip([s for s in range(S) if solid[s]], pool.map(build, [s for s in range(S) if solid[s]])):
+                    self.grids[s] = g
         else:
-            self.grids = [build(s) for s in range(S)]
+            for s in range(S):
+                if solid[s]:
+                    self.grids[s] = build(s)
         self.flat = self.records.reshape(-1)
 
     @property
