@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit, prange
 
 from ..errors import HullcapError
 from ..io_utils import atomic_path, save_npz, write_json
@@ -51,6 +52,34 @@ def _joint_points_from_segments(sk, T: np.ndarray) -> np.ndarray:
             p = 0.5 * (p + Rt(par, rest[i]))
         out[i] = p
     return out
+
+
+@njit(parallel=True, cache=True)
+def _touch_parallel(n):
+    """A trivial parallel kernel: running it loads numba's threading layer."""
+    s = 0
+    for i in prange(n):
+        s += i
+    return s
+
+
+def _frame_workers(n_todo: int) -> int:
+    """Surface frames run side by side (threads) when there are cores for it and numba's threading
+    layer is thread-safe (OpenMP or TBB; the workqueue fallback must not be entered from two
+    threads at once); else one at a time."""
+    import os
+
+    import numba
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if n_todo < 2 or cores < 2:
+        return 1
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel kernel has run yet: run one to load the layer
+        _touch_parallel(4)
+        layer = numba.threading_layer()
+    return min(2, cores, n_todo) if layer in ("omp", "tbb") else 1
 
 
 def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | None = None,
@@ -98,12 +127,8 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
     frame_dir.mkdir(parents=True, exist_ok=True)
     timing = {"skin": 0.0, "render+match+solve": 0.0, "refine": 0.0, "metrics": 0.0}
     todo = [i for i, f in enumerate(frames) if not (frame_dir / f"{f:06d}.npz").is_file()]
-    it = todo
-    if progress and todo:
-        from rich.progress import track
-
-        it = track(todo, description="surfaces")
-    for i in it:
+    def one_frame(i: int) -> dict:
+        """Compute and save frame i; returns its stage seconds."""
         f = frames[i]
         masks = take.masks(f)
         cams = take.cameras
@@ -129,10 +154,40 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
                                            surface_distance(gv, v_def, faces).mean()])
         save_npz(frame_dir / f"{f:06d}.npz", **rec)
         t4 = time.perf_counter()
-        timing["skin"] += t1 - t0
-        timing["render+match+solve"] += t2 - t1
-        timing["refine"] += t3 - t2
-        timing["metrics"] += t4 - t3
+        return {"skin": t1 - t0, "render+match+solve": t2 - t1, "refine": t3 - t2, "metrics": t4 - t3}
+
+    bar = None
+    if progress and todo:
+        from rich.progress import Progress
+
+        bar = Progress(transient=False)
+        bar.start()
+        task = bar.add_task("surfaces", total=len(todo))
+    try:
+        # frames are independent given their poses: two at a time where numba's threading layer
+        # allows kernels to be entered from several threads (SuperLU releases the GIL too)
+        workers = _frame_workers(len(todo))
+        t_wall = time.perf_counter()
+        if workers > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(workers) as pool:
+                results = pool.map(one_frame, todo)
+                for sec in results:
+                    for k, v in sec.items():
+                        timing[k] += v
+                    if bar is not None:
+                        bar.update(task, advance=1)
+        else:
+            for i in todo:
+                for k, v in one_frame(i).items():
+                    timing[k] += v
+                if bar is not None:
+                    bar.update(task, advance=1)
+        timing_wall = time.perf_counter() - t_wall
+    finally:
+        if bar is not None:
+            bar.stop()
 
     # gather the per-frame results into the run's outputs
     recs = [np.load(frame_dir / f"{f:06d}.npz", allow_pickle=False) for f in frames]
@@ -170,6 +225,8 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
         metrics["surface_error_mm"] = float(err[:, 0].mean())
         metrics["surface_error_reverse_mm"] = float(err[:, 1].mean())
         metrics["per_frame_surface_error_mm"] = [float(x) for x in err[:, 0]]
-    metrics["surface_seconds"] = timing
+    # per stage: summed over the frames computed now (with two frames at a time, more than the
+    # wall time, which is "wall"); "workers": frames computed side by side
+    metrics["surface_seconds"] = {**timing, "wall": timing_wall, "workers": workers}
     write_json(run / "surface_metrics.json", metrics)
     return metrics
