@@ -657,7 +657,7 @@ class Likelihood:
     def _dense_h(self, P: np.ndarray) -> float | None:
         """The lattice spacing of a dense set: the template's, when the set lies on a lattice of
         that spacing (hull voxels of the same take), else measured (:func:`_lattice_spacing`)."""
-        h = getattr(self, "_h_dense", None)
+        h = self._h_dense
         if h is not None and len(P):
             off = (P - P[0]) / h
             if np.abs(off - np.rint(off)).max() < 1e-4:
