@@ -22,6 +22,7 @@ from hullcap.track.apf import (
     place_segment,
     predict_constant_velocity,
     solve_beta,
+    solve_beta_numpy,
     systematic_resample,
 )
 from hullcap.track.collision import SelfIntersection
@@ -262,6 +263,16 @@ def test_search_rejects_self_intersecting_particles(scene):
 
 
 # --------------------------------------------------------------------------- pieces
+
+def test_solve_beta_kernel_matches_numpy():
+    rng = np.random.default_rng(3)
+    for scale in (1e-4, 0.01, 0.5):
+        D = 0.01 + scale * rng.gamma(2.0, size=130)
+        D[:7] = np.inf
+        for alpha in (0.1, 0.5, 0.9):
+            assert solve_beta(D, alpha) == pytest.approx(solve_beta_numpy(D, alpha), rel=1e-9)
+    assert solve_beta(np.full(10, 0.2), 0.5) == 0.0 == solve_beta_numpy(np.full(10, 0.2), 0.5)
+
 
 def test_solve_beta_hits_the_survival_rate():
     rng = np.random.default_rng(0)
