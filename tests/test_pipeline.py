@@ -71,3 +71,33 @@ def test_config_file_and_errors(tmp_path, capsys):
         load_config(tmp_path / "worse.toml")
     (tmp_path / "afile").write_text("")
     assert main(["run", str(tmp_path), "--out", str(tmp_path / "afile")]) == 2
+
+
+def test_surface_frames_side_by_side_equal_one_at_a_time(run, tmp_path):
+    """The surface stage computes frames on two threads where it can; one at a time (as in a
+    one-thread batch worker) gives the same meshes and poses, bit for bit."""
+    import shutil
+
+    import numba
+
+    from hullcap.surface.stage import _frame_workers, surface_run
+    from hullcap.take import open_take
+
+    root, _ = run
+    copy = tmp_path / "serial"
+    shutil.copytree(root / "run", copy)
+    shutil.rmtree(copy / "surfaces")
+    shutil.copy(copy / "poses_tracking.npz", copy / "poses.npz")
+    shutil.copy(copy / "joints_tracking.npz", copy / "joints.npz")
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        assert _frame_workers(5) == 1
+        m = surface_run(copy, open_take(root / "take"), progress=False)
+    finally:
+        numba.set_num_threads(before)
+    assert m["surface_seconds"]["workers"] == 1
+    with np.load(root / "run" / "surfaces" / "surfaces.npz") as a, np.load(copy / "surfaces" / "surfaces.npz") as b:
+        assert np.array_equal(a["vertices"], b["vertices"])
+    with np.load(root / "run" / "poses.npz") as a, np.load(copy / "poses.npz") as b:
+        assert np.array_equal(a["chi"], b["chi"])

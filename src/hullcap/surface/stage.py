@@ -64,22 +64,21 @@ def _touch_parallel(n):
 
 
 def _frame_workers(n_todo: int) -> int:
-    """Surface frames run side by side (threads) when there are cores for it and numba's threading
-    layer is thread-safe (OpenMP or TBB; the workqueue fallback must not be entered from two
-    threads at once); else one at a time."""
-    import os
-
+    """Surface frames run side by side (threads) when numba may use more than one thread (not in
+    a ``hullcap batch`` worker, which is given one) and its threading layer is thread-safe
+    (OpenMP or TBB; the workqueue fallback must not be entered from two threads at once); else
+    one at a time."""
     import numba
 
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if n_todo < 2 or cores < 2:
+    threads = numba.get_num_threads()
+    if n_todo < 2 or threads < 2:
         return 1
     try:
         layer = numba.threading_layer()
     except ValueError:  # no parallel kernel has run yet: run one to load the layer
         _touch_parallel(4)
         layer = numba.threading_layer()
-    return min(2, cores, n_todo) if layer in ("omp", "tbb") else 1
+    return min(2, threads, n_todo) if layer in ("omp", "tbb") else 1
 
 
 def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | None = None,
