@@ -179,7 +179,8 @@ class TrackResult:
     ``chi`` (F, 42), ``joints`` (F, 20, 3) metres, ``D`` (F,) and ``Dst`` (F, 15) metres,
     ``seconds`` (F, 6) per frame and stage (:data:`STAGES`), ``computed`` frames computed by this
     call (the others came from the checkpoint), ``fps`` tracked frames per second (stage time of
-    all tracked frames), ``run`` the run record (run.json)."""
+    all tracked frames), ``run`` the run record (run.json), ``confidence`` (F,) per frame
+    (:mod:`hullcap.track.confidence`)."""
 
     out: Path
     frames: list
@@ -191,6 +192,7 @@ class TrackResult:
     computed: int
     fps: float
     run: dict
+    confidence: np.ndarray | None = None
 
 
 # =========================================================================== labelling kernel
@@ -779,8 +781,10 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     from ..io_utils import write_json
 
     write_json(out / "run.json", rec)
+    from .confidence import confidence
+
     return TrackResult(out=out, frames=list(sel), chi=chi, joints=sk.points(chi), D=D, Dst=Dst, seconds=sec,
-                       computed=F - n0, fps=rec["fps"], run=rec)
+                       computed=F - n0, fps=rec["fps"], run=rec, confidence=confidence(outside, unexplained))
 
 
 # =========================================================================== CLI
@@ -833,6 +837,11 @@ def cli_main(args: argparse.Namespace) -> int:
     res = track_take(args.take, args.out, frames=args.frames, method=args.method, init_joints=init, config=cfg,
                      seed=args.seed, voxel_size=args.voxel_size, options=TrackOptions(icp=args.icp),
                      template=args.template, progress=not args.no_progress)
-    print(f"tracked {len(res.frames)} frames ({res.computed} computed) into {res.out}: "
-          f"{res.fps:.2f} frames/s, mean D {100 * float(res.D.mean()):.2f} cm")
+    from .confidence import LOST_BELOW
+
+    speed = f"{res.fps:.2f} frames/s" if len(res.frames) > 1 else "the template frame only"
+    lost = int(np.sum(res.confidence < LOST_BELOW))
+    print(f"tracked {len(res.frames)} frames ({res.computed} computed) into {res.out}: {speed}, "
+          f"mean D {100 * float(res.D.mean()):.2f} cm" + (f", tracking lost in {lost} frames (see tracking.npz)"
+                                                          if lost else ""))
     return 0
