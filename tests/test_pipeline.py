@@ -101,3 +101,31 @@ def test_surface_frames_side_by_side_equal_one_at_a_time(run, tmp_path):
         assert np.array_equal(a["vertices"], b["vertices"])
     with np.load(root / "run" / "poses.npz") as a, np.load(copy / "poses.npz") as b:
         assert np.array_equal(a["chi"], b["chi"])
+
+
+def test_carving_tolerance_for_an_imperfect_calibration(tmp_path):
+    """With cameras off by 0.3° and 5 mm (synthetic calibration noise) the strict hull loses thin
+    parts; run.tolerance_px reaches the template and every tracked frame's carve, and a few pixels
+    bring them back."""
+    from hullcap.synth import Noise
+
+    take = synthesize(demo_clip_path(), tmp_path / "take", frames=(0, 3), fps=30, rig="ring8", seed=1,
+                      noise=Noise(calib_deg=0.3, calib_mm=5.0)).out
+    cfg = default_config()
+    cfg["search"].update(n_particles=20, n_layers=2)
+    cfg["tracking"].update(relabel=False)
+    cfg["run"].update(surface=False, report=False, exports=False)
+    voxels = {}
+    for tol in (1.0, 3.0):
+        cfg["run"]["tolerance_px"] = tol
+        out = tmp_path / f"run{tol:g}"
+        try:
+            run_take(take, out, config=cfg, init_joints="truth", progress=False)
+        except HullcapError as exc:  # the strict hull may lose a hand: then the message says what to do
+            assert tol == 1.0 and "tolerance" in str(exc)
+            continue
+        run = json.loads((out / "run.json").read_text())
+        assert run["params"]["tolerance_px"] == tol
+        with np.load(out / "template" / "template.npz") as z:
+            voxels[tol] = len(z["voxel_labels"])
+    assert 3.0 in voxels and (1.0 not in voxels or voxels[3.0] > 1.05 * voxels[1.0])

@@ -114,7 +114,8 @@ def _set_threads(threads_per_host: dict | None, fixed: int | None) -> int:
 
 
 def carve_chunk(take_path: str, hull_dir: str, frames: list[int], voxel_size: float,
-                threads_per_host: dict | None = None, numba_threads: int | None = None) -> dict:
+                threads_per_host: dict | None = None, numba_threads: int | None = None,
+                tolerance_px: float = 1.0) -> dict:
     """Carve ``frames`` of a take into ``hull_dir/<frame:06d>.npz`` (one task). Frames whose file
     exists are skipped (a re-run resumes). Returns ``{"frames", "carved", "seconds", "threads"}``,
     or ``{"error": message}`` for an input error (not retried: it would fail again)."""
@@ -132,7 +133,7 @@ def carve_chunk(take_path: str, hull_dir: str, frames: list[int], voxel_size: fl
             p = out / f"{int(f):06d}.npz"
             if p.is_file():
                 continue
-            carve_frame(take, int(f), voxel_size=voxel_size).save_npz(p)
+            carve_frame(take, int(f), voxel_size=voxel_size, tolerance_px=tolerance_px).save_npz(p)
             carved += 1
     except HullcapError as exc:
         return {"error": str(exc), "stage": "carve", "seconds": time.perf_counter() - t0}
@@ -287,6 +288,7 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
     root.mkdir(parents=True, exist_ok=True)
     cfg = json.loads(json.dumps(config or default_config()))  # plain data, the same on every worker
     voxel = float(cfg["run"]["voxel_size"])
+    tolerance = float(cfg["run"].get("tolerance_px", 1.0))
     if isinstance(init_joints, (str, Path)) and str(init_joints) not in ("auto", "truth", "groundtruth"):
         init_joints = str(Path(init_joints).expanduser().resolve())
     planned, records = _plan(takes, frames, int(chunk))
@@ -321,7 +323,7 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
                             "carve_seconds": 0.0, "carved": 0, "carve_tasks": len(p["chunks"])}
             cf = []
             for i, ch in enumerate(p["chunks"]):
-                f = client.submit(carve_chunk, p["path"], str(hull_dir), ch, voxel, tph, numba_threads,
+                f = client.submit(carve_chunk, p["path"], str(hull_dir), ch, voxel, tph, numba_threads, tolerance,
                                   key=f"carve-{name}-{i}-{token}", retries=retries, pure=False)
                 meta[f.key] = (name, "carve")
                 cf.append(f)

@@ -52,7 +52,8 @@ def run_take(take, out, *, frames: str | None = None, config: dict | None = None
     t0 = time.perf_counter()
     init = None if r["init_joints"] in (None, "auto") else r["init_joints"]
     track_take(take_obj, out, frames=frames, method=r["method"], init_joints=init, config=search, options=topt,
-               seed=r["seed"], voxel_size=r["voxel_size"], hulls=hulls, progress=progress)
+               seed=r["seed"], voxel_size=r["voxel_size"], tolerance_px=r.get("tolerance_px", 1.0), hulls=hulls,
+               progress=progress)
     stages = {"track": time.perf_counter() - t0}
     if r["surface"]:
         t1 = time.perf_counter()

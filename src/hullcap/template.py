@@ -310,8 +310,11 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     counts = np.bincount(lab, minlength=S)
     if np.any(counts == 0):
         empty = [segment_names()[s] for s in np.flatnonzero(counts == 0)]
-        raise HullcapError(f"{tk.root} frame {frame}: no hull voxel took the labels {empty}; "
-                           "check the joints against the hull")
+        tol = (carve_options or {}).get("tolerance_px", 0.0)
+        raise HullcapError(f"{tk.root} frame {frame}: no hull voxel took the labels {empty}; check the joints "
+                           f"against the hull, and if a thin part (a hand, a foot) is missing from the hull "
+                           f"itself, the calibration may be off by more than the carving tolerance ({tol} px): "
+                           f"raise it (run.tolerance_px in the config, --tolerance-px for hullcap track)")
     rng = np.random.default_rng(seed)
     sample = octree_sample(hull.ijk, lab, rng, rate=sample_rate, n_segments=S)
     t_end = time.perf_counter()

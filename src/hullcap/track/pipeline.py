@@ -629,7 +629,7 @@ def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexpla
 def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=None,
                config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
                options: TrackOptions | None = None, template=None, hulls=None,
-               progress: bool = True) -> TrackResult:
+               tolerance_px: float | None = None, progress: bool = True) -> TrackResult:
     """Track the skeleton through ``take`` (a :class:`hullcap.take.Take` or its folder) into ``out``.
 
     frames: None (all), ``"A:B"`` (take frame numbers, B excluded) or a list; the first is the
@@ -641,8 +641,11 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     options: :class:`TrackOptions`; template: a prebuilt :class:`hullcap.template.Template` (or
     its folder, from ``hullcap template``) of the first tracked frame instead of building one
     (``init_joints`` is then unused); hulls: a folder of pre-carved frames
-    (``<frame:06d>.npz`` from :func:`hullcap.carve.carve_take`) used where present; progress: a
-    progress bar.
+    (``<frame:06d>.npz`` from :func:`hullcap.carve.carve_take`) used where present;
+    tolerance_px: the carving's silhouette tolerance (pixels; None: 1, the pipeline's default): a
+    voxel counts as inside a camera's silhouette within that many pixels of it, so that thin
+    parts survive small calibration errors (raise it for a rig calibrated to a few pixels);
+    progress: a progress bar.
 
     Re-running with the same parameters resumes from ``out/checkpoint.npz`` (finished frames
     are not recomputed); other parameters raise :class:`HullcapError`. Returns a
@@ -650,6 +653,10 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     """
     from ..carve import DEFAULT_TOLERANCE_PX
     from ..io_utils import save_npz
+
+    tol = DEFAULT_TOLERANCE_PX if tolerance_px is None else float(tolerance_px)
+    if not (np.isfinite(tol) and tol >= 0):
+        raise HullcapError(f"track: tolerance_px must be ≥ 0, got {tolerance_px}")
     from ..take import Take, open_take
     from ..template import Template, build_template
 
@@ -679,7 +686,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         joints_arg, joints_desc = _joints_arg(init_joints)
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
-              "tolerance_px": DEFAULT_TOLERANCE_PX, "apf": _config_dict(cfg),
+              "tolerance_px": tol, "apf": _config_dict(cfg),
               "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}}
     fingerprint = _fingerprint(params)
 
@@ -697,7 +704,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         tpl.save(tpl_dir)
     elif tpl is None:
         tpl = build_template(tk, frame=sel[0], voxel_size=voxel_size, joints=joints_arg, seed=seed,
-                             carve_options={"tolerance_px": DEFAULT_TOLERANCE_PX})
+                             carve_options={"tolerance_px": tol})
         tpl.save(tpl_dir)
         ckpt = None
     t_template = time.perf_counter() - t0
@@ -757,7 +764,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
             f = sel[i]
             rng = np.random.default_rng([int(seed) % 2**32, 1, int(f) % 2**32])
             t0 = time.perf_counter()
-            hull = _frame_hull(tk, f, voxel_size, hulls)
+            hull = _frame_hull(tk, f, voxel_size, hulls, tol)
             t_carve = time.perf_counter() - t0
             if i == 0:
                 r = tracker.first(hull, rng)
@@ -789,11 +796,11 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
 
 # =========================================================================== CLI
 
-def _frame_hull(tk, frame: int, voxel_size: float, hulls):
+def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float):
     """The visual hull of ``frame``: from ``hulls/<frame:06d>.npz`` when a pre-carved folder
     (:func:`hullcap.carve.carve_take`, e.g. spread over workers by ``hullcap batch``) has it with
     this run's voxel size and tolerance, otherwise carved here (the same rule either way)."""
-    from ..carve import DEFAULT_TOLERANCE_PX, Hull, carve_frame
+    from ..carve import Hull, carve_frame
 
     if hulls is not None:
         path = Path(hulls) / f"{int(frame):06d}.npz"
@@ -801,11 +808,11 @@ def _frame_hull(tk, frame: int, voxel_size: float, hulls):
             hull = Hull.load_npz(path)
             tol = hull.info.get("tolerance_px")
             if (abs(hull.grid.voxel_size - voxel_size) > 1e-12 or tol is None
-                    or abs(float(tol) - DEFAULT_TOLERANCE_PX) > 1e-12):
+                    or abs(float(tol) - tolerance_px) > 1e-12):
                 raise HullcapError(f"{path}: carved with {hull.grid.voxel_size} m voxels and {tol} px tolerance, "
-                                   f"this run needs {voxel_size} m and {DEFAULT_TOLERANCE_PX} px")
+                                   f"this run needs {voxel_size} m and {tolerance_px} px")
             return hull
-    return carve_frame(tk, frame, voxel_size=voxel_size)
+    return carve_frame(tk, frame, voxel_size=voxel_size, tolerance_px=tolerance_px)
 
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
@@ -826,6 +833,9 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=int, default=100, help="particles per layer, N (default 100)")
     p.add_argument("--layers", type=int, default=10, help="annealing layers, M (default 10)")
     p.add_argument("--voxel-size", type=float, default=0.01, help="metres (default 0.01)")
+    p.add_argument("--tolerance-px", type=float, default=1.0,
+                   help="carving tolerance in pixels (default 1; raise it when thin parts vanish from the hulls "
+                        "because the calibration is off by a few pixels)")
     p.add_argument("--icp", choices=["segments", "articulated", "none"], default="segments",
                    help="pose refinement after the search (default segments)")
     p.add_argument("--no-progress", action="store_true")
@@ -835,7 +845,8 @@ def cli_main(args: argparse.Namespace) -> int:
     init = "auto" if args.auto_init or not args.init_joints else args.init_joints
     cfg = APFConfig(n_particles=args.particles, n_layers=args.layers)
     res = track_take(args.take, args.out, frames=args.frames, method=args.method, init_joints=init, config=cfg,
-                     seed=args.seed, voxel_size=args.voxel_size, options=TrackOptions(icp=args.icp),
+                     seed=args.seed, voxel_size=args.voxel_size, tolerance_px=args.tolerance_px,
+                     options=TrackOptions(icp=args.icp),
                      template=args.template, progress=not args.no_progress)
     from .confidence import LOST_BELOW
 
