@@ -37,6 +37,7 @@ import time
 import uuid
 from pathlib import Path
 
+from .carve import DEFAULT_TOLERANCE_PX
 from .errors import HullcapError
 
 __all__ = ["BATCH_FORMAT", "configure_parser", "cli_main", "local_cluster", "print_summary", "run_batch"]
@@ -115,7 +116,7 @@ def _set_threads(threads_per_host: dict | None, fixed: int | None) -> int:
 
 def carve_chunk(take_path: str, hull_dir: str, frames: list[int], voxel_size: float,
                 threads_per_host: dict | None = None, numba_threads: int | None = None,
-                tolerance_px: float = 1.0) -> dict:
+                tolerance_px: float = DEFAULT_TOLERANCE_PX) -> dict:
     """Carve ``frames`` of a take into ``hull_dir/<frame:06d>.npz`` (one task). Frames whose file
     exists are skipped (a re-run resumes). Returns ``{"frames", "carved", "seconds", "threads"}``,
     or ``{"error": message}`` for an input error (not retried: it would fail again)."""
@@ -288,7 +289,7 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
     root.mkdir(parents=True, exist_ok=True)
     cfg = json.loads(json.dumps(config or default_config()))  # plain data, the same on every worker
     voxel = float(cfg["run"]["voxel_size"])
-    tolerance = float(cfg["run"].get("tolerance_px", 1.0))
+    tolerance = float(cfg["run"].get("tolerance_px", DEFAULT_TOLERANCE_PX))
     if isinstance(init_joints, (str, Path)) and str(init_joints) not in ("auto", "truth", "groundtruth"):
         init_joints = str(Path(init_joints).expanduser().resolve())
     planned, records = _plan(takes, frames, int(chunk))
@@ -438,23 +439,20 @@ def print_summary(rec: dict) -> None:
 
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
+    from .pipeline import add_run_options
+
     p.add_argument("takes", nargs="+", metavar="TAKE", help="take folders (docs/take-format.md)")
     p.add_argument("--out", required=True, help="ROOT: one run folder ROOT/<take>/ per take, ROOT/batch.json")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="a running dask scheduler (tcp://host:port); default: a local cluster")
     p.add_argument("--workers", type=int, help="local cluster: worker processes (default: one per core)")
-    p.add_argument("--config", help="TOML config for every take (hullcap config --default prints one)")
-    p.add_argument("--frames", help="START:STOP of every take's frames; the first is the template frame")
-    p.add_argument("--method", choices=["apf", "apf-lm"], help="search method (default apf-lm)")
-    p.add_argument("--init-joints", help="frame-0 joints JSON, 'truth' for synthetic takes, or 'auto' (default)")
-    p.add_argument("--seed", type=int)
+    add_run_options(p)  # --config, --frames, --method, --init-joints, --seed, --no-progress: for every take
     p.add_argument("--chunk", type=int, default=8, help="frames per carve task (default 8)")
     p.add_argument("--retries", type=int, default=2, help="re-runs of a task that raised (default 2)")
     p.add_argument("--numba-threads", type=int,
                    help="numba threads per task (default: 1 on the local cluster; elsewhere the host's cores / "
                         "dask threads on it)")
     p.add_argument("--timeout", type=float, help="seconds for the whole batch (default: none)")
-    p.add_argument("--no-progress", action="store_true")
 
 
 def cli_main(args: argparse.Namespace) -> int:

@@ -16,6 +16,7 @@ from pathlib import Path
 from .errors import HullcapError
 from .surface.stage import SurfaceOptions
 from .track.apf import APFConfig
+from .carve import DEFAULT_TOLERANCE_PX
 from .track.pipeline import TrackOptions
 
 #: config sections -> the dataclass that holds their parameters
@@ -24,7 +25,7 @@ SECTIONS = {"search": APFConfig, "tracking": TrackOptions, "surface": SurfaceOpt
 
 def default_config() -> dict:
     """Every parameter with its default, by section (what ``hullcap config --default`` prints)."""
-    cfg = {"run": {"method": "apf-lm", "seed": 0, "voxel_size": 0.01, "tolerance_px": 1.0, "init_joints": "auto",
+    cfg = {"run": {"method": "apf-lm", "seed": 0, "voxel_size": 0.01, "tolerance_px": DEFAULT_TOLERANCE_PX, "init_joints": "auto",
                    "surface": True, "report": True, "exports": True}}
     for name, cls in SECTIONS.items():
         # method and seed are the run's ([run]), not repeated per section

@@ -52,7 +52,7 @@ def run_take(take, out, *, frames: str | None = None, config: dict | None = None
     t0 = time.perf_counter()
     init = None if r["init_joints"] in (None, "auto") else r["init_joints"]
     track_take(take_obj, out, frames=frames, method=r["method"], init_joints=init, config=search, options=topt,
-               seed=r["seed"], voxel_size=r["voxel_size"], tolerance_px=r.get("tolerance_px", 1.0), hulls=hulls,
+               seed=r["seed"], voxel_size=r["voxel_size"], tolerance_px=r["tolerance_px"], hulls=hulls,
                progress=progress)
     stages = {"track": time.perf_counter() - t0}
     if r["surface"]:
@@ -107,15 +107,20 @@ def _print_summary(out: Path, metrics: dict, stages: dict) -> None:
     Console().print(t)
 
 
-def configure_parser(p: argparse.ArgumentParser) -> None:
-    p.add_argument("take", help="take folder (docs/take-format.md; real captures: hullcap import)")
-    p.add_argument("--out", required=True, help="run folder (docs/outputs.md)")
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """The options of a run that override its config (shared by ``hullcap run`` and ``hullcap batch``)."""
     p.add_argument("--config", help="TOML config (hullcap config --default prints one)")
     p.add_argument("--frames", help="START:STOP of the take's frames; the first is the template frame")
     p.add_argument("--method", choices=["apf", "apf-lm"], help="search method (default apf-lm)")
     p.add_argument("--init-joints", help="frame-0 joints JSON, 'truth' for a synthetic take's, or 'auto' (default)")
     p.add_argument("--seed", type=int)
     p.add_argument("--no-progress", action="store_true")
+
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("take", help="take folder (docs/take-format.md; real captures: hullcap import)")
+    p.add_argument("--out", required=True, help="run folder (docs/outputs.md)")
+    add_run_options(p)
 
 
 def cli_main(args: argparse.Namespace) -> int:

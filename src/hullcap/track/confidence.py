@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LOST_BELOW", "OUTSIDE_M", "UNEXPLAINED_M", "UNEXPLAINED_SCALE", "confidence"]
+__all__ = ["LOST_BELOW", "OUTSIDE_M", "UNEXPLAINED_M", "UNEXPLAINED_SCALE", "confidence", "is_lost"]
 
 #: A template point this far (metres) outside the hull counts as outside.
 OUTSIDE_M = 0.02
@@ -43,3 +43,8 @@ def confidence(outside, unexplained) -> np.ndarray:
     unexplained = np.atleast_1d(np.asarray(unexplained, dtype=np.float64))
     worst = np.maximum(outside.max(axis=1), unexplained / UNEXPLAINED_SCALE)
     return np.clip(1.0 - worst, 0.0, 1.0)
+
+
+def is_lost(conf) -> np.ndarray:
+    """Lost frames (F,) bool: confidence below :data:`LOST_BELOW` (an unknown, NaN, one is not)."""
+    return np.asarray(conf, dtype=np.float64) < LOST_BELOW

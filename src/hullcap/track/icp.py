@@ -94,8 +94,9 @@ def grid_nearest_numpy(grid, points: np.ndarray, M: np.ndarray | None = None) ->
 
 @njit(inline="always")
 def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, wx, wy, wz):
-    """The kernel rule of :func:`_grid_nearest_kernel` on one grid of a pack (records from row
-    ``off``): ``(x, y, z, d)`` the nearest candidate (metres, the grid's frame) and its distance."""
+    """The grids' lookup rule on one grid of a pack (records from row ``off``): the query's
+    nearest node (clamped to the grid), the nearest of that node's 4 candidates; returns
+    ``(x, y, z, d)``, that candidate (metres, the grid's frame) and its distance."""
     ux = (wx - ox) / h
     uy = (wy - oy) / h
     uz = (wz - oz) / h
@@ -136,8 +137,9 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
     """:meth:`SegmentICP.register_reference`'s loop for all active segments at once:
     T (S, 4, 4) updated in place; A / Q the template / target query points by
     segment (start offsets a_start / q_start); ga_* the target grids (world), gb_* the template
-    grids (rest frames), as packed by the likelihood. Serial: parallel over 15 segments saved
-    ~2 ms a frame and cost 18 s of compilation on a fresh machine."""
+    grids (rest frames), as packed by the likelihood. Serial: 7.6 ms a call against 6.8 ms for
+    a version parallel over the 15 segments (both on one thread, the walk benchmark's frame 4),
+    and 11 s of compilation on a fresh machine instead of 18 s."""
     S = T.shape[0]
     for s in range(S):
         if not active[s]:

@@ -304,8 +304,10 @@ def _knn_kernel(qx, qy, qz, nx, ny, nz, k, rec):
 def _solid_records(occ, ft, k, rec, nbr):
     """Candidate records of a dense set on the node lattice from its feature transform ``ft``:
     an occupied node holds itself (the exact answer for every query in its cell); any other node
-    its own nearest occupied node and the nearest (to it) distinct ones of its 26 neighbours'
-    nearest nodes: where the nearest point changes inside a node's cell, it is one of those."""
+    the ``k`` nearest (to it) distinct nearest-occupied-nodes of itself and its offsets ``nbr``
+    (:data:`_NBR`: its 6 face neighbours; where the nearest point changes inside a node's cell,
+    it is usually one of those: the 26 neighbours measured only 0.1-0.3 % more exact lookups
+    for ~4x the build time)."""
     nx, ny, nz = occ.shape
     NB = nbr.shape[0]
     for i in range(nx):
@@ -357,7 +359,6 @@ def _solid_records(occ, ft, k, rec, nbr):
 
 #: The node itself first, then its 6 face neighbours (the candidates of a node outside a solid).
 _NBR = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], np.int64)
-_NBR26 = np.array([[a, b, c] for a in (0, -1, 1) for b in (0, -1, 1) for c in (0, -1, 1)], np.int64)
 
 
 def _aligned_records(n: int) -> np.ndarray:
@@ -405,13 +406,8 @@ class KnnGrid:
 
     @staticmethod
     def _solid_ijk(P, ijk, lo, h) -> bool:
+        """Whether points P (lattice indices ijk, origin lo, spacing h) are built as a solid."""
         return len(P) > _SOLID_MIN_POINTS and np.abs((P - lo) / h - ijk).max() < 1e-4
-
-    @classmethod
-    def is_solid(cls, points, spacing: float, margin: float) -> bool:
-        """Whether a grid of these points is built as a solid (see the class docstring)."""
-        P, h, lo, _ = cls.layout(points, spacing, margin)
-        return cls._solid_ijk(P, np.rint((P - lo) / h), lo, h)
 
     @staticmethod
     def layout(points, spacing: float, margin: float):
@@ -456,10 +452,13 @@ class _GridPack:
         self.origin = np.zeros((S, 3))
         self.spacing = np.ones(S)
         sizes = np.zeros(S, np.int64)
+        solid = [False] * S
         for s, spec in enumerate(sets):
             if spec is not None:
-                _, self.spacing[s], self.origin[s], self.shape[s] = KnnGrid.layout(*spec)
+                P, self.spacing[s], self.origin[s], self.shape[s] = KnnGrid.layout(*spec)
                 sizes[s] = int(np.prod(self.shape[s]))
+                solid[s] = KnnGrid._solid_ijk(P, np.rint((P - self.origin[s]) / self.spacing[s]),
+                                              self.origin[s], self.spacing[s])
         self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         if sizes.sum() * _REC >= 2**31:
             raise HullcapError(f"likelihood grids too large ({int(sizes.sum())} nodes): use a coarser spacing")
@@ -473,7 +472,6 @@ class _GridPack:
 
         # only solids go to the pool: the sweep (_knn_kernel) is a parallel kernel, and numba's
         # workqueue threading layer must not be entered from two threads at once
-        solid = [spec is not None and KnnGrid.is_solid(*spec) for spec in sets]
         self.grids = [None if solid[s] else build(s) for s in range(S)]
         workers = min(numba.get_num_threads(), sum(solid))
         if workers > 1:

@@ -5,7 +5,8 @@ skeleton's rest configuration is that frame's pose (``chi = 0``), and then for e
 frame ``t``:
 
 1. **carve** the visual hull (:func:`hullcap.carve.carve_frame`: cameras whose mask is declared
-   missing are left out; the pipeline's 1-pixel silhouette tolerance, as the template's);
+   missing are left out; the run's silhouette tolerance ``tolerance_px``, 1 pixel by default, as
+   the template's), or read it from a folder of pre-carved hulls (``hulls``);
 2. **label** its voxels by the template posed at a *label pose*: every template voxel moved
    rigidly by its segment's transform, each hull voxel takes the label of the nearest moved
    template voxel (``labels_from="voxels"``, the paper's section 5 rule, through the template's
@@ -89,6 +90,7 @@ from numba import njit, prange
 
 from ..errors import HullcapError
 from .apf import APFConfig, annealed_search, predict_constant_velocity
+from .confidence import confidence, is_lost
 
 __all__ = [
     "STAGES",
@@ -289,22 +291,14 @@ class GridLabeller:
         Rt = np.swapaxes(R, 1, 2)
         return np.ascontiguousarray(np.concatenate([Rt, -np.einsum("sij,sj->si", Rt, T[:, :3, 3])[:, :, None]], axis=2))
 
-    def label(self, points: np.ndarray, T: np.ndarray, segments=None) -> tuple[np.ndarray, np.ndarray]:
+    def label(self, points: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Labels (N,) int64 and distances (N,) metres of world points (N, 3) for segment
-        transforms T (S, 4, 4) (rest → posed); ``segments``: only these (a bool mask (S,) or
-        indices; None: all)."""
+        transforms T (S, 4, 4) (rest → posed)."""
         X = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
         lab = np.empty(len(X), np.int64)
         d = np.empty(len(X))
-        active = self.active
-        if segments is not None:
-            want = np.zeros(len(self.grids), bool)
-            want[np.asarray(segments)] = True
-            active = active & want
-            if not active.any():
-                return np.full(len(X), -1, np.int64), np.full(len(X), np.inf)
         _label_kernel(X, self._inverse(np.asarray(T, dtype=np.float64)), self.rec, self.off, self.shape,
-                      self.origin, self.h, active, self.centre, self.radius, lab, d)
+                      self.origin, self.h, self.active, self.centre, self.radius, lab, d)
         return lab, d
 
     def label_numpy(self, points: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -612,7 +606,6 @@ def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexpla
                    fps: float) -> None:
     from ..export_bvh import export_bvh
     from ..io_utils import save_npz, write_json
-    from .confidence import LOST_BELOW, confidence
 
     frames_a = np.asarray(frames, dtype=np.int64)
     P = sk.points(chi) if len(chi) else np.zeros((0, len(sk.point_names), 3))
@@ -621,7 +614,7 @@ def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexpla
     conf = confidence(outside, unexplained) if len(D) else np.zeros(0)
     save_npz(out / "tracking.npz", segment_distance=Dst, D=D, frames=frames_a,
              segment_names=np.array(sk.segment_names), seconds=seconds, stages=np.array(STAGES),
-             outside=outside, unexplained=unexplained, confidence=conf, lost=conf < LOST_BELOW)
+             outside=outside, unexplained=unexplained, confidence=conf, lost=is_lost(conf))
     export_bvh(out / "motion.bvh", sk, chi, fps)
     write_json(out / "run.json", run)
 
@@ -653,12 +646,12 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     """
     from ..carve import DEFAULT_TOLERANCE_PX
     from ..io_utils import save_npz
+    from ..take import Take, open_take
+    from ..template import Template, build_template
 
     tol = DEFAULT_TOLERANCE_PX if tolerance_px is None else float(tolerance_px)
     if not (np.isfinite(tol) and tol >= 0):
         raise HullcapError(f"track: tolerance_px must be ≥ 0, got {tolerance_px}")
-    from ..take import Take, open_take
-    from ..template import Template, build_template
 
     t_start = time.perf_counter()
     tk = take if isinstance(take, Take) else open_take(take)
@@ -788,13 +781,9 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     from ..io_utils import write_json
 
     write_json(out / "run.json", rec)
-    from .confidence import confidence
-
     return TrackResult(out=out, frames=list(sel), chi=chi, joints=sk.points(chi), D=D, Dst=Dst, seconds=sec,
                        computed=F - n0, fps=rec["fps"], run=rec, confidence=confidence(outside, unexplained))
 
-
-# =========================================================================== CLI
 
 def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float):
     """The visual hull of ``frame``: from ``hulls/<frame:06d>.npz`` when a pre-carved folder
@@ -815,6 +804,8 @@ def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float):
     return carve_frame(tk, frame, voxel_size=voxel_size, tolerance_px=tolerance_px)
 
 
+# =========================================================================== CLI
+
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("take", help="take folder (docs/take-format.md)")
     p.add_argument("--out", required=True, help="run folder (joints.npz, poses.npz, tracking.npz, motion.bvh, run.json)")
@@ -833,7 +824,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=int, default=100, help="particles per layer, N (default 100)")
     p.add_argument("--layers", type=int, default=10, help="annealing layers, M (default 10)")
     p.add_argument("--voxel-size", type=float, default=0.01, help="metres (default 0.01)")
-    p.add_argument("--tolerance-px", type=float, default=1.0,
+    p.add_argument("--tolerance-px", type=float, default=None,
                    help="carving tolerance in pixels (default 1; raise it when thin parts vanish from the hulls "
                         "because the calibration is off by a few pixels)")
     p.add_argument("--icp", choices=["segments", "articulated", "none"], default="segments",
@@ -848,10 +839,8 @@ def cli_main(args: argparse.Namespace) -> int:
                      seed=args.seed, voxel_size=args.voxel_size, tolerance_px=args.tolerance_px,
                      options=TrackOptions(icp=args.icp),
                      template=args.template, progress=not args.no_progress)
-    from .confidence import LOST_BELOW
-
     speed = f"{res.fps:.2f} frames/s" if len(res.frames) > 1 else "the template frame only"
-    lost = int(np.sum(res.confidence < LOST_BELOW))
+    lost = int(np.sum(is_lost(res.confidence)))
     print(f"tracked {len(res.frames)} frames ({res.computed} computed) into {res.out}: {speed}, "
           f"mean D {100 * float(res.D.mean()):.2f} cm" + (f", tracking lost in {lost} frames (see tracking.npz)"
                                                           if lost else ""))
