@@ -26,6 +26,7 @@ from hullcap.template import (
     build_template,
     cli_main,
     configure_parser,
+    limb_voxels_by_bones,
     segment_mesh,
 )
 
@@ -92,14 +93,20 @@ def test_segmentation_agrees_with_the_rig(request, truth, which, bound):
 
 def test_voxel_labels_before_and_after_the_repair(tpl_gt, truth):
     """Hull voxels inside the true body against their true labels: nearest template vertex
-    0.914, after the extremity repair 0.916 (on frame 0 the template is right where the hull
+    0.939, then limbs by their bones 0.933, after the extremity repair no lower (on frame 0 the template is right where the hull
     is; the repair matters on tracked frames, tests/test_labelling.py)."""
     inside, gt = _voxel_truth(tpl_gt, truth)
     assert inside.mean() > 0.8  # the hull holds the body plus some phantom volume
-    before = label_voxels(tpl_gt.voxel_centers, tpl_gt.vertices, tpl_gt.vertex_labels)
+    nearest = label_voxels(tpl_gt.voxel_centers, tpl_gt.vertices, tpl_gt.vertex_labels)
+    before, _ = limb_voxels_by_bones(tpl_gt.voxel_centers, nearest, tpl_gt.points,
+                                     tpl_gt.info["segmentation"]["radius"])
+    a_near = label_accuracy(nearest[inside], gt)["overall"]
     a0 = label_accuracy(before[inside], gt)["overall"]
     a1 = label_accuracy(tpl_gt.voxel_labels[inside], gt)["overall"]
-    assert a0 > 0.90
+    # arms free of the body here: the limbs' bone rule costs 0.6 % overall (0.939 -> 0.933; the
+    # upper arms and thighs hand some of their root to the trunk) for precision that matters
+    # where they touch it (test_limb_voxels_follow_their_bones)
+    assert a_near > 0.93 and a0 > 0.925 and a0 > a_near - 0.01
     assert a1 >= a0 - 0.002
     assert tpl_gt.info["repair_changed"] > 0
 
@@ -199,3 +206,33 @@ def test_cli(take, tmp_path, capsys):
     assert json.loads(json.dumps(tpl.info))["frame"] == take.frames[0]
     with pytest.raises(SystemExit):
         p.parse_args([str(take.root), "--out", str(out), "--init-joints", str(init), "--auto-init"])
+
+
+def test_limb_voxels_follow_their_bones(shared_data, tmp_path):
+    """Where the arms rest against the body (CMU 09_11's first frame) the hull fuses them, and
+    the nearest template vertex hands chest and hip voxels to the forearms; limbs keep only
+    the voxels their bones claim (``limb_voxels_by_bones``). Precision of the limb labels
+    against the true body's (voxels inside it), per limb segment: measured 0.65-0.99 (mean 0.89)
+    from the nearest vertex, 0.78-0.99 (mean 0.94) after; the left forearm 0.65 -> 0.85."""
+    from hullcap.synth import synthesize
+
+    out = synthesize(shared_data / "motion" / "cmu" / "09_11.bvh", tmp_path / "run", frames=(1, 3)).out
+    tk = open_take(out)
+    with np.load(tk.groundtruth_dir / "meshes.npz") as z:
+        truth = z["vertices"][0].astype(np.float64), z["faces"].astype(np.int64), z["labels"].astype(np.int64)
+    tpl = build_template(tk, joints="groundtruth", repair=False)
+    inside, gt = _voxel_truth(tpl, truth)
+    before = label_voxels(tpl.voxel_centers, tpl.vertices, tpl.vertex_labels)[inside]
+    after = tpl.voxel_labels[inside]
+    assert tpl.info["limb_voxels_moved"] > 0
+    limbs = [s for s, n in enumerate(S) if n not in ("lower_torso", "upper_torso", "head")]
+
+    def precision(lab):
+        return np.array([np.mean(gt[lab == s] == s) for s in limbs])
+
+    p0, p1 = precision(before), precision(after)
+    print("limb precision before", p0.round(3), "after", p1.round(3))
+    assert p1.min() > 0.75 and p1.mean() > p0.mean() + 0.03, (p0.round(3), p1.round(3))
+    # the trunk keeps what the nearest vertex gave it: only limb voxels move
+    trunk = ~np.isin(before, limbs)
+    np.testing.assert_array_equal(after[trunk], before[trunk])

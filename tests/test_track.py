@@ -263,3 +263,21 @@ def test_cli_and_errors(scene, tmp_path, capsys):
     assert "frame" in capsys.readouterr().err
     with pytest.raises(HullcapError, match="icp"):
         TrackOptions(icp="nope").validate()
+
+
+def test_surface_feedback_loop(scene, run_a):
+    """``feedback=True``: every tracked pose goes through the surface stage's deformation and
+    refinement and the refined pose starts the next frame (the paper's loop). It must track as
+    well as the plain run on the same seed and keep refined poses on most frames."""
+    root, tk, tpl = scene
+    frames = f"{tk.frames[0]}:{tk.frames[5]}"
+    opts = TrackOptions(relabel_layers=2, feedback=True)
+    res = track_take(tk, root / "fb", frames=frames, config=CFG, options=opts, seed=3, template=tpl,
+                     progress=False)
+    m = evaluate_run(root / "fb", tk.root)
+    plain = evaluate_run(root / "a", tk.root)
+    # measured (seed 3, 5 frames): 9.3 mm with feedback, 10.9 over the plain run's first 5 frames
+    first5 = float(np.mean(plain["per_frame_mpjpe_mm"][:5]))
+    print("feedback", m["mpjpe_mm"], "plain", first5)
+    assert m["mpjpe_mm"] < 25.0 and m["mpjpe_mm"] < first5 + 3.0
+    assert not np.allclose(res.chi[1:], run_a[0].chi[1:5])  # the loop changed the poses

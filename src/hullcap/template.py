@@ -238,6 +238,48 @@ def segment_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *,
     return lab, {"method": "bones", "radius": info["radius"]}
 
 
+#: Segments that are not limbs: they keep every voxel the nearest-vertex rule gives them.
+TRUNK = ("lower_torso", "upper_torso", "head")
+
+
+def limb_voxels_by_bones(centers: np.ndarray, labels: np.ndarray, points: np.ndarray,
+                         radius: dict) -> tuple[np.ndarray, int]:
+    """Voxel labels ``(N,)`` where a limb keeps only the voxels its own bone claims.
+
+    centers ``(N, 3)`` m, labels ``(N,)`` from the nearest template vertex, points ``(20, 3)`` the
+    template frame's skeleton, radius ``{segment: m}`` the mesh segmentation's radii. A voxel
+    labelled as a limb segment (not :data:`TRUNK`) whose lowest radius-normalized bone cost
+    (:func:`hullcap.mesh.segment.bone_costs`) is another segment's takes that segment. Returns
+    the labels and how many moved.
+
+    Why: where an arm rests against the body at the template frame the hull fuses them, and
+    the nearest surface vertex of a voxel inside the chest can be the arm's: on the synthetic
+    09_11 run the right forearm's voxels were 72 % its own (against the mesh's ground-truth
+    labels) and the left forearm's 63 %; the bone costs give 88 % and 81 %. With the take's own
+    template posed at the true pose, the right arm of that run was 37-40 % outside the hull (the
+    chest voxels it carried), which misled both the likelihood and the loss check; tracking the
+    run with limb recovery (:mod:`hullcap.track.recover`, triggers 0.25 / 0.03) gave 29.8, 29.7,
+    51.9 mm (seeds 0-2)
+    with the nearest-vertex labels and 29.0, 33.8, 35.8 mm with these.
+    Trunk voxels are left alone: the bone cost is worse than the nearest vertex at the
+    shoulders and hips (measured precision 0.90 against 0.89).
+    """
+    from .mesh.segment import bone_costs
+    from .skeleton_spec import segment_names
+
+    names = segment_names()
+    r = np.array([float(radius[n]) for n in names])
+    lab = np.asarray(labels, dtype=np.int64)
+    best = np.argmin(bone_costs(centers, points, r), axis=1)
+    limb = ~np.isin(np.array(names)[lab], TRUNK)
+    move = limb & (best != lab)
+    # a segment the bones would empty (a hand fused into the hip) keeps its voxels
+    after = np.bincount(np.where(move, best, lab), minlength=len(names))
+    move &= after[lab] > 0
+    out = np.where(move, best, lab).astype(np.int64)
+    return out, int(move.sum())
+
+
 def _cropped_occupancy(hull) -> tuple[np.ndarray, np.ndarray]:
     """The hull as a dense volume over its own box (not the carve grid's): (occ, origin)."""
     lo = hull.ijk.min(0)
@@ -301,6 +343,9 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     t_seg = time.perf_counter()
     centers = hull.centers
     lab = label_voxels(centers, v, vlab)
+    n_limb_moved = 0
+    if "radius" in seg_info:
+        lab, n_limb_moved = limb_voxels_by_bones(centers, lab, points, seg_info["radius"])
     changed = 0
     if repair:
         rep_lab = repair_extremities(centers, lab, points)
@@ -323,7 +368,7 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
         "joints": joints_source, "mesh": mesh_source, "segmentation": seg_info, "seed": seed,
         "n_vertices": len(v), "n_voxels": len(lab), "n_sample": len(sample),
         "voxels_per_segment": counts.tolist(), "sample_per_segment": np.bincount(lab[sample], minlength=S).tolist(),
-        "repair_changed": changed,
+        "repair_changed": changed, "limb_voxels_moved": n_limb_moved,
         "seconds": {"carve": t_carve - t0, "mesh": t_mesh - t_carve, "joints": t_joints - t_mesh,
                     "segment": t_seg - t_joints, "label_sample": t_end - t_seg, "total": t_end - t0},
     }

@@ -122,6 +122,7 @@ from .surface import edge_graph
 
 __all__ = [
     "BOUNDARY_ADJUST",
+    "bone_costs",
     "SegmentGeometry",
     "segment_by_bones",
     "segment_by_planes",
@@ -400,9 +401,25 @@ def segment_by_bones(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
     return lab
 
 
+def bone_costs(x: np.ndarray, points: np.ndarray, radius: np.ndarray, spec: dict | None = None, *,
+               plane_blend: float = 0.5, slab_weight: float = 5.0,
+               adjust: dict | None = BOUNDARY_ADJUST) -> np.ndarray:
+    """The costs ``(N, S)`` of :func:`segment_by_bones` at any points ``x (N, 3)`` m (voxel
+    centres, say) for skeleton ``points (20, 3)`` m and given segment radii ``radius (S,)`` m
+    (those a mesh segmentation measured: its ``return_info`` radii, in spec order)."""
+    geo = segment_geometry(points, spec, plane_blend=plane_blend)
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+    radius = np.asarray(radius, dtype=np.float64)
+    if radius.shape != (len(geo.names),) or not np.all(radius > 0):
+        raise HullcapError(f"bone_costs: need {len(geo.names)} positive radii, got {radius.shape}")
+    cost, _ = _bone_costs(x, geo, adjust, slab_weight, 25.0, radius=radius)
+    return cost
+
+
 def _bone_costs(v: np.ndarray, geo: SegmentGeometry, adjust: dict | None, slab_weight: float,
-                radius_quantile: float) -> tuple[np.ndarray, np.ndarray]:
-    """Costs ``(V, S)`` of :func:`segment_by_bones` and the radii ``(S,)`` m behind them."""
+                radius_quantile: float, radius: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Costs ``(V, S)`` of :func:`segment_by_bones` and the radii ``(S,)`` m behind them (measured
+    on ``v`` unless given)."""
     S = len(geo.names)
     root = geo.root
     dist = geo.bone_distance(v)
@@ -419,6 +436,8 @@ def _bone_costs(v: np.ndarray, geo: SegmentGeometry, adjust: dict | None, slab_w
         for c in geo.children[s]:
             viol[:, s] += np.maximum(0.0, side[:, c])
 
+    if radius is not None:
+        return (dist + slab_weight * viol) / radius[None], radius
     # Radii from the hard slabs' nearest-bone labels, on the middle of each bone (the ends mix
     # with the neighbours' surfaces).
     ok = viol <= 0.0

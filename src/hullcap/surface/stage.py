@@ -54,6 +54,50 @@ def _joint_points_from_segments(sk, T: np.ndarray) -> np.ndarray:
     return out
 
 
+class FrameSurface:
+    """The per-frame surface step of one template: skin weights (eq. 9), the silhouette
+    deformer (eq. 11) and the rigid refinement (eq. 12), built once; calling it on a pose gives
+    that frame's surfaces and refined pose. Used by :func:`surface_run` for every tracked frame
+    and by the tracker's feedback loop (``TrackOptions.feedback``: the refined pose of frame t
+    starts frame t + 1, the paper's loop).
+
+    template: :class:`hullcap.template.Template`; options: :class:`SurfaceOptions`.
+    """
+
+    def __init__(self, template, options: SurfaceOptions | None = None):
+        from ..skeleton import Skeleton
+        from .deform import SilhouetteDeformer
+        from .weights import skeleton_bones, skin_weights
+
+        self.options = opt = options or SurfaceOptions()
+        self.sk = Skeleton.from_points(template.points)
+        self.v0, self.faces, self.labels = template.vertices, template.faces, template.vertex_labels
+        self.W = skin_weights(self.v0, self.faces, self.labels, skeleton_bones(self.sk))
+        self.deformer = SilhouetteDeformer(self.v0, self.faces, alpha=opt.alpha, iterations=opt.iterations)
+
+    def __call__(self, chi: np.ndarray, cameras, masks) -> dict:
+        """For pose ``chi`` (42,) and one frame's ``cameras`` and ``masks``: ``{"skinned" (V, 3),
+        "deformed" (V, 3) m, "chi" (42,) the refined pose (``chi`` itself without refinement),
+        "seconds": {"skin", "render+match+solve", "refine"}}``."""
+        from .deform import pose_template
+        from .reference import refine_pose
+
+        chi = np.asarray(chi, dtype=np.float64)
+        t0 = time.perf_counter()
+        T = self.sk.fk(chi[None])[0][0]
+        v_skin = pose_template(self.v0, self.W, T)
+        t1 = time.perf_counter()
+        v_def, _ = self.deformer.deform(v_skin, cameras, masks)
+        t2 = time.perf_counter()
+        chi_ref = chi
+        if self.options.refine:
+            T_ref, _ = refine_pose(self.v0, v_def, self.labels, self.W, T_init=T)
+            chi_ref = self.sk.fit_points(_joint_points_from_segments(self.sk, T_ref), chi0=chi, robust=False)
+        t3 = time.perf_counter()
+        return {"skinned": v_skin, "deformed": v_def, "chi": chi_ref,
+                "seconds": {"skin": t1 - t0, "render+match+solve": t2 - t1, "refine": t3 - t2}}
+
+
 @njit(parallel=True, cache=True)
 def _touch_parallel(n):
     """A trivial parallel kernel: running it loads numba's threading layer."""
@@ -86,12 +130,9 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
     """Run the surface stage on a tracked run folder; returns the surface metrics (also written
     to ``run_dir/surface_metrics.json``)."""
     from ..mesh.surface import save_mesh
-    from ..skeleton import Skeleton
     from ..take import open_take
     from ..template import Template
-    from .deform import SilhouetteDeformer, pose_template, silhouette_mismatch, surface_distance
-    from .reference import refine_pose
-    from .weights import skeleton_bones, skin_weights
+    from .deform import silhouette_mismatch, surface_distance
 
     opt = options or SurfaceOptions()
     run = Path(run_dir)
@@ -115,10 +156,8 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
     with np.load(run / "poses_tracking.npz", allow_pickle=False) as z:
         chi_track, frames = z["chi"].astype(np.float64), [int(f) for f in z["frames"]]
         dof_names = [str(n) for n in z["dof_names"]]
-    sk = Skeleton.from_points(tpl.points)
-    v0, faces, labels = tpl.vertices, tpl.faces, tpl.vertex_labels
-    W = skin_weights(v0, faces, labels, skeleton_bones(sk))
-    deformer = SilhouetteDeformer(v0, faces, alpha=opt.alpha, iterations=opt.iterations)
+    step = FrameSurface(tpl, opt)
+    sk, faces, labels, W = step.sk, step.faces, step.labels, step.W
     gt = None
     if take.has_groundtruth and (take.groundtruth_dir / "meshes.npz").is_file():
         gt = np.load(take.groundtruth_dir / "meshes.npz", allow_pickle=False)
@@ -131,16 +170,8 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
         f = frames[i]
         masks = take.masks(f)
         cams = take.cameras
-        t0 = time.perf_counter()
-        T = sk.fk(chi_track[i][None])[0][0]
-        v_skin = pose_template(v0, W, T)
-        t1 = time.perf_counter()
-        v_def, info = deformer.deform(v_skin, cams, masks)
-        t2 = time.perf_counter()
-        chi_ref = chi_track[i]
-        if opt.refine:
-            T_ref, _ = refine_pose(v0, v_def, labels, W, T_init=T)
-            chi_ref = sk.fit_points(_joint_points_from_segments(sk, T_ref), chi0=chi_track[i], robust=False)
+        out = step(chi_track[i], cams, masks)
+        v_skin, v_def, chi_ref = out["skinned"], out["deformed"], out["chi"]
         t3 = time.perf_counter()
         per_cam, _ = silhouette_mismatch(v_def, faces, cams, masks)
         before, _ = silhouette_mismatch(v_skin, faces, cams, masks)
@@ -153,7 +184,7 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
                                            surface_distance(gv, v_def, faces).mean()])
         save_npz(frame_dir / f"{f:06d}.npz", **rec)
         t4 = time.perf_counter()
-        return {"skin": t1 - t0, "render+match+solve": t2 - t1, "refine": t3 - t2, "metrics": t4 - t3}
+        return {**out["seconds"], "metrics": t4 - t3}
 
     bar = None
     if progress and todo:

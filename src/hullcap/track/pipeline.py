@@ -30,7 +30,11 @@ frame ``t``:
 8. **confidence** (:mod:`hullcap.track.confidence`): the pose against the hull without labels
    (the share of each segment's template sample outside the hull, the share of the hull far
    from the model); below :data:`~hullcap.track.confidence.LOST_BELOW` the frame is reported
-   *lost* (tracking.npz, metrics.json, the report).
+   *lost* (tracking.npz, metrics.json, the report);
+9. **recover** (``recover=True``): when a limb is far outside the hull or much of the hull is
+   unexplained, that limb's DOFs are searched against the hull alone
+   (:mod:`hullcap.track.recover`), a recovered pose is polished by one more labelled pass from
+   it, and the result is kept only when its confidence is higher than the frame's was.
 
 Recorded per frame: the pose ``chi`` (42,), the 20 named points by forward kinematics, ``D`` and
 the per-segment distances ``Dst`` (15,) (eqs. 5–7, metres) of the final pose, its agreement with
@@ -127,8 +131,14 @@ class TrackOptions:
     from it with ``relabel_std`` × the configured diffusion, ICP again; kept when its ``D``
     against the new labels is lower than the first pass's pose has there); sample_rate: the
     target's octree sample;
-    collision_rate: the template sample for the self-intersection test; checkpoint_every:
-    frames between checkpoints.
+    collision_rate: the template sample for the self-intersection test; recover: the
+    label-free limb recovery of frames whose confidence is low (:mod:`hullcap.track.recover`),
+    tried for a limb more than ``recover_outside`` outside the hull or a frame with more than
+    ``recover_unexplained`` of its hull unexplained; feedback: the paper's loop (section 6): every tracked pose goes
+    through the surface stage's deformation and refinement
+    (:class:`hullcap.surface.stage.FrameSurface`) and the refined pose is the frame's result
+    and the next frame's start, where the hull agrees with it no worse than with the tracked
+    one; checkpoint_every: frames between checkpoints.
     """
 
     label_pose: str = "best"
@@ -143,6 +153,10 @@ class TrackOptions:
     relabel_std: float = 0.5
     sample_rate: float = 0.02
     collision_rate: float = 0.25
+    recover: bool = True
+    recover_outside: float = 0.10
+    recover_unexplained: float = 0.01
+    feedback: bool = False
     checkpoint_every: int = 10
 
     def validate(self) -> None:
@@ -350,6 +364,13 @@ class Tracker:
         self.icp = SegmentICP(centres, labels, n_segments=self.n_segments)
         self.labeller = GridLabeller(self.likelihood.template_grids, centres, labels)
         self.expected_counts = np.bincount(labels, minlength=self.n_segments)
+        self.recovery = None
+        if self.options.recover:
+            from .recover import LimbRecovery, RecoveryOptions
+
+            ropt = RecoveryOptions(trigger_outside=self.options.recover_outside,
+                                   trigger_unexplained=self.options.recover_unexplained)
+            self.recovery = LimbRecovery(template, self.sk, self.labeller, self.collision, ropt, seed=seed)
 
     # -- labelling
     def label(self, centres: np.ndarray, chi: np.ndarray) -> np.ndarray:
@@ -513,9 +534,53 @@ class Tracker:
                 chi, D, Dst = chi1, D1, Dst1
             info["relabel_kept"] = bool(D2 <= D1)
         outside, unexplained = self.agreement(hull, chi)
-        info["outside"], info["unexplained"] = outside, unexplained
         lap("icp")
+        if self.recovery is not None and self.recovery.triggered(outside, unexplained):
+            # a limb away from its data: search it against the hull alone, then polish the
+            # recovered pose with labels taken from it; kept only when the hull agrees better
+            chi_r, rinfo = self.recovery.recover(hull, chi, outside, unexplained, rng)
+            info["recover"] = rinfo
+            if any(v[2] for v in rinfo.values()):
+                cfg2 = replace(self.config, n_layers=o.relabel_layers,
+                               std_translation=self.config.std_translation * o.relabel_std,
+                               std_root_rotation=self.config.std_root_rotation * o.relabel_std,
+                               std_joint=self.config.std_joint * o.relabel_std)
+                chi3, D3, Dst3 = one_pass(chi_r, chi_r, chi_r, cfg2, "_recover")
+                conf0 = confidence(outside, unexplained)[0]
+                best = None
+                for cand in (chi3, chi_r):
+                    oc, uc = self.agreement(hull, cand)
+                    cc = confidence(oc, uc)[0]
+                    if cc > conf0 + 1e-9 and (best is None or cc > best[0]):
+                        best = (cc, cand, oc, uc)
+                if best is not None:
+                    _, chi, outside, unexplained = best
+                    if chi is chi3:
+                        D, Dst = D3, Dst3
+                    else:
+                        D, Dst = self.evaluate(chi)
+                info["recovered"] = best is not None
+            lap("search")
+        info["outside"], info["unexplained"] = outside, unexplained
         return FrameResult(chi, self.sk.points(chi), float(D), np.asarray(Dst, dtype=np.float64), sec, info)
+
+
+    def feed_back(self, r: FrameResult, hull, chi_refined: np.ndarray) -> FrameResult:
+        """Frame result ``r`` with the surface stage's refined pose (42,) in place of its own
+        when the hull agrees with that pose no worse (confidence, :mod:`.confidence`) and D
+        against the frame's labels grows by no more than 10 %; ``info["feedback"]`` says
+        which was kept."""
+        o, u = self.agreement(hull, chi_refined)
+        c_new = confidence(o[None], [u])[0]
+        c_old = confidence(np.asarray(r.info["outside"])[None], [r.info["unexplained"]])[0]
+        D, Dst = self.evaluate(chi_refined)
+        keep = bool(c_new >= c_old - 1e-9 and D <= 1.1 * r.D)
+        r.info["feedback"] = keep
+        if not keep:
+            return r
+        info = {**r.info, "outside": o, "unexplained": u}
+        return FrameResult(np.asarray(chi_refined, dtype=np.float64), self.sk.points(chi_refined), float(D),
+                           np.asarray(Dst, dtype=np.float64), r.seconds, info)
 
 
 # =========================================================================== a take
@@ -703,6 +768,11 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     t_template = time.perf_counter() - t0
     tracker = Tracker(tpl, cfg, opts, seed)
     sk = tracker.sk
+    surface_step = None
+    if opts.feedback:
+        from ..surface.stage import FrameSurface
+
+        surface_step = FrameSurface(tpl)
     S, nd = tracker.n_segments, sk.n_dofs
 
     F = len(sel)
@@ -764,6 +834,10 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
             else:
                 r = tracker.step(hull, chi[i - 1], chi[i - 2] if i >= 2 else chi[i - 1], rng)
             r.seconds["carve"] = t_carve
+            if surface_step is not None and i > 0:
+                t0 = time.perf_counter()
+                r = tracker.feed_back(r, hull, surface_step(r.chi, tk.cameras, tk.masks(f))["chi"])
+                r.seconds["icp"] += time.perf_counter() - t0
             chi[i], D[i], Dst[i] = r.chi, r.D, r.Dst
             outside[i], unexplained[i] = r.info["outside"], r.info["unexplained"]
             sec[i] = [r.seconds[s] for s in STAGES]
@@ -829,6 +903,11 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
                         "because the calibration is off by a few pixels)")
     p.add_argument("--icp", choices=["segments", "articulated", "none"], default="segments",
                    help="pose refinement after the search (default segments)")
+    p.add_argument("--no-recover", action="store_true",
+                   help="no label-free search for limbs that left the hull (hullcap.track.recover)")
+    p.add_argument("--feedback", action="store_true",
+                   help="the paper's loop: each tracked pose is refined by the surface stage before the next "
+                        "frame (about 5x slower)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -837,7 +916,7 @@ def cli_main(args: argparse.Namespace) -> int:
     cfg = APFConfig(n_particles=args.particles, n_layers=args.layers)
     res = track_take(args.take, args.out, frames=args.frames, method=args.method, init_joints=init, config=cfg,
                      seed=args.seed, voxel_size=args.voxel_size, tolerance_px=args.tolerance_px,
-                     options=TrackOptions(icp=args.icp),
+                     options=TrackOptions(icp=args.icp, recover=not args.no_recover, feedback=args.feedback),
                      template=args.template, progress=not args.no_progress)
     speed = f"{res.fps:.2f} frames/s" if len(res.frames) > 1 else "the template frame only"
     lost = int(np.sum(is_lost(res.confidence)))

@@ -1,0 +1,123 @@
+"""Label-free limb recovery (hullcap.track.recover): a limb swung off its data is brought back
+by a search against the hull alone, and the score kernel equals its numpy twin."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hullcap.carve import carve_frame
+from hullcap.demo import demo_clip_path
+from hullcap.synth import synthesize
+from hullcap.take import open_take
+from hullcap.template import build_template
+from hullcap.track.confidence import confidence
+from hullcap.track.pipeline import Tracker, TrackOptions
+from hullcap.track.recover import _Scorer, limb_scores_numpy
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    root = tmp_path_factory.mktemp("recover")
+    take = synthesize(demo_clip_path(), root / "take", frames=(0, 12), fps=30, rig="ring8", seed=0).out
+    tk = open_take(take)
+    # the take's own template (auto segmentation from the true joints), as the tracker uses it
+    tpl = build_template(tk, joints="groundtruth", carve_options={"tolerance_px": 1.0})
+    tr = Tracker(tpl)
+    names, gt = tk.groundtruth_joints()
+    f = len(tk.frames) - 1
+    hull = carve_frame(tk, tk.frames[f])
+    chi = tr.sk.fit_points(gt[f])
+    return tr, hull, chi, gt[f]
+
+
+@pytest.fixture(scope="module")
+def plain(scene):
+    """The same tracker without recovery."""
+    return Tracker(scene[0].template, options=TrackOptions(recover=False))
+
+
+def _limb_error_mm(tr, chi, truth, side, part):
+    names = tr.sk.point_names
+    idx = [i for i, n in enumerate(names) if n.startswith(side) and any(p in n for p in part)]
+    return 1000 * float(np.linalg.norm(tr.sk.points(chi)[idx] - truth[idx], axis=1).max())
+
+
+CASES = [("left_shoulder_rx", 60, "left", ("elbow", "wrist", "hand")),
+         ("right_elbow_rx", 70, "right", ("wrist", "hand")),
+         ("left_hip_rx", -45, "left", ("knee", "ankle"))]  # the toe: the labelled polish's job
+
+
+def _swung(tr, chi, dof, deg):
+    bad = chi.copy()
+    bad[tr.sk.dof_names.index(dof)] += np.deg2rad(deg)
+    return tr.sk.clip(bad)
+
+
+@pytest.mark.parametrize("dof, deg, side, part", CASES)
+def test_the_search_brings_a_swung_limb_back(scene, dof, deg, side, part):
+    """The label-free search alone (no labels, no polish), from the limb swung off its data."""
+    tr, hull, chi, truth = scene
+    bad = _swung(tr, chi, dof, deg)
+    outside, unexplained = tr.agreement(hull, bad)
+    assert tr.recovery.triggered(outside, unexplained)
+    err0 = _limb_error_mm(tr, bad, truth, side, part)
+    fixed, info = tr.recovery.recover(hull, bad, outside, unexplained, np.random.default_rng(0))
+    err1 = _limb_error_mm(tr, fixed, truth, side, part)
+    c0 = confidence(outside[None], [unexplained])[0]
+    c1 = confidence(*[np.atleast_1d(a) for a in tr.agreement(hull, fixed)])[0]
+    # measured: 430-600 mm -> 50-85 mm, confidence 0 -> 0.7-0.9 (one seed; the polish in
+    # Tracker.step takes it further, next test)
+    assert err1 < 0.25 * err0 and err1 < 120, (dof, err0, err1, info)
+    assert c1 > c0 + 0.5, (c0, c1)
+    # only the recovered limbs' DOFs move
+    moved = [lb["dofs"] for lb in tr.recovery.limbs if info.get(lb["name"], [0, 0, False])[2]]
+    others = np.setdiff1d(np.arange(tr.sk.n_dofs), np.concatenate(moved))
+    np.testing.assert_allclose(fixed[others], bad[others], atol=1e-12)
+
+
+@pytest.mark.parametrize("dof, deg, side, part", [("left_shoulder_rx", 60, "left", ("elbow", "wrist")),
+                                                  ("right_shoulder_rx", -70, "right", ("elbow", "wrist")),
+                                                  ("left_hip_rx", -45, "left", ("knee", "ankle"))])
+def test_a_frame_after_a_lost_limb_finds_it_again(scene, plain, dof, deg, side, part):
+    """A tracker step whose previous pose lost a limb: with recovery the limb is back within a
+    few centimetres; without it the labelled search keeps it where it was."""
+    tr, hull, chi, truth = scene
+    bad = _swung(tr, chi, dof, deg)
+    r = tr.step(hull, bad, bad, np.random.default_rng(1))
+    r0 = plain.step(hull, bad, bad, np.random.default_rng(1))
+    e, e0 = (_limb_error_mm(tr, x.chi, truth, side, part) for x in (r, r0))
+    c = confidence(np.asarray(r.info["outside"])[None], [r.info["unexplained"]])[0]
+    # measured: 20-38 mm with recovery (confidence 0.91-0.96), 331-491 mm without
+    print(dof, round(e), round(e0), round(c, 2), r.info.get("recover"))
+    assert r.info.get("recovered") and e < 60 and c > 0.8, (e, c, r.info.get("recover"))
+    assert e0 > 150, e0
+
+
+def test_true_pose_is_not_moved(scene):
+    tr, hull, chi, truth = scene
+    outside, unexplained = tr.agreement(hull, chi)
+    # the true pose triggers nothing: no search, no change
+    assert not tr.recovery.triggered(outside, unexplained)
+    fixed, info = tr.recovery.recover(hull, chi, outside, unexplained, np.random.default_rng(0))
+    assert info == {} and np.array_equal(fixed, chi)
+
+
+def test_score_kernel_matches_numpy(scene):
+    tr, hull, chi, _ = scene
+    rec = tr.recovery
+    field, origin, vs = rec._field(hull)
+    lb = rec.limbs[1]
+    U = hull.centers[::97]
+    rng = np.random.default_rng(3)
+    X = np.repeat(chi[None], 6, axis=0)
+    X[:, lb["dofs"]] += rng.normal(0, 0.4, (6, len(lb["dofs"])))
+    T = tr.sk.fk(X)[0]
+    got = _Scorer(lb["seg"], lb["P"], field, origin, vs, U, 0.1, 15)(T)[0]
+    want = limb_scores_numpy(T, lb["seg"], lb["P"], field, origin, vs, U, 0.1)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    assert np.ptp(got) > 1e-3  # the poses differ, and so do their scores
+
+
+def test_recovery_can_be_switched_off():
+    assert TrackOptions(recover=False).recover is False
