@@ -46,6 +46,23 @@ def test_quality_against_ground_truth(run):
     assert m["mpjpe_mm"] < m["tracking_mpjpe_mm"]
 
 
+def test_refined_pose_only_where_the_silhouettes_agree(run):
+    """A frame keeps its tracked pose unless the refined one, skinned, matches the silhouettes
+    no worse; surface_metrics.json lists the frames that took the refined pose."""
+    root, _ = run
+    out = root / "run"
+    sm = json.loads((out / "surface_metrics.json").read_text())
+    with np.load(out / "poses.npz") as a, np.load(out / "poses_tracking.npz") as b:
+        frames, chi, chi_t = list(a["frames"]), a["chi"], b["chi"]
+    kept = set(sm["refined_frames"])
+    assert 0 < len(kept) <= len(frames) and kept <= set(frames)
+    for i, f in enumerate(frames):
+        if f not in kept:
+            np.testing.assert_array_equal(chi[i], chi_t[i])
+        with np.load(out / "surfaces" / "frames" / f"{f:06d}.npz") as z:
+            assert bool(z["refined"]) == (f in kept)
+
+
 def test_rerun_resumes_without_recomputing(run):
     root, m = run
     out = root / "run"

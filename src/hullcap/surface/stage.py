@@ -62,6 +62,12 @@ class FrameSurface:
     starts frame t + 1, the paper's loop).
 
     template: :class:`hullcap.template.Template`; options: :class:`SurfaceOptions`.
+
+    The refined pose replaces the tracked one only where the template skinned by it matches the
+    silhouettes no worse than skinned by the tracked pose. Why: unconditionally, refinement
+    took the 09_11 run from 26.9 to 27.2 mm (seed 0): it helped where tracking was off (frames
+    1-21, by up to 10 mm) and hurt where it was already good (frames 23-41, by up to 9 mm); over
+    21 frames the change in joint error and the change in skinned mismatch correlate at 0.76.
     """
 
     def __init__(self, template, options: SurfaceOptions | None = None):
@@ -79,7 +85,7 @@ class FrameSurface:
         """For pose ``chi`` (42,) and one frame's ``cameras`` and ``masks``: ``{"skinned" (V, 3),
         "deformed" (V, 3) m, "chi" (42,) the refined pose (``chi`` itself without refinement),
         "seconds": {"skin", "render+match+solve", "refine"}}``."""
-        from .deform import pose_template
+        from .deform import pose_template, silhouette_mismatch
         from .reference import refine_pose
 
         chi = np.asarray(chi, dtype=np.float64)
@@ -89,12 +95,20 @@ class FrameSurface:
         t1 = time.perf_counter()
         v_def, _ = self.deformer.deform(v_skin, cameras, masks)
         t2 = time.perf_counter()
-        chi_ref = chi
+        chi_ref, kept = chi, False
+        per_cam_skin, _ = silhouette_mismatch(v_skin, self.faces, cameras, masks)
         if self.options.refine:
             T_ref, _ = refine_pose(self.v0, v_def, self.labels, self.W, T_init=T)
-            chi_ref = self.sk.fit_points(_joint_points_from_segments(self.sk, T_ref), chi0=chi, robust=False)
+            cand = self.sk.fit_points(_joint_points_from_segments(self.sk, T_ref), chi0=chi, robust=False)
+            # the refined pose must explain the silhouettes at least as well as the tracked one,
+            # both skinned (label-free, and it follows the joint error: see the class docstring)
+            v_ref = pose_template(self.v0, self.W, self.sk.fk(cand[None])[0][0])
+            per_cam_ref, _ = silhouette_mismatch(v_ref, self.faces, cameras, masks)
+            if np.nanmean(per_cam_ref) <= np.nanmean(per_cam_skin):
+                chi_ref, kept = cand, True
         t3 = time.perf_counter()
-        return {"skinned": v_skin, "deformed": v_def, "chi": chi_ref,
+        return {"skinned": v_skin, "deformed": v_def, "chi": chi_ref, "refined": kept,
+                "mismatch_skinned": per_cam_skin,
                 "seconds": {"skin": t1 - t0, "render+match+solve": t2 - t1, "refine": t3 - t2}}
 
 
@@ -171,12 +185,11 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
         masks = take.masks(f)
         cams = take.cameras
         out = step(chi_track[i], cams, masks)
-        v_skin, v_def, chi_ref = out["skinned"], out["deformed"], out["chi"]
+        v_def, chi_ref = out["deformed"], out["chi"]
         t3 = time.perf_counter()
         per_cam, _ = silhouette_mismatch(v_def, faces, cams, masks)
-        before, _ = silhouette_mismatch(v_skin, faces, cams, masks)
         rec = {"vertices": v_def.astype(np.float32), "chi": chi_ref, "mismatch": per_cam,
-               "mismatch_skinned": before}
+               "mismatch_skinned": out["mismatch_skinned"], "refined": np.array(out["refined"])}
         if gt is not None:
             gi = take.frames.index(f)
             gv, gf = gt["vertices"][gi].astype(np.float64), gt["faces"]
@@ -249,6 +262,7 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
         "per_frame_silhouette_mismatch": [float(x) for x in per_frame],
         "per_camera_silhouette_mismatch": {c.name: float(np.nanmean(mism[:, k])) for k, c in enumerate(take.cameras)},
         "surface_frames": frames,
+        "refined_frames": [f for f, r in zip(frames, recs) if "refined" in r.files and bool(r["refined"])],
     }
     if all("error_to_gt" in r for r in recs):
         err = np.stack([r["error_to_gt"] for r in recs]) * 1000.0
