@@ -413,6 +413,36 @@ def test_hull_at_the_edge_of_the_carving_volume_warns(take):
     assert hull.n_voxels > 0 and hull.bounds()[1, 2] < 1.5  # the subject is 1.7 m tall: cut
 
 
+def test_template_that_lost_part_of_a_limb_warns(capsys, take, tmp_path):
+    """A hole in one mask over the left foot at the template frame: the hull loses the foot, the
+    template is built, and a warning names the segment and its mirror and says what to do."""
+    tk = open_take(take)
+    names, gt = tk.groundtruth_joints()
+    foot = gt[0, [names.index("left_ankle"), names.index("left_toe_end")]]
+    cam = tk.cameras[0]
+    path = mask_path(take, cam.name, 0)
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 0
+    uv = cam.project(np.vstack([foot, foot.mean(axis=0)]))
+    yy, xx = np.mgrid[:m.shape[0], :m.shape[1]]
+    r = 0.9 * np.linalg.norm(uv[1] - uv[0]) + 12
+    m[(xx - uv[2, 0]) ** 2 + (yy - uv[2, 1]) ** 2 < r ** 2] = False
+    write_mask(path, m)
+    rc, err = run_cli(capsys, "template", take, "--out", tmp_path / "tpl", "--init-joints",
+                      take / "groundtruth" / "init_joints.json")
+    assert rc == 0, err
+    warn = [ln for ln in err.splitlines() if ln.startswith("hullcap template: warning: ")]
+    assert len(warn) == 1, err
+    for part in (take, "frame 0", "left_foot has", "for right_foot", "--tolerance-px"):
+        assert str(part) in warn[0], warn[0]
+    assert (tmp_path / "tpl" / "template.npz").is_file()
+
+
+def test_good_template_does_not_warn(capsys, take, tmp_path):
+    rc, err = run_cli(capsys, "template", take, "--out", tmp_path / "tpl", "--init-joints",
+                      take / "groundtruth" / "init_joints.json")
+    assert rc == 0 and "warning" not in err, err
+
+
 # --------------------------------------------------------------------------------------------- BVH
 def _bvh_variant(kind: str) -> str:
     src = demo_clip_path().read_text()

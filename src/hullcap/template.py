@@ -280,6 +280,35 @@ def limb_voxels_by_bones(centers: np.ndarray, labels: np.ndarray, points: np.nda
     return out, int(move.sum())
 
 
+#: A left/right segment with fewer voxels than this fraction of its mirror's is reported.
+LOPSIDED_BELOW = 0.3
+
+
+def _warn_lopsided(counts: np.ndarray, where: str, tolerance_px: float) -> None:
+    """Warn (:class:`~hullcap.errors.HullcapWarning`) when a left or right segment holds far fewer
+    voxels than its mirror image: the template frame's hull lost part of that limb (holes or
+    erosion in a mask, a calibration error), and every tracked frame would inherit it. Measured:
+    a 09_11 take with eroded, holed masks built a left foot of 7 voxels against a right foot of
+    336, and tracked to 89 mm (116 mm without limb recovery) instead of about 25."""
+    import warnings
+
+    from .errors import HullcapWarning
+    from .skeleton_spec import segment_names
+
+    names = segment_names()
+    for s, n in enumerate(names):
+        if not n.startswith("left_"):
+            continue
+        m = names.index("right_" + n[5:])
+        lo, hi = sorted((s, m), key=lambda k: counts[k])
+        if counts[lo] < LOPSIDED_BELOW * counts[hi]:
+            warnings.warn(f"{where}: the template's {names[lo]} has {int(counts[lo])} voxels against "
+                          f"{int(counts[hi])} for {names[hi]}: the hull lost part of it (holes or erosion in a "
+                          f"mask, or calibration off by more than the carving tolerance, {tolerance_px} px); "
+                          f"tracking that limb will suffer. Check that frame's masks, raise the tolerance "
+                          f"(--tolerance-px) or start at another frame (--frames)", HullcapWarning, stacklevel=3)
+
+
 def _cropped_occupancy(hull) -> tuple[np.ndarray, np.ndarray]:
     """The hull as a dense volume over its own box (not the carve grid's): (occ, origin)."""
     lo = hull.ijk.min(0)
@@ -360,6 +389,7 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
                            f"against the hull, and if a thin part (a hand, a foot) is missing from the hull "
                            f"itself, the calibration may be off by more than the carving tolerance ({tol} px): "
                            f"raise it (run.tolerance_px in the config, --tolerance-px for hullcap track)")
+    _warn_lopsided(counts, f"{tk.root} frame {frame}", (carve_options or {}).get("tolerance_px", 0.0))
     rng = np.random.default_rng(seed)
     sample = octree_sample(hull.ijk, lab, rng, rate=sample_rate, n_segments=S)
     t_end = time.perf_counter()
