@@ -134,7 +134,8 @@ class TrackOptions:
     collision_rate: the template sample for the self-intersection test; recover: the
     label-free limb recovery of frames whose confidence is low (:mod:`hullcap.track.recover`),
     tried for a limb more than ``recover_outside`` outside the hull or a frame with more than
-    ``recover_unexplained`` of its hull unexplained; feedback: the paper's loop (section 6): every tracked pose goes
+    ``recover_unexplained`` of its hull unexplained, unless its recovery score is already below
+    ``recover_skip_below`` (metres: :class:`hullcap.track.recover.RecoveryOptions`); feedback: the paper's loop (section 6): every tracked pose goes
     through the surface stage's deformation and refinement
     (:class:`hullcap.surface.stage.FrameSurface`) and the refined pose is the frame's result
     and the next frame's start, where the hull agrees with it no worse than with the tracked
@@ -156,6 +157,7 @@ class TrackOptions:
     recover: bool = True
     recover_outside: float = 0.10
     recover_unexplained: float = 0.01
+    recover_skip_below: float = 0.03
     feedback: bool = False
     checkpoint_every: int = 10
 
@@ -369,7 +371,8 @@ class Tracker:
             from .recover import LimbRecovery, RecoveryOptions
 
             ropt = RecoveryOptions(trigger_outside=self.options.recover_outside,
-                                   trigger_unexplained=self.options.recover_unexplained)
+                                   trigger_unexplained=self.options.recover_unexplained,
+                                   skip_below=self.options.recover_skip_below)
             self.recovery = LimbRecovery(template, self.sk, self.labeller, self.collision, ropt, seed=seed)
 
     # -- labelling

@@ -29,8 +29,11 @@ template with :func:`hullcap.template.limb_voxels_by_bones`): MPJPE of the 79-fr
 / 0.03, and 23.7 at 0.15 / 0.015; the 42-frame 09_11 run 24.9 mm (20.7-29.2), 27.3 and 28.1.
 Without recovery the same template gave 29.0, 61.3, 35.8 mm on the run's first three seeds (48.6
 on the walk's third). The lower triggers cost about 15 % of tracking speed (more frames are
-searched). At the true pose the score's terms are a few centimetres, and the trigger fires on
-the template's own segmentation errors too; the acceptance rules keep those frames as they were.
+searched); not searching a triggered limb whose score is already below ``skip_below`` (0.03 m)
+won most of that back (walk 23.3 mm mean over the same seeds, run 22.3, the 300-frame 55_01
+dance 16.5 either way, at 2.6 against 2.1 frames/s on the dance). At the true pose the score's
+terms are a few centimetres, and the trigger fires on the template's own segmentation errors
+too; the acceptance rules keep those frames as they were.
 
 :func:`limb_scores_numpy` is the plain numpy twin of the numba score kernel (tests).
 """
@@ -60,7 +63,9 @@ class RecoveryOptions:
     trigger_outside / trigger_unexplained: see the module docstring; core_factor: the core
     radius in segment radii; n_core: core points kept per limb; n_hull: hull points examined;
     cap: the distances' cap; n_layers, n_particles: the limb search; std_joint: its layer-0
-    diffusion of the limb's joint angles; accept_ratio: the score ratio a recovery must reach."""
+    diffusion of the limb's joint angles; accept_ratio: the score ratio a recovery must reach;
+    skip_below: a triggered limb whose score (m) is already this low is not searched (at the
+    true pose the score is 0.02-0.035 m, a lost limb's 0.05-0.17)."""
 
     enabled: bool = True
     trigger_outside: float = 0.10
@@ -73,6 +78,7 @@ class RecoveryOptions:
     n_particles: int = 100
     std_joint: float = 0.5
     accept_ratio: float = 0.7
+    skip_below: float = 0.03
 
     def validate(self) -> None:
         if not (self.core_factor > 0 and self.cap > 0 and self.n_core >= 10 and self.n_hull >= 100
@@ -242,6 +248,9 @@ class LimbRecovery:
             U = np.ascontiguousarray(H[self.labeller.label(H, T)[1] > UNEXPLAINED_M])
             scorer = _Scorer(lb["seg"], lb["P"], field, origin, vs, U, o.cap, len(self.sk.segment_names))
             before = float(scorer(self.sk.fk(chi)[0][None])[0][0])
+            if before <= o.skip_below:
+                info[lb["name"]] = [round(before, 5), round(before, 5), False]
+                continue
             scale = np.zeros(self.sk.n_dofs)
             scale[lb["dofs"]] = 1.0
             cfg = APFConfig(n_layers=o.n_layers, n_particles=o.n_particles, method="apf", output="better",
