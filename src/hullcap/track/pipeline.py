@@ -520,13 +520,14 @@ class Tracker:
             return chi, D, Dst
 
         chi, D, Dst = one_pass(label_at, chi_prev, pred, self.config, "")
+        # the relabel pass and the polish of a recovered pose: shorter, half the diffusion
+        cfg2 = replace(self.config, n_layers=o.relabel_layers,
+                       std_translation=self.config.std_translation * o.relabel_std,
+                       std_root_rotation=self.config.std_root_rotation * o.relabel_std,
+                       std_joint=self.config.std_joint * o.relabel_std)
         if o.relabel:
             # labels from this frame's own estimate: the first pass's labels lag behind the motion
             # by the prediction's error, and the pose found for them inherits part of it
-            cfg2 = replace(self.config, n_layers=o.relabel_layers,
-                           std_translation=self.config.std_translation * o.relabel_std,
-                           std_root_rotation=self.config.std_root_rotation * o.relabel_std,
-                           std_joint=self.config.std_joint * o.relabel_std)
             chi1 = chi
             chi2, D2, Dst2 = one_pass(chi1, chi1, chi1, cfg2, "_relabel")
             D1, Dst1 = self.evaluate(chi1)  # the first pose against the new labels
@@ -544,10 +545,6 @@ class Tracker:
             chi_r, rinfo = self.recovery.recover(hull, chi, outside, unexplained, rng)
             info["recover"] = rinfo
             if any(v[2] for v in rinfo.values()):
-                cfg2 = replace(self.config, n_layers=o.relabel_layers,
-                               std_translation=self.config.std_translation * o.relabel_std,
-                               std_root_rotation=self.config.std_root_rotation * o.relabel_std,
-                               std_joint=self.config.std_joint * o.relabel_std)
                 chi3, D3, Dst3 = one_pass(chi_r, chi_r, chi_r, cfg2, "_recover")
                 conf0 = confidence(outside, unexplained)[0]
                 best = None
