@@ -65,7 +65,8 @@ class RecoveryOptions:
     cap: the distances' cap; n_layers, n_particles: the limb search; std_joint: its layer-0
     diffusion of the limb's joint angles; accept_ratio: the score ratio a recovery must reach;
     skip_below: a triggered limb whose score (m) is already this low is not searched (at the
-    true pose the score is 0.02-0.035 m, a lost limb's 0.05-0.17)."""
+    true pose the score is 0.02-0.035 m, a lost limb's 0.04-0.17: tests/test_recover.py and a
+    scratch comparison of tracked and true poses on the walk and run floors)."""
 
     enabled: bool = True
     trigger_outside: float = 0.10
@@ -211,15 +212,13 @@ class LimbRecovery:
 
     def _field(self, hull):
         from ..distance import distance_transform
+        from .pipeline import _occupancy
 
-        o = self.options
         vs = hull.grid.voxel_size
-        pad = int(np.ceil(o.cap / vs)) + 1
-        lo = hull.ijk.min(axis=0) - pad
-        occ = np.zeros(tuple(hull.ijk.max(axis=0) - lo + 1 + pad), dtype=bool)
-        occ[tuple((hull.ijk - lo).T)] = True
-        field = (distance_transform(occ) * vs).astype(np.float64)
-        return field, hull.grid.origin + lo * vs, vs
+        pad = int(np.ceil(self.options.cap / vs)) + 1  # room for distances up to the cap
+        occ, lo = _occupancy(hull.ijk)
+        field = distance_transform(np.pad(occ, pad)) * vs
+        return field, hull.grid.origin + (lo - pad) * vs, vs
 
     def triggered(self, outside, unexplained) -> list[int]:
         """Indices into :data:`LIMBS` of the limbs to try for a frame's agreement."""
@@ -243,11 +242,12 @@ class LimbRecovery:
         chi = np.array(chi, dtype=np.float64)
         for k in todo:
             lb = self.limbs[k]
-            T = self.sk.fk(chi)[0].copy()
+            T0 = self.sk.fk(chi)[0]
+            T = T0.copy()
             T[lb["segments"], :3, 3] += 1e3  # the limb out of the way: what the rest explains
             U = np.ascontiguousarray(H[self.labeller.label(H, T)[1] > UNEXPLAINED_M])
             scorer = _Scorer(lb["seg"], lb["P"], field, origin, vs, U, o.cap, len(self.sk.segment_names))
-            before = float(scorer(self.sk.fk(chi)[0][None])[0][0])
+            before = float(scorer(T0[None])[0][0])
             if before <= o.skip_below:
                 info[lb["name"]] = [round(before, 5), round(before, 5), False]
                 continue
