@@ -73,3 +73,22 @@ def test_leaf_kernel_matches_numpy_reference():
     code = code[np.argsort(code, kind="stable")]
     for fill in (0.5, 0.75, 1.0):
         np.testing.assert_array_equal(_leaves(code, _levels(ijk), fill), _leaves_sorted(code, _levels(ijk), fill))
+
+
+def test_morton_runs_match_numpy_reference():
+    """The sampler's one-pass codes per segment are the numpy codes of each segment alone."""
+    from hullcap.sampling import _levels, _morton, _morton_runs
+
+    ijk, lab = _body_like_voxels()
+    ijk = ijk - 7  # negative indices: codes are relative to each segment's own corner
+    order = np.argsort(lab, kind="stable")
+    ls = lab[order]
+    segs = np.unique(lab)
+    bounds = np.stack([np.searchsorted(ls, segs), np.searchsorted(ls, segs, side="right")], 1)
+    code, levels = np.empty(len(ijk), np.int64), np.empty(len(segs), np.int64)
+    _morton_runs(ijk.astype(np.int64), order.astype(np.int64), bounds, code, levels)
+    assert len(segs) == 3
+    for (a, b), lev in zip(bounds, levels):
+        sub = ijk[order[a:b]]
+        np.testing.assert_array_equal(code[a:b], _morton(sub))
+        assert lev == _levels(sub)

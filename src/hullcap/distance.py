@@ -118,18 +118,6 @@ def _feature_kernel(occ):
 
 
 
-@njit(parallel=True, cache=True)
-def _distance_kernel(ft, out):
-    nx, ny, nz = out.shape
-    for i in prange(nx):
-        for j in range(ny):
-            for l in range(nz):
-                a = ft[i, j, l, 0] - i
-                b = ft[i, j, l, 1] - j
-                c = ft[i, j, l, 2] - l
-                out[i, j, l] = np.sqrt(np.float64(a * a + b * b + c * c))
-
-
 def _check(occ) -> np.ndarray:
     occ = np.ascontiguousarray(occ, dtype=np.bool_)
     if occ.ndim != 3:
@@ -145,12 +133,56 @@ def feature_transform(occ) -> np.ndarray:
     return _feature_kernel(_check(occ))
 
 
+@njit(parallel=True, cache=True)
+def _edt_kernel(occ, d):
+    """d (nx, ny, nz) = the distance (voxels) to the nearest occupied node of ``occ``: the
+    squared 1-D transforms along z, y and x, each pass parallel over its lines (no feature
+    indices: a third of the memory traffic of :func:`_feature_kernel`)."""
+    nx, ny, nz = occ.shape
+    for i in prange(nx):
+        f = np.empty(nz)
+        v = np.empty(nz, np.int64)
+        z = np.empty(nz + 1)
+        od = np.empty(nz)
+        oa = np.empty(nz, np.int64)
+        for j in range(ny):
+            for l in range(nz):
+                f[l] = 0.0 if occ[i, j, l] else _INF
+            _envelope_1d(f, nz, v, z, od, oa)
+            for l in range(nz):
+                d[i, j, l] = od[l]
+    for i in prange(nx):
+        f = np.empty(ny)
+        v = np.empty(ny, np.int64)
+        z = np.empty(ny + 1)
+        od = np.empty(ny)
+        oa = np.empty(ny, np.int64)
+        for l in range(nz):
+            for j in range(ny):
+                f[j] = d[i, j, l]
+            _envelope_1d(f, ny, v, z, od, oa)
+            for j in range(ny):
+                d[i, j, l] = od[j]
+    for j in prange(ny):
+        f = np.empty(nx)
+        v = np.empty(nx, np.int64)
+        z = np.empty(nx + 1)
+        od = np.empty(nx)
+        oa = np.empty(nx, np.int64)
+        for l in range(nz):
+            for i in range(nx):
+                f[i] = d[i, j, l]
+            _envelope_1d(f, nx, v, z, od, oa)
+            for i in range(nx):
+                d[i, j, l] = np.sqrt(od[i])
+
+
 def distance_transform(occ) -> np.ndarray:
     """Distance (X, Y, Z) float64, in voxels, from every voxel centre to the nearest occupied
     voxel centre of ``occ`` (0 on occupied voxels)."""
-    ft = feature_transform(occ)
-    out = np.empty(ft.shape[:3])
-    _distance_kernel(ft, out)
+    occ = _check(occ)
+    out = np.empty(occ.shape)
+    _edt_kernel(occ, out)
     return out
 
 

@@ -34,6 +34,46 @@ def _morton(ijk: np.ndarray) -> np.ndarray:
     return code.astype(np.int64)
 
 
+@njit(inline="always")
+def _spread_bits_1(v):
+    """:func:`_spread_bits` of one value (numba)."""
+    v = v & np.uint64(0x1FFFFF)
+    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return v
+
+
+@njit(cache=True)
+def _morton_runs(ijk, idx, bounds, code, levels):
+    """code[q] = :func:`_morton` of voxel ``ijk[idx[q]]`` relative to the minimum of its run
+    ``bounds[r, 0] <= q < bounds[r, 1]`` (the voxels of one segment), and levels[r] =
+    :func:`_levels` of the run, in one pass per run."""
+    for r in range(bounds.shape[0]):
+        a, b = bounds[r, 0], bounds[r, 1]
+        levels[r] = 0
+        if a == b:
+            continue
+        lo0 = lo1 = lo2 = np.int64(2**62)
+        hi0 = hi1 = hi2 = -np.int64(2**62)
+        for q in range(a, b):
+            p = idx[q]
+            lo0, hi0 = min(lo0, ijk[p, 0]), max(hi0, ijk[p, 0])
+            lo1, hi1 = min(lo1, ijk[p, 1]), max(hi1, ijk[p, 1])
+            lo2, hi2 = min(lo2, ijk[p, 2]), max(hi2, ijk[p, 2])
+        side = max(hi0 - lo0, hi1 - lo1, hi2 - lo2) + 1
+        while (np.int64(1) << levels[r]) < side:
+            levels[r] += 1
+        for q in range(a, b):
+            p = idx[q]
+            c = (_spread_bits_1(np.uint64(ijk[p, 0] - lo0))
+                 | (_spread_bits_1(np.uint64(ijk[p, 1] - lo1)) << np.uint64(1))
+                 | (_spread_bits_1(np.uint64(ijk[p, 2] - lo2)) << np.uint64(2)))
+            code[q] = np.int64(c)
+
+
 def _leaves_sorted(code: np.ndarray, levels: int, fill: float) -> np.ndarray:
     """Leaf id (N,) of voxels sorted by Morton code ``code`` (N,): the cells of level L are the
     runs of equal ``code >> 3L``, and a cell inside a leaf of a coarser level is wholly inside it,
@@ -143,18 +183,25 @@ def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Gen
     by_label = np.argsort(labels.astype(np.int16) if labels.max(initial=0) < 2**15 else labels, kind="stable")
     lab_sorted = labels[by_label]
     segs = np.unique(labels) if n_segments is None else np.arange(n_segments)
-    for s in segs:
-        idx = by_label[np.searchsorted(lab_sorted, s):np.searchsorted(lab_sorted, s, side="right")]
+    bounds = np.stack([np.searchsorted(lab_sorted, segs), np.searchsorted(lab_sorted, segs, side="right")], 1) \
+        if len(segs) else np.zeros((0, 2), np.int64)
+    # the Morton codes of every segment relative to its own corner, in one numba pass (the
+    # numpy bit spreading per segment was most of the sampler's time)
+    codes = np.empty(len(ijk), np.int64)
+    levels = np.empty(len(bounds), np.int64)
+    _morton_runs(np.ascontiguousarray(ijk, dtype=np.int64), by_label.astype(np.int64),
+                 bounds.astype(np.int64), codes, levels)
+    for (a, b), lev in zip(bounds, levels):
+        idx = by_label[a:b]
         if len(idx) == 0:
             continue
         want = min(len(idx), max(min_per_segment, int(round(rate * len(idx)))))
-        sub = ijk[idx]
-        code = _morton(sub)
+        code = codes[a:b]
         # inside each leaf: voxels in Morton (z-curve) order (leaves are runs of it), `share`
         # picks evenly spaced along it with a random phase, so the picks are spread through the
         # leaf rather than clumped (stratified sampling)
         order = np.argsort(code, kind="stable")
-        leaf_sorted = _leaves(code[order], _levels(sub), fill)
+        leaf_sorted = _leaves(code[order], int(lev), fill)
         starts = np.flatnonzero(np.r_[True, leaf_sorted[1:] != leaf_sorted[:-1]])
         counts = np.diff(np.r_[starts, len(idx)])
         share = _allocate(counts, want)

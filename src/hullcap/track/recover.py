@@ -47,6 +47,7 @@ from numba import njit, prange
 
 from ..errors import HullcapError
 from .confidence import UNEXPLAINED_M
+from .likelihood import _GridPack
 
 __all__ = ["LIMBS", "LimbRecovery", "RecoveryOptions", "limb_scores_numpy"]
 
@@ -62,7 +63,8 @@ class RecoveryOptions:
     """Settings of :class:`LimbRecovery` (metres, radians). ``enabled``: try recovery at all;
     trigger_outside / trigger_unexplained: see the module docstring; core_factor: the core
     radius in segment radii; n_core: core points kept per limb; n_hull: hull points examined;
-    cap: the distances' cap; n_layers, n_particles: the limb search; std_joint: its layer-0
+    cap: the distances' cap; n_layers, n_particles: the limb search; grid_spacing: the node
+    spacing of the core points' candidate grids (the coverage term's nearest points); std_joint: its layer-0
     diffusion of the limb's joint angles; accept_ratio: the score ratio a recovery must reach;
     skip_below: a triggered limb whose score (m) is already this low is not searched (at the
     true pose the score is 0.02-0.035 m, a lost limb's 0.04-0.17: tests/test_recover.py and a
@@ -77,12 +79,14 @@ class RecoveryOptions:
     cap: float = 0.10
     n_layers: int = 8
     n_particles: int = 100
+    grid_spacing: float = 0.02
     std_joint: float = 0.5
     accept_ratio: float = 0.7
     skip_below: float = 0.03
 
     def validate(self) -> None:
-        if not (self.core_factor > 0 and self.cap > 0 and self.n_core >= 10 and self.n_hull >= 100
+        if not (self.core_factor > 0 and self.cap > 0 and self.grid_spacing > 0 and self.n_core >= 10
+                and self.n_hull >= 100
                 and self.n_layers >= 1 and self.n_particles >= 4 and self.std_joint > 0
                 and 0 < self.accept_ratio <= 1):
             raise HullcapError(f"track: invalid recovery settings {self}")
@@ -99,16 +103,34 @@ def _field_at(field, origin, vs, x, y, z, cap):
     return min(field[i, j, k], cap)
 
 
+@njit(inline="always", fastmath=True)
+def _grid_nearest(rec, off, shape, origin, h, x, y, z):
+    """Distance (metres) from the rest-frame point (x, y, z) to the nearest of the 4 candidates of
+    its nearest node in the candidate grid at ``off`` (:class:`hullcap.track.likelihood.KnnGrid`
+    records, clamped to the grid)."""
+    ux, uy, uz = (x - origin[0]) / h, (y - origin[1]) / h, (z - origin[2]) / h
+    i = int(min(max(ux, 0.0), shape[0] - 1.0) + 0.5)
+    j = int(min(max(uy, 0.0), shape[1] - 1.0) + 0.5)
+    k = int(min(max(uz, 0.0), shape[2] - 1.0) + 0.5)
+    b = (off + (i * int(shape[1]) + j) * int(shape[2]) + k) * 16
+    best = 3e38
+    for t in range(4):
+        dx, dy, dz = ux - rec[b + t], uy - rec[b + 4 + t], uz - rec[b + 8 + t]
+        best = min(best, dx * dx + dy * dy + dz * dz)
+    return np.sqrt(best) * h
+
+
 @njit(parallel=True, cache=True)
-def _score_kernel(T, seg, P, field, origin, vs, U, cap, out):
+def _score_kernel(T, seg, P, field, origin, vs, U, cap, segs, rec, off, shape, g_origin, g_h, out):
     """out[n] = mean over the limb's segments s of mean_{i: seg[i] = s} min(outside(T[n, s] P[i]), cap)
-    + mean_u min_i min(|u − T[n, seg[i]] P[i]|, cap)."""
+    + mean_u min(min_{s in segs} |T[n, s]⁻¹ u − nearest core point of s|, cap), the second term's
+    nearest points from the core points' rest-frame candidate grids (rec, off, shape, g_origin,
+    g_h: one per segment, indexed by segment)."""
     N = T.shape[0]
     m = P.shape[0]
     nu = U.shape[0]
     S = T.shape[1]
     for n in prange(N):
-        X = np.empty((m, 3))
         osum = np.zeros(S)
         ocnt = np.zeros(S)
         for i in range(m):
@@ -116,7 +138,6 @@ def _score_kernel(T, seg, P, field, origin, vs, U, cap, out):
             x = T[n, s, 0, 0] * P[i, 0] + T[n, s, 0, 1] * P[i, 1] + T[n, s, 0, 2] * P[i, 2] + T[n, s, 0, 3]
             y = T[n, s, 1, 0] * P[i, 0] + T[n, s, 1, 1] * P[i, 1] + T[n, s, 1, 2] * P[i, 2] + T[n, s, 1, 3]
             z = T[n, s, 2, 0] * P[i, 0] + T[n, s, 2, 1] * P[i, 1] + T[n, s, 2, 2] * P[i, 2] + T[n, s, 2, 3]
-            X[i, 0], X[i, 1], X[i, 2] = x, y, z
             osum[s] += _field_at(field, origin, vs, x, y, z, cap)
             ocnt[s] += 1.0
         o = 0.0
@@ -126,21 +147,25 @@ def _score_kernel(T, seg, P, field, origin, vs, U, cap, out):
                 o += osum[s] / ocnt[s]
                 k += 1
         c = 0.0
-        cap2 = cap * cap
         for u in range(nu):
-            best = cap2
-            for i in range(m):
-                d = (X[i, 0] - U[u, 0]) ** 2 + (X[i, 1] - U[u, 1]) ** 2 + (X[i, 2] - U[u, 2]) ** 2
-                if d < best:
-                    best = d
-            c += np.sqrt(best)
+            best = cap
+            for e in range(segs.shape[0]):
+                s = segs[e]
+                # u in s's rest frame: Rᵀ (u − t)
+                ax, ay, az = U[u, 0] - T[n, s, 0, 3], U[u, 1] - T[n, s, 1, 3], U[u, 2] - T[n, s, 2, 3]
+                x = T[n, s, 0, 0] * ax + T[n, s, 1, 0] * ay + T[n, s, 2, 0] * az
+                y = T[n, s, 0, 1] * ax + T[n, s, 1, 1] * ay + T[n, s, 2, 1] * az
+                z = T[n, s, 0, 2] * ax + T[n, s, 1, 2] * ay + T[n, s, 2, 2] * az
+                best = min(best, _grid_nearest(rec, off[s], shape[s], g_origin[s], g_h[s], x, y, z))
+            c += best
         out[n] = o / k + (c / nu if nu > 0 else 0.0)
 
 
-def limb_scores_numpy(T, seg, P, field, origin, vs, U, cap) -> np.ndarray:
+def limb_scores_numpy(T, seg, P, field, origin, vs, U, cap, grids=None) -> np.ndarray:
     """Plain numpy twin of the score kernel: T (N, S, 4, 4), seg (m,) segment of each core point
     P (m, 3) (rest frame), field (X, Y, Z) outside distance m on voxels of size ``vs`` from
-    ``origin``, U (u, 3) hull points; returns (N,) metres."""
+    ``origin``, U (u, 3) hull points; returns (N,) metres. ``grids``: {segment: KnnGrid of its
+    core points} for the coverage term as the kernel computes it; None: exact nearest points."""
     T = np.asarray(T, dtype=np.float64)
     Ts = T[:, seg]
     X = np.einsum("nmij,mj->nmi", Ts[:, :, :3, :3], P) + Ts[:, :, :3, 3]
@@ -151,22 +176,35 @@ def limb_scores_numpy(T, seg, P, field, origin, vs, U, cap) -> np.ndarray:
     o[inside] = np.minimum(field[ii[:, 0], ii[:, 1], ii[:, 2]], cap)
     out = np.mean([o[:, seg == s].mean(axis=1) for s in np.unique(seg)], axis=0)
     if len(U):
-        d = np.sqrt(((X[:, None, :, :] - U[None, :, None, :]) ** 2).sum(-1)).min(axis=2)
+        if grids is None:
+            d = np.sqrt(((X[:, None, :, :] - U[None, :, None, :]) ** 2).sum(-1)).min(axis=2)
+        else:
+            d = np.full((len(T), len(U)), np.inf)
+            for s, g in grids.items():
+                R, t = T[:, s, :3, :3], T[:, s, :3, 3]
+                rest = np.einsum("nji,nuj->nui", R, U[None] - t[:, None, :])
+                d = np.minimum(d, g.query(rest.reshape(-1, 3)).reshape(len(T), len(U)))
         out = out + np.minimum(d, cap).mean(axis=1)
     return out
 
 
 class _Scorer:
-    """The search's likelihood: ``T (N, S, 4, 4) -> (score (N,), score broadcast (N, S))``."""
+    """The search's likelihood: ``T (N, S, 4, 4) -> (score (N,), score broadcast (N, S))``;
+    ``pack``: the limb's core-point grids (:class:`hullcap.track.likelihood._GridPack`)."""
 
-    def __init__(self, seg, P, field, origin, vs, U, cap, n_segments):
+    def __init__(self, seg, P, field, origin, vs, U, cap, n_segments, pack):
         self.seg, self.P, self.field, self.origin = seg, P, field, origin
         self.vs, self.U, self.cap, self.S = float(vs), U, float(cap), n_segments
+        self.pack = pack
+        self.segs = np.array([s for s, g in enumerate(pack.grids) if g is not None], np.int64)
+        self._shape = pack.shape.astype(np.float64)
 
     def __call__(self, T):
         T = np.ascontiguousarray(T, dtype=np.float64)
         out = np.empty(len(T))
-        _score_kernel(T, self.seg, self.P, self.field, self.origin, self.vs, self.U, self.cap, out)
+        pk = self.pack
+        _score_kernel(T, self.seg, self.P, self.field, self.origin, self.vs, self.U, self.cap, self.segs,
+                      pk.flat, pk.offset, self._shape, pk.origin, pk.spacing, out)
         return out, np.repeat(out[:, None], self.S, axis=1)
 
 
@@ -207,8 +245,13 @@ class LimbRecovery:
                 keep = np.sort(rng.choice(len(P), self.options.n_core, replace=False))
                 P, seg = P[keep], seg[keep]
             dofs = np.concatenate([sk.segment_dofs(s) for s in segs])
+            # the coverage term's nearest core points: rest-frame candidate grids reaching the cap
+            # (beyond it every distance is capped anyway), in place of |U| x |P| distances
+            pack = _GridPack([(P[seg == s], self.options.grid_spacing, self.options.cap)
+                              if np.any(seg == s) else None for s in range(len(names))])
             self.limbs.append({"name": limb, "segments": np.array(segs), "dofs": dofs,
-                               "P": np.ascontiguousarray(P, dtype=np.float64), "seg": seg.astype(np.int64)})
+                               "P": np.ascontiguousarray(P, dtype=np.float64), "seg": seg.astype(np.int64),
+                               "grids": pack})
 
     def _field(self, hull):
         from ..distance import distance_transform
@@ -246,7 +289,7 @@ class LimbRecovery:
             T = T0.copy()
             T[lb["segments"], :3, 3] += 1e3  # the limb out of the way: what the rest explains
             U = np.ascontiguousarray(H[self.labeller.label(H, T)[1] > UNEXPLAINED_M])
-            scorer = _Scorer(lb["seg"], lb["P"], field, origin, vs, U, o.cap, len(self.sk.segment_names))
+            scorer = _Scorer(lb["seg"], lb["P"], field, origin, vs, U, o.cap, len(self.sk.segment_names), lb["grids"])
             before = float(scorer(T0[None])[0][0])
             if before <= o.skip_below:
                 info[lb["name"]] = [round(before, 5), round(before, 5), False]
