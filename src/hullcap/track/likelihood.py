@@ -57,7 +57,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import cKDTree
 
-from ..distance import feature_transform
+from ..distance import _feature_kernel
 from ..errors import HullcapError
 
 __all__ = ["C1", "C2", "DEFAULT_MARGIN", "DEFAULT_SPACING", "DENSE_MARGIN", "K", "N_SEGMENTS", "KnnGrid",
@@ -357,6 +357,43 @@ def _solid_records(occ, ft, k, rec, nbr):
                     rec[g, 2 * k + t] = cand[u, 2]
 
 
+@njit(cache=True)
+def _bounds(P):
+    """(min (3,), max (3,)) of points P (M ≥ 1, 3): numpy's numbers in one pass."""
+    lo = P[0].copy()
+    hi = P[0].copy()
+    for q in range(1, P.shape[0]):
+        for e in range(3):
+            lo[e] = min(lo[e], P[q, e])
+            hi[e] = max(hi[e], P[q, e])
+    return lo, hi
+
+
+@njit(cache=True)
+def _off_lattice(P, lo, h):
+    """max over points P (M, 3) of |(P − lo)/h − rint((P − lo)/h)|: 0 for nodes of the lattice."""
+    worst = 0.0
+    for q in range(P.shape[0]):
+        for e in range(3):
+            u = (P[q, e] - lo[e]) / h
+            worst = max(worst, abs(u - np.rint(u)))
+    return worst
+
+
+@njit(nogil=True, cache=True)
+def _solid_from_points(P, lo, h, nx, ny, nz, k, rec, nbr):
+    """:func:`_solid_records` of lattice points P (M, 3) metres on the grid (origin ``lo``, spacing
+    ``h``, nx × ny × nz nodes): occupancy, feature transform and records in one call that holds no
+    GIL (the per-frame target grids are built on a thread pool)."""
+    occ = np.zeros((nx, ny, nz), np.bool_)
+    for q in range(P.shape[0]):
+        i = int(np.rint((P[q, 0] - lo[0]) / h))
+        j = int(np.rint((P[q, 1] - lo[1]) / h))
+        l = int(np.rint((P[q, 2] - lo[2]) / h))
+        occ[i, j, l] = True
+    _solid_records(occ, _feature_kernel(occ), k, rec, nbr)
+
+
 #: The node itself first, then its 6 face neighbours (the candidates of a node outside a solid).
 _NBR = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], np.int64)
 
@@ -384,8 +421,9 @@ class KnnGrid:
     """
 
     def __init__(self, points, spacing: float = DEFAULT_SPACING, margin: float = DEFAULT_MARGIN, *,
-                 records: np.ndarray | None = None):
-        P, h, lo, shape = self.layout(points, spacing, margin)
+                 records: np.ndarray | None = None, _layout=None, _solid: bool | None = None):
+        # _layout / _solid: what :class:`_GridPack` already computed for this set
+        P, h, lo, shape = self.layout(points, spacing, margin) if _layout is None else _layout
         self.origin, self.spacing, self.shape = lo, h, shape
         n_nodes = int(np.prod(shape))
         if records is None:
@@ -393,11 +431,11 @@ class KnnGrid:
         elif records.shape != (n_nodes, _REC) or records.dtype != np.float32:
             raise HullcapError(f"candidate grid: records must be ({n_nodes}, {_REC}) float32")
         self.records = records
-        ijk = np.rint((P - lo) / h).astype(np.int64)
-        if self._solid_ijk(P, ijk, lo, h):
-            occ = np.zeros(tuple(int(v) for v in shape), bool)
-            occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
-            _solid_records(occ, feature_transform(occ), K, self.records, _NBR)
+        if _solid is None:
+            _solid = self._solid_ijk(P, np.rint((P - lo) / h), lo, h)
+        if _solid:
+            _solid_from_points(np.ascontiguousarray(P), np.asarray(lo, np.float64), float(h), int(shape[0]),
+                               int(shape[1]), int(shape[2]), K, self.records, _NBR)
             return
         q = ((P - lo) / h).astype(np.float32)
         q = q[np.argsort(q[:, 2], kind="stable")]
@@ -408,6 +446,12 @@ class KnnGrid:
     def _solid_ijk(P, ijk, lo, h) -> bool:
         """Whether points P (lattice indices ijk, origin lo, spacing h) are built as a solid."""
         return len(P) > _SOLID_MIN_POINTS and np.abs((P - lo) / h - ijk).max() < 1e-4
+
+    @staticmethod
+    def _is_solid(P, lo, h) -> bool:
+        """:meth:`_solid_ijk` without the index array (one numba pass)."""
+        return len(P) > _SOLID_MIN_POINTS and _off_lattice(np.ascontiguousarray(P, dtype=np.float64),
+                                                          np.asarray(lo, np.float64), float(h)) < 1e-4
 
     @staticmethod
     def layout(points, spacing: float, margin: float):
@@ -422,8 +466,9 @@ class KnnGrid:
         if not (np.isfinite(margin) and margin >= 0):
             raise HullcapError(f"candidate grid margin {margin!r} m must be ≥ 0")
         h = float(spacing)
-        lo = P[0] + np.floor((P.min(axis=0) - margin - P[0]) / h) * h
-        shape = np.maximum(np.ceil((P.max(axis=0) + margin - lo) / h - 1e-9).astype(np.int64) + 1, 2)
+        pmin, pmax = _bounds(np.ascontiguousarray(P)) if len(P) > 1000 else (P.min(axis=0), P.max(axis=0))
+        lo = P[0] + np.floor((pmin - margin - P[0]) / h) * h
+        shape = np.maximum(np.ceil((pmax + margin - lo) / h - 1e-9).astype(np.int64) + 1, 2)
         return P, h, lo, shape
 
     @property
@@ -453,12 +498,13 @@ class _GridPack:
         self.spacing = np.ones(S)
         sizes = np.zeros(S, np.int64)
         solid = [False] * S
+        layouts = [None] * S
         for s, spec in enumerate(sets):
             if spec is not None:
-                P, self.spacing[s], self.origin[s], self.shape[s] = KnnGrid.layout(*spec)
+                layouts[s] = KnnGrid.layout(*spec)
+                P, self.spacing[s], self.origin[s], self.shape[s] = layouts[s]
                 sizes[s] = int(np.prod(self.shape[s]))
-                solid[s] = KnnGrid._solid_ijk(P, np.rint((P - self.origin[s]) / self.spacing[s]),
-                                              self.origin[s], self.spacing[s])
+                solid[s] = KnnGrid._is_solid(P, self.origin[s], self.spacing[s])
         self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         if sizes.sum() * _REC >= 2**31:
             raise HullcapError(f"likelihood grids too large ({int(sizes.sum())} nodes): use a coarser spacing")
@@ -468,15 +514,18 @@ class _GridPack:
         def build(s):
             if sets[s] is None:
                 return None
-            return KnnGrid(*sets[s], records=self.records[self.offset[s]:self.offset[s] + sizes[s]])
+            return KnnGrid(*sets[s], records=self.records[self.offset[s]:self.offset[s] + sizes[s]],
+                           _layout=layouts[s], _solid=solid[s])
 
         # only solids go to the pool: the sweep (_knn_kernel) is a parallel kernel, and numba's
         # workqueue threading layer must not be entered from two threads at once
         self.grids = [None if solid[s] else build(s) for s in range(S)]
         workers = min(numba.get_num_threads(), sum(solid))
         if workers > 1:
+            # largest first: the pool's workers then finish at about the same time
+            todo = sorted((s for s in range(S) if solid[s]), key=lambda s: -sizes[s])
             with ThreadPoolExecutor(workers) as pool:
-                for s, g in zip([s for s in range(S) if solid[s]], pool.map(build, [s for s in range(S) if solid[s]])):
+                for s, g in zip(todo, pool.map(build, todo)):
                     self.grids[s] = g
         else:
             for s in range(S):
