@@ -1153,10 +1153,12 @@ def _border_cut_cameras(cameras: Sequence[Camera], masks: Sequence[np.ndarray]) 
     return out
 
 
-def carve_frame(take, frame: int, **kw) -> Hull:
+def carve_frame(take, frame: int, *, masks: list | None = None, **kw) -> Hull:
     """Visual hull of one frame of a :class:`hullcap.take.Take`; cameras whose mask is declared
     missing for that frame are left out. ``kw`` as for :func:`carve`, with the pipeline's
-    ``tolerance_px`` default (:data:`DEFAULT_TOLERANCE_PX`).
+    ``tolerance_px`` default (:data:`DEFAULT_TOLERANCE_PX`); ``masks``: the frame's
+    ``take.masks(frame)`` when the caller has read them already (the tracker reads the next
+    frame's while it tracks this one).
 
     Raises :class:`TakeError` naming the take and the frame when the frame cannot be carved: fewer
     than 2 cameras, an empty silhouette, silhouettes that meet nowhere (the subject outside the
@@ -1166,7 +1168,8 @@ def carve_frame(take, frame: int, **kw) -> Hull:
     """
     kw.setdefault("tolerance_px", DEFAULT_TOLERANCE_PX)
     where = f"{take.root}: frame {frame}"
-    masks = take.masks(frame)
+    if masks is None:
+        masks = take.masks(frame)
     keep = [i for i, m in enumerate(masks) if m is not None]
     if len(keep) < 2:
         raise TakeError(f"{where}: masks in {len(keep)} camera(s) only (the others are declared missing); "

@@ -398,9 +398,10 @@ def _solid_from_points(P, lo, h, nx, ny, nz, k, rec, nbr):
 _NBR = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], np.int64)
 
 
-def _aligned_records(n: int) -> np.ndarray:
-    """Zeroed (n, 16) float32 whose rows start on 64-byte boundaries (one cache line per node)."""
-    raw = np.zeros(n * _REC + _REC, np.float32)
+def _aligned_records(n: int, zero: bool = True) -> np.ndarray:
+    """(n, 16) float32 whose rows start on 64-byte boundaries (one cache line per node), zeroed
+    unless ``zero`` is False (records that the builders overwrite whole)."""
+    raw = (np.zeros if zero else np.empty)(n * _REC + _REC, np.float32)
     shift = (-raw.ctypes.data % 64) // 4
     return raw[shift:shift + n * _REC].reshape(n, _REC)
 
@@ -491,7 +492,9 @@ class _GridPack:
     """The segments' grids built into one record array for the kernel: ``sets[s]`` is
     ``(points, spacing, margin)`` or None (a segment that is never looked up)."""
 
-    def __init__(self, sets: list):
+    def __init__(self, sets: list, spare: np.ndarray | None = None):
+        # spare: a record array no longer in use (the last frame's); reused when large enough,
+        # which spares the page faults of a fresh allocation of tens of MB per frame
         S = len(sets)
         self.shape = np.full((S, 3), 2, np.int64)
         self.origin = np.zeros((S, 3))
@@ -508,7 +511,14 @@ class _GridPack:
         self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         if sizes.sum() * _REC >= 2**31:
             raise HullcapError(f"likelihood grids too large ({int(sizes.sum())} nodes): use a coarser spacing")
-        self.records = _aligned_records(max(int(sizes.sum()), 1))
+        n = max(int(sizes.sum()), 1)
+        if spare is not None and len(spare) >= n:
+            buf = spare  # every node's record is written below: no zeroing needed
+        else:
+            # room to grow: the next frame's hull is rarely much larger
+            buf = _aligned_records(n if spare is None else int(1.25 * n), zero=spare is None)
+        self.buffer = buf  # the whole array, the next pack's spare
+        self.records = buf[:n]
         # each grid fills its own slice of the pack (one copy of the records, none made), on a
         # thread pool: the solid builds are serial kernels that release the GIL
         def build(s):
@@ -689,8 +699,9 @@ class Likelihood:
         self.template_grids = self._gb.grids
         self._ga = None
 
-    def _grids(self, P, L, dense, wanted, margin) -> "_GridPack":
-        """Per-segment grids of the sample (P, L), or of the dense set when given."""
+    def _grids(self, P, L, dense, wanted, margin, spare=None) -> "_GridPack":
+        """Per-segment grids of the sample (P, L), or of the dense set when given (``spare``:
+        see :class:`_GridPack`)."""
         if dense is None:
             pts, lab, h, m = P, L, self.spacing, margin
         else:
@@ -699,28 +710,32 @@ class Likelihood:
         order = np.argsort(lab, kind="stable")
         cut = np.searchsorted(lab[order], np.arange(self.n_segments + 1))
         return _GridPack([(pts[order[cut[s]:cut[s + 1]]], h, m) if wanted[s] else None
-                          for s in range(self.n_segments)])
+                          for s in range(self.n_segments)], spare=spare)
 
     def _dense_h(self, P: np.ndarray) -> float | None:
         """The lattice spacing of a dense set: the template's, when the set lies on a lattice of
         that spacing (hull voxels of the same take), else measured (:func:`_lattice_spacing`)."""
         h = self._h_dense
         if h is not None and len(P):
-            off = (P - P[0]) / h
-            if np.abs(off - np.rint(off)).max() < 1e-4:
+            P = np.ascontiguousarray(P, dtype=np.float64)
+            if _off_lattice(P, P[0].copy(), float(h)) < 1e-4:
                 return h
         return _lattice_spacing(P)
 
     def set_target(self, tgt_points, tgt_labels, tgt_dense=None) -> None:
         """Set the frame's labelled target sample ``tgt_points`` (M2, 3) metres, ``tgt_labels``
         (M2,) and optionally its dense labelled voxels ``tgt_dense = (points, labels)``; builds the
-        per-segment target grids (the per-frame cost that the benchmark reports)."""
+        per-segment target grids (the per-frame cost that the benchmark reports), in the
+        previous target's record memory when it is large enough (the previous target's grids are
+        then no longer valid)."""
         P, L = _check_labelled(tgt_points, tgt_labels, "target sample", self.n_segments)
         dense = _check_dense(tgt_dense, L, "dense target", self.n_segments)
         self.tgt_points, self.tgt_labels, self.tgt_dense = P, L, dense
         self.n2 = np.bincount(L, minlength=self.n_segments)
         self._p2 = _by_segment(P, L, self.n_segments)
-        self._ga = self._grids(P, L, dense, (self.n2 > 0) & (self.n1 > 0), self.target_margin)
+        spare = None if self._ga is None else self._ga.buffer
+        self._ga = None
+        self._ga = self._grids(P, L, dense, (self.n2 > 0) & (self.n1 > 0), self.target_margin, spare)
         self.target_grids = self._ga.grids
 
     def _need_target(self) -> None:

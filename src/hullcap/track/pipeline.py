@@ -86,6 +86,7 @@ import hashlib
 import json
 import platform
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -215,43 +216,65 @@ class TrackResult:
 
 # =========================================================================== labelling kernel
 
+@njit(inline="always")
+def _label_try(s, x, y, z, M, rec, off, shape, origin, h, centre, radius, best):
+    """Squared distance (metres²) from world point (x, y, z) to segment s's nearest candidate,
+    or 2e300 when s's bounding sphere shows it cannot be nearer than ``best``."""
+    rx = M[s, 0, 0] * x + M[s, 0, 1] * y + M[s, 0, 2] * z + M[s, 0, 3]
+    ry = M[s, 1, 0] * x + M[s, 1, 1] * y + M[s, 1, 2] * z + M[s, 1, 3]
+    rz = M[s, 2, 0] * x + M[s, 2, 1] * y + M[s, 2, 2] * z + M[s, 2, 3]
+    lb = np.sqrt((rx - centre[s, 0]) ** 2 + (ry - centre[s, 1]) ** 2 + (rz - centre[s, 2]) ** 2) - radius[s]
+    if lb > 0.0 and lb * lb >= best:
+        return 2e300
+    ux = (rx - origin[s, 0]) / h[s]
+    uy = (ry - origin[s, 1]) / h[s]
+    uz = (rz - origin[s, 2]) / h[s]
+    nx, ny, nz = shape[s, 0], shape[s, 1], shape[s, 2]
+    ix = int(np.floor(min(max(ux, 0.0), nx - 1.0) + 0.5))
+    iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
+    iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
+    g = off[s] + (ix * ny + iy) * nz + iz
+    out = 2e300
+    for t in range(4):
+        d = ((rec[g, t] - ux) ** 2 + (rec[g, 4 + t] - uy) ** 2 + (rec[g, 8 + t] - uz) ** 2) * h[s] * h[s]
+        out = min(out, d)
+    return out
+
+
 @njit(parallel=True, cache=True)
 def _label_kernel(X, M, rec, off, shape, origin, h, active, centre, radius, out_lab, out_d):
     """For each point X[q] (N, 3): per active segment s, the point mapped into s's rest frame by
     M[s] (3, 4), looked up in s's candidate grid (records ``rec[off[s]:]``, ``shape[s]``,
     ``origin[s]``, spacing ``h[s]``); out_lab[q] the segment with the nearest candidate,
     out_d[q] that distance (metres). A segment whose bounding sphere (rest ``centre[s]``,
-    ``radius[s]``) is further than the best distance so far is skipped (it cannot be nearer)."""
+    ``radius[s]``) is further than the best distance so far is skipped (it cannot be nearer).
+    Points come in chunks, and each point first tries the label of the point before it: hull
+    voxels arrive in scan order, neighbours mostly share a segment, and a near first answer lets
+    the spheres skip most others. Ties go to the lowest segment index, as in a plain scan."""
     S = M.shape[0]
-    for q in prange(X.shape[0]):
-        x, y, z = X[q, 0], X[q, 1], X[q, 2]
-        best = 1e300
-        bl = -1
-        for s in range(S):
-            if not active[s]:
-                continue
-            # the point in s's rest frame, against s's bounding sphere
-            rx = M[s, 0, 0] * x + M[s, 0, 1] * y + M[s, 0, 2] * z + M[s, 0, 3]
-            ry = M[s, 1, 0] * x + M[s, 1, 1] * y + M[s, 1, 2] * z + M[s, 1, 3]
-            rz = M[s, 2, 0] * x + M[s, 2, 1] * y + M[s, 2, 2] * z + M[s, 2, 3]
-            lb = np.sqrt((rx - centre[s, 0]) ** 2 + (ry - centre[s, 1]) ** 2 + (rz - centre[s, 2]) ** 2) - radius[s]
-            if lb > 0.0 and lb * lb >= best:
-                continue
-            ux = (rx - origin[s, 0]) / h[s]
-            uy = (ry - origin[s, 1]) / h[s]
-            uz = (rz - origin[s, 2]) / h[s]
-            nx, ny, nz = shape[s, 0], shape[s, 1], shape[s, 2]
-            ix = int(np.floor(min(max(ux, 0.0), nx - 1.0) + 0.5))
-            iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
-            iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
-            g = off[s] + (ix * ny + iy) * nz + iz
-            for t in range(4):
-                d = ((rec[g, t] - ux) ** 2 + (rec[g, 4 + t] - uy) ** 2 + (rec[g, 8 + t] - uz) ** 2) * h[s] * h[s]
+    N = X.shape[0]
+    chunk = 256
+    for c in prange((N + chunk - 1) // chunk):
+        hint = -1
+        for q in range(c * chunk, min(N, (c + 1) * chunk)):
+            x, y, z = X[q, 0], X[q, 1], X[q, 2]
+            best = 1e300
+            bl = -1
+            if hint >= 0:
+                d = _label_try(hint, x, y, z, M, rec, off, shape, origin, h, centre, radius, best)
                 if d < best:
                     best = d
+                    bl = hint
+            for s in range(S):
+                if not active[s] or s == hint:
+                    continue
+                d = _label_try(s, x, y, z, M, rec, off, shape, origin, h, centre, radius, best)
+                if d < best or (d == best and s < bl):
+                    best = d
                     bl = s
-        out_lab[q] = bl
-        out_d[q] = np.sqrt(best)
+            out_lab[q] = bl
+            out_d[q] = np.sqrt(best)
+            hint = bl
 
 
 def _occupancy(ijk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -822,12 +845,24 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         bar = Progress(transient=False)
         bar.start()
         task = bar.add_task("tracking", total=F, completed=n0)
+    # the next frame's masks are read (PNG decoding, GIL released) while this frame is tracked:
+    # the tracker leaves a core idle in its Python stretches
+    reader = ThreadPoolExecutor(1)
+    ahead = {}
+
+    def read_ahead(k):
+        if k < F and k not in ahead and not _precarved(hulls, sel[k]):
+            ahead[k] = reader.submit(tk.masks, sel[k])
+
     try:
+        read_ahead(n0)
         for i in todo:
             f = sel[i]
             rng = np.random.default_rng([int(seed) % 2**32, 1, int(f) % 2**32])
             t0 = time.perf_counter()
-            hull = _frame_hull(tk, f, voxel_size, hulls, tol)
+            masks = ahead.pop(i).result() if i in ahead else None
+            read_ahead(i + 1)
+            hull = _frame_hull(tk, f, voxel_size, hulls, tol, masks)
             t_carve = time.perf_counter() - t0
             if i == 0:
                 r = tracker.first(hull, rng)
@@ -836,7 +871,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
             r.seconds["carve"] = t_carve
             if surface_step is not None and i > 0:
                 t0 = time.perf_counter()
-                r = tracker.feed_back(r, hull, surface_step(r.chi, tk.cameras, tk.masks(f))["chi"])
+                r = tracker.feed_back(r, hull, surface_step(r.chi, tk.cameras, tk.masks(f) if masks is None else masks)["chi"])
                 r.seconds["icp"] += time.perf_counter() - t0
             chi[i], D[i], Dst[i] = r.chi, r.D, r.Dst
             outside[i], unexplained[i] = r.info["outside"], r.info["unexplained"]
@@ -847,6 +882,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
             if bar is not None:
                 bar.update(task, advance=1, description=f"tracking (D {100 * r.D:.2f} cm)")
     finally:
+        reader.shutdown(wait=True, cancel_futures=True)
         if bar is not None:
             bar.stop()
     checkpoint(F)
@@ -859,10 +895,15 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                        computed=F - n0, fps=rec["fps"], run=rec, confidence=confidence(outside, unexplained))
 
 
-def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float):
+def _precarved(hulls, frame: int) -> bool:
+    return hulls is not None and (Path(hulls) / f"{int(frame):06d}.npz").is_file()
+
+
+def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, masks=None):
     """The visual hull of ``frame``: from ``hulls/<frame:06d>.npz`` when a pre-carved folder
     (:func:`hullcap.carve.carve_take`, e.g. spread over workers by ``hullcap batch``) has it with
-    this run's voxel size and tolerance, otherwise carved here (the same rule either way)."""
+    this run's voxel size and tolerance, otherwise carved here (the same rule either way) from
+    ``masks`` (the frame's, already read) or the take's files."""
     from ..carve import Hull, carve_frame
 
     if hulls is not None:
@@ -875,7 +916,7 @@ def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float):
                 raise HullcapError(f"{path}: carved with {hull.grid.voxel_size} m voxels and {tol} px tolerance, "
                                    f"this run needs {voxel_size} m and {tolerance_px} px")
             return hull
-    return carve_frame(tk, frame, voxel_size=voxel_size, tolerance_px=tolerance_px)
+    return carve_frame(tk, frame, voxel_size=voxel_size, tolerance_px=tolerance_px, masks=masks)
 
 
 # =========================================================================== CLI
