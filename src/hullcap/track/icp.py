@@ -41,7 +41,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..errors import HullcapError
 
@@ -130,18 +130,18 @@ def _grid_nearest_kernel(P, M, rec, origin, h, nx, ny, nz, out_p, out_d):
             rec, 0, nx, ny, nz, origin[0], origin[1], origin[2], h, wx, wy, wz)
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape, ga_origin, ga_h,
                      gb_rec, gb_off, gb_shape, gb_origin, gb_h, iterations, reject_factor, min_reject,
                      tolerance, rms, inl, iters):
     """:meth:`SegmentICP.register_reference`'s loop for all active segments at once:
     T (S, 4, 4) updated in place; A / Q the template / target query points by
     segment (start offsets a_start / q_start); ga_* the target grids (world), gb_* the template
-    grids (rest frames), as packed by the likelihood. Serial: 7.6 ms a call against 6.8 ms for
-    a version parallel over the 15 segments (both on one thread, the walk benchmark's frame 4),
-    and 11 s of compilation on a fresh machine instead of 18 s."""
+    grids (rest frames), as packed by the likelihood. Parallel over the segments: 3.2 ms a
+    call on two threads against 6.1 ms on one (the walk benchmark's frame), for a few seconds
+    more compilation on a fresh machine (cached after)."""
     S = T.shape[0]
-    for s in range(S):
+    for s in prange(S):
         if not active[s]:
             continue
         a0, a1 = a_start[s], a_start[s + 1]
