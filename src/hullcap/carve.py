@@ -93,10 +93,33 @@ class Hull:
     def n_voxels(self) -> int:
         return len(self.ijk)
 
+    def _cached(self, key: str, make):
+        # per-hull results the tracker asks for several times a frame; recomputed if ijk is
+        # replaced. Read-only, so that no caller changes them under the others
+        hit = self.__dict__.get(key)
+        if hit is None or hit[0] is not self.ijk:
+            value = make()
+            for a in value if isinstance(value, tuple) else (value,):
+                a.flags.writeable = False
+            hit = (self.ijk, value)
+            self.__dict__[key] = hit
+        return hit[1]
+
     @property
     def centers(self) -> np.ndarray:
-        """(N, 3) float64 world centres of the occupied voxels, metres."""
-        return self.grid.centers(self.ijk)
+        """(N, 3) float64 world centres of the occupied voxels, metres (read-only)."""
+        return self._cached("_centers", lambda: self.grid.centers(self.ijk))
+
+    def occupancy_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(occ, lo)``: the voxels as a dense bool volume over their bounding box and the box's
+        minimum corner (3,) in voxel indices (read-only; at least one voxel)."""
+        def make():
+            lo = self.ijk.min(axis=0)
+            occ = np.zeros(tuple(self.ijk.max(axis=0) - lo + 1), dtype=bool)
+            occ[tuple((self.ijk - lo).T)] = True
+            return occ, lo
+
+        return self._cached("_occupancy", make)
 
     @property
     def volume(self) -> float:

@@ -118,17 +118,34 @@ def _check_dense(dense, sample_labels: np.ndarray, what: str, n_segments: int):
     return P, L
 
 
+@njit(cache=True)
+def _rigidity_error(T):
+    """max over transforms T (N, S, 4, 4) of |RᵀR − I| (inf where an entry is not finite)."""
+    err = 0.0
+    for n in range(T.shape[0]):
+        for s in range(T.shape[1]):
+            for a in range(4):
+                for b in range(4):
+                    if not np.isfinite(T[n, s, a, b]):
+                        return np.inf
+            for a in range(3):
+                for b in range(3):
+                    d = T[n, s, 0, a] * T[n, s, 0, b] + T[n, s, 1, a] * T[n, s, 1, b] + T[n, s, 2, a] * T[n, s, 2, b]
+                    err = max(err, abs(d - (1.0 if a == b else 0.0)))
+    return err
+
+
 def _check_transforms(T, n_segments: int) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
+    T = np.ascontiguousarray(T, dtype=np.float64)
     if T.ndim == 3:
         T = T[None]
     if T.ndim != 4 or T.shape[1:] != (n_segments, 4, 4):
         raise HullcapError(f"segment transforms must have shape (N, {n_segments}, 4, 4), got {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise HullcapError("segment transforms are not finite")
-    R = T[..., :3, :3]
     # the fast path maps target points into the rest frame with R^T: only right for rigid motions
-    err = np.abs(np.einsum("...ji,...jk->...ik", R, R) - np.eye(3)).max() if len(T) else 0.0
+    # (one numba pass: the einsum check was 8 % of a search)
+    err = _rigidity_error(T) if len(T) else 0.0
+    if not np.isfinite(err):
+        raise HullcapError("segment transforms are not finite")
     if err > 1e-5:
         raise HullcapError(f"segment transforms are not rigid (|RᵀR − I| = {err:.2g})")
     return T

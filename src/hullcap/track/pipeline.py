@@ -277,15 +277,6 @@ def _label_kernel(X, M, rec, off, shape, origin, h, active, centre, radius, out_
             hint = bl
 
 
-def _occupancy(ijk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The voxels ``ijk`` (N, 3) as a dense bool volume over their bounding box, and the box's
-    minimum corner (3,) in voxel indices."""
-    lo = ijk.min(axis=0)
-    occ = np.zeros(tuple(ijk.max(axis=0) - lo + 1), dtype=bool)
-    occ[tuple((ijk - lo).T)] = True
-    return occ, lo
-
-
 class GridLabeller:
     """Nearest posed template voxel through the template's candidate grids (one per segment, in
     its rest frame: :attr:`hullcap.track.likelihood.Likelihood.template_grids`): a hull voxel is
@@ -439,7 +430,7 @@ class Tracker:
         from .confidence import OUTSIDE_M, UNEXPLAINED_M
 
         ijk = hull.ijk
-        occ, lo = _occupancy(ijk)
+        occ, lo = hull.occupancy_box()
         vs = hull.grid.voxel_size
         T = self.sk.fk(chi)[0]
         tp, tl = self.template.sample_centers, self.template.sample_labels
@@ -462,7 +453,7 @@ class Tracker:
         from ..distance import capped_distance
 
         ijk = hull.ijk
-        occ, lo = _occupancy(ijk)
+        occ, lo = hull.occupancy_box()
         vs = hull.grid.voxel_size
         r = int(np.ceil(cap / vs))
         step = max(1, len(ijk) // n_hull)

@@ -255,11 +255,10 @@ class LimbRecovery:
 
     def _field(self, hull):
         from ..distance import distance_transform
-        from .pipeline import _occupancy
 
         vs = hull.grid.voxel_size
         pad = int(np.ceil(self.options.cap / vs)) + 1  # room for distances up to the cap
-        occ, lo = _occupancy(hull.ijk)
+        occ, lo = hull.occupancy_box()
         field = distance_transform(np.pad(occ, pad)) * vs
         return field, hull.grid.origin + (lo - pad) * vs, vs
 
