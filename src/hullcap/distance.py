@@ -188,6 +188,9 @@ def distance_transform(occ) -> np.ndarray:
 
 @njit(cache=True)
 def _capped_kernel(occ, ijk, r, out):
+    """Each query scans its cube of half-side r outwards from its own voxel (offsets 0, −1, +1,
+    −2, ...), so the best distance drops early and every further offset along an axis that can
+    no longer beat it is skipped."""
     nx, ny, nz = occ.shape
     cap2 = r * r
     for q in range(ijk.shape[0]):
@@ -196,18 +199,31 @@ def _capped_kernel(occ, ijk, r, out):
             out[q] = 0.0
             continue
         best = cap2
-        for a in range(max(i - r, 0), min(i + r + 1, nx)):
-            da = (a - i) * (a - i)
+        for ea in range(2 * r + 1):
+            da_ = (ea + 1) // 2 * (1 if ea % 2 else -1) if ea else 0
+            da = da_ * da_
             if da >= best:
+                break
+            a = i + da_
+            if a < 0 or a >= nx:
                 continue
-            for b in range(max(j - r, 0), min(j + r + 1, ny)):
-                db = da + (b - j) * (b - j)
+            for eb in range(2 * r + 1):
+                db_ = (eb + 1) // 2 * (1 if eb % 2 else -1) if eb else 0
+                db = da + db_ * db_
                 if db >= best:
+                    break
+                b = j + db_
+                if b < 0 or b >= ny:
                     continue
-                for c in range(max(l - r, 0), min(l + r + 1, nz)):
-                    dc = db + (c - l) * (c - l)
-                    if dc < best and occ[a, b, c]:
+                for ec in range(2 * r + 1):
+                    dc_ = (ec + 1) // 2 * (1 if ec % 2 else -1) if ec else 0
+                    dc = db + dc_ * dc_
+                    if dc >= best:
+                        break
+                    c = l + dc_
+                    if 0 <= c < nz and occ[a, b, c]:
                         best = dc
+                        break
         out[q] = np.sqrt(np.float64(best))
 
 

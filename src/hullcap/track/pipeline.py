@@ -371,7 +371,9 @@ class Tracker:
         self.n_segments = len(self.sk.segment_names)
         centres, labels = template.voxel_centers, template.voxel_labels
         self.centres, self.labels = centres, labels
-        self.likelihood = Likelihood(template.sample_centers, template.sample_labels,
+        # the template's properties compute their arrays on each access
+        self.sample = (template.sample_centers, template.sample_labels)
+        self.likelihood = Likelihood(*self.sample,
                                      tpl_dense=(centres, labels))
         rng = np.random.default_rng([int(seed) % 2**32, 0])
         pick = octree_sample(template.voxel_ijk, labels, rng, rate=self.options.collision_rate,
@@ -433,7 +435,7 @@ class Tracker:
         occ, lo = hull.occupancy_box()
         vs = hull.grid.voxel_size
         T = self.sk.fk(chi)[0]
-        tp, tl = self.template.sample_centers, self.template.sample_labels
+        tp, tl = self.sample
         posed = np.einsum("nij,nj->ni", T[tl, :3, :3], tp) + T[tl, :3, 3]
         idx = np.floor((posed - hull.grid.origin) / vs).astype(np.int64) - lo
         r = int(np.ceil(OUTSIDE_M / vs)) + 1
@@ -458,7 +460,7 @@ class Tracker:
         r = int(np.ceil(cap / vs))
         step = max(1, len(ijk) // n_hull)
         hp = hull.centers[::step]
-        tp, tl = self.template.sample_centers, self.template.sample_labels
+        tp, tl = self.sample
         out = np.empty(len(chis))
         for k, chi in enumerate(np.atleast_2d(chis)):
             T = self.sk.fk(chi)[0]
