@@ -1,11 +1,13 @@
 """Exact Euclidean distance and feature transforms of voxel volumes (numba).
 
 Felzenszwalb and Huttenlocher's separable algorithm: three passes of the exact 1-D squared
-distance transform (the lower envelope of parabolas), along z, y and x. The kernel is serial and
-releases the GIL: callers with many small volumes (the tracker's 15 segment grids per frame) run
-them on a thread pool, which keeps its speed on a busy machine where a parallel region per
-volume waits for every core at each of its barriers (measured: 70 ms per frame alone, 570 ms
-with two other processes running, for the 15 grids).
+distance transform (the lower envelope of parabolas), along z, y and x. The feature transform's
+kernel is serial and releases the GIL: the tracker builds its 15 segment grids per frame with
+it inside one parallel region, a balanced bin of segments per thread
+(:func:`hullcap.track.likelihood._solid_pack_kernel`), rather than one parallel region per
+volume, which waits for every core at each of its barriers (measured: 70 ms per frame alone,
+570 ms with two other processes running, for the 15 grids). :func:`distance_transform` (no
+feature indices) is parallel over the lines of each pass.
 Distances are in voxels (multiply by the voxel size for metres). The results equal
 ``scipy.ndimage.distance_transform_edt(~occ, return_indices=True)`` (distances exactly; where two
 voxels are equally near, the index may be either), at a fraction of its cost on the volumes of

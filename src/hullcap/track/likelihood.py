@@ -50,8 +50,6 @@ instead of the ~300 ms of the z-sorted sweep.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numba
 import numpy as np
 from numba import njit, prange
@@ -411,6 +409,34 @@ def _solid_from_points(P, lo, h, nx, ny, nz, k, rec, nbr):
     _solid_records(occ, _feature_kernel(occ), k, rec, nbr)
 
 
+@njit(parallel=True, cache=True)
+def _solid_pack_kernel(P, start, lo, h, shape, offset, order, bin_start, k, rec, nbr):
+    """The solids of a pack in one parallel region: set t (points ``P[start[t]:start[t + 1]]``,
+    grid origin ``lo[t]``, spacing ``h[t]``, ``shape[t]``, records from row ``offset[t]``) is
+    built by :func:`_solid_from_points`; the bins ``order[bin_start[b]:bin_start[b + 1]]`` (sets
+    balanced by node count) run side by side, one per thread, so the pool's workers neither
+    wait on each other's barriers nor on threads spinning for the next region."""
+    for b in prange(len(bin_start) - 1):
+        for e in range(bin_start[b], bin_start[b + 1]):
+            t = order[e]
+            n = shape[t, 0] * shape[t, 1] * shape[t, 2]
+            _solid_from_points(P[start[t]:start[t + 1]], lo[t], h[t], shape[t, 0], shape[t, 1], shape[t, 2], k,
+                               rec[offset[t]:offset[t] + n], nbr)
+
+
+def _balanced_bins(sizes: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of ``sizes`` grouped into ``n_bins`` bins of about equal total (largest first to
+    the lightest bin): ``(order, bin_start)`` as :func:`_solid_pack_kernel` takes them."""
+    bins = [[] for _ in range(max(1, n_bins))]
+    load = np.zeros(len(bins))
+    for t in np.argsort(-np.asarray(sizes), kind="stable"):
+        b = int(np.argmin(load))
+        bins[b].append(int(t))
+        load[b] += sizes[t]
+    order = np.array([t for b in bins for t in b], np.int64)
+    return order, np.concatenate([[0], np.cumsum([len(b) for b in bins])]).astype(np.int64)
+
+
 #: The node itself first, then its 6 face neighbours (the candidates of a node outside a solid).
 _NBR = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], np.int64)
 
@@ -439,8 +465,10 @@ class KnnGrid:
     """
 
     def __init__(self, points, spacing: float = DEFAULT_SPACING, margin: float = DEFAULT_MARGIN, *,
-                 records: np.ndarray | None = None, _layout=None, _solid: bool | None = None):
-        # _layout / _solid: what :class:`_GridPack` already computed for this set
+                 records: np.ndarray | None = None, _layout=None, _solid: bool | None = None,
+                 _deferred: bool = False):
+        # _layout / _solid: what :class:`_GridPack` already computed for this set; _deferred: a
+        # solid whose records the pack fills (:func:`_solid_pack_kernel`)
         P, h, lo, shape = self.layout(points, spacing, margin) if _layout is None else _layout
         self.origin, self.spacing, self.shape = lo, h, shape
         n_nodes = int(np.prod(shape))
@@ -451,6 +479,8 @@ class KnnGrid:
         self.records = records
         if _solid is None:
             _solid = self._solid_ijk(P, np.rint((P - lo) / h), lo, h)
+        if _solid and _deferred:
+            return
         if _solid:
             _solid_from_points(np.ascontiguousarray(P), np.asarray(lo, np.float64), float(h), int(shape[0]),
                                int(shape[1]), int(shape[2]), K, self.records, _NBR)
@@ -536,28 +566,19 @@ class _GridPack:
             buf = _aligned_records(n if spare is None else int(1.25 * n), zero=spare is None)
         self.buffer = buf  # the whole array, the next pack's spare
         self.records = buf[:n]
-        # each grid fills its own slice of the pack (one copy of the records, none made), on a
-        # thread pool: the solid builds are serial kernels that release the GIL
-        def build(s):
-            if sets[s] is None:
-                return None
-            return KnnGrid(*sets[s], records=self.records[self.offset[s]:self.offset[s] + sizes[s]],
-                           _layout=layouts[s], _solid=solid[s])
-
-        # only solids go to the pool: the sweep (_knn_kernel) is a parallel kernel, and numba's
-        # workqueue threading layer must not be entered from two threads at once
-        self.grids = [None if solid[s] else build(s) for s in range(S)]
-        workers = min(numba.get_num_threads(), sum(solid))
-        if workers > 1:
-            # largest first: the pool's workers then finish at about the same time
-            todo = sorted((s for s in range(S) if solid[s]), key=lambda s: -sizes[s])
-            with ThreadPoolExecutor(workers) as pool:
-                for s, g in zip(todo, pool.map(build, todo)):
-                    self.grids[s] = g
-        else:
-            for s in range(S):
-                if solid[s]:
-                    self.grids[s] = build(s)
+        # each grid fills its own slice of the pack (one copy of the records, none made); the
+        # solids all in one parallel kernel, the few small point sets by the sweep
+        self.grids = [None if sets[s] is None else
+                      KnnGrid(*sets[s], records=self.records[self.offset[s]:self.offset[s] + sizes[s]],
+                              _layout=layouts[s], _solid=solid[s], _deferred=True) for s in range(S)]
+        todo = [s for s in range(S) if solid[s]]
+        if todo:
+            pts = [np.ascontiguousarray(layouts[s][0], dtype=np.float64) for s in todo]
+            start = np.concatenate([[0], np.cumsum([len(p) for p in pts])]).astype(np.int64)
+            order, bin_start = _balanced_bins(sizes[todo], min(numba.get_num_threads(), len(todo)))
+            _solid_pack_kernel(np.concatenate(pts), start, self.origin[todo].copy(), self.spacing[todo].copy(),
+                               self.shape[todo].copy(), self.offset[todo].copy(), order, bin_start, K,
+                               self.records, _NBR)
         self.flat = self.records.reshape(-1)
 
     @property
