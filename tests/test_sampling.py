@@ -92,3 +92,26 @@ def test_morton_runs_match_numpy_reference():
         sub = ijk[order[a:b]]
         np.testing.assert_array_equal(code[a:b], _morton(sub))
         assert lev == _levels(sub)
+
+
+def test_sampler_kernels_match_numpy_reference():
+    """The numba sampler picks exactly the reference's voxels for the same generator state:
+    random labelled sets, with and without ``n_segments``, and the body-like set."""
+    from hullcap.sampling import _allocate, _allocate_kernel, octree_sample_reference
+
+    rng = np.random.default_rng(11)
+    cases = [_body_like_voxels()]
+    for _ in range(12):
+        n = int(rng.integers(1, 4000))
+        cases.append((rng.integers(-40, 120, (n, 3)), rng.integers(0, 15, n)))
+    for k, (ijk, lab) in enumerate(cases):
+        for kw in ({"n_segments": 15}, {}):
+            a = octree_sample(ijk, lab, np.random.default_rng(k), rate=0.05, **kw)
+            b = octree_sample_reference(ijk, lab, np.random.default_rng(k), rate=0.05, **kw)
+            np.testing.assert_array_equal(a, b)
+    for _ in range(50):
+        c = rng.integers(0, 30, int(rng.integers(1, 40)))
+        total = int(rng.integers(0, c.sum() + 1))
+        got = np.empty(len(c), np.int64)
+        _allocate_kernel(c.astype(np.int64), total, got)
+        np.testing.assert_array_equal(got, _allocate(c, total))

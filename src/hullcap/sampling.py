@@ -168,6 +168,98 @@ def _allocate(counts: np.ndarray, total: int) -> np.ndarray:
     return share
 
 
+@njit(cache=True)
+def _allocate_kernel(counts, total, share):
+    """:func:`_allocate` (numba; the same integers)."""
+    n = len(counts)
+    csum = 0
+    for i in range(n):
+        csum += counts[i]
+    for i in range(n):
+        share[i] = 0
+    if total <= 0 or csum == 0:
+        return
+    f = total / csum
+    exact = np.empty(n)
+    given = 0
+    for i in range(n):
+        exact[i] = counts[i] * f
+        share[i] = min(np.int64(np.floor(exact[i])), counts[i])
+        given += share[i]
+    rest = total - given
+    if rest > 0:
+        key = np.empty(n)
+        for i in range(n):
+            key[i] = -(exact[i] - share[i])
+        order = np.argsort(key, kind="mergesort")
+        for i in order:
+            if rest == 0:
+                break
+            if counts[i] - share[i] > 0:
+                share[i] += 1
+                rest -= 1
+
+
+@njit(cache=True)
+def _octree_plan(codes, bounds, levels, wants, fill, order, st, cn, kk, nk):
+    """Per run r (``bounds[r]``, one segment, Morton codes ``codes``): ``order`` its voxels in
+    Morton order (local indices), and the leaves that get samples: start in that order, voxel
+    count and share (``st``, ``cn``, ``kk``, flattened over runs, ``nk[r]`` of them for run r).
+    Returns the number of such leaves."""
+    e = 0
+    for r in range(bounds.shape[0]):
+        a, b = bounds[r, 0], bounds[r, 1]
+        n = b - a
+        nk[r] = 0
+        if n == 0:
+            continue
+        o = np.argsort(codes[a:b], kind="mergesort")
+        for q in range(n):
+            order[a + q] = o[q]
+        cs = codes[a:b][o]
+        leaf = np.empty(n, np.int64)
+        _leaves_kernel(cs, levels[r], fill, leaf)
+        m = 1
+        for q in range(1, n):
+            if leaf[q] != leaf[q - 1]:
+                m += 1
+        starts = np.empty(m, np.int64)
+        counts = np.empty(m, np.int64)
+        starts[0] = 0
+        t = 0
+        for q in range(1, n):
+            if leaf[q] != leaf[q - 1]:
+                t += 1
+                starts[t] = q
+        for t in range(m):
+            counts[t] = (starts[t + 1] if t + 1 < m else n) - starts[t]
+        share = np.empty(m, np.int64)
+        _allocate_kernel(counts, wants[r], share)
+        for t in range(m):
+            if share[t] > 0:
+                st[e], cn[e], kk[e] = starts[t], counts[t], share[t]
+                e += 1
+                nk[r] += 1
+    return e
+
+
+@njit(cache=True)
+def _octree_pick(by_label, bounds, order, st, cn, kk, nk, phase, out):
+    """The picks of :func:`_octree_plan`'s leaves: ``share`` evenly spaced voxels along each
+    leaf's Morton run from a random ``phase``; out (indices into the voxel set), returns how many."""
+    q = 0
+    e = 0
+    for r in range(bounds.shape[0]):
+        a = bounds[r, 0]
+        for _ in range(nk[r]):
+            for j in range(kk[e]):
+                pos = st[e] + np.int64(np.floor((j + phase[e]) * cn[e] / kk[e]))
+                out[q] = by_label[a + order[a + pos]]
+                q += 1
+            e += 1
+    return q
+
+
 def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Generator, *, rate: float = 0.02,
                   fill: float = 0.75, min_per_segment: int = 8, n_segments: int | None = None) -> np.ndarray:
     """Indices (M,) into ``ijk`` of an octree sample of about ``rate`` of the voxels.
@@ -178,7 +270,6 @@ def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Gen
     """
     ijk = np.asarray(ijk)
     labels = np.zeros(len(ijk), np.int64) if labels is None else np.asarray(labels, np.int64)
-    chosen = []
     # one stable sort by label (radix on small ints), then one Morton sort per segment
     by_label = np.argsort(labels.astype(np.int16) if labels.max(initial=0) < 2**15 else labels, kind="stable")
     lab_sorted = labels[by_label]
@@ -191,17 +282,39 @@ def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Gen
     levels = np.empty(len(bounds), np.int64)
     _morton_runs(np.ascontiguousarray(ijk, dtype=np.int64), by_label.astype(np.int64),
                  bounds.astype(np.int64), codes, levels)
-    for (a, b), lev in zip(bounds, levels):
-        idx = by_label[a:b]
+    n_run = bounds[:, 1] - bounds[:, 0]
+    wants = np.array([min(int(n), max(min_per_segment, int(round(rate * int(n))))) for n in n_run], np.int64)
+    # inside each leaf: voxels in Morton (z-curve) order (leaves are runs of it), a leaf's share
+    # is picked evenly spaced along it with a random phase, so the picks are spread through the
+    # leaf rather than clumped (stratified sampling); one phase per leaf, drawn in run order
+    order = np.empty(len(ijk), np.int64)
+    st, cn, kk = (np.empty(len(ijk), np.int64) for _ in range(3))
+    nk = np.empty(len(bounds), np.int64)
+    n_leaves = _octree_plan(codes, bounds.astype(np.int64), levels, wants, float(fill), order, st, cn, kk, nk)
+    phase = rng.random(n_leaves)
+    out = np.empty(int(kk[:n_leaves].sum()), np.int64)
+    q = _octree_pick(by_label.astype(np.int64), bounds.astype(np.int64), order, st, cn, kk, nk, phase, out)
+    return np.sort(out[:q])
+
+
+def octree_sample_reference(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Generator, *,
+                            rate: float = 0.02, fill: float = 0.75, min_per_segment: int = 8,
+                            n_segments: int | None = None) -> np.ndarray:
+    """Plain numpy :func:`octree_sample` (one segment at a time), the reference its numba
+    kernels are tested against: the same indices for the same ``rng`` state."""
+    ijk = np.asarray(ijk)
+    labels = np.zeros(len(ijk), np.int64) if labels is None else np.asarray(labels, np.int64)
+    segs = np.unique(labels) if n_segments is None else np.arange(n_segments)
+    chosen = []
+    for s in segs:
+        idx = np.flatnonzero(labels == s)
         if len(idx) == 0:
             continue
         want = min(len(idx), max(min_per_segment, int(round(rate * len(idx)))))
-        code = codes[a:b]
-        # inside each leaf: voxels in Morton (z-curve) order (leaves are runs of it), `share`
-        # picks evenly spaced along it with a random phase, so the picks are spread through the
-        # leaf rather than clumped (stratified sampling)
+        sub = ijk[idx]
+        code = _morton(sub)
         order = np.argsort(code, kind="stable")
-        leaf_sorted = _leaves(code[order], int(lev), fill)
+        leaf_sorted = _leaves_sorted(code[order], _levels(sub), fill)
         starts = np.flatnonzero(np.r_[True, leaf_sorted[1:] != leaf_sorted[:-1]])
         counts = np.diff(np.r_[starts, len(idx)])
         share = _allocate(counts, want)
