@@ -202,8 +202,8 @@ def _allocate_kernel(counts, total, share):
 
 @njit(cache=True)
 def _octree_plan(codes, bounds, levels, wants, fill, order, st, cn, kk, nk):
-    """Per run r (``bounds[r]``, one segment, Morton codes ``codes``): ``order`` its voxels in
-    Morton order (local indices), and the leaves that get samples: start in that order, voxel
+    """Per run r (``bounds[r]``, one segment, Morton codes ``codes``, ``order`` its voxels in
+    Morton order as local indices): the leaves that get samples: start in that order, voxel
     count and share (``st``, ``cn``, ``kk``, flattened over runs, ``nk[r]`` of them for run r).
     Returns the number of such leaves."""
     e = 0
@@ -213,10 +213,7 @@ def _octree_plan(codes, bounds, levels, wants, fill, order, st, cn, kk, nk):
         nk[r] = 0
         if n == 0:
             continue
-        o = np.argsort(codes[a:b], kind="mergesort")
-        for q in range(n):
-            order[a + q] = o[q]
-        cs = codes[a:b][o]
+        cs = codes[a:b][order[a:b]]
         leaf = np.empty(n, np.int64)
         _leaves_kernel(cs, levels[r], fill, leaf)
         m = 1
@@ -288,6 +285,8 @@ def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Gen
     # is picked evenly spaced along it with a random phase, so the picks are spread through the
     # leaf rather than clumped (stratified sampling); one phase per leaf, drawn in run order
     order = np.empty(len(ijk), np.int64)
+    for a, b in bounds:  # numpy's stable sorts: twice as fast as numba's mergesort here
+        order[a:b] = np.argsort(codes[a:b], kind="stable")
     st, cn, kk = (np.empty(len(ijk), np.int64) for _ in range(3))
     nk = np.empty(len(bounds), np.int64)
     n_leaves = _octree_plan(codes, bounds.astype(np.int64), levels, wants, float(fill), order, st, cn, kk, nk)
