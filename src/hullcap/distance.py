@@ -63,6 +63,12 @@ def _envelope_1d(f, n, v, z, out_d, out_a):
         out_a[q] = v[k]
 
 
+@njit(inline="always")
+def _scratch(n):
+    """The 1-D transform's buffers for lines of n nodes: f, v, z, out_d, out_a."""
+    return np.empty(n), np.empty(n, np.int64), np.empty(n + 1), np.empty(n), np.empty(n, np.int64)
+
+
 @njit(nogil=True, cache=True)
 def _feature_kernel(occ):
     """Exact nearest occupied node of every node of ``occ`` (nx, ny, nz) bool (at least one
@@ -72,11 +78,7 @@ def _feature_kernel(occ):
     fz = np.empty((nx, ny, nz), np.int32)
     fy = np.empty((nx, ny, nz), np.int32)
     for i in range(nx):
-        f = np.empty(nz)
-        v = np.empty(nz, np.int64)
-        z = np.empty(nz + 1)
-        od = np.empty(nz)
-        oa = np.empty(nz, np.int64)
+        f, v, z, od, oa = _scratch(nz)
         for j in range(ny):
             for l in range(nz):
                 f[l] = 0.0 if occ[i, j, l] else _INF
@@ -85,11 +87,7 @@ def _feature_kernel(occ):
                 d[i, j, l] = od[l]
                 fz[i, j, l] = oa[l]
     for i in range(nx):
-        f = np.empty(ny)
-        v = np.empty(ny, np.int64)
-        z = np.empty(ny + 1)
-        od = np.empty(ny)
-        oa = np.empty(ny, np.int64)
+        f, v, z, od, oa = _scratch(ny)
         col = np.empty(ny, np.int32)
         for l in range(nz):
             for j in range(ny):
@@ -102,11 +100,7 @@ def _feature_kernel(occ):
                 fz[i, j, l] = col[oa[j]] if oa[j] >= 0 else -1
     out = np.empty((nx, ny, nz, 3), np.int32)
     for j in range(ny):
-        f = np.empty(nx)
-        v = np.empty(nx, np.int64)
-        z = np.empty(nx + 1)
-        od = np.empty(nx)
-        oa = np.empty(nx, np.int64)
+        f, v, z, od, oa = _scratch(nx)
         for l in range(nz):
             for i in range(nx):
                 f[i] = d[i, j, l]
@@ -142,11 +136,7 @@ def _edt_kernel(occ, d):
     indices: a third of the memory traffic of :func:`_feature_kernel`)."""
     nx, ny, nz = occ.shape
     for i in prange(nx):
-        f = np.empty(nz)
-        v = np.empty(nz, np.int64)
-        z = np.empty(nz + 1)
-        od = np.empty(nz)
-        oa = np.empty(nz, np.int64)
+        f, v, z, od, oa = _scratch(nz)
         for j in range(ny):
             for l in range(nz):
                 f[l] = 0.0 if occ[i, j, l] else _INF
@@ -154,11 +144,7 @@ def _edt_kernel(occ, d):
             for l in range(nz):
                 d[i, j, l] = od[l]
     for i in prange(nx):
-        f = np.empty(ny)
-        v = np.empty(ny, np.int64)
-        z = np.empty(ny + 1)
-        od = np.empty(ny)
-        oa = np.empty(ny, np.int64)
+        f, v, z, od, oa = _scratch(ny)
         for l in range(nz):
             for j in range(ny):
                 f[j] = d[i, j, l]
@@ -166,11 +152,7 @@ def _edt_kernel(occ, d):
             for j in range(ny):
                 d[i, j, l] = od[j]
     for j in prange(ny):
-        f = np.empty(nx)
-        v = np.empty(nx, np.int64)
-        z = np.empty(nx + 1)
-        od = np.empty(nx)
-        oa = np.empty(nx, np.int64)
+        f, v, z, od, oa = _scratch(nx)
         for l in range(nz):
             for i in range(nx):
                 f[i] = d[i, j, l]

@@ -398,8 +398,8 @@ def _off_lattice(P, lo, h):
 @njit(nogil=True, cache=True)
 def _solid_from_points(P, lo, h, nx, ny, nz, k, rec, nbr):
     """:func:`_solid_records` of lattice points P (M, 3) metres on the grid (origin ``lo``, spacing
-    ``h``, nx × ny × nz nodes): occupancy, feature transform and records in one call that holds no
-    GIL (the per-frame target grids are built on a thread pool)."""
+    ``h``, nx × ny × nz nodes): occupancy, feature transform and records in one serial call (a
+    pack runs several side by side: :func:`_solid_pack_kernel`)."""
     occ = np.zeros((nx, ny, nz), np.bool_)
     for q in range(P.shape[0]):
         i = int(np.rint((P[q, 0] - lo[0]) / h))
@@ -414,8 +414,10 @@ def _solid_pack_kernel(P, start, lo, h, shape, offset, order, bin_start, k, rec,
     """The solids of a pack in one parallel region: set t (points ``P[start[t]:start[t + 1]]``,
     grid origin ``lo[t]``, spacing ``h[t]``, ``shape[t]``, records from row ``offset[t]``) is
     built by :func:`_solid_from_points`; the bins ``order[bin_start[b]:bin_start[b + 1]]`` (sets
-    balanced by node count) run side by side, one per thread, so the pool's workers neither
-    wait on each other's barriers nor on threads spinning for the next region."""
+    balanced by node count) run side by side, one per thread: one barrier for the whole pack
+    instead of one per volume, and no extra threads beside numba's (measured against a thread
+    pool of the same builds: 21 against 24 ms a pack alone, 42 against 40 ms beside a busy
+    process)."""
     for b in prange(len(bin_start) - 1):
         for e in range(bin_start[b], bin_start[b + 1]):
             t = order[e]
@@ -478,7 +480,7 @@ class KnnGrid:
             raise HullcapError(f"candidate grid: records must be ({n_nodes}, {_REC}) float32")
         self.records = records
         if _solid is None:
-            _solid = self._solid_ijk(P, np.rint((P - lo) / h), lo, h)
+            _solid = self._is_solid(P, lo, h)
         if _solid and _deferred:
             return
         if _solid:
@@ -491,13 +493,9 @@ class KnnGrid:
                     K, self.records)
 
     @staticmethod
-    def _solid_ijk(P, ijk, lo, h) -> bool:
-        """Whether points P (lattice indices ijk, origin lo, spacing h) are built as a solid."""
-        return len(P) > _SOLID_MIN_POINTS and np.abs((P - lo) / h - ijk).max() < 1e-4
-
-    @staticmethod
     def _is_solid(P, lo, h) -> bool:
-        """:meth:`_solid_ijk` without the index array (one numba pass)."""
+        """Whether points P (origin lo, spacing h) are built as a solid: more than 256 of them,
+        all on the lattice nodes."""
         return len(P) > _SOLID_MIN_POINTS and _off_lattice(np.ascontiguousarray(P, dtype=np.float64),
                                                           np.asarray(lo, np.float64), float(h)) < 1e-4
 
