@@ -287,7 +287,9 @@ LOPSIDED_BELOW = 0.3
 def _warn_lopsided(counts: np.ndarray, where: str, tolerance_px: float) -> None:
     """Warn (:class:`~hullcap.errors.HullcapWarning`) when a left or right segment holds far fewer
     voxels than its mirror image: the template frame's hull lost part of that limb (holes or
-    erosion in a mask, a calibration error), and every tracked frame would inherit it. Measured:
+    erosion in a mask, a calibration error) or, with few cameras, the mirror took in phantom
+    volume (the 07_01 walk on ring4: a right hand of 704 voxels against 2503), and every tracked
+    frame would inherit it. Measured:
     a 09_11 take with eroded, holed masks built a left foot of 7 voxels against a right foot of
     336, and tracked to 89 mm (116 mm without limb recovery) instead of about 25."""
     import warnings
@@ -304,9 +306,11 @@ def _warn_lopsided(counts: np.ndarray, where: str, tolerance_px: float) -> None:
         if counts[lo] < LOPSIDED_BELOW * counts[hi]:
             warnings.warn(f"{where}: the template's {names[lo]} has {int(counts[lo])} voxels against "
                           f"{int(counts[hi])} for {names[hi]}: the hull lost part of it (holes or erosion in a "
-                          f"mask, or calibration off by more than the carving tolerance, {tolerance_px} px); "
-                          f"tracking that limb will suffer. Check that frame's masks, raise the tolerance "
-                          f"(--tolerance-px) or start at another frame (--frames)", HullcapWarning, stacklevel=3)
+                          f"mask, or calibration off by more than the carving tolerance, {tolerance_px} px), "
+                          f"or {names[hi]} took in volume that too few cameras could not carve away (a limb "
+                          f"against the body with 4 cameras); tracking that limb will suffer. Check that "
+                          f"frame's masks, raise the tolerance (--tolerance-px) or start at another frame "
+                          f"(--frames)", HullcapWarning, stacklevel=3)
 
 
 def _cropped_occupancy(hull) -> tuple[np.ndarray, np.ndarray]:
