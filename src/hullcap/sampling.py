@@ -34,16 +34,8 @@ def _morton(ijk: np.ndarray) -> np.ndarray:
     return code.astype(np.int64)
 
 
-@njit(inline="always")
-def _spread_bits_1(v):
-    """:func:`_spread_bits` of one value (numba)."""
-    v = v & np.uint64(0x1FFFFF)
-    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
-    return v
+#: :func:`_spread_bits` of one value, compiled (the same code: numba runs it on scalars).
+_spread_bits_1 = njit(inline="always")(_spread_bits)
 
 
 @njit(cache=True)
@@ -275,25 +267,25 @@ def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Gen
         if len(segs) else np.zeros((0, 2), np.int64)
     # the Morton codes of every segment relative to its own corner, in one numba pass (the
     # numpy bit spreading per segment was most of the sampler's time)
+    by_label, bounds = by_label.astype(np.int64), bounds.astype(np.int64)
     codes = np.empty(len(ijk), np.int64)
     levels = np.empty(len(bounds), np.int64)
-    _morton_runs(np.ascontiguousarray(ijk, dtype=np.int64), by_label.astype(np.int64),
-                 bounds.astype(np.int64), codes, levels)
+    _morton_runs(np.ascontiguousarray(ijk, dtype=np.int64), by_label, bounds, codes, levels)
     n_run = bounds[:, 1] - bounds[:, 0]
     wants = np.array([min(int(n), max(min_per_segment, int(round(rate * int(n))))) for n in n_run], np.int64)
     # inside each leaf: voxels in Morton (z-curve) order (leaves are runs of it), a leaf's share
     # is picked evenly spaced along it with a random phase, so the picks are spread through the
     # leaf rather than clumped (stratified sampling); one phase per leaf, drawn in run order
     order = np.empty(len(ijk), np.int64)
-    for a, b in bounds:  # numpy's stable sorts: twice as fast as numba's mergesort here
+    for a, b in bounds:  # numpy's sorts: with numba's mergesort a call took 7.8 ms, not 4.2
         order[a:b] = np.argsort(codes[a:b], kind="stable")
     st, cn, kk = (np.empty(len(ijk), np.int64) for _ in range(3))
     nk = np.empty(len(bounds), np.int64)
-    n_leaves = _octree_plan(codes, bounds.astype(np.int64), levels, wants, float(fill), order, st, cn, kk, nk)
+    n_leaves = _octree_plan(codes, bounds, levels, wants, float(fill), order, st, cn, kk, nk)
     phase = rng.random(n_leaves)
     out = np.empty(int(kk[:n_leaves].sum()), np.int64)
-    q = _octree_pick(by_label.astype(np.int64), bounds.astype(np.int64), order, st, cn, kk, nk, phase, out)
-    return np.sort(out[:q])
+    _octree_pick(by_label, bounds, order, st, cn, kk, nk, phase, out)
+    return np.sort(out)
 
 
 def octree_sample_reference(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Generator, *,

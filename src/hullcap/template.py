@@ -315,10 +315,7 @@ def _warn_lopsided(counts: np.ndarray, where: str, tolerance_px: float) -> None:
 
 def _cropped_occupancy(hull) -> tuple[np.ndarray, np.ndarray]:
     """The hull as a dense volume over its own box (not the carve grid's): (occ, origin)."""
-    lo = hull.ijk.min(0)
-    hi = hull.ijk.max(0) + 1
-    occ = np.zeros(tuple(hi - lo), dtype=bool)
-    occ[tuple((hull.ijk - lo).T)] = True
+    occ, lo = hull.occupancy_box()
     return occ, hull.grid.origin + lo * hull.grid.voxel_size
 
 

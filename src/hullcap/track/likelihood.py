@@ -512,7 +512,7 @@ class KnnGrid:
         if not (np.isfinite(margin) and margin >= 0):
             raise HullcapError(f"candidate grid margin {margin!r} m must be ≥ 0")
         h = float(spacing)
-        pmin, pmax = _bounds(np.ascontiguousarray(P)) if len(P) > 1000 else (P.min(axis=0), P.max(axis=0))
+        pmin, pmax = _bounds(np.ascontiguousarray(P))
         lo = P[0] + np.floor((pmin - margin - P[0]) / h) * h
         shape = np.maximum(np.ceil((pmax + margin - lo) / h - 1e-9).astype(np.int64) + 1, 2)
         return P, h, lo, shape

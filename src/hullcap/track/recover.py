@@ -47,6 +47,7 @@ from numba import njit, prange
 
 from ..errors import HullcapError
 from .confidence import UNEXPLAINED_M
+from .icp import _pack_lookup
 from .likelihood import _GridPack
 
 __all__ = ["LIMBS", "LimbRecovery", "RecoveryOptions", "limb_scores_numpy"]
@@ -103,23 +104,6 @@ def _field_at(field, origin, vs, x, y, z, cap):
     return min(field[i, j, k], cap)
 
 
-@njit(inline="always", fastmath=True)
-def _grid_nearest(rec, off, shape, origin, h, x, y, z):
-    """Distance (metres) from the rest-frame point (x, y, z) to the nearest of the 4 candidates of
-    its nearest node in the candidate grid at ``off`` (:class:`hullcap.track.likelihood.KnnGrid`
-    records, clamped to the grid)."""
-    ux, uy, uz = (x - origin[0]) / h, (y - origin[1]) / h, (z - origin[2]) / h
-    i = int(min(max(ux, 0.0), shape[0] - 1.0) + 0.5)
-    j = int(min(max(uy, 0.0), shape[1] - 1.0) + 0.5)
-    k = int(min(max(uz, 0.0), shape[2] - 1.0) + 0.5)
-    b = (off + (i * int(shape[1]) + j) * int(shape[2]) + k) * 16
-    best = 3e38
-    for t in range(4):
-        dx, dy, dz = ux - rec[b + t], uy - rec[b + 4 + t], uz - rec[b + 8 + t]
-        best = min(best, dx * dx + dy * dy + dz * dz)
-    return np.sqrt(best) * h
-
-
 @njit(parallel=True, cache=True)
 def _score_kernel(T, seg, P, field, origin, vs, U, cap, segs, rec, off, shape, g_origin, g_h, out):
     """out[n] = mean over the limb's segments s of mean_{i: seg[i] = s} min(outside(T[n, s] P[i]), cap)
@@ -156,7 +140,8 @@ def _score_kernel(T, seg, P, field, origin, vs, U, cap, segs, rec, off, shape, g
                 x = T[n, s, 0, 0] * ax + T[n, s, 1, 0] * ay + T[n, s, 2, 0] * az
                 y = T[n, s, 0, 1] * ax + T[n, s, 1, 1] * ay + T[n, s, 2, 1] * az
                 z = T[n, s, 0, 2] * ax + T[n, s, 1, 2] * ay + T[n, s, 2, 2] * az
-                best = min(best, _grid_nearest(rec, off[s], shape[s], g_origin[s], g_h[s], x, y, z))
+                best = min(best, _pack_lookup(rec, off[s], shape[s, 0], shape[s, 1], shape[s, 2], g_origin[s, 0],
+                                              g_origin[s, 1], g_origin[s, 2], g_h[s], x, y, z)[3])
             c += best
         out[n] = o / k + (c / nu if nu > 0 else 0.0)
 
@@ -197,14 +182,13 @@ class _Scorer:
         self.vs, self.U, self.cap, self.S = float(vs), U, float(cap), n_segments
         self.pack = pack
         self.segs = np.array([s for s, g in enumerate(pack.grids) if g is not None], np.int64)
-        self._shape = pack.shape.astype(np.float64)
 
     def __call__(self, T):
         T = np.ascontiguousarray(T, dtype=np.float64)
         out = np.empty(len(T))
         pk = self.pack
         _score_kernel(T, self.seg, self.P, self.field, self.origin, self.vs, self.U, self.cap, self.segs,
-                      pk.flat, pk.offset, self._shape, pk.origin, pk.spacing, out)
+                      pk.records, pk.offset, pk.shape, pk.origin, pk.spacing, out)
         return out, np.repeat(out[:, None], self.S, axis=1)
 
 
