@@ -11,7 +11,7 @@ import pytest
 
 from hullcap.body import load_body
 from hullcap.errors import HullcapError
-from hullcap.labelling import label_accuracy, label_voxels, repair_extremities
+from hullcap.labelling import label_accuracy, label_order, label_voxels, repair_extremities
 from hullcap.mesh.surface import voxelize_mesh
 from hullcap.skeleton_spec import segment_names
 
@@ -168,3 +168,12 @@ def test_repair_costs_little_on_exact_labels(walk):
     exact = label_voxels(c, walk["verts"][t], walk["labels"])
     o, _ = _acc(walk, repair_extremities(c, exact, walk["joints"][t]))
     assert o > 0.975
+
+
+def test_label_order_is_numpys_stable_order():
+    rng = np.random.default_rng(4)
+    for labels in (rng.integers(0, 15, 5000), rng.integers(0, 15, 5000).astype(np.uint8),
+                   rng.integers(0, 70000, 3000), np.zeros(0, np.int64), np.array([3, 1, 3, 0, 1])):
+        got = label_order(labels)
+        assert got.dtype == np.int64
+        assert np.array_equal(got, np.argsort(labels, kind="stable"))

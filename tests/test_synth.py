@@ -3,6 +3,7 @@
 import json
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 
@@ -10,7 +11,7 @@ from hullcap.calibration import read_cameras_json, write_cameras_json
 from hullcap.errors import HullcapError, TakeError
 from hullcap.render import render_silhouettes
 from hullcap.synth import Noise, make_rig, synthesize
-from hullcap.take import open_take, read_mask
+from hullcap.take import open_take, read_mask, write_mask
 
 
 @pytest.fixture(scope="module")
@@ -127,3 +128,18 @@ def test_take_validation_names_the_problem(walk_take, tmp_path):
         open_take(bad)
     with pytest.raises(TakeError, match="is a file"):
         open_take(bad / "take.json")
+
+
+def test_masks_are_written_as_1_bit_png_and_read_back_exactly(tmp_path):
+    # the tracker decodes every mask of every frame: 1-bit PNGs decode ~3x faster than 8-bit
+    rng = np.random.default_rng(0)
+    m = rng.random((37, 53)) < 0.4
+    m[5:20, 10:40] = True
+    path = tmp_path / "m.png"
+    write_mask(path, m)
+    head = path.read_bytes()[:33]
+    assert head[12:16] == b"IHDR" and head[24] == 1 and head[25] == 0  # bit depth 1, greyscale
+    assert np.array_equal(read_mask(path, (37, 53)), m)
+    # 8-bit 0/255 masks from other tools still read the same
+    cv2.imwrite(str(tmp_path / "g.png"), np.where(m, 255, 0).astype(np.uint8))
+    assert np.array_equal(read_mask(tmp_path / "g.png"), m)

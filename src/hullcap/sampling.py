@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .labelling import label_order
+
 
 def _spread_bits(v: np.ndarray) -> np.ndarray:
     """Bits of v (uint64, < 2^21) moved to every third position (bit b → bit 3b)."""
@@ -260,7 +262,7 @@ def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Gen
     ijk = np.asarray(ijk)
     labels = np.zeros(len(ijk), np.int64) if labels is None else np.asarray(labels, np.int64)
     # one stable sort by label (radix on small ints), then one Morton sort per segment
-    by_label = np.argsort(labels.astype(np.int16) if labels.max(initial=0) < 2**15 else labels, kind="stable")
+    by_label = label_order(labels)
     lab_sorted = labels[by_label]
     segs = np.unique(labels) if n_segments is None else np.arange(n_segments)
     bounds = np.stack([np.searchsorted(lab_sorted, segs), np.searchsorted(lab_sorted, segs, side="right")], 1) \

@@ -44,6 +44,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import HullcapError
+from ..labelling import label_order
 
 __all__ = [
     "METHODS",
@@ -333,7 +334,7 @@ class SegmentICP:
         if len(QL) != len(Q):
             raise HullcapError(f"ICP: {len(QL)} labels for {len(Q)} target points")
         # one stable sort (radix on small ints) instead of a mask per segment
-        order = np.argsort(QL.astype(np.int16 if self.n_segments < 2**15 else np.int64), kind="stable")
+        order = label_order(QL)
         cut = np.searchsorted(QL[order], np.arange(self.n_segments + 1))
         return [Q[order[cut[s] + _spread(int(cut[s + 1] - cut[s]), self.max_points)]] for s in range(self.n_segments)]
 

@@ -57,6 +57,7 @@ from scipy.spatial import cKDTree
 
 from ..distance import _feature_kernel
 from ..errors import HullcapError
+from ..labelling import label_order
 
 __all__ = ["C1", "C2", "DEFAULT_MARGIN", "DEFAULT_SPACING", "DENSE_MARGIN", "K", "N_SEGMENTS", "KnnGrid",
            "Likelihood", "reference_distances", "weights"]
@@ -691,7 +692,7 @@ def _lattice_spacing(P: np.ndarray) -> float | None:
 
 def _by_segment(P: np.ndarray, L: np.ndarray, n_segments: int):
     """SoA float32 coordinates sorted by label, and start offsets (S + 1,)."""
-    order = np.argsort(L, kind="stable")
+    order = label_order(L)
     Ps = P[order].astype(np.float32)
     start = np.concatenate([[0], np.cumsum(np.bincount(L, minlength=n_segments))]).astype(np.int64)
     return Ps[:, 0].copy(), Ps[:, 1].copy(), Ps[:, 2].copy(), start
@@ -743,7 +744,7 @@ class Likelihood:
         else:
             pts, lab, m = dense[0], dense[1], self.dense_margin
             h = self.dense_spacing or self._dense_h(pts) or self.spacing
-        order = np.argsort(lab, kind="stable")
+        order = label_order(lab)
         cut = np.searchsorted(lab[order], np.arange(self.n_segments + 1))
         return _GridPack([(pts[order[cut[s]:cut[s + 1]]], h, m) if wanted[s] else None
                           for s in range(self.n_segments)], spare=spare)
