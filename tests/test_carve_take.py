@@ -51,3 +51,35 @@ def test_carve_command_errors(run_take, tmp_path, capsys):
     assert "is a file" in capsys.readouterr().err
     assert main(["carve", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_a_limb_severed_in_one_view_is_kept_by_the_fallback(run_take):
+    """A hole over the wrist in one camera's mask cuts the hand off the strict hull, and blob
+    removal deletes it; carve_frame carves that frame again with one miss and keeps the hand."""
+    import cv2
+
+    from hullcap.metrics import load_points
+
+    take = open_take(run_take)
+    f = 5
+    names, pts = load_points(run_take / "groundtruth/joints.npz")
+    wrist = pts[f][list(names).index("right_wrist")]
+    hand = pts[f][list(names).index("right_hand_end")]
+    masks = take.masks(f)
+    cut = [m.copy() for m in masks]
+    u, v = take.cameras[0].project(wrist[None])[0]
+    cv2.circle(cut[0].view(np.uint8), (int(round(u)), int(round(v))), 10, 0, -1)  # 10 px: the wrist's width
+    strict = carve_frame(take, f, voxel_size=0.01, masks=cut, severed_fallback=False)
+    robust = carve_frame(take, f, voxel_size=0.01, masks=cut)
+    clean = carve_frame(take, f, voxel_size=0.01, masks=masks)
+    lost = strict.info["voxels_before_blob_removal"] - strict.n_voxels
+    assert lost > 0.003 * strict.info["voxels_before_blob_removal"]
+    assert "severed_fallback" in robust.info and robust.info["max_misses"] == 1
+    assert "severed_fallback" not in clean.info and clean.info["max_misses"] == 0
+
+    def near_hand(h):  # hull voxels within 4 cm of the true hand end
+        return int((np.linalg.norm(h.centers - hand, axis=1) < 0.04).sum())
+
+    assert near_hand(clean) > 20
+    assert near_hand(strict) < 0.2 * near_hand(clean)
+    assert near_hand(robust) >= 0.9 * near_hand(clean)

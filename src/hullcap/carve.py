@@ -1150,6 +1150,54 @@ def silhouette_coverage(hull: Hull, cameras: Sequence[Camera], masks: Sequence[n
 #: The pipeline's silhouette tolerance (see :func:`dilate_masks`): one pixel.
 DEFAULT_TOLERANCE_PX = 1.0
 
+#: :func:`carve_frame` checks for a severed part when the strict hull's blob removal drops more
+#: than this fraction of its voxels. Clean synthetic walk and run frames drop at most 0.12 %
+#: (specks), the 55_01 dance 0.4 % in 3 of 300 frames (ghosts); with 2 holes per mask (09_11
+#: run, ring8, ``--noise holes=2``) 20 of 43 frames drop 0.4-6 % (hands, feet).
+SEVERED_FRACTION = 0.003
+#: With fewer cameras one miss leaves too much phantom volume: the strict hull is kept.
+SEVERED_MIN_CAMERAS = 6
+#: A removed part counts as severed subject when, in at least 2 cameras, it covers more than this
+#: fraction of the silhouette that the kept hull does not: severed hands and feet measured 0.2-7 %
+#: (noisy 09_11 runs), ghosts (the clean 55_01 dance's 3 frames) at most 0.03 %.
+SEVERED_UNCOVERED = 0.002
+
+
+def _uncovered_by(kept: Hull, gone: Hull, cameras, masks) -> np.ndarray:
+    """(C,) fraction of each silhouette that ``gone``'s voxels cover and ``kept``'s do not: both
+    rendered only in the window around ``gone``'s projection, from the voxels whose centre
+    projects near it."""
+    out = np.zeros(len(cameras))
+    if gone.n_voxels == 0:
+        return out
+    vs = kept.grid.voxel_size
+    for c, (cam, m) in enumerate(zip(cameras, masks)):
+        uv_g, z_g = cam.project_with_depth(gone.centers)
+        ok = z_g > 0
+        n_sil = np.count_nonzero(m)
+        if not ok.any() or n_sil == 0:
+            continue
+        uv_k, z_k = cam.project_with_depth(kept.centers)
+        # a voxel's projection reaches at most this far from its centre's (1.8 > √3 / 2 · 2)
+        reach = 2.0 + 1.8 * vs * float(max(cam.K[0, 0], cam.K[1, 1])) / max(float(min(z_g[ok].min(), z_k[z_k > 0].min(initial=np.inf))), 1e-6)
+        lo = np.floor(uv_g[ok].min(axis=0) - reach).astype(int).clip(0, [cam.width, cam.height])
+        hi = np.ceil(uv_g[ok].max(axis=0) + reach + 1).astype(int).clip(0, [cam.width, cam.height])
+        w, h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+        if w <= 0 or h <= 0:
+            continue
+        near = (z_k > 0) & np.all((uv_k > lo - reach) & (uv_k < hi + reach), axis=1)
+        R, t, K, d = cam.as_arrays()
+        K = K.copy()
+        K[0, 2] -= lo[0]
+        K[1, 2] -= lo[1]
+        img_g = np.zeros((h, w), np.bool_)
+        img_k = np.zeros((h, w), np.bool_)
+        _render_voxels(gone.ijk, gone.grid.origin, vs, R, t, K, d, w, h, img_g)
+        _render_voxels(np.ascontiguousarray(kept.ijk[near]), kept.grid.origin, vs, R, t, K, d, w, h, img_k)
+        win = m[lo[1]:hi[1], lo[0]:hi[0]]
+        out[c] = np.count_nonzero(win & img_g & ~img_k) / n_sil
+    return out
+
 
 def _border_cut_cameras(cameras: Sequence[Camera], masks: Sequence[np.ndarray]) -> list[str]:
     """``"cam (left edge, N px)"`` for each camera whose silhouette is cut by its image border.
@@ -1177,12 +1225,22 @@ def _border_cut_cameras(cameras: Sequence[Camera], masks: Sequence[np.ndarray]) 
     return out
 
 
-def carve_frame(take, frame: int, *, masks: list | None = None, **kw) -> Hull:
+def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback: bool = True, **kw) -> Hull:
     """Visual hull of one frame of a :class:`hullcap.take.Take`; cameras whose mask is declared
     missing for that frame are left out. ``kw`` as for :func:`carve`, with the pipeline's
     ``tolerance_px`` default (:data:`DEFAULT_TOLERANCE_PX`); ``masks``: the frame's
     ``take.masks(frame)`` when the caller has read them already (the tracker reads the next
     frame's while it tracks this one).
+
+    ``severed_fallback``: a hole or cut in one camera's mask severs a hand or a foot from the
+    strict hull, blob removal then deletes it, and the tracker cannot get it back. So when the
+    strict rule (``max_misses`` 0) loses more than :data:`SEVERED_FRACTION` of the voxels to
+    blob removal, at least :data:`SEVERED_MIN_CAMERAS` cameras see the frame, and the removed
+    parts cover silhouette pixels that the kept hull does not (more than
+    :data:`SEVERED_UNCOVERED` of the silhouette in 2 cameras or more: real subject, not a
+    ghost), the frame is carved again with one miss allowed; ``info["severed_fallback"]`` then
+    gives the voxels removed and the uncovered fractions. Clean synthetic frames keep the
+    strict hull (walk, run, 300-frame dance: none falls back).
 
     Raises :class:`TakeError` naming the take and the frame when the frame cannot be carved: fewer
     than 2 cameras, an empty silhouette, silhouettes that meet nowhere (the subject outside the
@@ -1213,6 +1271,22 @@ def carve_frame(take, frame: int, *, masks: list | None = None, **kw) -> Hull:
                       stacklevel=2)
     try:
         hull = carve(cams, [masks[i] for i in keep], frame=frame, **kw)
+        lost = hull.info["voxels_before_blob_removal"] - hull.n_voxels
+        if (severed_fallback and kw.get("max_misses", 0) == 0 and len(cams) >= SEVERED_MIN_CAMERAS
+                and lost > SEVERED_FRACTION * hull.info["voxels_before_blob_removal"]):
+            every = carve(cams, [masks[i] for i in keep], frame=frame,
+                          **{**kw, "bbox": hull.grid, "min_component_fraction": 0.0, "min_component_voxels": 0})
+            flat = np.ravel_multi_index(hull.ijk.T, hull.grid.shape)
+            gone = Hull(hull.grid, every.ijk[~np.isin(np.ravel_multi_index(every.ijk.T, hull.grid.shape), flat)])
+            unc = _uncovered_by(hull, gone, cams, [masks[i] for i in keep])
+            if np.count_nonzero(unc > SEVERED_UNCOVERED) >= 2:
+                # the removed parts held silhouette pixels that the rest of the hull does not
+                # explain: a part cut off in one view, which the other views still see (a ghost,
+                # a blob where the cones meet in empty space, projects onto the body's own
+                # pixels and stays removed). One miss keeps it
+                hull = carve(cams, [masks[i] for i in keep], frame=frame, **{**kw, "max_misses": 1})
+                hull.info["severed_fallback"] = {"strict_voxels_removed": int(lost),
+                                                 "uncovered_fraction": [round(float(u), 5) for u in unc]}
     except HullcapError as exc:
         msg = str(exc)
         if msg.startswith(f"frame {frame}: "):

@@ -395,7 +395,8 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     sample = octree_sample(hull.ijk, lab, rng, rate=sample_rate, n_segments=S)
     t_end = time.perf_counter()
     info = {
-        "take": str(tk.root), "frame": frame, "voxel_size": hull.grid.voxel_size, "max_misses": max_misses,
+        "take": str(tk.root), "frame": frame, "voxel_size": hull.grid.voxel_size,
+        "max_misses": hull.info.get("max_misses", max_misses),
         "joints": joints_source, "mesh": mesh_source, "segmentation": seg_info, "seed": seed,
         "n_vertices": len(v), "n_voxels": len(lab), "n_sample": len(sample),
         "voxels_per_segment": counts.tolist(), "sample_per_segment": np.bincount(lab[sample], minlength=S).tolist(),
