@@ -281,3 +281,44 @@ def test_surface_feedback_loop(scene, run_a):
     print("feedback", m["mpjpe_mm"], "plain", first5)
     assert m["mpjpe_mm"] < 25.0 and m["mpjpe_mm"] < first5 + 3.0
     assert not np.allclose(res.chi[1:], run_a[0].chi[1:5])  # the loop changed the poses
+
+
+def test_frames_with_a_severed_part_are_reported(scene, tmp_path):
+    """A hole over a wrist in one camera's mask of frame 2: that frame's hull falls back to one
+    miss (hullcap.carve.carve_frame), and tracking.npz and run.json say which frame did."""
+    import shutil
+
+    import cv2
+
+    from hullcap.carve import carve_frame
+    from hullcap.metrics import load_points
+    from hullcap.take import mask_path, write_mask
+
+    root, tk, tpl = scene
+    take = tmp_path / "take"
+    shutil.copytree(tk.root, take)
+    cut_tk = open_take(take)
+    f = cut_tk.frames[2]
+    names, pts = load_points(take / "groundtruth" / "joints.npz")
+    for wrist in ("right_wrist", "left_wrist"):
+        X = pts[2][list(names).index(wrist)]
+        hits = []
+        for c, cam in enumerate(cut_tk.cameras):
+            m = cut_tk.masks(f)[c].copy()
+            u, v = cam.project(X[None])[0]
+            cv2.circle(m.view(np.uint8), (int(round(u)), int(round(v))), 10, 0, -1)
+            masks = cut_tk.masks(f)
+            masks[c] = m
+            h = carve_frame(cut_tk, f, voxel_size=0.01, masks=masks)
+            if "severed_fallback" in h.info:
+                hits.append((c, m))
+        if hits:
+            break
+    assert hits, "no camera's wrist hole severs a hand in this take"
+    c, m = hits[0]
+    write_mask(mask_path(take, cut_tk.cameras[c].name, f), m)
+    track_take(take, tmp_path / "out", frames=f"{cut_tk.frames[0]}:{cut_tk.frames[4]}", config=CFG,
+               options=OPTS, seed=3, template=tpl, progress=False)
+    with np.load(tmp_path / "out" / "tracking.npz") as z:
+        assert z["severed_fallback"].tolist() == [False, False, True, False]
+    assert json.loads((tmp_path / "out" / "run.json").read_text())["severed_fallback_frames"] == [f]

@@ -654,7 +654,7 @@ def _fingerprint(params: dict) -> str:
 
 def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[int]):
     """The finished prefix of ``frames`` from a checkpoint: (n, chi, D, Dst, seconds, outside,
-    unexplained) or None."""
+    unexplained, severed) or None."""
     if not path.is_file():
         return None
     try:
@@ -666,7 +666,8 @@ def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[in
             # the agreement arrays came later: a checkpoint without them resumes with NaN there
             F0 = len(arrays[0])
             fit = (z["outside"].copy() if "outside" in z else np.full((F0, arrays[2].shape[1]), np.nan),
-                   z["unexplained"].copy() if "unexplained" in z else np.full(F0, np.nan))
+                   z["unexplained"].copy() if "unexplained" in z else np.full(F0, np.nan),
+                   z["severed"].copy() if "severed" in z else np.zeros(F0, bool))
     except Exception as exc:
         raise HullcapError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); delete it to start over") from exc
     if fp != fingerprint:
@@ -680,10 +681,10 @@ def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[in
         raise HullcapError(f"{path}: the run in this folder starts at frame {done[0] if done else '?'}, "
                            f"not at {frames[0]}; use another --out")
     chi, D, Dst, sec = arrays
-    return n, chi[:n], D[:n], Dst[:n], sec[:n], fit[0][:n], fit[1][:n]
+    return n, chi[:n], D[:n], Dst[:n], sec[:n], fit[0][:n], fit[1][:n], fit[2][:n]
 
 
-def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexplained, run: dict,
+def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexplained, severed, run: dict,
                    fps: float) -> None:
     from ..export_bvh import export_bvh
     from ..io_utils import save_npz, write_json
@@ -695,7 +696,8 @@ def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexpla
     conf = confidence(outside, unexplained) if len(D) else np.zeros(0)
     save_npz(out / "tracking.npz", segment_distance=Dst, D=D, frames=frames_a,
              segment_names=np.array(sk.segment_names), seconds=seconds, stages=np.array(STAGES),
-             outside=outside, unexplained=unexplained, confidence=conf, lost=is_lost(conf))
+             outside=outside, unexplained=unexplained, confidence=conf, lost=is_lost(conf),
+             severed_fallback=np.asarray(severed, bool))
     export_bvh(out / "motion.bvh", sk, chi, fps)
     write_json(out / "run.json", run)
 
@@ -798,10 +800,11 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     sec = np.zeros((F, len(STAGES)))
     outside = np.full((F, S), np.nan)
     unexplained = np.full(F, np.nan)
+    severed = np.zeros(F, bool)  # the frame's hull kept a severed part (carve_frame's fallback)
     n0 = 0
     if ckpt is not None:
         n0 = ckpt[0]
-        chi[:n0], D[:n0], Dst[:n0], sec[:n0], outside[:n0], unexplained[:n0] = ckpt[1:]
+        chi[:n0], D[:n0], Dst[:n0], sec[:n0], outside[:n0], unexplained[:n0], severed[:n0] = ckpt[1:]
     n_checkpointed = n0
 
     def run_record(n_done: int) -> dict:
@@ -820,15 +823,17 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                             "total_tracking": float(tot.sum())},
                 "seconds_per_frame": {s: float(v) for s, v in zip(STAGES, per)},
                 "fps": fps, "frames_computed_this_run": n_done - n0,
-                "mean_D_cm": float(D[:n_done].mean() * 100.0) if n_done else None}
+                "mean_D_cm": float(D[:n_done].mean() * 100.0) if n_done else None,
+                "severed_fallback_frames": [int(sel[k]) for k in np.flatnonzero(severed[:n_done])]}
 
     def checkpoint(n_done: int) -> None:
         save_npz(out / CHECKPOINT, fingerprint=np.array(fingerprint), params=np.array(json.dumps(params, default=str)),
                  frames=np.asarray(sel[:n_done], np.int64), chi=chi[:n_done], D=D[:n_done], Dst=Dst[:n_done],
-                 seconds=sec[:n_done], outside=outside[:n_done], unexplained=unexplained[:n_done])
+                 seconds=sec[:n_done], outside=outside[:n_done], unexplained=unexplained[:n_done],
+                 severed=severed[:n_done])
         rec = run_record(n_done)
         _write_outputs(out, sk, sel[:n_done], chi[:n_done], D[:n_done], Dst[:n_done], sec[:n_done],
-                       outside[:n_done], unexplained[:n_done], rec, tk.fps)
+                       outside[:n_done], unexplained[:n_done], severed[:n_done], rec, tk.fps)
 
     todo = range(n0, F)
     bar = None
@@ -869,6 +874,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                 r.seconds["icp"] += time.perf_counter() - t0
             chi[i], D[i], Dst[i] = r.chi, r.D, r.Dst
             outside[i], unexplained[i] = r.info["outside"], r.info["unexplained"]
+            severed[i] = "severed_fallback" in hull.info
             sec[i] = [r.seconds[s] for s in STAGES]
             if (i + 1 - n_checkpointed) >= opts.checkpoint_every:
                 checkpoint(i + 1)
