@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hullcap.carve import Hull, carve_frame, silhouette_coverage
+from hullcap.carve import SEVERED_FRACTION, Hull, carve_frame, silhouette_coverage
 from hullcap.cli import main
 from hullcap.mesh.surface import voxelize_mesh
 from hullcap.synth import synthesize
@@ -73,7 +73,7 @@ def test_a_limb_severed_in_one_view_is_kept_by_the_fallback(run_take):
     robust = carve_frame(take, f, voxel_size=0.01, masks=cut)
     clean = carve_frame(take, f, voxel_size=0.01, masks=masks)
     lost = strict.info["voxels_before_blob_removal"] - strict.n_voxels
-    assert lost > 0.003 * strict.info["voxels_before_blob_removal"]
+    assert lost > SEVERED_FRACTION * strict.info["voxels_before_blob_removal"]
     assert "severed_fallback" in robust.info and robust.info["max_misses"] == 1
     assert "severed_fallback" not in clean.info and clean.info["max_misses"] == 0
 

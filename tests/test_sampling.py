@@ -1,7 +1,7 @@
 import numpy as np
 from pykdtree.kdtree import KDTree
 
-from hullcap.sampling import _allocate, octree_leaves, octree_sample
+from hullcap.sampling import _allocate, _argsort_codes, octree_leaves, octree_sample
 
 
 def _body_like_voxels():
@@ -115,3 +115,10 @@ def test_sampler_kernels_match_numpy_reference():
         got = np.empty(len(c), np.int64)
         _allocate_kernel(c.astype(np.int64), total, got)
         np.testing.assert_array_equal(got, _allocate(c, total))
+
+
+def test_radix_argsort_of_codes_is_numpys_stable_argsort():
+    rng = np.random.default_rng(7)
+    for hi, n in ((2**12, 500), (2**21, 5000), (2**40, 3000), (1, 10), (2**16, 0)):
+        codes = rng.integers(0, hi, n).astype(np.int64)  # duplicates too: the order must be stable
+        assert np.array_equal(_argsort_codes(codes), np.argsort(codes, kind="stable"))

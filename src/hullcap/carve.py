@@ -948,7 +948,8 @@ def _resolve_grid(cameras, cams, mp, bbox, voxel_size, max_misses, min_views, z_
 def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size: float = 0.01,
           bbox: np.ndarray | VoxelGrid | None = None, max_misses: int = 0, unseen: str = "keep",
           min_views: int = 2, min_component_fraction: float = 0.05, min_component_voxels: int = 0,
-          levels: int | None = None, z_range=(-0.5, 3.0), tolerance_px: float = 0.0, frame=None) -> Hull:
+          levels: int | None = None, z_range=(-0.5, 3.0), tolerance_px: float = 0.0, frame=None,
+          _keep_volume: bool = False) -> Hull:
     """Visual hull of one frame, coarse to fine (same voxels as :func:`carve_dense_numpy`).
 
     cameras: C cameras; masks: C bool (height, width) silhouettes; voxel_size in metres;
@@ -986,7 +987,10 @@ def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size:
                          "total": t3 - t0}, **stats)
     if frame is not None:
         info["frame"] = frame
-    return Hull(grid, ijk, info)
+    hull = Hull(grid, ijk, info)
+    if _keep_volume:
+        hull._before_removal = vol  # carve_frame's severed-part check (taken from the hull there)
+    return hull
 
 
 def carve_dense_numpy(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size: float = 0.01,
@@ -1151,10 +1155,10 @@ def silhouette_coverage(hull: Hull, cameras: Sequence[Camera], masks: Sequence[n
 DEFAULT_TOLERANCE_PX = 1.0
 
 #: :func:`carve_frame` checks for a severed part when the strict hull's blob removal drops more
-#: than this fraction of its voxels. Clean synthetic walk and run frames drop at most 0.12 %
-#: (specks), the 55_01 dance 0.4 % in 3 of 300 frames (ghosts); with 2 holes per mask (09_11
-#: run, ring8, ``--noise holes=2``) 20 of 43 frames drop 0.4-6 % (hands, feet).
-SEVERED_FRACTION = 0.003
+#: than this fraction of its voxels (about half a hand). Clean synthetic frames drop up to 0.4 %
+#: (ghosts, a few frames in a hundred: 07_01 walk, 55_01 dance); with 2 holes per mask (09_11 run,
+#: ring8, ``--noise holes=2``) 20 of 43 frames drop 0.4-6 % (hands, feet), most over 0.8 %.
+SEVERED_FRACTION = 0.006
 #: With fewer cameras one miss leaves too much phantom volume: the strict hull is kept.
 SEVERED_MIN_CAMERAS = 6
 #: A removed part counts as severed subject when, in at least 2 cameras, it covers more than this
@@ -1164,9 +1168,11 @@ SEVERED_UNCOVERED = 0.002
 
 
 def _uncovered_by(kept: Hull, gone: Hull, cameras, masks) -> np.ndarray:
-    """(C,) fraction of each silhouette that ``gone``'s voxels cover and ``kept``'s do not: both
-    rendered only in the window around ``gone``'s projection, from the voxels whose centre
-    projects near it."""
+    """(C,) fraction of each silhouette that ``gone``'s voxels cover and ``kept``'s do not, in the
+    window around ``gone``'s projection: ``gone`` rendered, ``kept`` as a disc of its voxels'
+    projected size around each centre that projects there."""
+    import cv2
+
     out = np.zeros(len(cameras))
     if gone.n_voxels == 0:
         return out
@@ -1185,17 +1191,26 @@ def _uncovered_by(kept: Hull, gone: Hull, cameras, masks) -> np.ndarray:
         w, h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
         if w <= 0 or h <= 0:
             continue
-        near = (z_k > 0) & np.all((uv_k > lo - reach) & (uv_k < hi + reach), axis=1)
         R, t, K, d = cam.as_arrays()
         K = K.copy()
         K[0, 2] -= lo[0]
         K[1, 2] -= lo[1]
         img_g = np.zeros((h, w), np.bool_)
-        img_k = np.zeros((h, w), np.bool_)
         _render_voxels(gone.ijk, gone.grid.origin, vs, R, t, K, d, w, h, img_g)
-        _render_voxels(np.ascontiguousarray(kept.ijk[near]), kept.grid.origin, vs, R, t, K, d, w, h, img_k)
-        win = m[lo[1]:hi[1], lo[0]:hi[0]]
-        out[c] = np.count_nonzero(win & img_g & ~img_k) / n_sil
+        want = img_g & m[lo[1]:hi[1], lo[0]:hi[0]]  # silhouette pixels the removed parts cover
+        if not want.any():
+            continue
+        # the kept voxels' footprints there as discs around their centres' pixels: rendering the
+        # thousands of voxels behind a ghost cost 80 ms a frame, and the test needs no exact edge
+        near = (z_k > 0) & np.all((uv_k > lo - reach) & (uv_k < hi + reach), axis=1)
+        img_k = np.zeros((h, w), np.uint8)
+        if near.any():
+            px = np.rint(uv_k[near] - lo).astype(np.int64)
+            inside = np.all((px >= 0) & (px < [w, h]), axis=1)
+            img_k[px[inside, 1], px[inside, 0]] = 1
+            r = int(np.ceil(0.9 * vs * float(max(cam.K[0, 0], cam.K[1, 1])) / float(z_k[near].min())))
+            img_k = cv2.dilate(img_k, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        out[c] = np.count_nonzero(want & (img_k == 0)) / n_sil
     return out
 
 
@@ -1270,14 +1285,14 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
                       "partly outside those views and the hull loses what they cannot see", HullcapWarning,
                       stacklevel=2)
     try:
-        hull = carve(cams, [masks[i] for i in keep], frame=frame, **kw)
+        hull = carve(cams, [masks[i] for i in keep], frame=frame, _keep_volume=True, **kw)
+        before = hull.__dict__.pop("_before_removal")
         lost = hull.info["voxels_before_blob_removal"] - hull.n_voxels
         if (severed_fallback and kw.get("max_misses", 0) == 0 and len(cams) >= SEVERED_MIN_CAMERAS
                 and lost > SEVERED_FRACTION * hull.info["voxels_before_blob_removal"]):
-            every = carve(cams, [masks[i] for i in keep], frame=frame,
-                          **{**kw, "bbox": hull.grid, "min_component_fraction": 0.0, "min_component_voxels": 0})
-            flat = np.ravel_multi_index(hull.ijk.T, hull.grid.shape)
-            gone = Hull(hull.grid, every.ijk[~np.isin(np.ravel_multi_index(every.ijk.T, hull.grid.shape), flat)])
+            gone_vol = before.copy()
+            gone_vol[tuple(hull.ijk.T)] = False
+            gone = Hull(hull.grid, np.argwhere(gone_vol))
             unc = _uncovered_by(hull, gone, cams, [masks[i] for i in keep])
             if np.count_nonzero(unc > SEVERED_UNCOVERED) >= 2:
                 # the removed parts held silhouette pixels that the rest of the hull does not

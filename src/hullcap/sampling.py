@@ -251,6 +251,20 @@ def _octree_pick(by_label, bounds, order, st, cn, kk, nk, phase, out):
     return q
 
 
+def _argsort_codes(codes: np.ndarray) -> np.ndarray:
+    """Stable argsort of non-negative int64 codes by LSD radix passes of 16 bits (numpy sorts
+    16-bit keys by radix): the per-segment Morton orders of a frame's hull 1.5 -> 0.7 ms against
+    numpy's int64 stable sort, the same order (with numba's mergesort it was 7.8 ms)."""
+    order = np.argsort((codes & 0xFFFF).astype(np.uint16), kind="stable")
+    top = int(codes.max(initial=0))
+    shift = 16
+    while top >> shift:
+        digit = ((codes[order] >> shift) & 0xFFFF).astype(np.uint16)
+        order = order[np.argsort(digit, kind="stable")]
+        shift += 16
+    return order
+
+
 def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Generator, *, rate: float = 0.02,
                   fill: float = 0.75, min_per_segment: int = 8, n_segments: int | None = None) -> np.ndarray:
     """Indices (M,) into ``ijk`` of an octree sample of about ``rate`` of the voxels.
@@ -279,8 +293,8 @@ def octree_sample(ijk: np.ndarray, labels: np.ndarray | None, rng: np.random.Gen
     # is picked evenly spaced along it with a random phase, so the picks are spread through the
     # leaf rather than clumped (stratified sampling); one phase per leaf, drawn in run order
     order = np.empty(len(ijk), np.int64)
-    for a, b in bounds:  # numpy's sorts: with numba's mergesort a call took 7.8 ms, not 4.2
-        order[a:b] = np.argsort(codes[a:b], kind="stable")
+    for a, b in bounds:
+        order[a:b] = _argsort_codes(codes[a:b])
     st, cn, kk = (np.empty(len(ijk), np.int64) for _ in range(3))
     nk = np.empty(len(bounds), np.int64)
     n_leaves = _octree_plan(codes, bounds, levels, wants, float(fill), order, st, cn, kk, nk)
