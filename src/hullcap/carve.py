@@ -31,6 +31,7 @@ including the distortion polynomial's fold-back far outside the field of view.
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import time
@@ -948,8 +949,7 @@ def _resolve_grid(cameras, cams, mp, bbox, voxel_size, max_misses, min_views, z_
 def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size: float = 0.01,
           bbox: np.ndarray | VoxelGrid | None = None, max_misses: int = 0, unseen: str = "keep",
           min_views: int = 2, min_component_fraction: float = 0.05, min_component_voxels: int = 0,
-          levels: int | None = None, z_range=(-0.5, 3.0), tolerance_px: float = 0.0, frame=None,
-          _keep_volume: bool = False) -> Hull:
+          levels: int | None = None, z_range=(-0.5, 3.0), tolerance_px: float = 0.0, frame=None) -> Hull:
     """Visual hull of one frame, coarse to fine (same voxels as :func:`carve_dense_numpy`).
 
     cameras: C cameras; masks: C bool (height, width) silhouettes; voxel_size in metres;
@@ -961,6 +961,20 @@ def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size:
     pixels of the silhouette (:func:`dilate_masks`; 0 is the strict rule above).
     ``frame`` only names the frame in error messages. Returns a :class:`Hull`.
     """
+    return _carve(cameras, masks, voxel_size=voxel_size, bbox=bbox, max_misses=max_misses, unseen=unseen,
+                  min_views=min_views, min_component_fraction=min_component_fraction,
+                  min_component_voxels=min_component_voxels, levels=levels, z_range=z_range,
+                  tolerance_px=tolerance_px, frame=frame)[0]
+
+
+#: carve()'s keyword defaults, for callers of :func:`_carve` (one source: carve's signature).
+_CARVE_DEFAULTS = {k: p.default for k, p in inspect.signature(carve).parameters.items()
+                   if p.default is not inspect.Parameter.empty}
+
+
+def _carve(cameras, masks, *, voxel_size, bbox, max_misses, unseen, min_views, min_component_fraction,
+           min_component_voxels, levels, z_range, tolerance_px, frame) -> tuple[Hull, np.ndarray]:
+    """:func:`carve` and the occupancy (X, Y, Z) before blob removal."""
     t0 = time.perf_counter()
     masks = dilate_masks(_check_inputs(cameras, masks, frame), tolerance_px)
     max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views)
@@ -987,10 +1001,7 @@ def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size:
                          "total": t3 - t0}, **stats)
     if frame is not None:
         info["frame"] = frame
-    hull = Hull(grid, ijk, info)
-    if _keep_volume:
-        hull._before_removal = vol  # carve_frame's severed-part check (taken from the hull there)
-    return hull
+    return Hull(grid, ijk, info), vol
 
 
 def carve_dense_numpy(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size: float = 0.01,
@@ -1178,6 +1189,42 @@ def _uncovered_by(kept: Hull, gone: Hull, cameras, masks) -> np.ndarray:
         return out
     vs = kept.grid.voxel_size
     for c, (cam, m) in enumerate(zip(cameras, masks)):
+        n_sil = np.count_nonzero(m)
+        uv_g, z_g = cam.project_with_depth(gone.centers)
+        ok = z_g > 0
+        if not ok.any() or n_sil == 0:
+            continue
+        f = float(max(cam.K[0, 0], cam.K[1, 1]))
+        reach = 2.0 + f * vs / float(z_g[ok].min())  # a voxel's projection about its centre's
+        lo = np.floor(uv_g[ok].min(axis=0) - reach).astype(int).clip(0, [cam.width, cam.height])
+        hi = np.ceil(uv_g[ok].max(axis=0) + reach + 1).astype(int).clip(0, [cam.width, cam.height])
+        w, h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+        if w <= 0 or h <= 0:
+            continue
+        R, t, K, d = cam.as_arrays()
+        K = K.copy()
+        K[0, 2] -= lo[0]
+        K[1, 2] -= lo[1]
+        img_g = np.zeros((h, w), np.bool_)
+        _render_voxels(gone.ijk, gone.grid.origin, vs, R, t, K, d, w, h, img_g)
+        want = img_g & m[lo[1]:hi[1], lo[0]:hi[0]]  # silhouette pixels the removed parts cover
+        if not want.any():
+            continue
+        # the kept voxels' footprints there as discs around their centres' pixels: rendering the
+        # thousands of voxels behind a ghost cost 80 ms a frame, and the test needs no exact edge
+        uv_k, z_k = cam.project_with_depth(kept.centers)
+        near = (z_k > 0) & np.all((uv_k > lo - reach) & (uv_k < hi + reach), axis=1)
+        img_k = np.zeros((h, w), np.uint8)
+        if near.any():
+            px = np.rint(uv_k[near] - lo).astype(np.int64)
+            inside = np.all((px >= 0) & (px < [w, h]), axis=1)
+            img_k[px[inside, 1], px[inside, 0]] = 1
+            r = int(np.ceil(0.9 * vs * f / float(z_k[near].min())))  # √3/2 voxel: the cube's reach
+            img_k = cv2.dilate(img_k, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        out[c] = np.count_nonzero(want & (img_k == 0)) / n_sil
+    return out
+    vs = kept.grid.voxel_size
+    for c, (cam, m) in enumerate(zip(cameras, masks)):
         uv_g, z_g = cam.project_with_depth(gone.centers)
         ok = z_g > 0
         n_sil = np.count_nonzero(m)
@@ -1285,8 +1332,7 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
                       "partly outside those views and the hull loses what they cannot see", HullcapWarning,
                       stacklevel=2)
     try:
-        hull = carve(cams, [masks[i] for i in keep], frame=frame, _keep_volume=True, **kw)
-        before = hull.__dict__.pop("_before_removal")
+        hull, before = _carve(cams, [masks[i] for i in keep], **{**_CARVE_DEFAULTS, **kw, "frame": frame})
         lost = hull.info["voxels_before_blob_removal"] - hull.n_voxels
         if (severed_fallback and kw.get("max_misses", 0) == 0 and len(cams) >= SEVERED_MIN_CAMERAS
                 and lost > SEVERED_FRACTION * hull.info["voxels_before_blob_removal"]):
