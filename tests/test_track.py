@@ -322,3 +322,27 @@ def test_frames_with_a_severed_part_are_reported(scene, tmp_path):
     with np.load(tmp_path / "out" / "tracking.npz") as z:
         assert z["severed_fallback"].tolist() == [False, False, True, False]
     assert json.loads((tmp_path / "out" / "run.json").read_text())["severed_fallback_frames"] == [f]
+
+
+def test_rescue_keeps_the_hypothesis_with_the_lower_self_labelled_D(scene):
+    """A frame whose D jumped gets a second label hypothesis (from the pose of t-1, a wider
+    search, relabelled by its own estimate); the frame keeps whichever pose has the lower D under
+    its own labels, and a frame without a jump runs no rescue."""
+    from dataclasses import replace
+
+    from hullcap.carve import carve_frame
+
+    _, tk, tpl = scene
+    tr = Tracker(tpl, CFG, replace(OPTS, rescue_jump=1.25))
+    hull = carve_frame(tk, tk.frames[2])
+    chi0 = np.zeros(tr.sk.n_dofs)
+    quiet = tr.step(hull, chi0, chi0, np.random.default_rng(5), D_recent=np.full(5, 1.0))  # 1 m: no jump
+    assert "rescue" not in quiet.info
+    r = tr.step(hull, chi0, chi0, np.random.default_rng(5), D_recent=np.full(5, 1e-4))  # 0.1 mm: a jump
+    D_first, D_rescue = r.info["rescue"]
+    assert np.isclose(D_first, quiet.D)  # the same frame, seed and passes before the rescue
+    assert np.isclose(r.D, min(D_first, D_rescue))
+    if D_rescue < D_first:
+        assert not np.allclose(r.chi, quiet.chi)
+    with pytest.raises(HullcapError, match="rescue_jump"):
+        replace(OPTS, rescue_jump=0.5).validate()

@@ -34,7 +34,15 @@ frame ``t``:
 9. **recover** (``recover=True``): when a limb is far outside the hull or much of the hull is
    unexplained, that limb's DOFs are searched against the hull alone
    (:mod:`hullcap.track.recover`), a recovered pose is polished by one more labelled pass from
-   it, and the result is kept only when its confidence is higher than the frame's was.
+   it, and the result is kept only when its confidence is higher than the frame's was;
+10. **rescue** (``rescue_jump`` > 0): when the frame's ``D`` exceeds ``rescue_jump`` × the median
+    ``D`` of the last ``rescue_window`` frames, a second label hypothesis: the hull labelled by the
+    pose of t−1, a full search from it with ``rescue_std`` × the diffusion, then a relabel pass
+    from its estimate; kept when its ``D`` under its own labels is lower than the frame's under
+    its own. Labelled by the pose being sought, ``D`` cannot leave a wrong pose (07_01 walk,
+    frame 8 at seed 0: 0.833 cm for the estimate against 2.107 for the truth under the
+    estimate's labels, 0.682 against 1.386 under the truth's), but each pose's ``D`` under its
+    own labels still prefers the truth, and a jump of ``D`` is when the labels went wrong.
 
 Recorded per frame: the pose ``chi`` (42,), the 20 named points by forward kinematics, ``D`` and
 the per-segment distances ``Dst`` (15,) (eqs. 5–7, metres) of the final pose, its agreement with
@@ -140,7 +148,17 @@ class TrackOptions:
     through the surface stage's deformation and refinement
     (:class:`hullcap.surface.stage.FrameSurface`) and the refined pose is the frame's result
     and the next frame's start, where the hull agrees with it no worse than with the tracked
-    one; checkpoint_every: frames between checkpoints.
+    one; rescue_jump, rescue_std, rescue_window: the second label hypothesis of a frame whose
+    ``D`` jumped (module docstring, step 10; 0 turns it off); checkpoint_every: frames between
+    checkpoints.
+
+    The rescue, measured on the 79-frame 07_01 walk (ring8, ground-truth init), seeds 0-4:
+    MPJPE 21.6, 21.3, 21.2, 23.4, 48.4 mm without it (58 frames with a joint over 80 mm) and
+    21.8, 19.5, 20.9, 21.1, 21.9 mm with ``rescue_jump`` 1.25 (19 frames); 1.15 gave 21.2 mm
+    mean and 23 frames for twice the rescues (17 of 78 frames against 10). The 09_11 run (seeds
+    0-2) was unchanged; the 300-frame 55_01 dance (seed 0) 16.6 mm, drift 1.41 (16.2 and 1.38
+    without; 15.9 and 1.24 at 1.15). A rescued frame costs two more passes: bench_track's 20
+    walk frames 4.16 -> 3.73 frames/s (3.42 at 1.15).
     """
 
     label_pose: str = "best"
@@ -153,6 +171,9 @@ class TrackOptions:
     relabel: bool = True
     relabel_layers: int = 5
     relabel_std: float = 0.5
+    rescue_jump: float = 1.25
+    rescue_std: float = 2.0
+    rescue_window: int = 10
     sample_rate: float = 0.02
     collision_rate: float = 0.25
     recover: bool = True
@@ -175,6 +196,8 @@ class TrackOptions:
             raise HullcapError("track: sample rates must be in (0, 1]")
         if self.relabel and (self.relabel_layers < 1 or not self.relabel_std > 0):
             raise HullcapError("track: relabel_layers must be ≥ 1 and relabel_std > 0")
+        if not (self.rescue_jump == 0 or self.rescue_jump > 1) or not self.rescue_std > 0 or self.rescue_window < 3:
+            raise HullcapError("track: rescue_jump must be 0 (off) or > 1, rescue_std > 0, rescue_window ≥ 3")
         if self.checkpoint_every < 1:
             raise HullcapError(f"track: checkpoint_every must be ≥ 1, got {self.checkpoint_every}")
 
@@ -485,9 +508,11 @@ class Tracker:
         return FrameResult(chi, self.sk.points(chi), D, Dst, sec,
                            {"template_frame": True, "outside": outside, "unexplained": unexplained})
 
-    def step(self, hull, chi_prev: np.ndarray, chi_prev2: np.ndarray, rng: np.random.Generator) -> FrameResult:
-        """Track one frame from its hull and the two previous poses (see the module docstring).
-        ``seconds["carve"]`` is left 0 (the caller carves)."""
+    def step(self, hull, chi_prev: np.ndarray, chi_prev2: np.ndarray, rng: np.random.Generator,
+             D_recent=None) -> FrameResult:
+        """Track one frame from its hull and the two previous poses (see the module docstring);
+        ``D_recent``: the tracked frames' ``D`` so far (metres, oldest first), for the rescue's
+        jump test (None: no rescue). ``seconds["carve"]`` is left 0 (the caller carves)."""
         from ..sampling import octree_sample
         from .icp import refine_pose
 
@@ -576,6 +601,19 @@ class Tracker:
                     else:
                         D, Dst = self.evaluate(chi)
                 info["recovered"] = best is not None
+            lap("search")
+        if (o.rescue_jump > 0 and D_recent is not None and len(D_recent) >= 3
+                and D > o.rescue_jump * float(np.median(D_recent[-o.rescue_window:]))):
+            # D jumped: a second label hypothesis (module docstring, step 10)
+            cfg3 = replace(self.config, std_translation=self.config.std_translation * o.rescue_std,
+                           std_root_rotation=self.config.std_root_rotation * o.rescue_std,
+                           std_joint=self.config.std_joint * o.rescue_std)
+            chi_a, _, _ = one_pass(chi_prev, chi_prev, chi_prev, cfg3, "_rescue")
+            chi_b, D_b, Dst_b = one_pass(chi_a, chi_a, chi_a, cfg2, "_rescue2")
+            info["rescue"] = [float(D), float(D_b)]
+            if D_b < D:
+                chi, D, Dst = chi_b, D_b, Dst_b
+                outside, unexplained = self.agreement(hull, chi)
             lap("search")
         info["outside"], info["unexplained"] = outside, unexplained
         return FrameResult(chi, self.sk.points(chi), float(D), np.asarray(Dst, dtype=np.float64), sec, info)
@@ -865,7 +903,8 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
             if i == 0:
                 r = tracker.first(hull, rng)
             else:
-                r = tracker.step(hull, chi[i - 1], chi[i - 2] if i >= 2 else chi[i - 1], rng)
+                r = tracker.step(hull, chi[i - 1], chi[i - 2] if i >= 2 else chi[i - 1], rng,
+                                 D_recent=D[1:i])
             r.seconds["carve"] = t_carve
             if surface_step is not None and i > 0:
                 t0 = time.perf_counter()
