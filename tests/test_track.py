@@ -331,6 +331,7 @@ def test_rescue_keeps_the_hypothesis_with_the_lower_self_labelled_D(scene):
     from dataclasses import replace
 
     from hullcap.carve import carve_frame
+    from hullcap.track.confidence import confidence
 
     _, tk, tpl = scene
     tr = Tracker(tpl, CFG, replace(OPTS, rescue_jump=1.25))
@@ -341,8 +342,11 @@ def test_rescue_keeps_the_hypothesis_with_the_lower_self_labelled_D(scene):
     r = tr.step(hull, chi0, chi0, np.random.default_rng(5), D_recent=np.full(5, 1e-4))  # 0.1 mm: a jump
     D_first, D_rescue = r.info["rescue"]
     assert np.isclose(D_first, quiet.D)  # the same frame, seed and passes before the rescue
-    assert np.isclose(r.D, min(D_first, D_rescue))
-    if D_rescue < D_first:
-        assert not np.allclose(r.chi, quiet.chi)
+    if r.info.get("rescued"):  # lower D under its own labels, and the hull agrees no worse
+        assert D_rescue < D_first and np.isclose(r.D, D_rescue) and not np.allclose(r.chi, quiet.chi)
+        assert confidence(r.info["outside"][None], [r.info["unexplained"]])[0] >= \
+            confidence(quiet.info["outside"][None], [quiet.info["unexplained"]])[0] - 1e-9
+    else:
+        assert np.isclose(r.D, D_first) and np.allclose(r.chi, quiet.chi)
     with pytest.raises(HullcapError, match="rescue_jump"):
         replace(OPTS, rescue_jump=0.5).validate()

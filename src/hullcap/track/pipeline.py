@@ -39,7 +39,7 @@ frame ``t``:
     ``D`` of the last ``rescue_window`` frames, a second label hypothesis: the hull labelled by the
     pose of t−1, a full search from it with ``rescue_std`` × the diffusion, then a relabel pass
     from its estimate; kept when its ``D`` under its own labels is lower than the frame's under
-    its own. Labelled by the pose being sought, ``D`` cannot leave a wrong pose (07_01 walk,
+    its own and the hull agrees with it no worse (confidence). Labelled by the pose being sought, ``D`` cannot leave a wrong pose (07_01 walk,
     frame 8 at seed 0: 0.833 cm for the estimate against 2.107 for the truth under the
     estimate's labels, 0.682 against 1.386 under the truth's), but each pose's ``D`` under its
     own labels still prefers the truth, and a jump of ``D`` is when the labels went wrong.
@@ -154,11 +154,12 @@ class TrackOptions:
 
     The rescue, measured on the 79-frame 07_01 walk (ring8, ground-truth init), seeds 0-4:
     MPJPE 21.6, 21.3, 21.2, 23.4, 48.4 mm without it (58 frames with a joint over 80 mm) and
-    21.8, 19.5, 20.9, 21.1, 21.9 mm with ``rescue_jump`` 1.25 (19 frames); 1.15 gave 21.2 mm
-    mean and 23 frames for twice the rescues (17 of 78 frames against 10). The 09_11 run (seeds
-    0-2) was unchanged; the 300-frame 55_01 dance (seed 0) 16.6 mm, drift 1.41 (16.2 and 1.38
-    without; 15.9 and 1.24 at 1.15). A rescued frame costs two more passes: bench_track's 20
-    walk frames 4.16 -> 3.73 frames/s (3.42 at 1.15).
+    26.0, 19.6, 21.5, 18.2, 21.8 mm with it (22 frames; kept on lower D alone, 21.0 mm mean and
+    19 frames, but the demo's take then lost its right arm for 16 frames: 40.3 against 32.3 mm,
+    33.0 with the confidence guard). 1.15 rescued twice as many frames (17 of 78 against 10) for
+    no clear gain. The 09_11 run (seeds 0-2) was unchanged; the 300-frame 55_01 dance (seed 0)
+    16.6 mm, drift 1.41 (16.2 and 1.38 without). A rescued frame costs two more passes:
+    bench_track's 20 walk frames 4.16 -> 3.73 frames/s.
     """
 
     label_pose: str = "best"
@@ -612,8 +613,13 @@ class Tracker:
             chi_b, D_b, Dst_b = one_pass(chi_a, chi_a, chi_a, cfg2, "_rescue2")
             info["rescue"] = [float(D), float(D_b)]
             if D_b < D:
-                chi, D, Dst = chi_b, D_b, Dst_b
-                outside, unexplained = self.agreement(hull, chi)
+                # and the hull agrees no worse: under its own labels a lost arm can hide in the
+                # torso's voxels and still score well (the demo's take lost its right arm so)
+                o_b, u_b = self.agreement(hull, chi_b)
+                if confidence(o_b[None], [u_b])[0] >= confidence(outside[None], [unexplained])[0] - 1e-9:
+                    chi, D, Dst = chi_b, D_b, Dst_b
+                    outside, unexplained = o_b, u_b
+                    info["rescued"] = True
             lap("search")
         info["outside"], info["unexplained"] = outside, unexplained
         return FrameResult(chi, self.sk.points(chi), float(D), np.asarray(Dst, dtype=np.float64), sec, info)
