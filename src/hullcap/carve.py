@@ -1223,42 +1223,6 @@ def _uncovered_by(kept: Hull, gone: Hull, cameras, masks) -> np.ndarray:
             img_k = cv2.dilate(img_k, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
         out[c] = np.count_nonzero(want & (img_k == 0)) / n_sil
     return out
-    vs = kept.grid.voxel_size
-    for c, (cam, m) in enumerate(zip(cameras, masks)):
-        uv_g, z_g = cam.project_with_depth(gone.centers)
-        ok = z_g > 0
-        n_sil = np.count_nonzero(m)
-        if not ok.any() or n_sil == 0:
-            continue
-        uv_k, z_k = cam.project_with_depth(kept.centers)
-        # a voxel's projection reaches at most this far from its centre's (1.8 > √3 / 2 · 2)
-        reach = 2.0 + 1.8 * vs * float(max(cam.K[0, 0], cam.K[1, 1])) / max(float(min(z_g[ok].min(), z_k[z_k > 0].min(initial=np.inf))), 1e-6)
-        lo = np.floor(uv_g[ok].min(axis=0) - reach).astype(int).clip(0, [cam.width, cam.height])
-        hi = np.ceil(uv_g[ok].max(axis=0) + reach + 1).astype(int).clip(0, [cam.width, cam.height])
-        w, h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
-        if w <= 0 or h <= 0:
-            continue
-        R, t, K, d = cam.as_arrays()
-        K = K.copy()
-        K[0, 2] -= lo[0]
-        K[1, 2] -= lo[1]
-        img_g = np.zeros((h, w), np.bool_)
-        _render_voxels(gone.ijk, gone.grid.origin, vs, R, t, K, d, w, h, img_g)
-        want = img_g & m[lo[1]:hi[1], lo[0]:hi[0]]  # silhouette pixels the removed parts cover
-        if not want.any():
-            continue
-        # the kept voxels' footprints there as discs around their centres' pixels: rendering the
-        # thousands of voxels behind a ghost cost 80 ms a frame, and the test needs no exact edge
-        near = (z_k > 0) & np.all((uv_k > lo - reach) & (uv_k < hi + reach), axis=1)
-        img_k = np.zeros((h, w), np.uint8)
-        if near.any():
-            px = np.rint(uv_k[near] - lo).astype(np.int64)
-            inside = np.all((px >= 0) & (px < [w, h]), axis=1)
-            img_k[px[inside, 1], px[inside, 0]] = 1
-            r = int(np.ceil(0.9 * vs * float(max(cam.K[0, 0], cam.K[1, 1])) / float(z_k[near].min())))
-            img_k = cv2.dilate(img_k, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-        out[c] = np.count_nonzero(want & (img_k == 0)) / n_sil
-    return out
 
 
 def _border_cut_cameras(cameras: Sequence[Camera], masks: Sequence[np.ndarray]) -> list[str]:

@@ -164,6 +164,12 @@ def distance_transform(occ) -> np.ndarray:
     return out
 
 
+@njit(inline="always")
+def _outward(e):
+    """The e-th offset of an outward scan: 0, −1, +1, −2, +2, ..."""
+    return (e + 1) // 2 * (1 if e % 2 else -1) if e else 0
+
+
 @njit(cache=True)
 def _capped_kernel(occ, ijk, r, out):
     """Each query scans its cube of half-side r outwards from its own voxel (offsets 0, −1, +1,
@@ -178,7 +184,7 @@ def _capped_kernel(occ, ijk, r, out):
             continue
         best = cap2
         for ea in range(2 * r + 1):
-            da_ = (ea + 1) // 2 * (1 if ea % 2 else -1) if ea else 0
+            da_ = _outward(ea)
             da = da_ * da_
             if da >= best:
                 break
@@ -186,7 +192,7 @@ def _capped_kernel(occ, ijk, r, out):
             if a < 0 or a >= nx:
                 continue
             for eb in range(2 * r + 1):
-                db_ = (eb + 1) // 2 * (1 if eb % 2 else -1) if eb else 0
+                db_ = _outward(eb)
                 db = da + db_ * db_
                 if db >= best:
                     break
@@ -194,7 +200,7 @@ def _capped_kernel(occ, ijk, r, out):
                 if b < 0 or b >= ny:
                     continue
                 for ec in range(2 * r + 1):
-                    dc_ = (ec + 1) // 2 * (1 if ec % 2 else -1) if ec else 0
+                    dc_ = _outward(ec)
                     dc = db + dc_ * dc_
                     if dc >= best:
                         break

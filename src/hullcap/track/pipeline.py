@@ -39,15 +39,16 @@ frame ``t``:
     ``D`` of the last ``rescue_window`` frames, a second label hypothesis: the hull labelled by the
     pose of t−1, a full search from it with ``rescue_std`` × the diffusion, then a relabel pass
     from its estimate; kept when its ``D`` under its own labels is lower than the frame's under
-    its own and the hull agrees with it no worse (confidence). Labelled by the pose being sought, ``D`` cannot leave a wrong pose (07_01 walk,
-    frame 8 at seed 0: 0.833 cm for the estimate against 2.107 for the truth under the
-    estimate's labels, 0.682 against 1.386 under the truth's), but each pose's ``D`` under its
-    own labels still prefers the truth, and a jump of ``D`` is when the labels went wrong.
+    its own and the hull agrees with it no worse (confidence). Labelled by the pose being
+    sought, ``D`` cannot leave a wrong pose (07_01 walk, frame 8 at seed 0: 0.833 cm for the
+    estimate against 2.107 for the truth under the estimate's labels, 0.682 against 1.386 under
+    the truth's), but each pose's ``D`` under its own labels still prefers the truth, and the
+    frames that go wrong are where ``D`` jumps (0.72-0.91 cm at frames 6-10, 0.49-0.66 before).
 
 Recorded per frame: the pose ``chi`` (42,), the 20 named points by forward kinematics, ``D`` and
 the per-segment distances ``Dst`` (15,) (eqs. 5–7, metres) of the final pose, its agreement with
 the hull (``outside`` (15,), ``unexplained``; ``confidence`` and ``lost`` in tracking.npz), and the time of
-each stage (``label``, ``sample``, ``target``, ``search``, ``icp`` summed over both passes).
+each stage (``label``, ``sample``, ``target``, ``search``, ``icp`` summed over the passes).
 Every random step uses a generator seeded by ``(seed, 1, frame)``, so a run is reproducible from
 its seed and a resumed run gives the same numbers as an uninterrupted one.
 
@@ -197,7 +198,8 @@ class TrackOptions:
             raise HullcapError("track: sample rates must be in (0, 1]")
         if self.relabel and (self.relabel_layers < 1 or not self.relabel_std > 0):
             raise HullcapError("track: relabel_layers must be ≥ 1 and relabel_std > 0")
-        if not (self.rescue_jump == 0 or self.rescue_jump > 1) or not self.rescue_std > 0 or self.rescue_window < 3:
+        if (not (self.rescue_jump == 0 or self.rescue_jump > 1) or not self.rescue_std > 0
+                or self.rescue_window < 3):
             raise HullcapError("track: rescue_jump must be 0 (off) or > 1, rescue_std > 0, rescue_window ≥ 3")
         if self.checkpoint_every < 1:
             raise HullcapError(f"track: checkpoint_every must be ≥ 1, got {self.checkpoint_every}")
@@ -563,10 +565,7 @@ class Tracker:
 
         chi, D, Dst = one_pass(label_at, chi_prev, pred, self.config, "")
         # the relabel pass and the polish of a recovered pose: shorter, half the diffusion
-        cfg2 = replace(self.config, n_layers=o.relabel_layers,
-                       std_translation=self.config.std_translation * o.relabel_std,
-                       std_root_rotation=self.config.std_root_rotation * o.relabel_std,
-                       std_joint=self.config.std_joint * o.relabel_std)
+        cfg2 = _diffusion_scaled(self.config, o.relabel_std, n_layers=o.relabel_layers)
         if o.relabel:
             # labels from this frame's own estimate: the first pass's labels lag behind the motion
             # by the prediction's error, and the pose found for them inherits part of it
@@ -606,9 +605,7 @@ class Tracker:
         if (o.rescue_jump > 0 and D_recent is not None and len(D_recent) >= 3
                 and D > o.rescue_jump * float(np.median(D_recent[-o.rescue_window:]))):
             # D jumped: a second label hypothesis (module docstring, step 10)
-            cfg3 = replace(self.config, std_translation=self.config.std_translation * o.rescue_std,
-                           std_root_rotation=self.config.std_root_rotation * o.rescue_std,
-                           std_joint=self.config.std_joint * o.rescue_std)
+            cfg3 = _diffusion_scaled(self.config, o.rescue_std)
             chi_a, _, _ = one_pass(chi_prev, chi_prev, chi_prev, cfg3, "_rescue")
             chi_b, D_b, Dst_b = one_pass(chi_a, chi_a, chi_a, cfg2, "_rescue2")
             info["rescue"] = [float(D), float(D_b)]
@@ -644,6 +641,13 @@ class Tracker:
 
 
 # =========================================================================== a take
+
+def _diffusion_scaled(cfg: APFConfig, factor: float, **changes) -> APFConfig:
+    """``cfg`` with its layer-0 diffusion (translation, root rotation, joints) times ``factor``."""
+    return replace(cfg, std_translation=cfg.std_translation * factor,
+                   std_root_rotation=cfg.std_root_rotation * factor, std_joint=cfg.std_joint * factor,
+                   **changes)
+
 
 def _versions() -> dict:
     import numba
