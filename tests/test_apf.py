@@ -201,6 +201,9 @@ def test_combinations_merge_segments_of_different_particles(scene):
     assert Dc[0] < D.min() - 0.01 and Dc[1] < D.min() - 0.01  # much better than any single particle
     assert abs(Dc[0] - D_true) < 1e-6  # the mean combination is the true pose here
     assert scene.joint_error(art, chi_true) < 0.01
+    # the twists too: the articulated fit takes each segment's marker from its particle
+    T_art, T_true = sk.fk(art)[0], sk.fk(chi_true)[0]
+    assert np.abs(sk.markers(T_art) - sk.markers(T_true)).max() < 0.01
     # the articulated targets: each point from the particle of the segment that places it
     tgt = mem.joint_targets()
     np.testing.assert_allclose(tgt, sk.points(chi_true), atol=1e-9)

@@ -411,6 +411,42 @@ def test_fit_points_subsets_weights_and_limits(sk):
         sk.fit_points(np.full((20, 3), np.nan))
 
 
+def test_markers_fix_the_twists_that_joints_leave_free(body_sk):
+    """Fitted to the joints a pose's segment transforms place, the twist of a segment about its
+    bone is left free (no joint moves with it); with each segment's marker as well the fit
+    gives back every transform."""
+    from hullcap.track.icp import joint_targets
+
+    s = body_sk
+    S = len(s.segment_names)
+    assert s.n_points_with_markers == len(s.point_names) + S
+    # each marker is off its own bone by MARKER_OFFSET
+    for k, sp in enumerate(s.segment_points_rest()):
+        b = sp.distal.mean(axis=0) if len(sp.distal) else sp.proximal + s.R_body[:, 2]
+        u = (b - sp.proximal) / np.linalg.norm(b - sp.proximal)
+        v = s.marker_rest[k] - sp.proximal
+        assert np.linalg.norm(v - (v @ u) * u) == pytest.approx(s.MARKER_OFFSET, abs=1e-9)
+    rng = np.random.default_rng(12)
+    worst_with, worst_without = 0.0, 0.0
+    for _ in range(6):
+        truth = s.clip(rng.normal(0.0, 0.35, s.n_dofs))
+        T = s.fk(truth)[0]
+        start = s.clip(truth + rng.normal(0.0, 0.3, s.n_dofs))
+        X, idx = joint_targets(s, T, markers=True)
+        assert np.sum(idx >= len(s.point_names)) == S
+        chi = s.fit_points(X, idx, chi0=start, robust=False, max_iter=200)
+        worst_with = max(worst_with, np.abs(s.fk(chi)[0] - T)[:, :3, :].max())
+        X0, idx0 = joint_targets(s, T)
+        chi0 = s.fit_points(X0, idx0, chi0=start, robust=False, max_iter=200)
+        assert np.linalg.norm(s.points(chi0) - s.points(truth), axis=1).max() < 1e-3  # joints: fine
+        worst_without = max(worst_without, np.abs(s.markers(s.fk(chi0)[0]) - s.markers(T)).max())
+    assert worst_with < 1e-6  # every rotation and translation back
+    assert worst_without > 0.01  # measured 3-5 cm: twists left where the start had them
+    # markers only in the quick path, named in the error
+    with pytest.raises(ValueError, match="markers"):
+        s.fit_points(X, idx, chi0=start)
+
+
 def test_fit_points_inconsistent_targets_lm_matches_scipy(sk):
     """Noisy targets (as the tracker's articulated combination gives): the numba LM reaches
     the same least-squares optimum as scipy's trf, and stays near the truth."""

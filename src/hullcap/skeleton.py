@@ -119,7 +119,10 @@ class Skeleton:
       ``axes_canonical`` (42, 3) the same in the body frame (the spec's), ``periodic`` (42,)
       bool full-turn DOFs (wrapped, not clipped), ``n_dofs`` = 42;
     - ``point_index``/``segment_index`` name → index dicts, ``ancestors`` (15, 15) bool
-      (``ancestors[s, a]``: a is s or above it).
+      (``ancestors[s, a]``: a is s or above it);
+    - ``marker_rest`` (15, 3): one marker per segment, :attr:`MARKER_OFFSET` off its bone at
+      rest; it moves with its segment (:meth:`markers`) and fixes the segment's twist about the
+      bone in fits (:meth:`fit_points`), which the joints alone leave free.
     """
 
     def __init__(self, spec: dict, rest_points: np.ndarray):
@@ -258,6 +261,49 @@ class Skeleton:
              np.flatnonzero(np.isin(self.dof_segment, g)),
              np.flatnonzero(np.isin(pos_seg, g)))
             for g in groups]
+        # markers: one point per segment off its bone, for fits to segment transforms (the
+        # twist about a bone moves none of its joints: fitted to joints alone it is left where
+        # the solver happens to put it)
+        self.marker_rest = self._marker_positions()
+        self.marker_rest.setflags(write=False)
+        self._aug_point_segment = np.concatenate([self.point_segment, np.arange(S)])
+        self._aug_rest = np.ascontiguousarray(np.concatenate([self.rest_points, self.marker_rest]))
+        self._aug_dof_mask = np.ascontiguousarray(np.concatenate(
+            [self._point_dof_mask, anc[np.arange(S)][:, self.dof_segment[self._rot_col]]]))
+
+    #: Distance (metres) of a segment's marker from its bone.
+    MARKER_OFFSET = 0.10
+    #: A marker's weight in :meth:`fit_points` when no weights are given (a named point's is 1):
+    #: any weight fixes the twists, a small one leaves the joints to the joint targets (on the
+    #: 07_01 walk, seeds 0-4: 18.0 mm at 0.25 against 18.5 at 1, 3 and 4 frames over 80 mm).
+    MARKER_WEIGHT = 0.25
+
+    def _marker_positions(self) -> np.ndarray:
+        """(S, 3) rest positions: each segment's marker, at its bone's midpoint moved
+        :attr:`MARKER_OFFSET` along the body axis most perpendicular to the bone."""
+        out = np.empty((len(self.segment_names), 3))
+        for s, sp in enumerate(self.segment_points_rest()):
+            a = sp.proximal
+            b = sp.distal.mean(axis=0) if len(sp.distal) else a + self.R_body[:, 2]
+            bone = b - a
+            n = np.linalg.norm(bone)
+            u = bone / n if n > 1e-9 else self.R_body[:, 2]
+            cand = self.R_body.T  # rows: the body's x, y, z axes in world coordinates
+            e = cand[int(np.argmin(np.abs(cand @ u)))]
+            e = e - (e @ u) * u
+            out[s] = 0.5 * (a + b) + self.MARKER_OFFSET * e / np.linalg.norm(e)
+        return out
+
+    @property
+    def n_points_with_markers(self) -> int:
+        """Named points plus one marker per segment: the index range of :meth:`fit_points`'s
+        ``point_idx`` in its quick path (the marker of segment ``s``: ``len(point_names) + s``)."""
+        return len(self.point_names) + len(self.segment_names)
+
+    def markers(self, T: np.ndarray) -> np.ndarray:
+        """Marker positions (..., S, 3) metres of segment transforms T (..., S, 4, 4)."""
+        T = np.asarray(T, dtype=np.float64)
+        return np.einsum("...sij,sj->...si", T[..., :3, :3], self.marker_rest) + T[..., :3, 3]
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -535,9 +581,10 @@ class Skeleton:
         return self.clip(full(res.x)), float(res.cost), int(res.nfev)
 
     def _kernel_tables(self):
+        # the named points and then the markers (point indices past the named points)
         return (self._rot_col, self._k_axes, self._k_pivot, self.order, self.parents,
-                self._seg_start, self._seg_count, self.point_segment, self.rest_points,
-                self._point_dof_mask)
+                self._seg_start, self._seg_count, self._aug_point_segment, self._aug_rest,
+                self._aug_dof_mask)
 
     def _hierarchical_pass(self, chi, X, idx, sw, w, tgt, root_ok, n_random, rng, max_iter, solver):
         """One pass down the fitting groups (see :meth:`fit_points`); returns (chi, evaluations)."""
@@ -604,7 +651,10 @@ class Skeleton:
         the current values, a closed-form swing guess and ``n_random`` random in-limit starts
         (``rng``; default a fixed seed, so results are reproducible), keeping the best; then all
         42 DOFs are polished together, and the result is compared with a polish from ``chi0``.
-        ``robust=False`` is the quick path for a good ``chi0`` (one polish from it).
+        ``robust=False`` is the quick path for a good ``chi0`` (one polish from it); there
+        ``point_idx`` may also name segment markers (:attr:`n_points_with_markers`,
+        :meth:`markers`), which fix a segment's twist about its bone as well (weighted
+        :attr:`MARKER_WEIGHT` unless ``weights`` are given).
         Without torso targets (pelvis, waist, hips) the global pose is fitted to all points and
         alternated with the groups for up to three rounds: best effort (about 94 % of random
         moderate poses recovered to 0.5 mm, the rest to about 1 cm).
@@ -618,11 +668,17 @@ class Skeleton:
                else np.asarray(point_idx, dtype=np.int64).reshape(-1))
         if len(idx) != len(X):
             raise ValueError(f"{len(X)} target points but {len(idx)} point indices")
-        if np.any((idx < 0) | (idx >= len(self.point_names))):
-            raise ValueError(f"point indices must be in [0, {len(self.point_names)})")
+        n_idx = self.n_points_with_markers if not robust and solver == "lm" else len(self.point_names)
+        if np.any((idx < 0) | (idx >= n_idx)):
+            raise ValueError(f"point indices must be in [0, {n_idx})"
+                             + (" (markers only with robust=False and the lm solver)" if n_idx < self.n_points_with_markers
+                                and np.any(idx >= len(self.point_names)) else ""))
         if not np.all(np.isfinite(X)):
             raise HullcapError("fit_points: non-finite target points")
-        w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+        if weights is None:
+            w = np.where(idx >= len(self.point_names), self.MARKER_WEIGHT, 1.0)
+        else:
+            w = np.asarray(weights, dtype=np.float64).reshape(-1)
         if w.shape != (len(X),) or np.any(~np.isfinite(w)) or np.any(w < 0):
             raise ValueError("weights must be (P,) finite and >= 0")
         sw = np.sqrt(w)
@@ -660,7 +716,10 @@ class Skeleton:
         name, chi, _ = min(results, key=lambda r: r[2])
         if not return_info:
             return chi
-        err = np.linalg.norm(self.points(chi)[idx] - X, axis=1)
+        P = self.points(chi)
+        if np.any(idx >= len(self.point_names)):
+            P = np.concatenate([P, self.markers(self.fk(chi)[0])])
+        err = np.linalg.norm(P[idx] - X, axis=1)
         info = {"rms": float(np.sqrt(np.sum(w * err**2) / wsum)), "max": float(err.max()),
                 "nfev": int(nfev), "start": name}
         return chi, info

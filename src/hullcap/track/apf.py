@@ -34,8 +34,13 @@ the last layer's are evaluated after it, where they can still be the best partic
   owns the translation and global rotation) taken from that segment's best particle;
 - the **articulated combination**: every named point taken from the best particle of the
   segment whose transform places it (a joint is placed by its parent segment, an end point by
-  its own segment, the root's points by the root), and the pose fitted to those points by
-  ``skeleton.fit_points(..., robust=False)`` starting from the best particle so far.
+  its own segment, the root's points by the root), and each segment's marker
+  (:meth:`hullcap.skeleton.Skeleton.markers`, a point off its bone) from that segment's best
+  particle, and the pose fitted to those points by ``skeleton.fit_points(..., robust=False)``
+  starting from the best particle so far. Without the markers a segment's twist about its bone
+  (a forearm's, a hand's) moves none of the points, and the fit left it wherever the start had
+  it: on the 07_01 walk the tracked forearm twists jumped by 100-230° between frames, and the
+  constant-velocity prediction extrapolated the jumps (see :mod:`hullcap.track.pipeline`).
 
 The budget stays that of plain APF: with ``K`` combination particles, ``N − K`` particles are
 diffused per layer, so both methods evaluate ``M · N`` poses (plus one for a "better"/"mean"
@@ -345,12 +350,19 @@ class SegmentMemory:
         return pts[self.place, np.arange(len(self.place))]
 
     def articulated_combination(self, chi0, max_iter: int = 30) -> np.ndarray:
-        """(42,): the in-limit pose whose named points best match :meth:`joint_targets`, by
+        """(42,): the in-limit pose whose named points best match :meth:`joint_targets` and
+        whose segment markers match those of each segment's best particle, by
         ``skeleton.fit_points(..., robust=False)`` (one Levenberg–Marquardt polish from ``chi0``,
         which also fills segments not seen yet)."""
         chi0 = np.asarray(chi0, dtype=np.float64)
         tgt = self.joint_targets(chi0)
-        return self.skeleton.fit_points(tgt, None, chi0=chi0, robust=False, max_iter=max_iter)
+        sk = self.skeleton
+        # and each segment's marker from its best particle: its twist, which no joint shows
+        chi, _ = self._filled(chi0)
+        S = len(sk.segment_names)
+        mk = sk.markers(sk.fk(chi)[0][np.arange(S), np.arange(S)][None])[0]
+        idx = np.concatenate([np.arange(len(sk.point_names)), len(sk.point_names) + np.arange(S)])
+        return sk.fit_points(np.concatenate([tgt, mk]), idx, chi0=chi0, robust=False, max_iter=max_iter)
 
 
 def place_segment(skeleton) -> np.ndarray:

@@ -5,9 +5,11 @@ the frame's target voxels of the same label (iterative closest points). Two vari
 
 - ``method="segments"`` (the paper's reading): per segment ``s``, from the search's transform
   ``T_s``, rigid ICP of its template points against the target points labelled ``s``
-  (:meth:`SegmentICP.register`); then every segment's proximal joint and distal points moved by
-  its registered transform (:func:`joint_targets`: each joint gets one estimate from each side)
-  and the pose fitted to them by ``skeleton.fit_points(..., robust=False)``. Repeated ``rounds``
+  (:meth:`SegmentICP.register`); then every segment's proximal joint, distal points and marker
+  (a point off its bone, :meth:`hullcap.skeleton.Skeleton.markers`, so that the segment's twist
+  about its bone is fitted too) moved by its registered transform (:func:`joint_targets`: each
+  joint gets one estimate from each side) and the pose fitted to them by
+  ``skeleton.fit_points(..., robust=False)``. Repeated ``rounds``
   times (each round from the previous fit), because the segments' independent answers disagree
   at the joints and the fit only meets them half way.
 - ``method="articulated"`` (the default): the same closest-point pairs, but the pose ``chi`` itself
@@ -485,11 +487,13 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def joint_targets(skeleton, T: np.ndarray, segments=None) -> tuple[np.ndarray, np.ndarray]:
+def joint_targets(skeleton, T: np.ndarray, segments=None, markers: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Named points placed by per-segment transforms ``T`` (S, 4, 4): for each segment (or the
     given ones) its proximal joint and distal points (children's joints, or its end point), moved
-    by its own transform. Returns ``(targets (P, 3), point_idx (P,))`` for
-    ``skeleton.fit_points``; a joint appears once per segment that touches it."""
+    by its own transform, and with ``markers`` its marker (:meth:`hullcap.skeleton.Skeleton.markers`:
+    the segment's twist about its bone, which none of its joints shows). Returns
+    ``(targets (P, 3), point_idx (P,))`` for ``skeleton.fit_points`` (markers: its quick path);
+    a joint appears once per segment that touches it."""
     wanted = set(range(len(skeleton.segment_names)) if segments is None else segments)
     X, idx = [], []
     rest = skeleton.rest_points
@@ -499,6 +503,9 @@ def joint_targets(skeleton, T: np.ndarray, segments=None) -> tuple[np.ndarray, n
         pts = np.concatenate([[sp.proximal_index], sp.distal_index]).astype(np.int64)
         X.append(rest[pts] @ T[s, :3, :3].T + T[s, :3, 3])
         idx.append(pts)
+        if markers:
+            X.append((T[s, :3, :3] @ skeleton.marker_rest[s] + T[s, :3, 3])[None])
+            idx.append(np.array([len(skeleton.point_names) + s], np.int64))
     if not X:
         return np.zeros((0, 3)), np.zeros(0, np.int64)
     return np.concatenate(X), np.concatenate(idx)
@@ -539,7 +546,7 @@ def refine_pose(skeleton, chi, icp: SegmentICP, likelihood, tgt_points, tgt_labe
         for _ in range(max(1, rounds)):
             res = icp.register(skeleton.fk(cur)[0], likelihood, tgt_points, tgt_labels, queries=tq)
             rms = res.rms
-            X, idx = joint_targets(skeleton, res.T)
+            X, idx = joint_targets(skeleton, res.T, markers=True)
             cur = skeleton.fit_points(X, idx, chi0=cur, robust=False, max_iter=max_iter)
             cands.append(cur)
     if cands:
