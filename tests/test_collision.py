@@ -105,6 +105,12 @@ def test_kernel_matches_numpy(scene):
     np.testing.assert_array_equal(worst[hit], worst_ref[hit])
     assert np.all(worst[~hit] == -1)
     assert hit.sum() >= 10 and (~hit).sum() >= 10  # both kinds are exercised
+    # the culling chunks change the work, never the scores
+    for size in (0.03, 0.05, 0.25):
+        other = SelfIntersection(sk, model.points, model.labels, chunk_size=size)
+        w2, worst2 = other.scores(T)
+        np.testing.assert_array_equal(w2, w)
+        np.testing.assert_array_equal(worst2, worst)
 
 
 def test_normal_poses_accepted(scene):

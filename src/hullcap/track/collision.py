@@ -27,9 +27,13 @@ segment. A particle is rejected when ``w`` exceeds a threshold (0.2 by default i
 Points: any labelled rest-pose set works; the detector counts points, so it wants a few hundred
 per limb at least for a meaningful fraction (e.g. a 5–10 % octree sample of the template voxels,
 denser than the likelihood's 2 %). The hot path is a numba kernel, parallel over particles, with
-a bounding-sphere test per (cylinder, segment) pair and then per 5 cm chunk of the segment's
+a bounding-sphere test per (cylinder, segment) pair and then per 10 cm chunk of the segment's
 points (the same scores, ~Nx fewer point tests); :func:`collision_scores_numpy` is its plain numpy
-twin.
+twin. The chunk size trades chunk tests (every chunk of a segment whose sphere reaches the
+cylinder, and the torso's reaches most) against point tests: 100 particles around tracked poses
+(25 % template sample, 17 800 points) scored in 0.34 / 0.59 / 0.14 ms with 10 cm chunks against
+1.2-1.9 / 1.1-1.2 / 0.23-0.28 ms with 5 cm ones (the 07_01 walk, 09_11 run, 55_01 dance; 8-11
+cm about the same, 20 cm twice as slow).
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ class SelfIntersection:
     """
 
     def __init__(self, skeleton, points, labels, *, radius_quantile: float = 0.5,
-                 joint_margin: float = 0.03, chunk_size: float = 0.05):
+                 joint_margin: float = 0.03, chunk_size: float = 0.10):
         P = np.asarray(points, dtype=np.float64)
         L = np.asarray(labels)
         S = len(skeleton.segment_names)
