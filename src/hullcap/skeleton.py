@@ -274,8 +274,9 @@ class Skeleton:
     #: Distance (metres) of a segment's marker from its bone.
     MARKER_OFFSET = 0.10
     #: A marker's weight in :meth:`fit_points` when no weights are given (a named point's is 1):
-    #: any weight fixes the twists, a small one leaves the joints to the joint targets (on the
-    #: 07_01 walk, seeds 0-4: 18.0 mm at 0.25 against 18.5 at 1, 3 and 4 frames over 80 mm).
+    #: any weight fixes the twists, a small one leaves the joints to the joint targets (07_01
+    #: walk, seeds 0-4: 18.0 mm at 0.25 against 18.5 at 1, 3 and 4 frames with a joint over 80
+    #: mm; 09_11 run, seeds 0-5: 21.4 against 24.6 mm, 15 and 29 such frames).
     MARKER_WEIGHT = 0.25
 
     def _marker_positions(self) -> np.ndarray:
@@ -670,9 +671,8 @@ class Skeleton:
             raise ValueError(f"{len(X)} target points but {len(idx)} point indices")
         n_idx = self.n_points_with_markers if not robust and solver == "lm" else len(self.point_names)
         if np.any((idx < 0) | (idx >= n_idx)):
-            raise ValueError(f"point indices must be in [0, {n_idx})"
-                             + (" (markers only with robust=False and the lm solver)" if n_idx < self.n_points_with_markers
-                                and np.any(idx >= len(self.point_names)) else ""))
+            hint = " (segment markers only with robust=False and the lm solver)" if n_idx == len(self.point_names) else ""
+            raise ValueError(f"point indices must be in [0, {n_idx}){hint}")
         if not np.all(np.isfinite(X)):
             raise HullcapError("fit_points: non-finite target points")
         if weights is None:

@@ -75,9 +75,10 @@ frames, seeds 0 and 1; the full floors and commands are in the project's report)
 - The joint fits (ICP's and the articulated combination's) also fit one marker per segment, a
   point 10 cm off its bone (:meth:`hullcap.skeleton.Skeleton.markers`): fitted to joints alone,
   a segment's twist about its bone moves nothing the fit sees, and the tracked twists of
-  forearms, upper arms, hands, the head and the feet jumped by 40-230° between frames (55 such
-  jumps in the 79-frame walk at seed 0, 10 with markers), which the constant-velocity
-  prediction then extrapolated (its named points up to 0.32 m from the frame's result). With
+  forearms, upper arms, hands, the head and the feet jumped by 40-230° between frames, which
+  the constant-velocity prediction then extrapolated (its named points up to 0.32 m from the
+  frame's result): 52 of the 79-frame walk's frames (seed 0) had a DOF jump over 40° or a
+  prediction more than 0.1 m off, 10 with markers. With
   markers at weight 0.25: the 07_01 walk (seeds 0-4) 26.0, 19.6, 21.5, 18.2, 21.8 -> 18.9,
   17.1, 19.1, 18.0, 16.7 mm and frames with a joint over 80 mm 22 -> 3; the 09_11 run (seeds
   0-5) 25.3 -> 21.4 mm mean, 31 -> 15 such frames.
