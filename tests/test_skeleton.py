@@ -441,7 +441,7 @@ def test_markers_fix_the_twists_that_joints_leave_free(body_sk):
         assert np.linalg.norm(s.points(chi0) - s.points(truth), axis=1).max() < 1e-3  # joints: fine
         worst_without = max(worst_without, np.abs(s.markers(s.fk(chi0)[0]) - s.markers(T)).max())
     assert worst_with < 1e-6  # every rotation and translation back
-    assert worst_without > 0.01  # measured 3-5 cm: twists left where the start had them
+    assert worst_without > 0.01  # measured 3.5-8 cm per pose: twists left where the start had them
     # markers only in the quick path, named in the error
     with pytest.raises(ValueError, match="markers"):
         s.fit_points(X, idx, chi0=start)
