@@ -33,7 +33,8 @@ twin. The chunk size trades chunk tests (every chunk of a segment whose sphere r
 cylinder, and the torso's reaches most) against point tests: 100 particles around tracked poses
 (25 % template sample, 17 800 points) scored in 0.34 / 0.59 / 0.14 ms with 10 cm chunks against
 1.2-1.9 / 1.1-1.2 / 0.23-0.28 ms with 5 cm ones (the 07_01 walk, 09_11 run, 55_01 dance; 8-11
-cm about the same, 20 cm twice as slow).
+cm about the same; on the walk, in a run beside a busy process, 20 cm took 2.8x and 1 m 6.7x the
+time of 10 cm).
 """
 
 from __future__ import annotations
