@@ -477,3 +477,44 @@ def test_fit_points_without_torso_points(body_sk):
         chi = s.fit_points(target[keep], keep)
         errs.append(np.linalg.norm(s.points(chi)[keep] - target[keep], axis=1).max())
     assert np.median(errs) < 5e-4 and max(errs) < 0.02
+
+
+def test_untwist_moves_the_elbows_twist_into_the_shoulders(body_sk):
+    """The rotation of a forearm about the upper arm's bone, carried by the elbow, goes to the
+    shoulder: every named point and every segment transform but the upper arms' stay where they
+    were, the elbow's twist about that bone is then zero, and a second call changes nothing."""
+    from scipy.spatial.transform import Rotation
+
+    from hullcap.skeleton import HINGE_SEGMENTS, _wrap
+
+    s = body_sk
+    rng = np.random.default_rng(5)
+    chi = s.clip(rng.normal(0.0, 0.4, (40, s.n_dofs)))
+    out = s.untwist(chi)
+    assert out.shape == chi.shape and s.within_limits(out).all()
+    T0, P0 = s.fk(chi)
+    T1, P1 = s.fk(out)
+    assert np.abs(P1 - P0).max() < 1e-9
+    upper = [s.segment_index[n] for n in ("left_upper_arm", "right_upper_arm")]
+    others = [k for k in range(len(s.segment_names)) if k not in upper]
+    assert np.abs(T1[:, others] - T0[:, others]).max() < 1e-9
+    moved = 0
+    for name in HINGE_SEGMENTS:
+        k = s.segment_index[name]
+        b = s.joint_centres[k] - s.joint_centres[s.parents[k]]
+        b /= np.linalg.norm(b)
+        R0, R1 = s.joint_rotations(chi, k), s.joint_rotations(out, k)
+
+        def twist(R):  # the angle about b of R's quaternion (w, v): 2 atan2(v · b, w)
+            q = np.array([Rotation.from_matrix(r).as_quat() for r in R])  # (x, y, z, w)
+            return 2 * np.arctan2(q[:, :3] @ b, q[:, 3])
+
+        changed = np.any(out[:, s.segment_dofs(k)] != chi[:, s.segment_dofs(k)], axis=1)
+        assert changed.sum() > 10 and np.abs(_wrap(twist(R1)[changed])).max() < 1e-9
+        moved += int((np.abs(_wrap(twist(R0))) > np.deg2rad(5)).sum())
+    assert moved > 20  # the random poses did twist their elbows
+    # most poses are untwisted (the rest would leave a limit: kept as they were)
+    assert np.any(out != chi, axis=1).mean() > 0.5
+    assert np.allclose(s.untwist(out), out, atol=1e-9)
+    # one pose in, one pose out
+    assert s.untwist(chi[0]).shape == (s.n_dofs,) and np.allclose(s.untwist(chi[0]), out[0])

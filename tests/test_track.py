@@ -9,6 +9,7 @@ Reduced search budget (M = 5 layers, N = 40 particles) to keep the file fast.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -30,7 +31,15 @@ from hullcap.track.icp import (
     refine_pose,
     segment_twist_jacobian,
 )
-from hullcap.track.pipeline import STAGES, Tracker, TrackOptions, track_take
+from hullcap.track.confidence import confidence
+from hullcap.track.pipeline import (
+    STAGES,
+    Tracker,
+    TrackOptions,
+    low_confidence_stretches,
+    track_backward,
+    track_take,
+)
 
 N_FRAMES = 8
 CFG = APFConfig(n_layers=5, n_particles=40)
@@ -350,3 +359,82 @@ def test_rescue_keeps_the_hypothesis_with_the_lower_self_labelled_D(scene):
         assert np.isclose(r.D, D_first) and np.allclose(r.chi, quiet.chi)
     with pytest.raises(HullcapError, match="rescue_jump"):
         replace(OPTS, rescue_jump=0.5).validate()
+
+
+def test_low_confidence_stretches():
+    conf = np.array([0.2, 0.95, 0.8, 0.85, 0.99, 0.5, 0.97, 0.6])
+    # the template frame (index 0) is never re-tracked
+    assert low_confidence_stretches(conf, 0.9) == [(2, 3), (5, 5), (7, 7)]
+    assert low_confidence_stretches(conf, 0.1) == []
+    assert low_confidence_stretches(conf, 1.0) == [(1, 7)]
+
+
+def test_backward_pass_mends_a_lost_frame_from_the_frames_after_it(scene, run_a):
+    """Frame 5 with its right arm swung 70° forward (as a forward pass that lost the arm leaves
+    it: low confidence) is tracked again backwards from the good frames after it and replaced;
+    frames before the stretch are not touched, and the kept pose is near the truth again."""
+    from hullcap.track.pipeline import _frame_hull
+
+    root, tk, tpl = scene
+    res, _ = run_a
+    tr = Tracker(tpl, CFG, OPTS, 3)
+    sk = tr.sk
+    with np.load(root / "a" / "tracking.npz") as z:
+        outside, unexplained, D = z["outside"].copy(), z["unexplained"].copy(), z["D"].copy()
+    chi = res.chi.copy()
+    k = 5
+    chi[k, sk.dof_names.index("right_shoulder_rx")] += np.deg2rad(70)
+    hull = _frame_hull(tk, tk.frames[k], 0.01, None, 1.0)
+    outside[k], unexplained[k] = tr.agreement(hull, chi[k])
+    tr.set_target(hull, tr.label(hull.centers, chi[k]), np.random.default_rng(0))
+    D[k] = tr.evaluate(chi[k])[0]
+    conf = confidence(outside, unexplained)
+    assert conf[k] < 0.6  # lost
+    names, gt = tk.groundtruth_joints()
+    gt = gt[:, [names.index(n) for n in sk.point_names]]
+
+    def err(c, i):
+        return np.linalg.norm(sk.points(c)[:15] - gt[i, :15], axis=1).max()
+
+    assert err(chi[k], k) > 0.2
+    asked = []
+    out = track_backward(tr, lambda i: asked.append(i) or _frame_hull(tk, tk.frames[i], 0.01, None, 1.0),
+                         tk.frames, chi, D, outside, unexplained, seed=3, below=0.6, lead=1)
+    assert out["stretches"] == [(k, k)]
+    # from frame k + 1 + lead back to k: frame k + 1 again, then k
+    assert asked == [k + 1, k] and out["index"].tolist() == [k + 1, k]
+    r = out["results"][1]
+    assert out["kept"][1] and r.D < D[k]
+    # measured: 33 mm worst joint at the mended frame (the forward pass had 28 mm there)
+    assert err(r.chi, k) < 0.06
+    assert err(res.chi[k], k) < 0.06
+
+
+def test_backward_pass_in_a_run_resumes_and_reports(scene, tmp_path, monkeypatch):
+    """Frames 1-2 of 4 taken as a low-confidence stretch: they are tracked backwards from frame
+    3, run.json says which were replaced, the outputs carry them, a re-run computes nothing and
+    gives the same poses, and the checkpoint keeps the forward poses (a longer re-run continues
+    from those, as an uninterrupted run would)."""
+    import hullcap.track.pipeline as pipeline
+
+    root, tk, tpl = scene
+    monkeypatch.setattr(pipeline, "low_confidence_stretches", lambda conf, below: [(1, 2)])
+    opts = TrackOptions(relabel_layers=2, backward_lead=0)
+    frames = f"{tk.frames[0]}:{tk.frames[4]}"
+    r1 = track_take(tk, tmp_path / "b", frames=frames, config=CFG, options=opts, seed=3, template=tpl,
+                    progress=False)
+    back = json.loads((tmp_path / "b" / "run.json").read_text())["backward"]
+    assert back["stretches"] == 1 and back["retracked_frames"] == 2
+    assert set(back["replaced_frames"]) <= {tk.frames[1], tk.frames[2]}
+    with np.load(tmp_path / "b" / "poses.npz") as z:
+        assert np.array_equal(z["chi"], r1.chi)
+    r2 = track_take(tk, tmp_path / "b", frames=frames, config=CFG, options=opts, seed=3, template=tpl,
+                    progress=False)
+    assert r2.computed == 0 and np.array_equal(r2.chi, r1.chi) and np.array_equal(r2.D, r1.D)
+    # the forward poses of an uninterrupted run with the backward pass off are the checkpoint's
+    plain = track_take(tk, tmp_path / "p", frames=frames, config=CFG, options=replace(opts, backward=False),
+                       seed=3, template=tpl, progress=False)
+    with np.load(tmp_path / "b" / "checkpoint.npz") as z:
+        assert np.array_equal(z["chi"], plain.chi)
+    if back["replaced_frames"]:
+        assert not np.array_equal(r1.chi, plain.chi)

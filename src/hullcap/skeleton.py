@@ -52,6 +52,8 @@ from .skeleton_spec import _validate_spec, load_spec
 __all__ = ["Skeleton", "SegmentPoints", "load_spec", "body_frame"]
 
 _AXIS_LETTERS = "xyz"
+#: Segments whose joint is a hinge: :meth:`Skeleton.untwist`'s default.
+HINGE_SEGMENTS = ("left_forearm", "right_forearm")
 
 
 def body_frame(points: np.ndarray, names: list[str]) -> np.ndarray:
@@ -481,6 +483,86 @@ class Skeleton:
             seq.append(({0, 1, 2} - set(seq)).pop())
         return _tait_bryan(R_local, seq)[: len(letters)] * np.array(signs)
 
+    def joint_rotations(self, chi: np.ndarray, segment: int) -> np.ndarray:
+        """Rotations (N, 3, 3) of a segment's joint (rest world coordinates, about the joint
+        centre: the product of its DOFs' exponentials, first outermost) for poses chi (N, 42)."""
+        chi = np.atleast_2d(np.asarray(chi, dtype=np.float64))
+        R = np.broadcast_to(np.eye(3), (len(chi), 3, 3)).copy()
+        for c in self.segment_dofs(segment):
+            if c >= 3:
+                R = R @ _rodrigues(self.axes[c], chi[:, c])
+        return R
+
+    def untwist(self, chi: np.ndarray, segments=HINGE_SEGMENTS) -> np.ndarray:
+        """``chi`` (…, 42) with each named segment's rotation about its parent's bone moved from
+        its joint into the parent's joint (a new array).
+
+        A hinge (the elbow) does not turn about the bone above it; the rotation of the whole limb
+        about that bone belongs to the joint above (the shoulder). The model's 3-DOF elbows can
+        carry it all the same, and the hull barely tells the two apart: turning the upper arm
+        about its own bone moves none of the joints, only the cylinder's surface about its axis.
+        So a fit or a search leaves it where it happens to go: on the 07_01 walk the tracked
+        right elbow's ``rz`` wandered over 40 ± 40° against a truth of 2 ± 2.5° (its twist
+        fitted to the ground-truth mesh), the shoulder's ``rz`` turned the other way.
+
+        With ``b`` the parent bone's direction (parent joint to this joint, rest) and τ the
+        twist about ``b`` of the joint's rotation (swing-twist split), the joint's rotation
+        becomes ``Rot(b, −τ) R`` and the parent's ``R_p Rot(b, τ)``: every point, joint and
+        segment transform below the parent's joint is unchanged (the parent's own bone lies on
+        ``b``); only the parent segment turns about its bone. A pose whose new angles leave the
+        limits keeps its old ones. Segments whose joint or parent joint lacks three distinct
+        canonical axes are left alone.
+        """
+        chi = np.asarray(chi, dtype=np.float64)
+        out = np.array(chi, dtype=np.float64, ndmin=2)
+        for name in segments:
+            s = self.segment_index[name]
+            p = int(self.parents[s])
+            if p < 0:
+                continue
+            cs, cp = [c for c in self.segment_dofs(s) if c >= 3], [c for c in self.segment_dofs(p) if c >= 3]
+            seq_s, seq_p = self._euler_sequence(cs), self._euler_sequence(cp)
+            if seq_s is None or seq_p is None:
+                continue
+            b = self.joint_centres[s] - self.joint_centres[p]
+            b = b / np.linalg.norm(b)
+            Rs, Rp = self.joint_rotations(out, s), self.joint_rotations(out, p)
+            tau = _twist_angle(Rs, b)
+            Rt = _rodrigues(b, tau)
+            new_s = self._angles(np.swapaxes(Rt, 1, 2) @ Rs, seq_s, out[:, cs])
+            new_p = self._angles(Rp @ Rt, seq_p, out[:, cp])
+            cand = out.copy()
+            cand[:, cs], cand[:, cp] = new_s, new_p
+            cand = np.where(self.periodic, _wrap(cand), cand)
+            ok = self.within_limits(cand) & np.all(np.isfinite(cand), axis=1)
+            out[ok] = cand[ok]
+        return out.reshape(chi.shape)
+
+    def _euler_sequence(self, cols):
+        """(letters, signs) of three DOFs about distinct canonical axes, else None."""
+        if len(cols) != 3:
+            return None
+        letters, signs = [], []
+        for a in self.axes_canonical[cols]:
+            nz = np.flatnonzero(np.abs(a) > 1e-12)
+            if len(nz) != 1:
+                return None
+            letters.append(int(nz[0]))
+            signs.append(float(np.sign(a[nz[0]])))
+        return (letters, np.array(signs)) if len(set(letters)) == 3 else None
+
+    def _angles(self, R_world: np.ndarray, seq, near: np.ndarray) -> np.ndarray:
+        """Angles (N, 3) of a 3-DOF joint (``seq`` from :meth:`_euler_sequence`) for rotations
+        R_world (N, 3, 3): of the two Euler solutions, the one closer to ``near`` (N, 3)."""
+        letters, signs = seq
+        R_local = self.R_body.T @ R_world @ self.R_body
+        t = np.array([_tait_bryan(R, letters) for R in R_local]).reshape(-1, 3)
+        # a Tait-Bryan triple's other solution: (a + π, π − b, c + π)
+        alt = np.stack([t[:, 0] + np.pi, np.pi - t[:, 1], t[:, 2] + np.pi], -1)
+        a, alt = _wrap(t * signs), _wrap(alt * signs)
+        use_alt = np.abs(_wrap(alt - near)).sum(1) < np.abs(_wrap(a - near)).sum(1)
+        return near + _wrap(np.where(use_alt[:, None], alt, a) - near)
+
     def ik_init(self, target_points: np.ndarray, point_idx: np.ndarray,
                 chi0: np.ndarray | None = None) -> np.ndarray:
         """A closed-form starting pose for :meth:`fit_points` (42,).
@@ -735,6 +817,27 @@ def _targets_by_point(target_points, point_idx) -> dict:
 
 
 # ---------------------------------------------------------------------------- small geometry
+def _wrap(a):
+    """Angles (radians) wrapped into [-π, π)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _twist_angle(R: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Twist angles (N,) radians of rotations R (N, 3, 3) about the unit axis b (3,): with q =
+    (w, v) R's quaternion, ``2 atan2(v · b, w)``, here from the matrix (``4 w v = axial(R − Rᵀ)``,
+    ``4 w² = 1 + tr R``)."""
+    ax = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
+    return 2.0 * np.arctan2(ax @ b, 1.0 + np.trace(R, axis1=1, axis2=2))
+
+
+def _rodrigues(axis: np.ndarray, theta) -> np.ndarray:
+    """Rotations (N, 3, 3) by angles theta (N,) about the unit ``axis`` (3,)."""
+    th = np.atleast_1d(np.asarray(theta, dtype=np.float64))[:, None, None]
+    w = np.asarray(axis, dtype=np.float64)
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+
+
 def _tait_bryan(R: np.ndarray, seq) -> np.ndarray:
     """Angles (3,) with ``R = R_{e_i}(a) R_{e_j}(b) R_{e_k}(c)`` for distinct axes seq = (i, j, k).
 

@@ -23,7 +23,9 @@ frame ``t``:
    (:mod:`hullcap.track.apf`);
 6. **icp**: the pose refined by ICP of each segment's template voxels against the target voxels
    of its label and a fit of the pose to the registered segments' joints, ``icp_rounds`` times
-   (:mod:`hullcap.track.icp`), kept only when ``D`` improves;
+   (:mod:`hullcap.track.icp`), kept only when ``D`` improves; then (``untwist``) each elbow's
+   rotation about its upper arm's bone goes to the shoulder (:meth:`hullcap.skeleton.Skeleton.untwist`:
+   no joint moves, the hull can hardly tell the two apart, and the elbow is a hinge);
 7. **relabel** (``relabel=True``): steps 2–6 once more with the labels of this frame's own
    estimate, a shorter annealing (``relabel_layers``) with half the diffusion, kept when its ``D``
    is lower than the first estimate's against the same labels;
@@ -44,6 +46,14 @@ frame ``t``:
     estimate against 2.107 for the truth under the estimate's labels, 0.682 against 1.386 under
     the truth's), but each pose's ``D`` under its own labels still prefers the truth, and the
     frames that go wrong are where ``D`` jumps (0.72-0.91 cm at frames 6-10, 0.49-0.66 before).
+
+After the last frame, the **backward pass** (``backward=True``, :func:`track_backward`): each
+stretch of frames whose confidence is below ``backward_below`` is tracked again backwards in
+time, starting from the pose of the frame ``backward_lead`` frames past its end, and a frame keeps
+the backward pose where its ``D`` under its own labels is lower (and its confidence no more than
+0.05 lower). A forward pass that lost a limb as it passed another keeps it lost for a few frames;
+the frames after the confusion see it from the other side. A stretch that runs to the last frame
+has nothing after it and stays as it is.
 
 Recorded per frame: the pose ``chi`` (42,), the 20 named points by forward kinematics, ``D`` and
 the per-segment distances ``Dst`` (15,) (eqs. 5–7, metres) of the final pose, its agreement with
@@ -161,7 +171,11 @@ class TrackOptions:
     and the next frame's start, where the hull agrees with it no worse than with the tracked
     one; rescue_jump, rescue_std, rescue_window: the second label hypothesis of a frame whose
     ``D`` jumped (module docstring, step 10; 0 turns it off); checkpoint_every: frames between
-    checkpoints.
+    checkpoints; untwist: each elbow's twist about the upper arm moved into the shoulder after
+    every pass (:meth:`hullcap.skeleton.Skeleton.untwist`); backward, backward_below,
+    backward_lead: the backward pass over the stretches of frames with a confidence below
+    ``backward_below``, each started ``backward_lead`` frames past its end (module docstring,
+    :func:`track_backward`).
 
     The rescue, measured on the 79-frame 07_01 walk (ring8, ground-truth init), seeds 0-4:
     MPJPE 21.6, 21.3, 21.2, 23.4, 48.4 mm without it (58 frames with a joint over 80 mm) and
@@ -183,9 +197,13 @@ class TrackOptions:
     relabel: bool = True
     relabel_layers: int = 5
     relabel_std: float = 0.5
+    untwist: bool = True
     rescue_jump: float = 1.25
     rescue_std: float = 2.0
     rescue_window: int = 10
+    backward: bool = True
+    backward_below: float = 0.9
+    backward_lead: int = 3
     sample_rate: float = 0.02
     collision_rate: float = 0.25
     recover: bool = True
@@ -211,6 +229,8 @@ class TrackOptions:
         if (not (self.rescue_jump == 0 or self.rescue_jump > 1) or not self.rescue_std > 0
                 or self.rescue_window < 3):
             raise HullcapError("track: rescue_jump must be 0 (off) or > 1, rescue_std > 0, rescue_window ≥ 3")
+        if not 0.0 < self.backward_below <= 1.0 or self.backward_lead < 0:
+            raise HullcapError("track: backward_below must be in (0, 1] and backward_lead ≥ 0")
         if self.checkpoint_every < 1:
             raise HullcapError(f"track: checkpoint_every must be ≥ 1, got {self.checkpoint_every}")
 
@@ -570,6 +590,11 @@ class Tracker:
                 chi, D, Dst, ri = refine_pose(self.sk, chi, self.icp, self.likelihood, centres, lab,
                                               method=o.icp, D0=D, rounds=o.icp_rounds)
                 info[f"icp_accepted{tag}"] = bool(ri["accepted"])
+            if o.untwist:
+                chi_u = self.sk.untwist(chi)
+                if not np.array_equal(chi_u, chi):
+                    chi = chi_u
+                    D, Dst = self.evaluate(chi)
             lap("icp")
             return chi, D, Dst
 
@@ -712,7 +737,8 @@ def _fingerprint(params: dict) -> str:
 
 def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[int]):
     """The finished prefix of ``frames`` from a checkpoint: (n, chi, D, Dst, seconds, outside,
-    unexplained, severed) or None."""
+    unexplained, severed, backward) or None; ``backward``: the backward pass's arrays (None when
+    it has not run)."""
     if not path.is_file():
         return None
     try:
@@ -726,6 +752,8 @@ def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[in
             fit = (z["outside"].copy() if "outside" in z else np.full((F0, arrays[2].shape[1]), np.nan),
                    z["unexplained"].copy() if "unexplained" in z else np.full(F0, np.nan),
                    z["severed"].copy() if "severed" in z else np.zeros(F0, bool))
+            # the backward pass's frames, when it ran (see track_take)
+            bw = {k[3:]: z[k].copy() for k in z.files if k.startswith("bw_")} or None
     except Exception as exc:
         raise HullcapError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); delete it to start over") from exc
     if fp != fingerprint:
@@ -739,7 +767,7 @@ def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[in
         raise HullcapError(f"{path}: the run in this folder starts at frame {done[0] if done else '?'}, "
                            f"not at {frames[0]}; use another --out")
     chi, D, Dst, sec = arrays
-    return n, chi[:n], D[:n], Dst[:n], sec[:n], fit[0][:n], fit[1][:n], fit[2][:n]
+    return n, chi[:n], D[:n], Dst[:n], sec[:n], fit[0][:n], fit[1][:n], fit[2][:n], bw
 
 
 def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexplained, severed, run: dict,
@@ -758,6 +786,96 @@ def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexpla
              severed_fallback=np.asarray(severed, bool))
     export_bvh(out / "motion.bvh", sk, chi, fps)
     write_json(out / "run.json", run)
+
+
+#: How much lower (confidence units) a backward pose's confidence may be than the forward one's
+#: when its D is lower (see :func:`track_backward`).
+BACKWARD_CONFIDENCE_SLACK = 0.05
+
+
+def low_confidence_stretches(conf, below: float) -> list[tuple[int, int]]:
+    """``(first, last)`` indices (inclusive) of each run of frames after the first (the
+    template frame) whose confidence ``conf`` (F,) is below ``below``."""
+    bad = np.asarray(conf, dtype=np.float64) < below
+    out, i = [], 1
+    while i < len(bad):
+        if bad[i]:
+            j = i
+            while j + 1 < len(bad) and bad[j + 1]:
+                j += 1
+            out.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return out
+
+
+def track_backward(tracker: "Tracker", hull_of, frames, chi, D, outside, unexplained, *, seed: int,
+                   below: float = 0.9, lead: int = 3, feed_back=None, progress=None) -> dict:
+    """Re-track each stretch of low-confidence frames backwards in time, from the pose of a frame
+    ``lead`` frames past its end, and keep per frame the backward pose where its ``D`` (under its
+    own labels) is lower and its confidence no more than :data:`BACKWARD_CONFIDENCE_SLACK` lower.
+
+    A frame tracked forwards inherits the errors of the frames before it: a limb that went wrong
+    as it passed another stays wrong for a few frames, until the motion pulls it free. Tracked
+    backwards from the frames after, those frames start from poses that have not been through the
+    confusion. ``tracker``: the take's :class:`Tracker`; ``hull_of(i)``: the hull of the i-th
+    tracked frame; ``frames`` (F,) take frame numbers; ``chi`` (F, 42), ``D`` (F,), ``outside``
+    (F, S), ``unexplained`` (F,): the forward results (read, not changed); ``below``: the
+    confidence under which a frame is re-tracked; ``feed_back(r, hull, i)``: the surface stage's
+    loop, as in the forward pass (None: off); ``progress(done, total)``: called after each
+    re-tracked frame. Every random step uses a generator seeded by ``(seed, 2, frame)``.
+
+    Stretches at most ``lead`` frames apart are re-tracked as one. Returns ``{"stretches":
+    [(first, last), ...], "index": (K,) re-tracked frame indices, "kept": (K,) bool, "results":
+    [FrameResult, ...]}``; a stretch that runs to the last frame has nothing after it to start
+    from and is left as it is.
+    """
+    F = len(chi)
+    conf = confidence(outside, unexplained)
+    stretches = []
+    for a, b in low_confidence_stretches(conf, below):
+        # stretches closer than the lead are one: the later one's lead frames re-tracked once
+        if stretches and a - stretches[-1][1] - 1 <= lead:
+            stretches[-1] = (stretches[-1][0], b)
+        else:
+            stretches.append((a, b))
+    chi = np.array(chi, dtype=np.float64)
+    conf = conf.copy()
+    D = np.array(D, dtype=np.float64)
+    todo = sum(min(b + 1 + lead, F - 1) - a for a, b in stretches if b + 1 < F)
+    index, kept, results = [], [], []
+    # last stretch first: a stretch starts from the frames after it, mended first
+    for a, b in reversed(stretches):
+        if b + 1 >= F:
+            continue
+        g = min(b + 1 + lead, F - 1)
+        for i in range(g - 1, a - 1, -1):
+            f = int(frames[i])
+            rng = np.random.default_rng([int(seed) % 2**32, 2, f % 2**32])
+            t0 = time.perf_counter()
+            hull = hull_of(i)
+            t_carve = time.perf_counter() - t0
+            nxt2 = chi[i + 2] if i + 2 < F else chi[i + 1]
+            r = tracker.step(hull, chi[i + 1], nxt2, rng, D_recent=D[i + 1:][::-1])
+            r.seconds["carve"] = t_carve
+            if feed_back is not None:
+                t0 = time.perf_counter()
+                r = feed_back(r, hull, i)
+                r.seconds["icp"] += time.perf_counter() - t0
+            c = float(confidence(np.asarray(r.info["outside"])[None], [r.info["unexplained"]])[0])
+            # the tracker's own criterion (each pose's D under its own labels), with the hull's
+            # word as a guard: a lost limb can hide in the torso's voxels and still score well
+            keep = bool(r.D < D[i] and c >= conf[i] - BACKWARD_CONFIDENCE_SLACK)
+            if keep:
+                chi[i], D[i], conf[i] = r.chi, r.D, c
+            index.append(i)
+            kept.append(keep)
+            results.append(r)
+            if progress is not None:
+                progress(len(index), todo)
+    return {"stretches": stretches, "index": np.array(index, np.int64), "kept": np.array(kept, bool),
+            "results": results}
 
 
 def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=None,
@@ -862,10 +980,10 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     n0 = 0
     if ckpt is not None:
         n0 = ckpt[0]
-        chi[:n0], D[:n0], Dst[:n0], sec[:n0], outside[:n0], unexplained[:n0], severed[:n0] = ckpt[1:]
+        chi[:n0], D[:n0], Dst[:n0], sec[:n0], outside[:n0], unexplained[:n0], severed[:n0] = ckpt[1:8]
     n_checkpointed = n0
 
-    def run_record(n_done: int) -> dict:
+    def run_record(n_done: int, sec=sec, D=D) -> dict:
         tot = sec[:n_done].sum(axis=0)
         per = sec[:n_done].mean(axis=0) if n_done else tot
         tracked = float(sec[1:n_done].sum()) if n_done > 1 else 0.0
@@ -884,14 +1002,22 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                 "mean_D_cm": float(D[:n_done].mean() * 100.0) if n_done else None,
                 "severed_fallback_frames": [int(sel[k]) for k in np.flatnonzero(severed[:n_done])]}
 
-    def checkpoint(n_done: int) -> None:
+    def checkpoint(n_done: int, bw: dict | None = None) -> tuple:
+        # the forward results, and the backward pass's frames (bw) once it ran: a longer re-run
+        # continues from the forward poses, as an uninterrupted run would have
+        extra = {} if bw is None else {f"bw_{k}": v for k, v in bw.items()}
         save_npz(out / CHECKPOINT, fingerprint=np.array(fingerprint), params=np.array(json.dumps(params, default=str)),
                  frames=np.asarray(sel[:n_done], np.int64), chi=chi[:n_done], D=D[:n_done], Dst=Dst[:n_done],
                  seconds=sec[:n_done], outside=outside[:n_done], unexplained=unexplained[:n_done],
-                 severed=severed[:n_done])
-        rec = run_record(n_done)
-        _write_outputs(out, sk, sel[:n_done], chi[:n_done], D[:n_done], Dst[:n_done], sec[:n_done],
-                       outside[:n_done], unexplained[:n_done], severed[:n_done], rec, tk.fps)
+                 severed=severed[:n_done], **extra)
+        final = _apply_backward((chi, D, Dst, sec, outside, unexplained), bw, n_done)
+        rec = run_record(n_done, final[3], final[1])
+        if bw is not None:
+            rec["backward"] = {"stretches": int(bw["n_stretches"]), "retracked_frames": int(len(bw["index"])),
+                               "replaced_frames": [int(sel[k]) for k in bw["index"][bw["kept"]]]}
+        _write_outputs(out, sk, sel[:n_done], *[a[:n_done] for a in final[:3]], final[3][:n_done],
+                       final[4][:n_done], final[5][:n_done], severed[:n_done], rec, tk.fps)
+        return final, rec
 
     todo = range(n0, F)
     bar = None
@@ -940,18 +1066,60 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                 n_checkpointed = i + 1
             if bar is not None:
                 bar.update(task, advance=1, description=f"tracking (D {100 * r.D:.2f} cm)")
+        bw = ckpt[8] if ckpt is not None and n0 == F else None
+        if opts.backward and bw is None:
+            checkpoint(F)  # the forward pass is safe before the backward one starts
+
+            def hull_of(k):
+                return _frame_hull(tk, sel[k], voxel_size, hulls, tol)
+
+            back_task = None
+            if bar is not None:
+                back_task = bar.add_task("re-tracking low-confidence frames backwards", total=None)
+            res = track_backward(tracker, hull_of, sel, chi, D, outside, unexplained, seed=seed,
+                                 below=opts.backward_below, lead=opts.backward_lead,
+                                 feed_back=None if surface_step is None else
+                                 (lambda r, hull, k: tracker.feed_back(
+                                     r, hull, surface_step(r.chi, tk.cameras, tk.masks(sel[k]))["chi"])),
+                                 progress=None if back_task is None else
+                                 (lambda k, n: bar.update(back_task, completed=k, total=n)))
+            rs = res["results"]
+            bw = {"n": np.array(F), "n_stretches": np.array(len(res["stretches"])), "index": res["index"],
+                  "kept": res["kept"],
+                  "chi": np.array([r.chi for r in rs]).reshape(-1, nd), "D": np.array([r.D for r in rs]),
+                  "Dst": np.array([r.Dst for r in rs]).reshape(-1, S),
+                  "seconds": np.array([[r.seconds[k] for k in STAGES] for r in rs]).reshape(-1, len(STAGES)),
+                  "outside": np.array([r.info["outside"] for r in rs]).reshape(-1, S),
+                  "unexplained": np.array([r.info["unexplained"] for r in rs])}
     finally:
         reader.shutdown(wait=True, cancel_futures=True)
         if bar is not None:
             bar.stop()
-    checkpoint(F)
-    rec = run_record(F)
+    final, rec = checkpoint(F, bw)
+    chi_f, D_f, Dst_f, sec_f, out_f, unex_f = final
     rec["seconds"]["wall"] = time.perf_counter() - t_start
     from ..io_utils import write_json
 
     write_json(out / "run.json", rec)
-    return TrackResult(out=out, frames=list(sel), chi=chi, joints=sk.points(chi), D=D, Dst=Dst, seconds=sec,
-                       computed=F - n0, fps=rec["fps"], run=rec, confidence=confidence(outside, unexplained))
+    return TrackResult(out=out, frames=list(sel), chi=chi_f, joints=sk.points(chi_f), D=D_f, Dst=Dst_f,
+                       seconds=sec_f, computed=F - n0, fps=rec["fps"], run=rec,
+                       confidence=confidence(out_f, unex_f))
+
+
+def _apply_backward(arrays, bw: dict | None, n_done: int):
+    """The forward results ``arrays = (chi, D, Dst, seconds, outside, unexplained)`` with the
+    backward pass's kept frames in place and its time added to the frames it re-tracked (copies;
+    the arrays themselves when ``bw`` is None or was computed for another frame count)."""
+    if bw is None or int(bw["n"]) != n_done:
+        return arrays
+    chi, D, Dst, sec, outside, unexplained = (np.array(a) for a in arrays)
+    idx, kept = np.asarray(bw["index"], np.int64), np.asarray(bw["kept"], bool)
+    np.add.at(sec, idx, bw["seconds"])
+    for k, i in enumerate(idx):
+        if kept[k]:
+            chi[i], D[i], Dst[i] = bw["chi"][k], bw["D"][k], bw["Dst"][k]
+            outside[i], unexplained[i] = bw["outside"][k], bw["unexplained"][k]
+    return chi, D, Dst, sec, outside, unexplained
 
 
 def _precarved(hulls, frame: int) -> Path | None:
@@ -1006,6 +1174,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
                    help="pose refinement after the search (default segments)")
     p.add_argument("--no-recover", action="store_true",
                    help="no label-free search for limbs that left the hull (hullcap.track.recover)")
+    p.add_argument("--no-backward", action="store_true",
+                   help="no backward pass over the low-confidence frames after the forward one")
     p.add_argument("--feedback", action="store_true",
                    help="the paper's loop: each tracked pose is refined by the surface stage before the next "
                         "frame (about 5x slower)")
@@ -1017,11 +1187,15 @@ def cli_main(args: argparse.Namespace) -> int:
     cfg = APFConfig(n_particles=args.particles, n_layers=args.layers)
     res = track_take(args.take, args.out, frames=args.frames, method=args.method, init_joints=init, config=cfg,
                      seed=args.seed, voxel_size=args.voxel_size, tolerance_px=args.tolerance_px,
-                     options=TrackOptions(icp=args.icp, recover=not args.no_recover, feedback=args.feedback),
+                     options=TrackOptions(icp=args.icp, recover=not args.no_recover, feedback=args.feedback,
+                                          backward=not args.no_backward),
                      template=args.template, progress=not args.no_progress)
     speed = f"{res.fps:.2f} frames/s" if len(res.frames) > 1 else "the template frame only"
     lost = int(np.sum(is_lost(res.confidence)))
-    print(f"tracked {len(res.frames)} frames ({res.computed} computed) into {res.out}: {speed}, "
+    back = res.run.get("backward")
+    n_mended = len(back["replaced_frames"]) if back else 0
+    mended = f", {n_mended} low-confidence frames mended backwards" if n_mended else ""
+    print(f"tracked {len(res.frames)} frames ({res.computed} computed) into {res.out}: {speed}{mended}, "
           f"mean D {100 * float(res.D.mean()):.2f} cm" + (f", tracking lost in {lost} frames (see tracking.npz)"
                                                           if lost else ""))
     return 0
