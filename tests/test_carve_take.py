@@ -83,3 +83,38 @@ def test_a_limb_severed_in_one_view_is_kept_by_the_fallback(run_take):
     assert near_hand(clean) > 20
     assert near_hand(strict) < 0.2 * near_hand(clean)
     assert near_hand(robust) >= 0.9 * near_hand(clean)
+
+
+def test_holed_masks_are_found_and_carved_with_one_miss(run_take, tmp_path, shared_data):
+    """Two holes per mask carve tunnels through the strict hull; masks_with_holes finds them (the
+    other cameras' silhouettes show body the hull lacks, and one miss explains it), the clean
+    take and a take with false-positive blobs stay strict, and the one-miss hull of the holed
+    take keeps the ground-truth interior the strict one loses."""
+    from hullcap.carve import HOLES_UNCOVERED, masks_with_holes
+    from hullcap.synth import Noise
+
+    clean = masks_with_holes(open_take(run_take))
+    assert clean["max_misses"] == 0 and len(clean["frames"]) == 3
+    assert max(max(u) for u in clean["uncovered"]) < 0.3 * HOLES_UNCOVERED  # measured: none
+    motion = shared_data / "motion/cmu/09_11.bvh"
+    # the whole run: the rig sized to it sees a small subject, on which 2 holes per mask are large
+    holed = synthesize(motion, tmp_path / "holed", frames=(1, 166), fps=30, rig="ring8", seed=1,
+                       noise=Noise(holes=2)).out
+    blobs = synthesize(motion, tmp_path / "blobs", frames=(1, 13), fps=30, rig="ring8", seed=1,
+                       noise=Noise(blobs=3)).out
+    tk = open_take(holed)
+    found = masks_with_holes(tk)
+    # measured: up to 2.6-6.5 % of a silhouette's inside uncovered by the strict hull per frame,
+    # 0.06 % at most with one miss; the blobs leave 2-3.6 % uncovered with one miss as without
+    assert found["max_misses"] == 1
+    assert masks_with_holes(open_take(blobs))["max_misses"] == 0
+    with np.load(holed / "groundtruth/meshes.npz") as z:
+        verts, faces = z["vertices"].astype(float), z["faces"]
+    for f in found["frames"]:
+        strict = carve_frame(tk, f, voxel_size=0.01, severed_fallback=False)
+        loose = carve_frame(tk, f, voxel_size=0.01, max_misses=1)
+        occ, _ = voxelize_mesh(verts[f], faces, 0.01, origin=strict.grid.origin, shape=strict.grid.shape)
+        occ_l, _ = voxelize_mesh(verts[f], faces, 0.01, origin=loose.grid.origin, shape=loose.grid.shape)
+        kept_strict, kept_loose = strict.dense()[occ].mean(), loose.dense()[occ_l].mean()
+        # measured at the first frame: 84.6 % strict, 98.7 % with one miss
+        assert kept_loose >= 0.97 and kept_strict < kept_loose - 0.05

@@ -326,10 +326,20 @@ def test_frames_with_a_severed_part_are_reported(scene, tmp_path):
     assert hits, "no camera's wrist hole severs a hand in this take"
     c, m = hits[0]
     write_mask(mask_path(take, cut_tk.cameras[c].name, f), m)
+    # strict carving asked for: left to decide, the take's hole check finds the hole at frame 2
+    # (one of the 3 frames it looks at) and carves every frame with one miss
     track_take(take, tmp_path / "out", frames=f"{cut_tk.frames[0]}:{cut_tk.frames[4]}", config=CFG,
-               options=OPTS, seed=3, template=tpl, progress=False)
+               options=OPTS, seed=3, template=tpl, max_misses=0, progress=False)
     with np.load(tmp_path / "out" / "tracking.npz") as z:
         assert z["severed_fallback"].tolist() == [False, False, True, False]
+    from hullcap.errors import HullcapWarning
+
+    with pytest.warns(HullcapWarning, match="masks have holes"):
+        track_take(take, tmp_path / "auto", frames=f"{cut_tk.frames[0]}:{cut_tk.frames[4]}", config=CFG,
+                   options=OPTS, seed=3, template=tpl, progress=False)
+    run = json.loads((tmp_path / "auto" / "run.json").read_text())
+    assert run["params"]["max_misses"] == 1
+    assert run["holes_check"]["frames"] == [cut_tk.frames[k] for k in (0, 2, 3)]
     assert json.loads((tmp_path / "out" / "run.json").read_text())["severed_fallback_frames"] == [f]
 
 

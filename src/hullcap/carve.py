@@ -51,6 +51,7 @@ from .volume import VoxelGrid, grid_covering
 
 __all__ = [
     "Hull",
+    "masks_with_holes",
     "carve",
     "carve_dense_numpy",
     "bounding_box_from_cameras",
@@ -1334,6 +1335,84 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
             warnings.warn(f"{where}: the hull reaches the edge of the carving volume at {', '.join(faces)}: the "
                           "subject leaves it and is cut there", HullcapWarning, stacklevel=2)
     return hull
+
+
+#: :func:`masks_with_holes` calls a frame's masks holed when, in at least 2 cameras, more than
+#: this fraction of the silhouette (pixels at least 2 px inside its edge) is not covered by the
+#: strict hull and the one-miss hull covers at least half of that. Measured (ring8, 1 cm): clean
+#: synthetic frames (07_01 walk, 09_11 run, 55_01 dance) leave none; eroded masks (``erode=2``)
+#: at most 0.07 %; false-positive blobs (``blobs=3``) 1.5-3.3 %, which the one-miss hull does
+#: not cover either; 2 holes per mask (``--noise holes=2``) 1-6.5 % on the 09_11 run (small
+#: silhouettes: the rig is sized to the whole run), 0.03-0.36 % on its first 12 frames (large
+#: ones). One miss is no free lunch: on the clean 07_01 walk (seeds 0-1) it tracks to 30.5 and
+#: 28.8 mm against 17.7 and 18.2 strict; on the holed run 42 mm against 62 (seeds 0-2). So only
+#: clear holes switch.
+HOLES_UNCOVERED = 0.005
+
+
+def masks_with_holes(take, frames=None, *, voxel_size: float = 0.01, tolerance_px: float = DEFAULT_TOLERANCE_PX,
+                     n_check: int = 3) -> dict:
+    """Whether a take's masks have holes (background inside the subject), from ``n_check`` of its
+    ``frames`` (take frame numbers; default all), spread evenly, the first included.
+
+    A hole in one camera's mask carves a tunnel through the strict hull (every camera must agree),
+    and the other cameras' silhouettes then show body inside them that the hull lacks; the
+    template built from such a hull and the tracker's targets have the tunnels too. One miss
+    allowed closes them (at the cost of some phantom volume where the cones meet: about 20 % more
+    voxels on clean ring8 frames), so it is chosen for the whole take, every frame alike, when a
+    checked frame is holed (:data:`HOLES_UNCOVERED`). Only pixels 2 px inside a silhouette's edge
+    count: at the edge the voxels' discretization leaves a few uncovered on clean frames.
+    False-positive blobs leave their own pixels uncovered, but the one-miss hull does not cover
+    them either, so they do not count. With fewer than :data:`SEVERED_MIN_CAMERAS` cameras one
+    miss leaves too much phantom volume and the answer is always no.
+
+    Returns ``{"max_misses": 0 or 1, "frames": [checked frames], "uncovered": [per frame (C,)
+    inner fractions the strict hull leaves], "uncovered_one_miss": [the same for the one-miss
+    hull, where it was carved]}``.
+    """
+    import cv2
+
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+
+    def shell(h: Hull) -> Hull:
+        # a solid's silhouette is its boundary voxels' (a ray through it enters by one): 4x fewer
+        occ, lo = h.occupancy_box()
+        pad = np.pad(occ, 1)
+        inner = occ.copy()
+        for a in range(3):
+            for d in (0, 2):
+                inner &= np.take(pad, np.arange(d, d + occ.shape[a]), axis=a)[
+                    tuple(slice(1, 1 + occ.shape[b]) if b != a else slice(None) for b in range(3))]
+        return Hull(h.grid, np.argwhere(occ & ~inner) + lo)
+
+    def uncovered(h: Hull, cams, inner, n_sil) -> np.ndarray:
+        seen = render_hull_masks(shell(h), cams)
+        return np.array([np.count_nonzero(i & ~r) / max(n, 1) for i, r, n in zip(inner, seen, n_sil)])
+
+    sel = list(take.frames if frames is None else frames)
+    pick = sorted({sel[int(round(k))] for k in np.linspace(0, len(sel) - 1, max(1, min(n_check, len(sel))))})
+    out = {"max_misses": 0, "frames": pick, "uncovered": [], "uncovered_one_miss": []}
+    for f in pick:
+        masks = take.masks(f)
+        keep = [i for i, m in enumerate(masks) if m is not None]
+        if len(keep) < SEVERED_MIN_CAMERAS:
+            continue
+        cams, ms = [take.cameras[i] for i in keep], [masks[i] for i in keep]
+        inner = [cv2.erode(m.view(np.uint8), disc).astype(bool) for m in ms]
+        n_sil = [np.count_nonzero(m) for m in ms]
+        strict = carve_frame(take, f, masks=masks, voxel_size=voxel_size, tolerance_px=tolerance_px,
+                             severed_fallback=False)
+        u0 = uncovered(strict, cams, inner, n_sil)
+        out["uncovered"].append([round(float(u), 5) for u in u0])
+        if np.count_nonzero(u0 > HOLES_UNCOVERED) < 2:
+            continue
+        loose = carve_frame(take, f, masks=masks, voxel_size=voxel_size, tolerance_px=tolerance_px, max_misses=1)
+        u1 = uncovered(loose, cams, inner, n_sil)
+        out["uncovered_one_miss"].append([round(float(u), 5) for u in u1])
+        # holes, not blobs: one miss explains what the strict hull left uncovered
+        if np.count_nonzero((u0 > HOLES_UNCOVERED) & (u1 <= 0.5 * u0)) >= 2:
+            out["max_misses"] = 1
+    return out
 
 
 def carve_take(take_path, out, *, frames: str | None = None, progress: bool = False, **kw) -> list[Path]:

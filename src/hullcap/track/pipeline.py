@@ -881,7 +881,8 @@ def track_backward(tracker: "Tracker", hull_of, frames, chi, D, outside, unexpla
 def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=None,
                config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
                options: TrackOptions | None = None, template=None, hulls=None,
-               tolerance_px: float | None = None, progress: bool = True) -> TrackResult:
+               tolerance_px: float | None = None, max_misses: int | None = None,
+               progress: bool = True) -> TrackResult:
     """Track the skeleton through ``take`` (a :class:`hullcap.take.Take` or its folder) into ``out``.
 
     frames: None (all), ``"A:B"`` (take frame numbers, B excluded) or a list; the first is the
@@ -897,7 +898,10 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     tolerance_px: the carving's silhouette tolerance (pixels; None: 1, the pipeline's default): a
     voxel counts as inside a camera's silhouette within that many pixels of it, so that thin
     parts survive small calibration errors (raise it for a rig calibrated to a few pixels);
-    progress: a progress bar.
+    max_misses: 0 (every camera must see a voxel), 1 (all but one) or None (the default: 1 when
+    the masks have holes, :func:`hullcap.carve.masks_with_holes`, checked on 3 frames, with a
+    :class:`~hullcap.errors.HullcapWarning`; run.json's ``holes_check`` gives the figures), for
+    the template and every frame alike; progress: a progress bar.
 
     Re-running with the same parameters resumes from ``out/checkpoint.npz`` (finished frames
     are not recomputed); other parameters raise :class:`HullcapError`. Returns a
@@ -919,6 +923,23 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         raise HullcapError(f"{out}: output path is a file, not a folder")
     out.mkdir(parents=True, exist_ok=True)
     sel = _select_frames(tk, frames)
+    holes = None
+    if max_misses is None:
+        from ..carve import masks_with_holes
+
+        holes = masks_with_holes(tk, sel, voxel_size=voxel_size, tolerance_px=tol)
+        max_misses = holes["max_misses"]
+        if max_misses:
+            import warnings
+
+            from ..errors import HullcapWarning
+
+            warnings.warn(f"{tk.root}: the masks have holes (the strict hull leaves "
+                          f"{100 * max(max(u) for u in holes['uncovered']):.1f} % of a silhouette uncovered at "
+                          f"frames {holes['frames']}): carving every frame with one miss allowed", HullcapWarning,
+                          stacklevel=2)
+    elif max_misses not in (0, 1):
+        raise HullcapError(f"track: max_misses must be 0, 1 or None (decide from the masks), got {max_misses!r}")
     cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
     opts = TrackOptions() if options is None else options
     opts.validate()
@@ -938,7 +959,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         joints_arg, joints_desc = _joints_arg(init_joints)
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
-              "tolerance_px": tol, "apf": _config_dict(cfg),
+              "tolerance_px": tol, "max_misses": int(max_misses), "apf": _config_dict(cfg),
               "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}}
     fingerprint = _fingerprint(params)
 
@@ -955,8 +976,8 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         tpl = given
         tpl.save(tpl_dir)
     elif tpl is None:
-        tpl = build_template(tk, frame=sel[0], voxel_size=voxel_size, joints=joints_arg, seed=seed,
-                             carve_options={"tolerance_px": tol})
+        tpl = build_template(tk, frame=sel[0], voxel_size=voxel_size, max_misses=int(max_misses), joints=joints_arg,
+                             seed=seed, carve_options={"tolerance_px": tol})
         tpl.save(tpl_dir)
         ckpt = None
     t_template = time.perf_counter() - t0
@@ -1000,7 +1021,8 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                 "seconds_per_frame": {s: float(v) for s, v in zip(STAGES, per)},
                 "fps": fps, "frames_computed_this_run": n_done - n0,
                 "mean_D_cm": float(D[:n_done].mean() * 100.0) if n_done else None,
-                "severed_fallback_frames": [int(sel[k]) for k in np.flatnonzero(severed[:n_done])]}
+                "severed_fallback_frames": [int(sel[k]) for k in np.flatnonzero(severed[:n_done])],
+                "holes_check": holes}
 
     def checkpoint(n_done: int, bw: dict | None = None) -> tuple:
         # the forward results, and the backward pass's frames (bw) once it ran: a longer re-run
@@ -1044,7 +1066,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
             t0 = time.perf_counter()
             masks = ahead.pop(i).result() if i in ahead else None
             read_ahead(i + 1)
-            hull = _frame_hull(tk, f, voxel_size, hulls, tol, masks)
+            hull = _frame_hull(tk, f, voxel_size, hulls, tol, masks, int(max_misses))
             t_carve = time.perf_counter() - t0
             if i == 0:
                 r = tracker.first(hull, rng)
@@ -1071,7 +1093,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
             checkpoint(F)  # the forward pass is safe before the backward one starts
 
             def hull_of(k):
-                return _frame_hull(tk, sel[k], voxel_size, hulls, tol)
+                return _frame_hull(tk, sel[k], voxel_size, hulls, tol, None, int(max_misses))
 
             back_task = None
             if bar is not None:
@@ -1128,14 +1150,18 @@ def _precarved(hulls, frame: int) -> Path | None:
     return path if path is not None and path.is_file() else None
 
 
-def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, masks=None):
+def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, masks=None, max_misses: int = 0):
     """The visual hull of ``frame``: from ``hulls/<frame:06d>.npz`` when a pre-carved folder
     (:func:`hullcap.carve.carve_take`, e.g. spread over workers by ``hullcap batch``) has it with
     this run's voxel size and tolerance, otherwise carved here (the same rule either way) from
-    ``masks`` (the frame's, already read) or the take's files."""
+    ``masks`` (the frame's, already read) or the take's files; ``max_misses`` 1: one miss
+    allowed (holed masks, :func:`hullcap.carve.masks_with_holes`), and a pre-carved strict hull
+    is carved again."""
     from ..carve import Hull, carve_frame
 
     path = _precarved(hulls, frame)
+    if path is not None and max_misses and Hull.load_npz(path).info.get("max_misses", 0) != max_misses:
+        path = None
     if path is not None:
         hull = Hull.load_npz(path)
         tol = hull.info.get("tolerance_px")
@@ -1144,7 +1170,8 @@ def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, m
             raise HullcapError(f"{path}: carved with {hull.grid.voxel_size} m voxels and {tol} px tolerance, "
                                f"this run needs {voxel_size} m and {tolerance_px} px")
         return hull
-    return carve_frame(tk, frame, voxel_size=voxel_size, tolerance_px=tolerance_px, masks=masks)
+    return carve_frame(tk, frame, voxel_size=voxel_size, tolerance_px=tolerance_px, masks=masks,
+                       **({"max_misses": max_misses} if max_misses else {}))
 
 
 # =========================================================================== CLI
