@@ -1371,19 +1371,14 @@ def masks_with_holes(take, frames=None, *, voxel_size: float = 0.01, tolerance_p
     hull, where it was carved]}``.
     """
     import cv2
+    from scipy import ndimage
 
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
 
     def shell(h: Hull) -> Hull:
         # a solid's silhouette is its boundary voxels' (a ray through it enters by one): 4x fewer
         occ, lo = h.occupancy_box()
-        pad = np.pad(occ, 1)
-        inner = occ.copy()
-        for a in range(3):
-            for d in (0, 2):
-                inner &= np.take(pad, np.arange(d, d + occ.shape[a]), axis=a)[
-                    tuple(slice(1, 1 + occ.shape[b]) if b != a else slice(None) for b in range(3))]
-        return Hull(h.grid, np.argwhere(occ & ~inner) + lo)
+        return Hull(h.grid, np.argwhere(occ & ~ndimage.binary_erosion(occ)) + lo)
 
     def uncovered(h: Hull, cams, inner, n_sil) -> np.ndarray:
         seen = render_hull_masks(shell(h), cams)

@@ -1160,10 +1160,10 @@ def _frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, m
     from ..carve import Hull, carve_frame
 
     path = _precarved(hulls, frame)
-    if path is not None and max_misses and Hull.load_npz(path).info.get("max_misses", 0) != max_misses:
-        path = None
-    if path is not None:
-        hull = Hull.load_npz(path)
+    hull = None if path is None else Hull.load_npz(path)
+    if hull is not None and max_misses and hull.info.get("max_misses", 0) != max_misses:
+        hull = None
+    if hull is not None:
         tol = hull.info.get("tolerance_px")
         if (abs(hull.grid.voxel_size - voxel_size) > 1e-12 or tol is None
                 or abs(float(tol) - tolerance_px) > 1e-12):
