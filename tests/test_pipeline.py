@@ -146,3 +146,13 @@ def test_carving_tolerance_for_an_imperfect_calibration(tmp_path):
         with np.load(out / "template" / "template.npz") as z:
             voxels[tol] = len(z["voxel_labels"])
     assert 3.0 in voxels and (1.0 not in voxels or voxels[3.0] > 1.05 * voxels[1.0])
+
+
+def test_demo_json_prints_the_metrics_alone(tmp_path, capsys):
+    """`hullcap demo --json`: stdout is one JSON object (no progress bars or tables), so that it
+    pipes into a JSON reader. The demo take is pre-rendered short here (the demo renders it only
+    when the folder has none)."""
+    synthesize(demo_clip_path(), tmp_path / "take", frames=(0, 4), fps=30, rig="ring8", seed=0)
+    assert main(["demo", "--out", str(tmp_path), "--frames", "0:3", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["frames"] == 3 and doc["mpjpe_mm"] < 60.0

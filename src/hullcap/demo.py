@@ -20,36 +20,39 @@ def demo_clip_path() -> Path:
     return Path(str(resources.files("hullcap.data").joinpath(DEMO_CLIP)))
 
 
-def make_demo_take(out: str | Path, *, rig: str = "ring8", seed: int = 0) -> Path:
+def make_demo_take(out: str | Path, *, rig: str = "ring8", seed: int = 0, progress: bool = True) -> Path:
     """Render the embedded demo take into ``out`` (skipped when a complete take is already there)."""
     from .synth import synthesize
 
     out = Path(out)
     if (out / "take.json").is_file():
         return out
-    synthesize(demo_clip_path(), out, frames=(0, None), fps=30.0, rig=rig, seed=seed, progress=True)
+    synthesize(demo_clip_path(), out, frames=(0, None), fps=30.0, rig=rig, seed=seed, progress=progress)
     return out
 
 
-def run_demo(out: str | Path = "hullcap-demo", *, frames: str | None = None, seed: int = 0) -> dict:
-    """Render the demo take into ``out/take`` and run the pipeline into ``out/run``; returns the metrics."""
+def run_demo(out: str | Path = "hullcap-demo", *, frames: str | None = None, seed: int = 0,
+             progress: bool = True) -> dict:
+    """Render the demo take into ``out/take`` and run the pipeline into ``out/run``; returns the
+    metrics. ``progress``: progress bars and the summary table (on stdout)."""
     from .pipeline import run_take
 
     out = Path(out)
-    take = make_demo_take(out / "take", seed=seed)
-    return run_take(take, out / "run", frames=frames, seed=seed)
+    take = make_demo_take(out / "take", seed=seed, progress=progress)
+    return run_take(take, out / "run", frames=frames, seed=seed, progress=progress)
 
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="hullcap-demo", help="folder for the demo take and run (default ./hullcap-demo)")
     p.add_argument("--frames", help="START:STOP of the take's frames (default all 60)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object, and nothing else")
 
 
 def cli_main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    metrics = run_demo(args.out, frames=args.frames, seed=args.seed)
+    # --json: stdout carries the JSON object alone (no bars, no table), for a pipe
+    metrics = run_demo(args.out, frames=args.frames, seed=args.seed, progress=not args.json)
     if args.json:
         print(json.dumps(metrics))
         return 0
