@@ -459,16 +459,10 @@ class Skeleton:
         axis is appended and dropped (a starting guess). None for non-canonical axes.
         """
         cols = [c for c in self.segment_dofs(segment) if c >= 3]
-        A = self.axes_canonical[cols]
-        letters, signs = [], []
-        for a in A:
-            nz = np.flatnonzero(np.abs(a) > 1e-12)
-            if len(nz) != 1:
-                return None
-            letters.append(nz[0])
-            signs.append(np.sign(a[nz[0]]))
-        if len(set(letters)) != len(letters):
+        parsed = self._axis_letters(cols)
+        if parsed is None:
             return None
+        letters, signs = parsed
         R_local = self.R_body.T @ R_world @ self.R_body
         if len(letters) == 1:
             a = np.zeros(3)
@@ -502,8 +496,10 @@ class Skeleton:
         carry it all the same, and the hull barely tells the two apart: turning the upper arm
         about its own bone moves none of the joints, only the cylinder's surface about its axis.
         So a fit or a search leaves it where it happens to go: on the 07_01 walk the tracked
-        right elbow's ``rz`` wandered over 40 ± 40° against a truth of 2 ± 2.5° (its twist
-        fitted to the ground-truth mesh), the shoulder's ``rz`` turned the other way.
+        right elbow's ``rz`` ran 36 ± 34° (seed 0) and 41 ± 41° (seed 2) against a truth of
+        2.4 ± 2.5° (poses fitted to the ground-truth joints and to markers placed by the
+        ground-truth mesh's segment rotations), the shoulder's ``rz`` turning the other way;
+        11 ± 26° and −4 ± 24° with this applied after every tracking pass.
 
         With ``b`` the parent bone's direction (parent joint to this joint, rest) and τ the
         twist about ``b`` of the joint's rotation (swing-twist split), the joint's rotation
@@ -538,10 +534,9 @@ class Skeleton:
             out[ok] = cand[ok]
         return out.reshape(chi.shape)
 
-    def _euler_sequence(self, cols):
-        """(letters, signs) of three DOFs about distinct canonical axes, else None."""
-        if len(cols) != 3:
-            return None
+    def _axis_letters(self, cols):
+        """``(letters, signs)`` of DOFs ``cols`` when each turns about a distinct canonical axis
+        (letters 0, 1, 2 for x, y, z; signs ±1 (k,)), else None."""
         letters, signs = [], []
         for a in self.axes_canonical[cols]:
             nz = np.flatnonzero(np.abs(a) > 1e-12)
@@ -549,7 +544,11 @@ class Skeleton:
                 return None
             letters.append(int(nz[0]))
             signs.append(float(np.sign(a[nz[0]])))
-        return (letters, np.array(signs)) if len(set(letters)) == 3 else None
+        return (letters, np.array(signs)) if len(set(letters)) == len(letters) else None
+
+    def _euler_sequence(self, cols):
+        """:meth:`_axis_letters` of a joint with three DOFs, else None."""
+        return self._axis_letters(cols) if len(cols) == 3 else None
 
     def _angles(self, R_world: np.ndarray, seq, near: np.ndarray) -> np.ndarray:
         """Angles (N, 3) of a 3-DOF joint (``seq`` from :meth:`_euler_sequence`) for rotations
