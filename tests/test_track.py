@@ -334,7 +334,7 @@ def test_frames_with_a_severed_part_are_reported(scene, tmp_path):
         assert z["severed_fallback"].tolist() == [False, False, True, False]
     from hullcap.errors import HullcapWarning
 
-    with pytest.warns(HullcapWarning, match="masks have holes"):
+    with pytest.warns(HullcapWarning, match="holes in the masks"):
         track_take(take, tmp_path / "auto", frames=f"{cut_tk.frames[0]}:{cut_tk.frames[4]}", config=CFG,
                    options=OPTS, seed=3, template=tpl, progress=False)
     run = json.loads((tmp_path / "auto" / "run.json").read_text())

@@ -1363,8 +1363,11 @@ def masks_with_holes(take, frames=None, *, voxel_size: float = 0.01, tolerance_p
     checked frame is holed (:data:`HOLES_UNCOVERED`). Only pixels 2 px inside a silhouette's edge
     count: at the edge the voxels' discretization leaves a few uncovered on clean frames.
     False-positive blobs leave their own pixels uncovered, but the one-miss hull does not cover
-    them either, so they do not count. With fewer than :data:`SEVERED_MIN_CAMERAS` cameras one
-    miss leaves too much phantom volume and the answer is always no.
+    them either, so they do not count. A calibration off by more than the carving tolerance
+    looks the same (one camera's cone misses part of the body: 0.3° and 5 mm leave 6-10 % of
+    the inside uncovered on the demo clip at 1-3 px), and one miss is the remedy there too. With
+    fewer than :data:`SEVERED_MIN_CAMERAS` cameras one miss leaves too much phantom volume and
+    the answer is always no.
 
     Returns ``{"max_misses": 0 or 1, "frames": [checked frames], "uncovered": [per frame (C,)
     inner fractions the strict hull leaves], "uncovered_one_miss": [the same for the one-miss

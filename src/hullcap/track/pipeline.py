@@ -899,7 +899,9 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     voxel counts as inside a camera's silhouette within that many pixels of it, so that thin
     parts survive small calibration errors (raise it for a rig calibrated to a few pixels);
     max_misses: 0 (every camera must see a voxel), 1 (all but one) or None (the default: 1 when
-    the masks have holes, :func:`hullcap.carve.masks_with_holes`, checked on 3 frames, with a
+    the masks have holes, :func:`hullcap.carve.masks_with_holes`, checked on 3 frames (a
+    calibration off by more than the tolerance looks the same to it, and one miss helps there
+    too), with a
     :class:`~hullcap.errors.HullcapWarning`; run.json's ``holes_check`` gives the figures), for
     the template and every frame alike; progress: a progress bar.
 
@@ -934,9 +936,10 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
 
             from ..errors import HullcapWarning
 
-            warnings.warn(f"{tk.root}: the masks have holes (the strict hull leaves "
-                          f"{100 * max(max(u) for u in holes['uncovered']):.1f} % of a silhouette uncovered at "
-                          f"frames {holes['frames']}): carving every frame with one miss allowed", HullcapWarning,
+            warnings.warn(f"{tk.root}: the strict hull leaves up to "
+                          f"{100 * max(max(u) for u in holes['uncovered']):.1f} % of a silhouette's inside uncovered "
+                          f"at frames {holes['frames']} (holes in the masks, or a calibration off by more than the "
+                          f"{tol:g} px tolerance): carving every frame with one miss allowed", HullcapWarning,
                           stacklevel=2)
     elif max_misses not in (0, 1):
         raise HullcapError(f"track: max_misses must be 0, 1 or None (decide from the masks), got {max_misses!r}")
