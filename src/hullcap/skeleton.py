@@ -408,10 +408,7 @@ class Skeleton:
             for c in np.flatnonzero(self.dof_segment == s):
                 if c < 3:
                     continue
-                w = self.axes[c]
-                K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-                th = chi[:, c][:, None, None]
-                Rd = eye + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)  # Rodrigues
+                Rd = _rodrigues(self.axes[c], chi[:, c])
                 td = J - Rd @ J
                 tm = np.einsum("nij,nj->ni", Rm, td) + tm
                 Rm = Rm @ Rd

@@ -1108,14 +1108,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                                      r, hull, surface_step(r.chi, tk.cameras, tk.masks(sel[k]))["chi"])),
                                  progress=None if back_task is None else
                                  (lambda k, n: bar.update(back_task, completed=k, total=n)))
-            rs = res["results"]
-            bw = {"n": np.array(F), "n_stretches": np.array(len(res["stretches"])), "index": res["index"],
-                  "kept": res["kept"],
-                  "chi": np.array([r.chi for r in rs]).reshape(-1, nd), "D": np.array([r.D for r in rs]),
-                  "Dst": np.array([r.Dst for r in rs]).reshape(-1, S),
-                  "seconds": np.array([[r.seconds[k] for k in STAGES] for r in rs]).reshape(-1, len(STAGES)),
-                  "outside": np.array([r.info["outside"] for r in rs]).reshape(-1, S),
-                  "unexplained": np.array([r.info["unexplained"] for r in rs])}
+            bw = _backward_arrays(res, F, nd, S)
     finally:
         reader.shutdown(wait=True, cancel_futures=True)
         if bar is not None:
@@ -1129,6 +1122,20 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     return TrackResult(out=out, frames=list(sel), chi=chi_f, joints=sk.points(chi_f), D=D_f, Dst=Dst_f,
                        seconds=sec_f, computed=F - n0, fps=rec["fps"], run=rec,
                        confidence=confidence(out_f, unex_f))
+
+
+def _backward_arrays(res: dict, F: int, n_dofs: int, S: int) -> dict:
+    """:func:`track_backward`'s result as the checkpoint's ``bw_*`` arrays: ``n`` the frame
+    count it ran for, ``n_stretches``, ``index`` and ``kept`` (K,), and per re-tracked frame its
+    ``chi``, ``D``, ``Dst``, ``seconds`` (per stage), ``outside`` and ``unexplained``."""
+    rs = res["results"]
+    return {"n": np.array(F), "n_stretches": np.array(len(res["stretches"])), "index": res["index"],
+            "kept": res["kept"],
+            "chi": np.array([r.chi for r in rs]).reshape(-1, n_dofs), "D": np.array([r.D for r in rs]),
+            "Dst": np.array([r.Dst for r in rs]).reshape(-1, S),
+            "seconds": np.array([[r.seconds[k] for k in STAGES] for r in rs]).reshape(-1, len(STAGES)),
+            "outside": np.array([r.info["outside"] for r in rs]).reshape(-1, S),
+            "unexplained": np.array([r.info["unexplained"] for r in rs])}
 
 
 def _apply_backward(arrays, bw: dict | None, n_done: int):
