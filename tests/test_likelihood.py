@@ -260,18 +260,19 @@ def test_knn_grid_exact():
     g = KnnGrid(P, 0.02, 0.04)
     nodes = np.indices(g.shape).reshape(3, -1).T * g.spacing + g.origin
     d4, _ = cKDTree(P).query(nodes, k=4)
-    r = g.records.astype(float)
-    stored = np.stack([r[:, 0:4], r[:, 4:8], r[:, 8:12]], -1) * g.spacing + g.origin
-    assert np.abs(np.sqrt(((stored - nodes[:, None]) ** 2).sum(-1)) - d4).max() < 1e-6
+    stored = g.candidates() * g.spacing + g.origin
+    # stored to 1/1024 of the 2 cm spacing: 0.01 mm per coordinate
+    assert np.abs(np.sqrt(((stored - nodes[:, None]) ** 2).sum(-1)) - d4).max() < 2e-5
     inside = rng.uniform(-0.12, 0.12, (5000, 3))
     true = cKDTree(P).query(inside)[0]
     got = g.query(inside)
-    assert np.all(got >= true - 1e-7)
-    assert np.mean(got - true < 1e-7) > 0.95 and np.mean(got - true) < 2e-4
+    q = np.sqrt(3) / 2 * g.spacing / g.scale  # the rounding's reach: 0.017 mm
+    assert g.scale == 1024 and np.all(got >= true - q)
+    assert np.mean(got - true < q) > 0.95 and np.mean(got - true) < 2e-4
     far = rng.uniform(-1, 1, (500, 3))
-    assert np.all(g.query(far) >= cKDTree(P).query(far)[0] - 1e-7)
+    assert np.all(g.query(far) >= cKDTree(P).query(far)[0] - q)
     one = KnnGrid(P[:2], 0.02, 0.02)  # fewer points than K: the records repeat the nearest
-    assert np.allclose(one.query(P[:2]), 0, atol=1e-7)
+    assert np.allclose(one.query(P[:2]), 0, atol=q)
 
 
 def test_knn_grid_solid(case):
@@ -336,3 +337,28 @@ def test_input_errors(case):
         L.set_target(*case["tgt"], tgt_dense=(case["tgt"][0][:10], case["tgt"][1][:10]))
     with pytest.raises(HullcapError, match="spacing"):
         Likelihood(p1, l1, spacing=0.0)
+
+
+def test_record_format():
+    """Records hold uint16 coordinates at a power-of-two scale that keeps every node of the grid
+    in range: integers (solid nodes) exact, other points rounded to 1/scale grid units; a grid
+    hundreds of nodes long (a 3 m limb at 1 cm) still answers as the exact search does."""
+    from scipy.spatial import cKDTree
+    from hullcap.track.likelihood import decode_records, record_scale
+    assert record_scale((10, 10, 10)) == 1024 and record_scale((64, 2, 2)) == 1024
+    assert record_scale((65, 2, 2)) == 512 and record_scale((2, 2, 600)) == 64
+    rng = np.random.default_rng(3)
+    P = np.c_[np.linspace(0, 3, 400), rng.normal(0, 0.02, (400, 2))]
+    g = KnnGrid(P, 0.01, 0.02)
+    assert g.shape.max() > 300 and g.scale == 128
+    assert g.records.dtype == np.uint32 and g.records.shape == (g.n_nodes, 8)
+    x = P[rng.integers(0, 400, 3000)] + rng.normal(0, 0.01, (3000, 3))
+    true = cKDTree(P).query(x)[0]
+    got = g.query(x)
+    q = np.sqrt(3) / 2 * g.spacing / g.scale
+    assert np.all(got >= true - q) and np.mean(got - true < q) > 0.99
+    # a solid's nodes are integers, stored exactly
+    ijk = np.indices((5, 6, 7)).reshape(3, -1).T
+    solid = KnnGrid(ijk * 0.01, 0.01, 0.0)
+    c = decode_records(solid.records, solid.scale)
+    assert np.array_equal(c, np.rint(c)) and np.array_equal(c[:, 0], ijk)

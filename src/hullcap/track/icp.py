@@ -47,6 +47,7 @@ from numba import njit, prange
 
 from ..errors import HullcapError
 from ..labelling import label_order
+from .likelihood import _candidate, _record_scale
 
 __all__ = [
     "METHODS",
@@ -87,8 +88,7 @@ def grid_nearest_numpy(grid, points: np.ndarray, M: np.ndarray | None = None) ->
     u = (W - grid.origin) / grid.spacing
     node = np.floor(np.clip(u, 0, grid.shape - 1) + 0.5).astype(np.int64)
     g = (node[:, 0] * grid.shape[1] + node[:, 1]) * grid.shape[2] + node[:, 2]
-    r = grid.records[g].astype(np.float64)
-    cand = np.stack([r[:, 0:4], r[:, 4:8], r[:, 8:12]], axis=-1)  # (K, 4, 3)
+    cand = grid.candidates(g)  # (K, 4, 3)
     d2 = ((cand - u[:, None, :]) ** 2).sum(-1)
     k = np.argmin(d2, axis=1)  # first of equals, as the kernel
     best = cand[np.arange(len(P)), k]
@@ -107,12 +107,11 @@ def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, wx, wy, wz):
     iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
     iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
     g = off + (ix * ny + iy) * nz + iz
+    iq = 1.0 / _record_scale(nx, ny, nz)
     best = 1e300
     bx, by, bz = 0.0, 0.0, 0.0
     for t in range(4):
-        cx = np.float64(rec[g, t])
-        cy = np.float64(rec[g, 4 + t])
-        cz = np.float64(rec[g, 8 + t])
+        cx, cy, cz = _candidate(rec, g, t, iq)
         d = (cx - ux) ** 2 + (cy - uy) ** 2 + (cz - uz) ** 2
         if d < best:
             best, bx, by, bz = d, cx, cy, cz

@@ -31,21 +31,24 @@ Two implementations:
   looks them up and accumulates ``Dst`` for all particles in one call.
 
 The grids (:class:`KnnGrid`) are not distance fields but *candidate* grids: every node
-``origin + ijk·spacing`` stores the 4 points nearest to it (exact: a bounded z-sorted sweep),
-64 bytes per node. A query goes to its nearest node and returns its distance to the nearest of
-that node's 4 points: the distance to a real point, so never below the true nearest-point distance
-and equal to it whenever the query's nearest point is among its node's 4 nearest. At the default
-2 cm spacing (benchmarks/bench_likelihood.py, adult-sized capsule body, 2 % samples) the fast D is
-0.03 mm above the reference near the optimum (D ≈ 21–25 mm there), 0.15 mm for particles 10° off
-and 0.6 mm for 30° off; particle ranking Spearman ≥ 0.9998; 8 MB of grids; ~20 µs per particle on
-one core. A query outside the grid uses the nearest boundary node: still the distance to a real
-point, only less often the nearest one. Dense voxel sets get grids at their own voxel spacing,
-built as solids from an exact feature transform (:func:`hullcap.distance.feature_transform`,
-:func:`_solid_records`):
-an occupied node answers itself, any other node holds its own nearest voxel and those of its face
+``origin + ijk·spacing`` stores the 4 points nearest to it (exact: a bounded z-sorted sweep), as
+uint16 coordinates in 32 bytes per node (to 1/1024 of the spacing on grids of up to 64 nodes an
+axis; integers, the nodes of a solid, exact). A query goes to its nearest node and returns its
+distance to the nearest of that node's 4 points: the distance to a real point (to within the
+rounding, 0.017 mm at 2 cm), so never below the true nearest-point distance and equal to it
+whenever the query's nearest point is among its node's 4 nearest. At the default 2 cm spacing
+(benchmarks/bench_likelihood.py, adult-sized capsule body, 2 % samples) the fast D is 0.03 mm above
+the reference near the optimum (D ≈ 21–25 mm there), 0.15 mm for particles 10° off and 0.6 mm for
+30° off (the rounding changes D by 2e-6 mm); particle ranking Spearman ≥ 0.9998; 4 MB of grids;
+~36 µs per particle on one core of this project's 2-core machine (60 µs with the float32 records
+of 64 bytes before: the kernel is bound by its gathers, 12 a lookup then, 6 now). A query outside
+the grid uses the nearest boundary node: still the distance to a real point, only less often the
+nearest one. Dense voxel sets get grids at their own voxel spacing, built as solids from an exact
+feature transform (:func:`hullcap.distance.feature_transform`, :func:`_solid_records`): an
+occupied node answers itself, any other node holds its own nearest voxel and those of its face
 neighbours. Lookups are then exact for 99.3–99.7 % of queries within 2 cm of a segment (the rest
-0.008 mm too far on average), and a whole labelled hull (15 grids, ~570 k nodes) takes ~35 ms
-instead of the ~300 ms of the z-sorted sweep.
+0.008 mm too far on average), and a whole labelled hull (15 grids, ~410–570 k nodes) takes ~18 ms
+on two threads (it was ~35 ms) instead of the ~300 ms of the z-sorted sweep.
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ from ..errors import HullcapError
 from ..labelling import label_order
 
 __all__ = ["C1", "C2", "DEFAULT_MARGIN", "DEFAULT_SPACING", "DENSE_MARGIN", "K", "N_SEGMENTS", "KnnGrid",
-           "Likelihood", "reference_distances", "weights"]
+           "Likelihood", "decode_records", "record_scale", "reference_distances", "weights"]
 
 #: Punishment (metres) of a segment with no target voxels (paper: 30 cm).
 C1 = 0.30
@@ -77,8 +80,14 @@ DENSE_MARGIN = 0.03
 #: Points kept per node (the kernel's unrolled loop is written for this many).
 K = 4
 
-# A node's record: x[0:4], y[4:8], z[8:12] in grid units, padded to one 64-byte cache line.
-_REC = 16
+# A node's record: 8 uint32 words (32 bytes, half a cache line). Words 0-1 hold the 4 candidates'
+# x, words 2-3 their y, words 4-5 their z, each as a uint16 (candidate t in word t // 2, its low
+# half for even t) counting 1/q grid units, q = _record_scale(shape); words 6-7 are padding.
+# Half the bytes and half the gathers of float32 coordinates: the kernel's lookups are bound by
+# the gathers (benchmarks/bench_likelihood.py: 38 against 63 us per evaluation on one core).
+_REC = 8
+_LO16 = np.uint32(0xFFFF)
+_SH16 = np.uint32(16)
 # Above this many points a set on the node lattice is treated as a solid (see _solid_records).
 _SOLID_MIN_POINTS = 256
 
@@ -209,7 +218,7 @@ def weights(D, beta: float = 1.0, *, normalize: bool = False) -> np.ndarray:
 _BIG = np.float32(3e38)
 # Unsigned record offsets: numba drops its negative-index wraparound for them (global constants).
 _U = np.uint64
-_U1, _U2, _U3, _U4, _U5, _U6, _U7, _U8, _U9, _U10, _U11 = (np.uint64(i) for i in range(1, 12))
+_U1, _U2, _U3, _U4, _U5 = (np.uint64(i) for i in range(1, 6))
 
 
 @njit(inline="always")
@@ -263,16 +272,71 @@ def _grow(r):
     return (r + np.float32(1.0)) * (r + np.float32(1.0)) * np.float32(1.0001) + np.float32(1e-4)
 
 
+@njit(inline="always")
+def _record_scale(nx, ny, nz):
+    """Record units per grid unit of a grid of nx × ny × nz nodes: the largest power of two up
+    to 1024 at which its farthest node (every candidate lies in the grid) still fits a uint16.
+    Integers (the nodes of a solid) are exact; other points are rounded to 1/q grid units
+    (0.02 mm on a 2 cm grid of up to 64 nodes an axis)."""
+    m = max(max(nx, ny), nz) - 1
+    q = 1024.0
+    while q * m > 65535.0:
+        q *= 0.5
+    return q
+
+
+@njit(inline="always")
+def _encode(v, q):
+    """Grid units ``v`` as a record's uint16 (in a uint32)."""
+    return np.uint32(min(max(np.floor(v * q + 0.5), 0.0), 65535.0))
+
+
+@njit(inline="always")
+def _store(rec, g, cx, cy, cz, q):
+    """Node g's record from its 4 candidates ``cx``, ``cy``, ``cz`` (4,) grid units."""
+    for w in range(2):
+        rec[g, w] = _encode(cx[2 * w], q) | (_encode(cx[2 * w + 1], q) << _SH16)
+        rec[g, 2 + w] = _encode(cy[2 * w], q) | (_encode(cy[2 * w + 1], q) << _SH16)
+        rec[g, 4 + w] = _encode(cz[2 * w], q) | (_encode(cz[2 * w + 1], q) << _SH16)
+    rec[g, 6] = 0
+    rec[g, 7] = 0
+
+
+@njit(inline="always")
+def _candidate(rec, g, t, iq):
+    """Candidate t (0..3) of node g's record: ``(x, y, z)`` grid units (``iq`` = 1 / the grid's
+    :func:`_record_scale`)."""
+    w = t >> 1
+    sh = np.uint32(16 * (t & 1))
+    return (np.float64((rec[g, w] >> sh) & _LO16) * iq, np.float64((rec[g, 2 + w] >> sh) & _LO16) * iq,
+            np.float64((rec[g, 4 + w] >> sh) & _LO16) * iq)
+
+
+def record_scale(shape) -> float:
+    """:func:`_record_scale` of a grid shape (3,), in Python."""
+    return float(_record_scale(int(shape[0]), int(shape[1]), int(shape[2])))
+
+
+def decode_records(records: np.ndarray, scale: float) -> np.ndarray:
+    """Candidates (n, 4, 3) float64 grid units of records (n, 8) uint32 (the numpy twins' view)."""
+    r = np.asarray(records)
+    w = np.stack([r[:, 0:2], r[:, 2:4], r[:, 4:6]], axis=-1)  # (n, 2, 3)
+    halves = np.stack([w & 0xFFFF, w >> 16], axis=2)  # (n, 2 words, 2 halves, 3)
+    return halves.reshape(len(r), 4, 3).astype(np.float64) / scale
+
+
 @njit(parallel=True, fastmath=True, cache=True)
 def _knn_kernel(qx, qy, qz, nx, ny, nz, k, rec):
-    """rec[g, t], rec[g, k + t], rec[g, 2k + t] = the t-th nearest of the points q to node
-    g = (i·ny + j)·nz + l (grid units; q sorted by z). Exact: the search of a node is bounded by
+    """Record g (:func:`_store`) holds the 4 nearest of the points q to node g = (i·ny + j)·nz + l
+    (grid units; q sorted by z), nearest first. Exact: the search of a node is bounded by
     its neighbours' k-th distance + 1 (triangle inequality), a row (i, j, ·) only looks at the
     points within its largest bound, and a node that finds fewer than k points under its bound
     (float rounding at the bound) is searched again unbounded."""
     n = len(qx)
     kk = min(k, n)
+    scale = _record_scale(nx, ny, nz)
     for i in prange(nx):
+        cx, cy, cz = np.empty(k), np.empty(k), np.empty(k)
         fi = np.float32(i)
         dxy = np.empty(n, np.float32)
         sel = np.empty(n, np.int64)
@@ -309,11 +373,16 @@ def _knn_kernel(qx, qy, qz, nx, ny, nz, k, rec):
                     _sweep(every, n, allx, qz, np.searchsorted(qz, fl), fl, bd, bi, k, _BIG)
                 for t in range(k):
                     p = bi[t] if bi[t] >= 0 else bi[0]  # fewer than k points: repeat the nearest
-                    rec[g, t] = qx[p]
-                    rec[g, k + t] = qy[p]
-                    rec[g, 2 * k + t] = qz[p]
+                    cx[t], cy[t], cz[t] = qx[p], qy[p], qz[p]
+                _store(rec, g, cx, cy, cz, scale)
                 last = np.sqrt(bd[kk - 1])
                 prev[l] = last
+
+
+@njit(inline="always")
+def _word(a, b, q):
+    """Two integer coordinates (grid units) as a record word, at scale q (an integer ≥ 1)."""
+    return np.uint32(a) * q | (np.uint32(b) * q) << _SH16
 
 
 @njit(nogil=True, cache=True)
@@ -321,56 +390,68 @@ def _solid_records(occ, ft, k, rec, nbr):
     """Candidate records of a dense set on the node lattice from its feature transform ``ft``:
     an occupied node holds itself (the exact answer for every query in its cell); any other node
     the ``k`` nearest (to it) distinct nearest-occupied-nodes of itself and its offsets ``nbr``
-    (:data:`_NBR`: its 6 face neighbours; where the nearest point changes inside a node's cell,
-    it is usually one of those: the 26 neighbours measured only 0.1-0.3 % more exact lookups
-    for ~4x the build time)."""
+    (:data:`_NBR`: the node itself first, then its 6 face neighbours; where the nearest point
+    changes inside a node's cell, it is usually one of those: the 26 neighbours measured only
+    0.1-0.3 % more exact lookups for ~4x the build time). A neighbour whose nearest node is the
+    node's own is skipped before the duplicate scan (most are: 30 % off the build)."""
     nx, ny, nz = occ.shape
     NB = nbr.shape[0]
+    q = np.uint32(_record_scale(nx, ny, nz))  # ≥ 1: KnnGrid.layout caps the node counts
+    f = ft.reshape(-1)
+    cx = np.empty(NB, np.int64)
+    cy = np.empty(NB, np.int64)
+    cz = np.empty(NB, np.int64)
+    cd = np.empty(NB, np.int64)
     for i in range(nx):
-        cand = np.empty((NB, 3), np.int32)
-        cd = np.empty(NB, np.int64)
         for j in range(ny):
             for l in range(nz):
                 g = (i * ny + j) * nz + l
                 if occ[i, j, l]:
-                    for t in range(k):
-                        rec[g, t] = i
-                        rec[g, k + t] = j
-                        rec[g, 2 * k + t] = l
+                    wx, wy, wz = _word(i, i, q), _word(j, j, q), _word(l, l, q)
+                    rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3], rec[g, 4], rec[g, 5] = wx, wx, wy, wy, wz, wz
+                    rec[g, 6], rec[g, 7] = 0, 0
                     continue
-                m = 0
-                for e in range(NB):
+                x0, y0, z0 = f[3 * g], f[3 * g + 1], f[3 * g + 2]
+                cx[0], cy[0], cz[0] = x0, y0, z0
+                cd[0] = (x0 - i) * (x0 - i) + (y0 - j) * (y0 - j) + (z0 - l) * (z0 - l)
+                m = 1
+                for e in range(1, NB):
                     a = i + nbr[e, 0]
                     b = j + nbr[e, 1]
                     c = l + nbr[e, 2]
                     if a < 0 or a >= nx or b < 0 or b >= ny or c < 0 or c >= nz:
                         continue
-                    x, y, w = ft[a, b, c, 0], ft[a, b, c, 1], ft[a, b, c, 2]
+                    o = 3 * ((a * ny + b) * nz + c)
+                    x, y, w = f[o], f[o + 1], f[o + 2]
+                    if x == x0 and y == y0 and w == z0:
+                        continue
                     dup = False
-                    for u in range(m):
-                        if cand[u, 0] == x and cand[u, 1] == y and cand[u, 2] == w:
+                    for u in range(1, m):
+                        if cx[u] == x and cy[u] == y and cz[u] == w:
                             dup = True
                             break
                     if dup:
                         continue
-                    cand[m, 0], cand[m, 1], cand[m, 2] = x, y, w
+                    cx[m], cy[m], cz[m] = x, y, w
                     cd[m] = (x - i) * (x - i) + (y - j) * (y - j) + (w - l) * (w - l)
                     m += 1
                 # the k nearest of the m distinct candidates to this node (partial selection)
-                for t in range(min(k, m)):
+                for t in range(min(k, m) if m > 1 else 0):
                     b = t
                     for u in range(t + 1, m):
                         if cd[u] < cd[b]:
                             b = u
                     if b != t:
-                        for e in range(3):
-                            cand[t, e], cand[b, e] = cand[b, e], cand[t, e]
+                        cx[t], cx[b] = cx[b], cx[t]
+                        cy[t], cy[b] = cy[b], cy[t]
+                        cz[t], cz[b] = cz[b], cz[t]
                         cd[t], cd[b] = cd[b], cd[t]
-                for t in range(k):
-                    u = t if t < m else 0
-                    rec[g, t] = cand[u, 0]
-                    rec[g, k + t] = cand[u, 1]
-                    rec[g, 2 * k + t] = cand[u, 2]
+                for t in range(m, k):  # fewer than k: repeat the nearest
+                    cx[t], cy[t], cz[t] = cx[0], cy[0], cz[0]
+                rec[g, 0], rec[g, 1] = _word(cx[0], cx[1], q), _word(cx[2], cx[3], q)
+                rec[g, 2], rec[g, 3] = _word(cy[0], cy[1], q), _word(cy[2], cy[3], q)
+                rec[g, 4], rec[g, 5] = _word(cz[0], cz[1], q), _word(cz[2], cz[3], q)
+                rec[g, 6], rec[g, 7] = 0, 0
 
 
 @njit(cache=True)
@@ -445,9 +526,9 @@ _NBR = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0,
 
 
 def _aligned_records(n: int, zero: bool = True) -> np.ndarray:
-    """(n, 16) float32 whose rows start on 64-byte boundaries (one cache line per node), zeroed
-    unless ``zero`` is False (records that the builders overwrite whole)."""
-    raw = (np.zeros if zero else np.empty)(n * _REC + _REC, np.float32)
+    """(n, 8) uint32 records whose rows start on 32-byte boundaries (no record straddles a cache
+    line), zeroed unless ``zero`` is False (records that the builders overwrite whole)."""
+    raw = (np.zeros if zero else np.empty)(n * _REC + 16, np.uint32)
     shift = (-raw.ctypes.data % 64) // 4
     return raw[shift:shift + n * _REC].reshape(n, _REC)
 
@@ -458,13 +539,15 @@ class KnnGrid:
     ``points`` (M ≥ 1, 3) metres; ``spacing`` metres between nodes; ``margin`` metres the grid
     reaches beyond the points' bounding box. Attributes: ``origin`` (3,) metres (node (0, 0, 0), on
     the lattice of spacing ``spacing`` through the first point), ``spacing``, ``shape`` (3,) node
-    counts (each ≥ 2), ``records`` (X·Y·Z, 16) float32: row ``(i·Y + j)·Z + l`` holds the node's 4
-    nearest points in grid units ``(p − origin) / spacing`` as x[0:4], y[4:8], z[8:12] (nearest
-    first; a set of fewer than 4 points repeats its nearest). A set of more than 256 points all on
+    counts (each ≥ 2), ``records`` (X·Y·Z, 8) uint32: row ``(i·Y + j)·Z + l`` holds the node's 4
+    nearest points in grid units ``(p − origin) / spacing``, as uint16 counts of 1/``scale`` grid
+    units (:func:`_store`; :meth:`candidates` decodes them), nearest first (a set of fewer than 4
+    points repeats its nearest); ``scale`` (:func:`record_scale`: 1024 for grids of up to 64
+    nodes an axis, halved for each doubling beyond). A set of more than 256 points all on
     the node lattice (voxel centres) is a *solid* instead (:func:`_solid_records`): a node that is
     one of the points holds itself 4 times (the exact answer for every query nearest to it), any
     other node its nearest point and the nearest of its face neighbours' nearest points.
-    ``records``: optional (X·Y·Z, 16) float32 array to fill (a slice of a pack of grids).
+    ``records``: optional (X·Y·Z, 8) uint32 array to fill (a slice of a pack of grids).
     """
 
     def __init__(self, points, spacing: float = DEFAULT_SPACING, margin: float = DEFAULT_MARGIN, *,
@@ -474,11 +557,12 @@ class KnnGrid:
         # solid whose records the pack fills (:func:`_solid_pack_kernel`)
         P, h, lo, shape = self.layout(points, spacing, margin) if _layout is None else _layout
         self.origin, self.spacing, self.shape = lo, h, shape
+        self.scale = record_scale(shape)
         n_nodes = int(np.prod(shape))
         if records is None:
             records = _aligned_records(n_nodes)
-        elif records.shape != (n_nodes, _REC) or records.dtype != np.float32:
-            raise HullcapError(f"candidate grid: records must be ({n_nodes}, {_REC}) float32")
+        elif records.shape != (n_nodes, _REC) or records.dtype != np.uint32:
+            raise HullcapError(f"candidate grid: records must be ({n_nodes}, {_REC}) uint32")
         self.records = records
         if _solid is None:
             _solid = self._is_solid(P, lo, h)
@@ -516,6 +600,9 @@ class KnnGrid:
         pmin, pmax = _bounds(np.ascontiguousarray(P))
         lo = P[0] + np.floor((pmin - margin - P[0]) / h) * h
         shape = np.maximum(np.ceil((pmax + margin - lo) / h - 1e-9).astype(np.int64) + 1, 2)
+        if shape.max() > 65536:  # the records' uint16 coordinates
+            raise HullcapError(f"candidate grid of {shape.tolist()} nodes: at most 65536 an axis "
+                               f"(points spread over {float((pmax - pmin).max()):.1f} m at {h} m spacing)")
         return P, h, lo, shape
 
     @property
@@ -529,9 +616,14 @@ class KnnGrid:
         u = (x - self.origin) / self.spacing
         node = np.floor(np.clip(u, 0, self.shape - 1) + 0.5).astype(np.int64)
         g = (node[:, 0] * self.shape[1] + node[:, 1]) * self.shape[2] + node[:, 2]
-        r = self.records[g].astype(np.float64)
-        cand = np.stack([r[:, 0:K], r[:, K:2 * K], r[:, 2 * K:3 * K]], axis=-1)
+        cand = self.candidates(g)
         return np.sqrt(((cand - u[:, None, :]) ** 2).sum(-1).min(1)) * self.spacing
+
+    def candidates(self, nodes=None) -> np.ndarray:
+        """The 4 candidates (n, 4, 3) float64 grid units of flat node indices ``nodes`` (n,)
+        (None: every node), decoded from :attr:`records`."""
+        r = self.records if nodes is None else self.records[np.asarray(nodes, dtype=np.int64)]
+        return decode_records(r, self.scale)
 
 
 class _GridPack:
@@ -555,7 +647,7 @@ class _GridPack:
                 sizes[s] = int(np.prod(self.shape[s]))
                 solid[s] = KnnGrid._is_solid(P, self.origin[s], self.spacing[s])
         self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        if sizes.sum() * _REC >= 2**31:
+        if sizes.sum() * _REC >= 2**31:  # word offsets are int32 in the kernel
             raise HullcapError(f"likelihood grids too large ({int(sizes.sum())} nodes): use a coarser spacing")
         n = max(int(sizes.sum()), 1)
         if spare is not None and len(spare) >= n:
@@ -596,86 +688,95 @@ def _sum_nearest(px, py, pz, a0, a1, m00, m01, m02, m03, m10, m11, m12, m13, m20
                  rec, off, nx, ny, nz, node, u):
     """Σ over points a0..a1 of the distance (grid units) from u = M p to the nearest of the 4
     candidates of u's nearest node (clamped to the grid). Two passes so that LLVM vectorizes both:
-    the transform and node index (plain SIMD), then the record loads (gathers: the int32 node
-    offsets and unsigned indices are what let it emit them)."""
+    the transform and node index (plain SIMD), then the record loads (6 gathers of packed uint16
+    pairs: the int32 word offsets and unsigned indices are what let it emit them)."""
     zero, half = np.float32(0.0), np.float32(0.5)
+    q = np.float32(_record_scale(nx, ny, nz))
     lx, ly, lz = np.float32(nx - 1), np.float32(ny - 1), np.float32(nz - 1)
     o, sy, sz = np.int32(off), np.int32(ny), np.int32(nz)
     n = a1 - a0
-    for q in range(n):
-        x, y, z = px[a0 + q], py[a0 + q], pz[a0 + q]
+    for k in range(n):
+        x, y, z = px[a0 + k], py[a0 + k], pz[a0 + k]
         ux = m00 * x + m01 * y + m02 * z + m03
         uy = m10 * x + m11 * y + m12 * z + m13
         uz = m20 * x + m21 * y + m22 * z + m23
         ix = np.int32(min(max(ux, zero), lx) + half)
         iy = np.int32(min(max(uy, zero), ly) + half)
         iz = np.int32(min(max(uz, zero), lz) + half)
-        node[q] = (o + (ix * sy + iy) * sz + iz) * np.int32(16)
-        u[0, q] = ux
-        u[1, q] = uy
-        u[2, q] = uz
+        node[k] = (o + (ix * sy + iy) * sz + iz) * np.int32(_REC)
+        u[0, k] = ux * q
+        u[1, k] = uy * q
+        u[2, k] = uz * q
     acc = np.float32(0.0)
-    for q in range(n):
-        b = _U(node[q])
-        ux, uy, uz = u[0, q], u[1, q], u[2, q]
-        x0, x1, x2, x3 = ux - rec[b], ux - rec[b + _U1], ux - rec[b + _U2], ux - rec[b + _U3]
-        y0, y1, y2, y3 = uy - rec[b + _U4], uy - rec[b + _U5], uy - rec[b + _U6], uy - rec[b + _U7]
-        z0, z1, z2, z3 = uz - rec[b + _U8], uz - rec[b + _U9], uz - rec[b + _U10], uz - rec[b + _U11]
+    for k in range(n):
+        b = _U(node[k])
+        ux, uy, uz = u[0, k], u[1, k], u[2, k]
+        w0, w1, w2, w3, w4, w5 = rec[b], rec[b + _U1], rec[b + _U2], rec[b + _U3], rec[b + _U4], rec[b + _U5]
+        x0, x1 = ux - np.float32(w0 & _LO16), ux - np.float32(w0 >> _SH16)
+        x2, x3 = ux - np.float32(w1 & _LO16), ux - np.float32(w1 >> _SH16)
+        y0, y1 = uy - np.float32(w2 & _LO16), uy - np.float32(w2 >> _SH16)
+        y2, y3 = uy - np.float32(w3 & _LO16), uy - np.float32(w3 >> _SH16)
+        z0, z1 = uz - np.float32(w4 & _LO16), uz - np.float32(w4 >> _SH16)
+        z2, z3 = uz - np.float32(w5 & _LO16), uz - np.float32(w5 >> _SH16)
         d0 = x0 * x0 + y0 * y0 + z0 * z0
         d1 = x1 * x1 + y1 * y1 + z1 * z1
         d2 = x2 * x2 + y2 * y2 + z2 * z2
         d3 = x3 * x3 + y3 * y3 + z3 * z3
         acc += np.sqrt(min(min(d0, d1), min(d2, d3)))
-    return np.float64(acc)
+    return np.float64(acc) / q
 
 
 @njit(parallel=True, fastmath=True, cache=True)
 def _dst_kernel(T, p1x, p1y, p1z, start1, p2x, p2y, p2z, start2,
                 ga_rec, ga_off, ga_shape, ga_origin, ga_h,
-                gb_rec, gb_off, gb_shape, gb_origin, gb_h, c1, c2, out):
+                gb_rec, gb_off, gb_shape, gb_origin, gb_h, c1, c2, n_chunks, out):
     """out[n, s] = Dst_s of particle n. Term A looks the template points, posed by T, up in the
     target grids ga; term B looks the target points, mapped by T⁻¹, up in the template's rest-frame
-    grids gb. The grid scale and origin are folded into one affine map per (particle, segment)."""
+    grids gb. The grid scale and origin are folded into one affine map per (particle, segment).
+    The particles come in ``n_chunks`` contiguous chunks (one per thread), each chunk segment by
+    segment: one segment's grids stay in cache across the chunk's particles (measured 5-20 %
+    faster than particle by particle)."""
     N, S = out.shape
     most = 1
     for s in range(S):
         most = max(most, start1[s + 1] - start1[s], start2[s + 1] - start2[s])
-    for n in prange(N):
+    for c in prange(n_chunks):
         node = np.empty(most, np.int32)
         u = np.empty((3, most), np.float32)
         for s in range(S):
             a0, a1 = start1[s], start1[s + 1]
             b0, b1 = start2[s], start2[s + 1]
             n1, n2 = a1 - a0, b1 - b0
-            if n1 == 0 or n2 == 0:
-                out[n, s] = c1
-                continue
-            r00, r01, r02, t0 = T[n, s, 0, 0], T[n, s, 0, 1], T[n, s, 0, 2], T[n, s, 0, 3]
-            r10, r11, r12, t1 = T[n, s, 1, 0], T[n, s, 1, 1], T[n, s, 1, 2], T[n, s, 1, 3]
-            r20, r21, r22, t2 = T[n, s, 2, 0], T[n, s, 2, 1], T[n, s, 2, 2], T[n, s, 2, 3]
-            f = np.float32
+            for n in range(N * c // n_chunks, N * (c + 1) // n_chunks):
+                if n1 == 0 or n2 == 0:
+                    out[n, s] = c1
+                    continue
+                r00, r01, r02, t0 = T[n, s, 0, 0], T[n, s, 0, 1], T[n, s, 0, 2], T[n, s, 0, 3]
+                r10, r11, r12, t1 = T[n, s, 1, 0], T[n, s, 1, 1], T[n, s, 1, 2], T[n, s, 1, 3]
+                r20, r21, r22, t2 = T[n, s, 2, 0], T[n, s, 2, 1], T[n, s, 2, 2], T[n, s, 2, 3]
+                f = np.float32
 
-            # term A: u = (R p + t − origin) / h
-            ih = 1.0 / ga_h[s]
-            sum_a = _sum_nearest(
-                p1x, p1y, p1z, a0, a1,
-                f(r00 * ih), f(r01 * ih), f(r02 * ih), f((t0 - ga_origin[s, 0]) * ih),
-                f(r10 * ih), f(r11 * ih), f(r12 * ih), f((t1 - ga_origin[s, 1]) * ih),
-                f(r20 * ih), f(r21 * ih), f(r22 * ih), f((t2 - ga_origin[s, 2]) * ih),
-                ga_rec, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2], node, u) * ga_h[s]
+                # term A: u = (R p + t − origin) / h
+                ih = 1.0 / ga_h[s]
+                sum_a = _sum_nearest(
+                    p1x, p1y, p1z, a0, a1,
+                    f(r00 * ih), f(r01 * ih), f(r02 * ih), f((t0 - ga_origin[s, 0]) * ih),
+                    f(r10 * ih), f(r11 * ih), f(r12 * ih), f((t1 - ga_origin[s, 1]) * ih),
+                    f(r20 * ih), f(r21 * ih), f(r22 * ih), f((t2 - ga_origin[s, 2]) * ih),
+                    ga_rec, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2], node, u) * ga_h[s]
 
-            # term B: u = (Rᵀ (v − t) − origin) / h
-            ih = 1.0 / gb_h[s]
-            q0 = -(r00 * t0 + r10 * t1 + r20 * t2) - gb_origin[s, 0]
-            q1 = -(r01 * t0 + r11 * t1 + r21 * t2) - gb_origin[s, 1]
-            q2 = -(r02 * t0 + r12 * t1 + r22 * t2) - gb_origin[s, 2]
-            sum_b = _sum_nearest(
-                p2x, p2y, p2z, b0, b1,
-                f(r00 * ih), f(r10 * ih), f(r20 * ih), f(q0 * ih),
-                f(r01 * ih), f(r11 * ih), f(r21 * ih), f(q1 * ih),
-                f(r02 * ih), f(r12 * ih), f(r22 * ih), f(q2 * ih),
-                gb_rec, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2], node, u) * gb_h[s]
-            out[n, s] = sum_a / n1 + c2 * abs(n1 - n2) / (n1 * n2) * sum_b
+                # term B: u = (Rᵀ (v − t) − origin) / h
+                ih = 1.0 / gb_h[s]
+                q0 = -(r00 * t0 + r10 * t1 + r20 * t2) - gb_origin[s, 0]
+                q1 = -(r01 * t0 + r11 * t1 + r21 * t2) - gb_origin[s, 1]
+                q2 = -(r02 * t0 + r12 * t1 + r22 * t2) - gb_origin[s, 2]
+                sum_b = _sum_nearest(
+                    p2x, p2y, p2z, b0, b1,
+                    f(r00 * ih), f(r10 * ih), f(r20 * ih), f(q0 * ih),
+                    f(r01 * ih), f(r11 * ih), f(r21 * ih), f(q1 * ih),
+                    f(r02 * ih), f(r12 * ih), f(r22 * ih), f(q2 * ih),
+                    gb_rec, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2], node, u) * gb_h[s]
+                out[n, s] = sum_a / n1 + c2 * abs(n1 - n2) / (n1 * n2) * sum_b
 
 
 def _lattice_spacing(P: np.ndarray) -> float | None:
@@ -787,7 +888,8 @@ class Likelihood:
         ga, gb = self._ga, self._gb
         _dst_kernel(T, *self._p1, *self._p2,
                     ga.flat, ga.offset, ga.shape, ga.origin, ga.spacing,
-                    gb.flat, gb.offset, gb.shape, gb.origin, gb.spacing, self.c1, self.c2, out)
+                    gb.flat, gb.offset, gb.shape, gb.origin, gb.spacing, self.c1, self.c2,
+                    max(1, min(len(T), numba.get_num_threads())), out)
         return out.mean(axis=1), out
 
     def numpy_twin(self, T) -> tuple[np.ndarray, np.ndarray]:

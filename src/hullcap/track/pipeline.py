@@ -125,6 +125,7 @@ from numba import njit, prange
 from ..errors import HullcapError
 from .apf import APFConfig, annealed_search, predict_constant_velocity
 from .confidence import confidence, is_lost
+from .likelihood import _REC, _candidate, _record_scale
 
 __all__ = [
     "STAGES",
@@ -290,10 +291,11 @@ def _label_try(s, x, y, z, M, rec, off, shape, origin, h, centre, radius, best):
     iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
     iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
     g = off[s] + (ix * ny + iy) * nz + iz
+    iq = 1.0 / _record_scale(nx, ny, nz)
     out = 2e300
     for t in range(4):
-        d = ((rec[g, t] - ux) ** 2 + (rec[g, 4 + t] - uy) ** 2 + (rec[g, 8 + t] - uz) ** 2) * h[s] * h[s]
-        out = min(out, d)
+        cx, cy, cz = _candidate(rec, g, t, iq)
+        out = min(out, ((cx - ux) ** 2 + (cy - uy) ** 2 + (cz - uz) ** 2) * h[s] * h[s])
     return out
 
 
@@ -352,7 +354,7 @@ class GridLabeller:
             raise HullcapError("labelling: the template has no segment grids")
         sizes = np.array([g.n_nodes if g is not None else 0 for g in grids], np.int64)
         self.off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        self.rec = np.zeros((max(int(sizes.sum()), 1), 16), np.float32)
+        self.rec = np.zeros((max(int(sizes.sum()), 1), _REC), np.uint32)
         self.shape = np.full((S, 3), 2, np.int64)
         self.origin = np.zeros((S, 3))
         self.h = np.ones(S)
