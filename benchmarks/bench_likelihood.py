@@ -10,7 +10,8 @@ Prints JSON lines:
   target build time. The default spacing is chosen from this table.
 - ``{"kind": "speed", …}``: likelihood evaluations per second (one evaluation = one particle
   against one frame), batches of 100 particles after warm-up, 1 and 2 numba threads, best of
-  several repeats (wall clock; the CPU-time rate is printed too because the machine is shared),
+  several repeats (wall clock; the CPU-time rate is printed too because the machine is shared, and
+  the machine's busy / idle / steal shares over the repeats, ``benchmarks/machine.py``),
   near and far particles, and the reference for comparison.
 - ``{"kind": "build", …}``: time to build one frame's target grids (``set_target``), 1 and 2 threads.
 - ``{"kind": "dense", …}``: the dense-set option (full voxel sets for the nearest-point searches).
@@ -35,6 +36,8 @@ from scipy.stats import spearmanr
 from hullcap.track.likelihood import DEFAULT_MARGIN, DEFAULT_SPACING, Likelihood, reference_distances
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from machine import cpu_shares, cpu_ticks  # noqa: E402
 
 
 def _fixture():
@@ -109,10 +112,12 @@ def main(argv=None) -> int:
         L(T)  # warm-up (compiled and cached on first use)
         for threads in (1, 2):
             numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            t0 = cpu_ticks()
             wall, cpu = best_time(lambda T=T: L(T), repeats, inner)
             emit(kind="speed", impl="fast", particles=name, batch=len(T), threads=threads, spacing=DEFAULT_SPACING,
                  evals_per_s=round(len(T) / wall), us_per_eval=round(wall / len(T) * 1e6, 2),
-                 cpu_us_per_eval=round(cpu / len(T) * 1e6, 2), load_avg=os.getloadavg()[0])
+                 cpu_us_per_eval=round(cpu / len(T) * 1e6, 2), load_avg=os.getloadavg()[0],
+                 machine_cpu_shares=cpu_shares(t0, cpu_ticks()))
     numba.set_num_threads(1)
     T = sets["3deg"]
     wall, _ = best_time(lambda: reference_distances(T, *tpl, *tgt), 2, 1)

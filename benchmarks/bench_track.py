@@ -9,7 +9,9 @@ M layers × N particles and prints one JSON line per method:
      "icp": ..., "total": ...}, "mpjpe_mm": ..., "floor_fps": 5.0, "meets_floor": ..., "threads": 2}
 
 ``ms_per_frame`` is the mean wall time of each stage over the tracked frames (the template frame
-excluded); ``target`` is :meth:`Likelihood.set_target` (the per-frame candidate grids of the
+excluded); ``process_cpu_s`` the run's CPU seconds (template included) and ``machine_cpu_shares``
+the machine's busy / idle / steal shares over it (``benchmarks/machine.py``: on a shared virtual
+machine the host's steal lowers fps with no change in the code); ``target`` is :meth:`Likelihood.set_target` (the per-frame candidate grids of the
 labelled hull), ``search`` the annealing, ``icp`` the refinement and the relabelling pass's extra
 bookkeeping. Run: ``python benchmarks/bench_track.py [--frames 20] [--layers 10] [--particles 100]``.
 """
@@ -18,10 +20,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numba
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import cpu_shares, cpu_ticks  # noqa: E402
 
 FLOOR_FPS = 5.0
 
@@ -51,8 +58,10 @@ def main() -> None:
     for method in args.methods.split(","):
         out = Path(tempfile.mkdtemp(prefix=f"bench-track-{method}-", dir=cache))
         cfg = APFConfig(n_layers=args.layers, n_particles=args.particles)
+        t0, c0 = cpu_ticks(), time.process_time()
         res = track_take(take, out, frames=f"0:{args.frames + 1}", method=method, init_joints="truth",
                          config=cfg, seed=0, options=opts, progress=False)
+        shares, cpu_s = cpu_shares(t0, cpu_ticks()), time.process_time() - c0
         sec = res.seconds[1:]  # the template frame is not tracked
         ms = {s: round(1000.0 * float(sec[:, k].mean()), 1) for k, s in enumerate(STAGES)}
         ms["total"] = round(1000.0 * float(sec.sum(axis=1).mean()), 1)
@@ -62,7 +71,8 @@ def main() -> None:
                           "ms_per_frame": ms, "mpjpe_mm": round(m["mpjpe_mm"], 1),
                           "template_s": round(res.run["seconds"]["template_and_setup"], 2),
                           "floor_fps": FLOOR_FPS, "meets_floor": bool(res.fps >= FLOOR_FPS),
-                          "threads": numba.get_num_threads()}))
+                          "threads": numba.get_num_threads(), "process_cpu_s": round(cpu_s, 2),
+                          "machine_cpu_shares": shares}))
 
 
 if __name__ == "__main__":
