@@ -448,3 +448,29 @@ def test_backward_pass_in_a_run_resumes_and_reports(scene, tmp_path, monkeypatch
         assert np.array_equal(z["chi"], plain.chi)
     if back["replaced_frames"]:
         assert not np.array_equal(r1.chi, plain.chi)
+
+
+def test_segment_rotation_errors(scene, run_a):
+    """The rotation metrics against the true meshes: zero at the template frame, bounded on a
+    well-tracked take, and the angle / twist split right on known rotations."""
+    from scipy.spatial.transform import Rotation
+
+    from hullcap.metrics import procrustes_rotations, rotation_errors
+
+    _, m = run_a
+    per_frame = m["per_frame_segment_rotation_error_deg"]
+    assert len(per_frame) == N_FRAMES and per_frame[0] < 1e-6
+    assert set(m["per_segment_rotation_error_deg"]) == set(m["per_segment_twist_error_deg"])
+    # measured (seed 3, 8 frames): 6.0 deg mean, twist about the bones 4.4; worst the left hand, 11.7
+    assert m["segment_rotation_error_deg"] < 9.0 and m["segment_twist_error_deg"] < 7.0
+    assert m["segment_twist_error_deg"] <= m["segment_rotation_error_deg"] + 1e-9
+
+    rng = np.random.default_rng(0)
+    R = Rotation.random(5, random_state=2).as_matrix()
+    A = rng.normal(size=(40, 3))
+    assert np.allclose(procrustes_rotations(A, np.einsum("fij,kj->fki", R, A) + 2.0), R, atol=1e-9)
+    axes = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    est = Rotation.from_rotvec(np.radians(30) * np.array([[0, 0, 1.0], [0, 0, 1.0]])).as_matrix()[None]
+    angle, twist = rotation_errors(est, np.broadcast_to(np.eye(3), est.shape), axes)
+    # 30 deg about the first segment's axis is all twist; about the second's is all swing
+    assert np.allclose(angle, 30.0) and np.allclose(twist, [[30.0, 0.0]], atol=1e-9)

@@ -58,6 +58,82 @@ def pose_metrics(est_names, est, gt_names, gt) -> dict:
     return out
 
 
+def procrustes_rotations(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Rotations R (F, 3, 3) minimizing ``Σ_i ||R (a_i − ā) − (b_fi − b̄_f)||²``: the best rigid
+    rotation of the points A (K, 3) onto each frame's B (F, K, 3) (Kabsch, no reflection)."""
+    A0 = np.asarray(A, dtype=np.float64) - np.mean(A, axis=0)
+    B = np.asarray(B, dtype=np.float64)
+    B0 = B - B.mean(axis=1, keepdims=True)
+    H = np.einsum("ki,fkj->fij", A0, B0)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("fij,fjk->fik", U, Vt)))
+    d[d == 0] = 1.0
+    D = np.zeros((len(B), 3, 3))
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    return np.einsum("fji,fjk,fkl->fil", Vt, D, np.swapaxes(U, 1, 2))
+
+
+def rotation_errors(R_est: np.ndarray, R_gt: np.ndarray, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Angle and twist (both (F, S) degrees) between estimated and true segment rotations
+    R_est, R_gt (F, S, 3, 3), each taking the template's segment to the frame's. The error
+    rotation ``E = R_gtᵀ R_est`` acts on template-frame vectors; ``angle`` is its whole angle and
+    ``twist`` the magnitude of its twist about the segment's long axis ``axes`` (S, 3) unit
+    vectors in the template frame (swing–twist: ``2 atan2(q_v · a, q_w)`` of E's quaternion)."""
+    E = np.einsum("fsji,fsjk->fsik", R_gt, R_est)
+    tr = np.trace(E, axis1=2, axis2=3)
+    angle = np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+    ax = np.stack([E[..., 2, 1] - E[..., 1, 2], E[..., 0, 2] - E[..., 2, 0], E[..., 1, 0] - E[..., 0, 1]], -1)
+    tw = 2.0 * np.arctan2(np.einsum("fsi,si->fs", ax, axes), 1.0 + tr)
+    twist = np.abs(np.degrees((tw + np.pi) % (2 * np.pi) - np.pi))
+    return angle, twist
+
+
+def segment_rotation_metrics(out: Path, take, frames: list[int] | None) -> dict:
+    """Per-segment rotation errors of a run against a synthetic take's ground-truth meshes
+    (``groundtruth/meshes.npz``): the tracked segment rotations (``poses.npz`` through the run's
+    template skeleton) relative to the template frame, against the rotation that best carries
+    each true mesh segment's vertices from the template frame to the frame (Procrustes). The
+    joint errors cannot see a limb turned about its own bone; these can. Empty when the run has
+    no poses or template, or the take no meshes or not the template's frame."""
+    from .template import Template
+
+    mesh_path = take.groundtruth_dir / "meshes.npz"
+    if not (mesh_path.is_file() and (out / "poses.npz").is_file() and (out / "template" / "template.npz").is_file()):
+        return {}
+    tpl = Template.load(out / "template")
+    with np.load(out / "poses.npz", allow_pickle=False) as z:
+        chi = z["chi"].astype(np.float64)
+        fr = [int(f) for f in z["frames"]] if "frames" in z else frames
+    if fr is None or tpl.frame not in take.frames or any(f not in take.frames for f in fr):
+        return {}
+    with np.load(mesh_path, allow_pickle=False) as z:
+        V, labels, mesh_names = z["vertices"], z["labels"], [str(n) for n in z["segment_names"]]
+    if len(V) != len(take.frames):
+        raise HullcapError(f"{mesh_path}: {len(V)} frames of meshes, the take has {len(take.frames)}")
+    sk = tpl.skeleton()
+    f0, idx = take.frames.index(tpl.frame), [take.frames.index(f) for f in fr]
+    T, T0 = sk.fk(chi)[0], sk.fk(np.zeros(sk.n_dofs))[0]
+    R_est = np.einsum("fsij,skj->fsik", T[:, :, :3, :3], T0[:, :3, :3])
+    S = len(sk.segment_names)
+    R_gt = np.empty_like(R_est)
+    for s, name in enumerate(sk.segment_names):
+        if name not in mesh_names:
+            return {}
+        own = labels == mesh_names.index(name)
+        R_gt[:, s] = procrustes_rotations(V[f0, own], V[idx][:, own])
+    axes = np.zeros((S, 3))
+    for s, sp in enumerate(sk.segment_points_rest()):
+        a = sp.distal.mean(axis=0) - sp.proximal
+        axes[s] = a / max(np.linalg.norm(a), 1e-12)
+    angle, twist = rotation_errors(R_est, R_gt, axes)
+    return {"segment_rotation_error_deg": float(angle.mean()),
+            "segment_twist_error_deg": float(twist.mean()),
+            "per_segment_rotation_error_deg": {n: float(v) for n, v in zip(sk.segment_names, angle.mean(0))},
+            "per_segment_twist_error_deg": {n: float(v) for n, v in zip(sk.segment_names, twist.mean(0))},
+            "per_frame_segment_rotation_error_deg": [float(v) for v in angle.mean(1)]}
+
+
 def load_points(path: Path) -> tuple[list[str], np.ndarray]:
     """``joints.npz`` (``names``, ``positions`` (frames, points, 3)) -> names, positions."""
     path = Path(path)
@@ -123,6 +199,7 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
         elif gt.shape[0] != est.shape[0]:
             raise HullcapError(f"{out}: {est.shape[0]} frames but the take has {gt.shape[0]}; record 'frames' in poses.npz")
         result.update(pose_metrics(names, est, gt_names, gt))
+        result.update(segment_rotation_metrics(out, take, frames))
         if (out / "joints_tracking.npz").is_file():
             # the surface stage replaced joints.npz by the refined motion: report tracking alone too
             tn, te = load_points(out / "joints_tracking.npz")
@@ -147,8 +224,8 @@ def cli_main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(res))
         return 0
-    for key in ("frames", "mpjpe_mm", "ends_mm", "max_joint_error_mm", "segment_distance_cm", "silhouette_mismatch",
-                "surface_error_mm"):
+    for key in ("frames", "mpjpe_mm", "ends_mm", "max_joint_error_mm", "segment_distance_cm",
+                "segment_rotation_error_deg", "segment_twist_error_deg", "silhouette_mismatch", "surface_error_mm"):
         if key in res:
             v = res[key]
             print(f"{key:>22}: {v:.2f}" if isinstance(v, float) else f"{key:>22}: {v}")
