@@ -163,6 +163,10 @@ def test_full_report_is_self_contained(run_folder):
     # the summary shows the run record and the measured MPJPE
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert f"{metrics['mpjpe_mm']:.4g}" in text
+    # the segment rotations against the true meshes, beside the joint errors
+    rot = imgs["segment rotation and twist error per segment"]
+    assert rot.shape[1] > 800 and rot.std() > 10
+    assert f"{metrics['segment_rotation_error_deg']:.1f} deg" in text
     assert "particles" in text
     # the overlays carry the outline colour
     ov = [v for k, v in imgs.items() if k.startswith("overlay frame")]

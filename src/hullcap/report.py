@@ -770,7 +770,32 @@ def _section_joint_error(run: _Run, take, frames) -> str:
     cap = (f"MPJPE {mp:.1f} mm over {len(fr)} frames (15 joints, blue); ends (grey) {err[:, esel].mean():.1f} mm; "
            f"worst point {names[int(np.argmax(means))]} ({means.max():.1f} mm mean)." if esel else
            f"MPJPE {mp:.1f} mm over {len(fr)} frames.")
-    return _img(_fig_png(fig), "joint error over frames and per joint", cap)
+    return _img(_fig_png(fig), "joint error over frames and per joint", cap) + _rotation_error_figure(run)
+
+
+def _rotation_error_figure(run: _Run) -> str:
+    """Per-segment rotation and twist errors from metrics.json (``hullcap eval`` against the true
+    meshes); empty when they are not there."""
+    rot = run.metrics.get("per_segment_rotation_error_deg")
+    twist = run.metrics.get("per_segment_twist_error_deg")
+    if not isinstance(rot, dict) or not isinstance(twist, dict) or set(rot) != set(twist):
+        return ""
+    names = list(rot)
+    fig = _figure(11.0, 3.4)
+    ax = fig.add_subplot(111)
+    x = np.arange(len(names))
+    ax.bar(x - 0.2, [rot[n] for n in names], 0.4, color="#4a6fa5", edgecolor="k", lw=0.4, label="whole rotation")
+    ax.bar(x + 0.2, [twist[n] for n in names], 0.4, color="#d9a441", edgecolor="k", lw=0.4,
+           label="twist about the segment's long axis")
+    ax.set_xticks(x, names, rotation=45, ha="right", fontsize=7)
+    ax.set_ylabel("rotation error (deg)")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    worst = max(names, key=lambda n: rot[n])
+    cap = (f"Segment rotations against the true meshes: {run.metrics.get('segment_rotation_error_deg', np.nan):.1f} deg "
+           f"mean, {run.metrics.get('segment_twist_error_deg', np.nan):.1f} of it twist, which the joint errors above "
+           f"cannot see; worst {worst} ({rot[worst]:.1f} deg).")
+    return _img(_fig_png(fig), "segment rotation and twist error per segment", cap)
 
 
 def _pick_frames(frames: np.ndarray, k: int) -> list[int]:
