@@ -56,7 +56,10 @@ def main() -> None:
         synthesize(clip, take, frames=(1, 1 + 4 * (args.frames + 1)), fps=30.0, rig="ring8")
     opts = TrackOptions(relabel=not args.no_relabel)
     for method in args.methods.split(","):
-        out = Path(tempfile.mkdtemp(prefix=f"bench-track-{method}-", dir=cache))
+        # a fresh run folder each time (a finished one would be resumed, computing nothing),
+        # removed after: only the rendered take is worth caching
+        tmp = tempfile.TemporaryDirectory(prefix=f"bench-track-{method}-", dir=cache)
+        out = Path(tmp.name)
         cfg = APFConfig(n_layers=args.layers, n_particles=args.particles)
         t0, c0 = cpu_ticks(), time.process_time()
         res = track_take(take, out, frames=f"0:{args.frames + 1}", method=method, init_joints="truth",
@@ -73,6 +76,7 @@ def main() -> None:
                           "floor_fps": FLOOR_FPS, "meets_floor": bool(res.fps >= FLOOR_FPS),
                           "threads": numba.get_num_threads(), "process_cpu_s": round(cpu_s, 2),
                           "machine_cpu_shares": shares}))
+        tmp.cleanup()
 
 
 if __name__ == "__main__":
