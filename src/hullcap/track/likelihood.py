@@ -734,8 +734,9 @@ def _dst_kernel(T, p1x, p1y, p1z, start1, p2x, p2y, p2z, start2,
     target grids ga; term B looks the target points, mapped by T⁻¹, up in the template's rest-frame
     grids gb. The grid scale and origin are folded into one affine map per (particle, segment).
     The particles come in ``n_chunks`` contiguous chunks (one per thread), each chunk segment by
-    segment: one segment's grids stay in cache across the chunk's particles (measured 5-20 %
-    faster than particle by particle)."""
+    segment: one segment's grids stay in cache across the chunk's particles (CPU time per
+    evaluation 4-23 % lower than particle by particle in 3 of 4 measurements on the benchmark
+    body, 14 % higher in one: the machine is shared)."""
     N, S = out.shape
     most = 1
     for s in range(S):
