@@ -109,10 +109,11 @@ def segment_rotation_metrics(out: Path, take, frames: list[int] | None) -> dict:
         return {}
     with np.load(mesh_path, allow_pickle=False) as z:
         V, labels, mesh_names = z["vertices"], z["labels"], [str(n) for n in z["segment_names"]]
-    if len(V) != len(take.frames):
-        raise HullcapError(f"{mesh_path}: {len(V)} frames of meshes, the take has {len(take.frames)}")
     sk = tpl.skeleton()
+    # the meshes are indexed as the take's frames (as the ground-truth joints are)
     f0, idx = take.frames.index(tpl.frame), [take.frames.index(f) for f in fr]
+    if max(idx + [f0]) >= len(V):
+        return {}
     T, T0 = sk.fk(chi)[0], sk.fk(np.zeros(sk.n_dofs))[0]
     R_est = np.einsum("fsij,skj->fsik", T[:, :, :3, :3], T0[:, :3, :3])
     S = len(sk.segment_names)
