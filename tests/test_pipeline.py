@@ -156,3 +156,10 @@ def test_demo_json_prints_the_metrics_alone(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path), "--frames", "0:3", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["frames"] == 3 and doc["mpjpe_mm"] < 60.0
+    # a re-run with other parameters (as after an upgrade) moves the old run aside and starts afresh
+    assert main(["demo", "--out", str(tmp_path), "--frames", "0:2", "--seed", "1", "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["frames"] == 2 and "starting afresh" in err
+    old = [p for p in tmp_path.glob("run-*") if p.is_dir()]
+    assert len(old) == 1 and json.loads((old[0] / "run.json").read_text())["seed"] == 0
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["seed"] == 1

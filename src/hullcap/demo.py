@@ -34,12 +34,28 @@ def make_demo_take(out: str | Path, *, rig: str = "ring8", seed: int = 0, progre
 def run_demo(out: str | Path = "hullcap-demo", *, frames: str | None = None, seed: int = 0,
              progress: bool = True) -> dict:
     """Render the demo take into ``out/take`` and run the pipeline into ``out/run``; returns the
-    metrics. ``progress``: progress bars and the summary table (on stdout)."""
+    metrics. ``progress``: progress bars and the summary table (on stdout). A run already in
+    ``out/run`` is resumed; one made with other parameters (another seed, another hullcap) is
+    moved to ``out/run-<date-time>`` and the demo starts afresh, so a re-run after an upgrade
+    works and loses nothing."""
+    import sys
+
+    from .errors import RunMismatchError
     from .pipeline import run_take
 
     out = Path(out)
     take = make_demo_take(out / "take", seed=seed, progress=progress)
-    return run_take(take, out / "run", frames=frames, seed=seed, progress=progress)
+    try:
+        return run_take(take, out / "run", frames=frames, seed=seed, progress=progress)
+    except RunMismatchError as exc:
+        old = out / f"run-{time.strftime('%Y%m%d-%H%M%S')}"
+        k = 1
+        while old.exists():
+            k += 1
+            old = out / f"run-{time.strftime('%Y%m%d-%H%M%S')}-{k}"
+        (out / "run").rename(old)
+        print(f"hullcap demo: {exc}\nhullcap demo: moved that run to {old} and starting afresh", file=sys.stderr)
+        return run_take(take, out / "run", frames=frames, seed=seed, progress=progress)
 
 
 def configure_parser(p: argparse.ArgumentParser) -> None:

@@ -22,6 +22,11 @@ class MotionError(HullcapError):
     """A motion file (BVH) is malformed or cannot be retargeted."""
 
 
+class RunMismatchError(HullcapError):
+    """A run folder holds a run made with other parameters (or another hullcap's), so it cannot be
+    resumed: the message names the parameters that differ."""
+
+
 class HullcapWarning(UserWarning):
     """Input that can be processed but probably gives a poor result (the message names the frame,
     camera or file); the CLI prints it as ``hullcap CMD: warning: ...`` and goes on."""

@@ -84,7 +84,7 @@ K = 4
 # x, words 2-3 their y, words 4-5 their z, each as a uint16 (candidate t in word t // 2, its low
 # half for even t) counting 1/q grid units, q = _record_scale(shape); words 6-7 are padding.
 # Half the bytes and half the gathers of float32 coordinates: the kernel's lookups are bound by
-# the gathers (benchmarks/bench_likelihood.py: 38 against 63 us per evaluation on one core).
+# the gathers (benchmarks/bench_likelihood.py: 36 against 65 us per evaluation on one core).
 _REC = 8
 _LO16 = np.uint32(0xFFFF)
 _SH16 = np.uint32(16)

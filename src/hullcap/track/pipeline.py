@@ -122,7 +122,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit, prange
 
-from ..errors import HullcapError
+from ..errors import HullcapError, RunMismatchError
 from .apf import APFConfig, annealed_search, predict_constant_velocity
 from .confidence import confidence, is_lost
 from .likelihood import _REC, _candidate, _record_scale
@@ -760,8 +760,8 @@ def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[in
         raise HullcapError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); delete it to start over") from exc
     if fp != fingerprint:
         diff = sorted(k for k in set(old) | set(params) if old.get(k) != params.get(k))
-        raise HullcapError(f"{path}: the run in this folder used other parameters ({', '.join(diff)}); "
-                           f"use another --out or delete the folder to start over")
+        raise RunMismatchError(f"{path}: the run in this folder used other parameters ({', '.join(diff)}); "
+                               f"use another --out or delete the folder to start over")
     n = 0
     while n < min(len(done), len(frames)) and done[n] == frames[n]:
         n += 1
@@ -908,7 +908,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     the template and every frame alike; progress: a progress bar.
 
     Re-running with the same parameters resumes from ``out/checkpoint.npz`` (finished frames
-    are not recomputed); other parameters raise :class:`HullcapError`. Returns a
+    are not recomputed); other parameters raise :class:`~hullcap.errors.RunMismatchError`. Returns a
     :class:`TrackResult`.
     """
     from ..carve import DEFAULT_TOLERANCE_PX
