@@ -96,8 +96,9 @@ def grid_nearest_numpy(grid, points: np.ndarray, M: np.ndarray | None = None) ->
 
 
 @njit(inline="always")
-def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, wx, wy, wz):
-    """The grids' lookup rule on one grid of a pack (records from row ``off``): the query's
+def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, iq, wx, wy, wz):
+    """The grids' lookup rule on one grid of a pack (records from row ``off``; ``iq`` = 1 / the
+    grid's record scale, :func:`hullcap.track.likelihood.record_scale`): the query's
     nearest node (clamped to the grid), the nearest of that node's 4 candidates; returns
     ``(x, y, z, d)``, that candidate (metres, the grid's frame) and its distance."""
     ux = (wx - ox) / h
@@ -107,7 +108,6 @@ def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, wx, wy, wz):
     iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
     iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
     g = off + (ix * ny + iy) * nz + iz
-    iq = 1.0 / _record_scale(nx, ny, nz)
     best = 1e300
     bx, by, bz = 0.0, 0.0, 0.0
     for t in range(4):
@@ -123,13 +123,14 @@ def _grid_nearest_kernel(P, M, rec, origin, h, nx, ny, nz, out_p, out_d):
     """For each row p of P (K, 3): u = (M[:, :3] p + M[:, 3] − origin) / h, its nearest node
     (clamped to the grid), the nearest of that node's 4 candidates; out_p (K, 3) the candidate in
     world metres (the grid's frame), out_d (K,) its distance to the mapped point."""
+    iq = 1.0 / _record_scale(nx, ny, nz)
     for q in range(P.shape[0]):
         x, y, z = P[q, 0], P[q, 1], P[q, 2]
         wx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
         wy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
         wz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
         out_p[q, 0], out_p[q, 1], out_p[q, 2], out_d[q] = _pack_lookup(
-            rec, 0, nx, ny, nz, origin[0], origin[1], origin[2], h, wx, wy, wz)
+            rec, 0, nx, ny, nz, origin[0], origin[1], origin[2], h, iq, wx, wy, wz)
 
 
 @njit(parallel=True, cache=True)
@@ -153,6 +154,8 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
         dst = np.empty((n, 3))
         d = np.empty(n)
         M = T[s].copy()
+        iqa = 1.0 / _record_scale(ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2])
+        iqb = 1.0 / _record_scale(gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2])
         for it in range(1, iterations + 1):
             k = 0
             for j in range(a0, a1):
@@ -161,7 +164,8 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
                 wy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
                 wz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
                 bx, by, bz, dd = _pack_lookup(ga_rec, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2],
-                                              ga_origin[s, 0], ga_origin[s, 1], ga_origin[s, 2], ga_h[s], wx, wy, wz)
+                                              ga_origin[s, 0], ga_origin[s, 1], ga_origin[s, 2], ga_h[s], iqa,
+                                              wx, wy, wz)
                 src[k, 0], src[k, 1], src[k, 2] = x, y, z
                 dst[k, 0], dst[k, 1], dst[k, 2] = bx, by, bz
                 d[k] = dd
@@ -173,7 +177,8 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
                 ry = M[0, 1] * vx + M[1, 1] * vy + M[2, 1] * vz
                 rz = M[0, 2] * vx + M[1, 2] * vy + M[2, 2] * vz
                 bx, by, bz, dd = _pack_lookup(gb_rec, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2],
-                                              gb_origin[s, 0], gb_origin[s, 1], gb_origin[s, 2], gb_h[s], rx, ry, rz)
+                                              gb_origin[s, 0], gb_origin[s, 1], gb_origin[s, 2], gb_h[s], iqb,
+                                              rx, ry, rz)
                 src[k, 0], src[k, 1], src[k, 2] = bx, by, bz
                 dst[k, 0], dst[k, 1], dst[k, 2] = Q[j, 0], Q[j, 1], Q[j, 2]
                 d[k] = dd

@@ -274,9 +274,9 @@ class TrackResult:
 # =========================================================================== labelling kernel
 
 @njit(inline="always")
-def _label_try(s, x, y, z, M, rec, off, shape, origin, h, centre, radius, best):
-    """Squared distance (metres²) from world point (x, y, z) to segment s's nearest candidate,
-    or 2e300 when s's bounding sphere shows it cannot be nearer than ``best``."""
+def _label_try(s, x, y, z, M, rec, off, shape, origin, h, iq, centre, radius, best):
+    """Squared distance (metres²) from world point (x, y, z) to segment s's nearest candidate
+    (``iq[s]``: 1 / its grid's record scale), or 2e300 when s's bounding sphere shows it cannot be nearer than ``best``."""
     rx = M[s, 0, 0] * x + M[s, 0, 1] * y + M[s, 0, 2] * z + M[s, 0, 3]
     ry = M[s, 1, 0] * x + M[s, 1, 1] * y + M[s, 1, 2] * z + M[s, 1, 3]
     rz = M[s, 2, 0] * x + M[s, 2, 1] * y + M[s, 2, 2] * z + M[s, 2, 3]
@@ -291,10 +291,9 @@ def _label_try(s, x, y, z, M, rec, off, shape, origin, h, centre, radius, best):
     iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
     iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
     g = off[s] + (ix * ny + iy) * nz + iz
-    iq = 1.0 / _record_scale(nx, ny, nz)
     out = 2e300
     for t in range(4):
-        cx, cy, cz = _candidate(rec, g, t, iq)
+        cx, cy, cz = _candidate(rec, g, t, iq[s])
         out = min(out, ((cx - ux) ** 2 + (cy - uy) ** 2 + (cz - uz) ** 2) * h[s] * h[s])
     return out
 
@@ -311,6 +310,9 @@ def _label_kernel(X, M, rec, off, shape, origin, h, active, centre, radius, out_
     the spheres skip most others. Ties go to the lowest segment index, as in a plain scan."""
     S = M.shape[0]
     N = X.shape[0]
+    iq = np.empty(S)
+    for s in range(S):
+        iq[s] = 1.0 / _record_scale(shape[s, 0], shape[s, 1], shape[s, 2])
     chunk = 256
     for c in prange((N + chunk - 1) // chunk):
         hint = -1
@@ -319,14 +321,14 @@ def _label_kernel(X, M, rec, off, shape, origin, h, active, centre, radius, out_
             best = 1e300
             bl = -1
             if hint >= 0:
-                d = _label_try(hint, x, y, z, M, rec, off, shape, origin, h, centre, radius, best)
+                d = _label_try(hint, x, y, z, M, rec, off, shape, origin, h, iq, centre, radius, best)
                 if d < best:
                     best = d
                     bl = hint
             for s in range(S):
                 if not active[s] or s == hint:
                     continue
-                d = _label_try(s, x, y, z, M, rec, off, shape, origin, h, centre, radius, best)
+                d = _label_try(s, x, y, z, M, rec, off, shape, origin, h, iq, centre, radius, best)
                 if d < best or (d == best and s < bl):
                     best = d
                     bl = s

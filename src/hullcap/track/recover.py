@@ -48,6 +48,7 @@ from numba import njit, prange
 from ..errors import HullcapError
 from .confidence import UNEXPLAINED_M
 from .icp import _pack_lookup
+from .likelihood import _record_scale
 from .likelihood import _GridPack
 
 __all__ = ["LIMBS", "LimbRecovery", "RecoveryOptions", "limb_scores_numpy"]
@@ -114,6 +115,9 @@ def _score_kernel(T, seg, P, field, origin, vs, U, cap, segs, rec, off, shape, g
     m = P.shape[0]
     nu = U.shape[0]
     S = T.shape[1]
+    iq = np.ones(S)
+    for e in range(segs.shape[0]):
+        iq[segs[e]] = 1.0 / _record_scale(shape[segs[e], 0], shape[segs[e], 1], shape[segs[e], 2])
     for n in prange(N):
         osum = np.zeros(S)
         ocnt = np.zeros(S)
@@ -141,7 +145,7 @@ def _score_kernel(T, seg, P, field, origin, vs, U, cap, segs, rec, off, shape, g
                 y = T[n, s, 0, 1] * ax + T[n, s, 1, 1] * ay + T[n, s, 2, 1] * az
                 z = T[n, s, 0, 2] * ax + T[n, s, 1, 2] * ay + T[n, s, 2, 2] * az
                 best = min(best, _pack_lookup(rec, off[s], shape[s, 0], shape[s, 1], shape[s, 2], g_origin[s, 0],
-                                              g_origin[s, 1], g_origin[s, 2], g_h[s], x, y, z)[3])
+                                              g_origin[s, 1], g_origin[s, 2], g_h[s], iq[s], x, y, z)[3])
             c += best
         out[n] = o / k + (c / nu if nu > 0 else 0.0)
 
