@@ -48,11 +48,11 @@ def run_demo(out: str | Path = "hullcap-demo", *, frames: str | None = None, see
     try:
         return run_take(take, out / "run", frames=frames, seed=seed, progress=progress)
     except RunMismatchError as exc:
-        old = out / f"run-{time.strftime('%Y%m%d-%H%M%S')}"
-        k = 1
-        while old.exists():
+        stamp = f"run-{time.strftime('%Y%m%d-%H%M%S')}"
+        old, k = out / stamp, 1
+        while old.exists():  # two upgrades within a second
             k += 1
-            old = out / f"run-{time.strftime('%Y%m%d-%H%M%S')}-{k}"
+            old = out / f"{stamp}-{k}"
         (out / "run").rename(old)
         print(f"hullcap demo: {exc}\nhullcap demo: moved that run to {old} and starting afresh", file=sys.stderr)
         return run_take(take, out / "run", frames=frames, seed=seed, progress=progress)

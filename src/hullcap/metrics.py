@@ -80,13 +80,13 @@ def rotation_errors(R_est: np.ndarray, R_gt: np.ndarray, axes: np.ndarray) -> tu
     rotation ``E = R_gtᵀ R_est`` acts on template-frame vectors; ``angle`` is its whole angle and
     ``twist`` the magnitude of its twist about the segment's long axis ``axes`` (S, 3) unit
     vectors in the template frame (swing–twist: ``2 atan2(q_v · a, q_w)`` of E's quaternion)."""
+    from .skeleton import _twist_angle, _wrap
+
     E = np.einsum("fsji,fsjk->fsik", R_gt, R_est)
     tr = np.trace(E, axis1=2, axis2=3)
     angle = np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
-    ax = np.stack([E[..., 2, 1] - E[..., 1, 2], E[..., 0, 2] - E[..., 2, 0], E[..., 1, 0] - E[..., 0, 1]], -1)
-    tw = 2.0 * np.arctan2(np.einsum("fsi,si->fs", ax, axes), 1.0 + tr)
-    twist = np.abs(np.degrees((tw + np.pi) % (2 * np.pi) - np.pi))
-    return angle, twist
+    tw = np.stack([_twist_angle(E[:, s], axes[s]) for s in range(E.shape[1])], axis=1)
+    return angle, np.abs(np.degrees(_wrap(tw)))
 
 
 def segment_rotation_metrics(out: Path, take, frames: list[int] | None) -> dict:
@@ -116,18 +116,13 @@ def segment_rotation_metrics(out: Path, take, frames: list[int] | None) -> dict:
         return {}
     T, T0 = sk.fk(chi)[0], sk.fk(np.zeros(sk.n_dofs))[0]
     R_est = np.einsum("fsij,skj->fsik", T[:, :, :3, :3], T0[:, :3, :3])
-    S = len(sk.segment_names)
     R_gt = np.empty_like(R_est)
     for s, name in enumerate(sk.segment_names):
         if name not in mesh_names:
             return {}
         own = labels == mesh_names.index(name)
         R_gt[:, s] = procrustes_rotations(V[f0, own], V[idx][:, own])
-    axes = np.zeros((S, 3))
-    for s, sp in enumerate(sk.segment_points_rest()):
-        a = sp.distal.mean(axis=0) - sp.proximal
-        axes[s] = a / max(np.linalg.norm(a), 1e-12)
-    angle, twist = rotation_errors(R_est, R_gt, axes)
+    angle, twist = rotation_errors(R_est, R_gt, sk.bone_axes()[1])
     return {"segment_rotation_error_deg": float(angle.mean()),
             "segment_twist_error_deg": float(twist.mean()),
             "per_segment_rotation_error_deg": {n: float(v) for n, v in zip(sk.segment_names, angle.mean(0))},

@@ -281,16 +281,26 @@ class Skeleton:
     #: mm; 09_11 run, seeds 0-5: 21.4 against 24.6 mm, 15 and 29 such frames).
     MARKER_WEIGHT = 0.25
 
+    def bone_axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each segment's bone at rest: ``(ends (S, 3), axes (S, 3))``, the mean of its distal
+        points (the body's up from the proximal joint for a segment without one) and the unit
+        direction from the proximal joint to it (the body's up where they coincide)."""
+        S = len(self.segment_names)
+        ends, axes = np.empty((S, 3)), np.empty((S, 3))
+        for s, sp in enumerate(self.segment_points_rest()):
+            a = sp.proximal
+            ends[s] = sp.distal.mean(axis=0) if len(sp.distal) else a + self.R_body[:, 2]
+            n = np.linalg.norm(ends[s] - a)
+            axes[s] = (ends[s] - a) / n if n > 1e-9 else self.R_body[:, 2]
+        return ends, axes
+
     def _marker_positions(self) -> np.ndarray:
         """(S, 3) rest positions: each segment's marker, at its bone's midpoint moved
         :attr:`MARKER_OFFSET` along the body axis most perpendicular to the bone."""
         out = np.empty((len(self.segment_names), 3))
+        ends, axes = self.bone_axes()
         for s, sp in enumerate(self.segment_points_rest()):
-            a = sp.proximal
-            b = sp.distal.mean(axis=0) if len(sp.distal) else a + self.R_body[:, 2]
-            bone = b - a
-            n = np.linalg.norm(bone)
-            u = bone / n if n > 1e-9 else self.R_body[:, 2]
+            a, b, u = sp.proximal, ends[s], axes[s]
             cand = self.R_body.T  # rows: the body's x, y, z axes in world coordinates
             e = cand[int(np.argmin(np.abs(cand @ u)))]
             e = e - (e @ u) * u
