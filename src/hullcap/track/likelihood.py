@@ -47,8 +47,9 @@ nearest one. Dense voxel sets get grids at their own voxel spacing, built as sol
 feature transform (:func:`hullcap.distance.feature_transform`, :func:`_solid_records`): an
 occupied node answers itself, any other node holds its own nearest voxel and those of its face
 neighbours. Lookups are then exact for 99.3–99.7 % of queries within 2 cm of a segment (the rest
-0.008 mm too far on average), and a whole labelled hull (15 grids, ~410–570 k nodes) takes ~18 ms
-on two threads (it was ~35 ms) instead of the ~300 ms of the z-sorted sweep.
+0.008 mm too far on average), and a walk frame's labelled hull (15 grids, 410 k nodes) takes 18 ms
+on two threads, 31 ms on one (48 and 55 ms with the float32 records), instead of the ~300 ms of
+the z-sorted sweep.
 """
 
 from __future__ import annotations
