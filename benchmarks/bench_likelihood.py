@@ -15,6 +15,9 @@ Prints JSON lines:
   near and far particles, and the reference for comparison.
 - ``{"kind": "build", …}``: time to build one frame's target grids (``set_target``), 1 and 2 threads.
 - ``{"kind": "dense", …}``: the dense-set option (full voxel sets for the nearest-point searches).
+- ``{"kind": "records", …}``: the tracker's configuration (dense voxel sets, grids at their own
+  1 cm) with lattice (16-byte) and fine (32-byte) records, interleaved: evaluations per second of
+  the 10° particles (median, wall clock), target build time and grid memory.
 
 Run: ``python benchmarks/bench_likelihood.py [--quick]``.
 """
@@ -154,6 +157,23 @@ def main(argv=None) -> int:
              mae_mm=round(float(np.abs(D - Dr).mean() * 1e3), 4), spearman=round(float(spearmanr(D, Dr)[0]), 5),
              template_build_ms=round(t_tpl * 1e3, 1), target_build_ms=round(t_tgt * 1e3, 1),
              cpu_us_per_eval_1thread=round(cpu / len(T) * 1e6, 2), grid_mb=round(Ld.grid_bytes / 1e6, 1))
+    # ---- the record formats of the tracker's grids (dense voxel sets at their own 1 cm: every
+    # grid on its node lattice), interleaved so that both see the same machine
+    Lr = {f: Likelihood(*tpl, tpl_dense=case["tpl_dense"], lattice_records=f) for f in (True, False)}
+    T = sets["10deg"]
+    evals, builds = {True: [], False: []}, {True: [], False: []}
+    for r in range(3 if args.quick else 8):
+        for f in ((True, False) if r % 2 else (False, True)):
+            t0 = time.perf_counter()
+            Lr[f].set_target(*tgt, tgt_dense=case["tgt_dense"])
+            builds[f].append(time.perf_counter() - t0)
+            evals[f].append(best_time(lambda L=Lr[f]: L(T), 1, 5)[0] / len(T))
+    dD = float(np.abs(Lr[True](T)[0] - Lr[False](T)[0]).max())
+    for f in (True, False):
+        emit(kind="records", format="lattice" if f else "fine", bytes_per_node=16 if f else 32,
+             threads=numba.get_num_threads(), evals_per_s=round(1.0 / float(np.median(evals[f]))),
+             target_build_ms=round(float(np.median(builds[f])) * 1e3, 2), grid_mb=round(Lr[f].grid_bytes / 1e6, 1),
+             max_abs_dD_mm=round(dD * 1e3, 7))
     emit(kind="done", threading_layer=numba.threading_layer(), load_avg=os.getloadavg())
     return 0
 

@@ -357,8 +357,43 @@ def test_record_format():
     got = g.query(x)
     q = np.sqrt(3) / 2 * g.spacing / g.scale
     assert np.all(got >= true - q) and np.mean(got - true < q) > 0.99
-    # a solid's nodes are integers, stored exactly
+    # a solid's nodes are integers, stored exactly, in lattice records (16 bytes, scale 1)
     ijk = np.indices((5, 6, 7)).reshape(3, -1).T
     solid = KnnGrid(ijk * 0.01, 0.01, 0.0)
+    assert solid.records.shape == (solid.n_nodes, 4) and solid.scale == 1
     c = decode_records(solid.records, solid.scale)
     assert np.array_equal(c, np.rint(c)) and np.array_equal(c[:, 0], ijk)
+
+
+@pytest.mark.parametrize("n, margin", [(150, 0.02), (2500, 0.03), (9000, 0.0)])
+def test_lattice_records_hold_the_fine_records_candidates(n, margin):
+    """Points on the node lattice get 16-byte lattice records: the same candidates, in the same
+    order, as the 32-byte fine records of the same set (the sweep for small sets, the solid build
+    for large ones), and the same answers."""
+    from hullcap.track.likelihood import _aligned_records
+    rng = np.random.default_rng(n)
+    ijk = np.unique(rng.integers(0, 30, (n, 3)) * [1, 1, 2], axis=0)
+    P = ijk * 0.01 + [0.3, -0.2, 0.004]
+    lat = KnnGrid(P, 0.01, margin)
+    fine = KnnGrid(P, 0.01, margin, records=_aligned_records(lat.n_nodes, words=8))
+    assert lat.records.shape[1] == 4 and fine.records.shape[1] == 8 and lat.scale == 1
+    np.testing.assert_array_equal(lat.candidates(), fine.candidates())
+    x = P[rng.integers(0, len(P), 2000)] + rng.normal(0, 0.02, (2000, 3))
+    np.testing.assert_array_equal(lat.query(x), fine.query(x))
+    # off the lattice, or more than 1024 nodes an axis: fine records
+    assert KnnGrid(P + 0.003 * rng.random(P.shape), 0.01, margin).records.shape[1] == 8
+    assert KnnGrid(np.r_[P[:1], P[:1] + [[10.5, 0, 0]]], 0.01, 0.0).records.shape[1] == 8
+
+
+def test_lattice_and_fine_packs_give_the_same_distances(case):
+    """The kernel reads either record format: the tracker's dense voxel grids in lattice or fine
+    records give the same D (float32 summation order apart)."""
+    L = [Likelihood(*case["tpl"], tpl_dense=case["tpl_dense"], lattice_records=f) for f in (True, False)]
+    for lk in L:
+        lk.set_target(*case["tgt"], tgt_dense=case["tgt_dense"])
+    assert (L[0]._ga.words, L[0]._gb.words, L[1]._ga.words, L[1]._gb.words) == (4, 4, 8, 8)
+    assert L[0].grid_bytes * 2 == L[1].grid_bytes
+    T = np.concatenate([case["T"], particles(case, 40, 10, 0.03, np.random.default_rng(2))])
+    (Da, Sa), (Db, Sb) = L[0](T), L[1](T)
+    assert np.abs(Sa - Sb).max() < 1e-7 and np.abs(Da - Db).max() < 1e-8
+    np.testing.assert_allclose(L[0].numpy_twin(T)[0], L[1].numpy_twin(T)[0], rtol=0, atol=1e-12)

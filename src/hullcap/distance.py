@@ -70,9 +70,11 @@ def _scratch(n):
 
 
 @njit(nogil=True, cache=True)
-def _feature_kernel(occ):
+def _feature_core(occ, as_words):
     """Exact nearest occupied node of every node of ``occ`` (nx, ny, nz) bool (at least one
-    occupied): (nx, ny, nz, 3) int32 node indices, by three separable 1-D passes (z, y, x)."""
+    occupied), by three separable 1-D passes (z, y, x): ``(indices, words)``, the (nx, ny, nz, 3)
+    int32 node indices, or with ``as_words`` (nodes below 1024 an axis) each node's nearest as
+    one uint32 ``x | y << 10 | z << 20`` in a flat (nx·ny·nz,) array (the other one empty)."""
     nx, ny, nz = occ.shape
     d = np.empty((nx, ny, nz), np.float64)
     fz = np.empty((nx, ny, nz), np.int32)
@@ -98,7 +100,9 @@ def _feature_kernel(occ):
                 d[i, j, l] = od[j]
                 fy[i, j, l] = oa[j]
                 fz[i, j, l] = col[oa[j]] if oa[j] >= 0 else -1
-    out = np.empty((nx, ny, nz, 3), np.int32)
+    n3 = 0 if as_words else nx
+    out = np.empty((n3, ny, nz, 3), np.int32)
+    words = np.empty(nx * ny * nz if as_words else 0, np.uint32)
     for j in range(ny):
         f, v, z, od, oa = _scratch(nx)
         for l in range(nz):
@@ -107,11 +111,26 @@ def _feature_kernel(occ):
             _envelope_1d(f, nx, v, z, od, oa)
             for i in range(nx):
                 a = oa[i]
-                out[i, j, l, 0] = a
-                out[i, j, l, 1] = fy[a, j, l]
-                out[i, j, l, 2] = fz[a, j, l]
-    return out
+                if as_words:
+                    words[(i * ny + j) * nz + l] = (np.uint32(a) | (np.uint32(fy[a, j, l]) << np.uint32(10))
+                                                    | (np.uint32(fz[a, j, l]) << np.uint32(20)))
+                else:
+                    out[i, j, l, 0] = a
+                    out[i, j, l, 1] = fy[a, j, l]
+                    out[i, j, l, 2] = fz[a, j, l]
+    return out, words
 
+
+@njit(nogil=True, cache=True)
+def _feature_kernel(occ):
+    """:func:`_feature_core`'s (nx, ny, nz, 3) int32 nearest-node indices."""
+    return _feature_core(occ, False)[0]
+
+
+@njit(nogil=True, cache=True)
+def _feature_words(occ):
+    """:func:`_feature_core`'s nearest nodes as packed words (nodes below 1024 an axis)."""
+    return _feature_core(occ, True)[1]
 
 
 def _check(occ) -> np.ndarray:

@@ -97,8 +97,9 @@ def grid_nearest_numpy(grid, points: np.ndarray, M: np.ndarray | None = None) ->
 
 @njit(inline="always")
 def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, iq, wx, wy, wz):
-    """The grids' lookup rule on one grid of a pack (records from row ``off``; ``iq`` = 1 / the
-    grid's record scale, :func:`hullcap.track.likelihood.record_scale`): the query's
+    """The grids' lookup rule on one grid of a pack (records from row ``off``, fine or lattice:
+    ``iq`` = 1 / a fine grid's record scale, :func:`hullcap.track.likelihood.record_scale`,
+    ignored by lattice records): the query's
     nearest node (clamped to the grid), the nearest of that node's 4 candidates; returns
     ``(x, y, z, d)``, that candidate (metres, the grid's frame) and its distance."""
     ux = (wx - ox) / h

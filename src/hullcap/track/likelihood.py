@@ -33,7 +33,11 @@ Two implementations:
 The grids (:class:`KnnGrid`) are not distance fields but *candidate* grids: every node
 ``origin + ijk·spacing`` stores the 4 points nearest to it (exact: a bounded z-sorted sweep), as
 uint16 coordinates in 32 bytes per node (to 1/1024 of the spacing on grids of up to 64 nodes an
-axis; integers, the nodes of a solid, exact). A query goes to its nearest node and returns its
+axis; integers, the nodes of a solid, exact), or, for points on the node lattice (voxel centres:
+all of the tracker's grids), as integer node coordinates in 16 bytes (*lattice* records: the same
+numbers in half the memory; a walk frame's dense grids 27.5 -> 13.7 MB with the template's, the
+search 1.13x and the target build 1.3x faster, measured interleaved in one process on the walk
+benchmark's frame). A query goes to its nearest node and returns its
 distance to the nearest of that node's 4 points: the distance to a real point (to within the
 rounding, 0.017 mm at 2 cm), so never below the true nearest-point distance and equal to it
 whenever the query's nearest point is among its node's 4 nearest. At the default 2 cm spacing
@@ -59,7 +63,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import cKDTree
 
-from ..distance import _feature_kernel
+from ..distance import _feature_kernel, _feature_words
 from ..errors import HullcapError
 from ..labelling import label_order
 
@@ -81,12 +85,23 @@ DENSE_MARGIN = 0.03
 #: Points kept per node (the kernel's unrolled loop is written for this many).
 K = 4
 
-# A node's record: 8 uint32 words (32 bytes, half a cache line). Words 0-1 hold the 4 candidates'
-# x, words 2-3 their y, words 4-5 their z, each as a uint16 (candidate t in word t // 2, its low
-# half for even t) counting 1/q grid units, q = _record_scale(shape); words 6-7 are padding.
-# Half the bytes and half the gathers of float32 coordinates: the kernel's lookups are bound by
-# the gathers (benchmarks/bench_likelihood.py: 36 against 65 us per evaluation on one core).
+# A node's record, in one of two formats (a pack of grids shares one):
+# - fine: 8 uint32 words (32 bytes, half a cache line). Words 0-1 hold the 4 candidates' x, words
+#   2-3 their y, words 4-5 their z, each as a uint16 (candidate t in word t // 2, its low half for
+#   even t) counting 1/q grid units, q = _record_scale(shape); words 6-7 are padding. Half the
+#   bytes and half the gathers of float32 coordinates: the kernel's lookups are bound by the
+#   gathers (benchmarks/bench_likelihood.py: 36 against 65 us per evaluation on one core).
+# - lattice: 4 uint32 words (16 bytes), for points on the grid's node lattice (voxel centres:
+#   every grid of the tracker) and grids of up to 1024 nodes an axis. Word t holds candidate t's
+#   integer node coordinates, x in bits 0-9, y in 10-19, z in 20-29. The same numbers as the fine
+#   format (integers are exact in both), in half the memory and with 4 gathers a lookup: a walk
+#   frame's dense grids fit the machine's caches better, and a search's particles, which spread
+#   over the grids, are looked up 1.2-1.4x faster (tests/test_likelihood.py checks both formats).
 _REC = 8
+_LREC = 4
+_LMAX = 1024
+_M10 = np.uint32(1023)
+_S10, _S20 = np.uint32(10), np.uint32(20)
 _LO16 = np.uint32(0xFFFF)
 _SH16 = np.uint32(16)
 # Above this many points a set on the node lattice is treated as a solid (see _solid_records).
@@ -293,8 +308,20 @@ def _encode(v, q):
 
 
 @njit(inline="always")
+def _lattice_word(x, y, z):
+    """A lattice record's word of integer node coordinates x, y, z (each 0..1023)."""
+    return np.uint32(x) | (np.uint32(y) << _S10) | (np.uint32(z) << _S20)
+
+
+@njit(inline="always")
 def _store(rec, g, cx, cy, cz, q):
-    """Node g's record from its 4 candidates ``cx``, ``cy``, ``cz`` (4,) grid units."""
+    """Node g's record from its 4 candidates ``cx``, ``cy``, ``cz`` (4,) grid units (lattice
+    records: rounded to the nearest node, which they are on to float rounding)."""
+    if rec.shape[1] == _LREC:
+        for t in range(4):
+            rec[g, t] = _lattice_word(np.int64(np.rint(cx[t])), np.int64(np.rint(cy[t])),
+                                      np.int64(np.rint(cz[t])))
+        return
     for w in range(2):
         rec[g, w] = _encode(cx[2 * w], q) | (_encode(cx[2 * w + 1], q) << _SH16)
         rec[g, 2 + w] = _encode(cy[2 * w], q) | (_encode(cy[2 * w + 1], q) << _SH16)
@@ -306,7 +333,10 @@ def _store(rec, g, cx, cy, cz, q):
 @njit(inline="always")
 def _candidate(rec, g, t, iq):
     """Candidate t (0..3) of node g's record: ``(x, y, z)`` grid units (``iq`` = 1 / the grid's
-    :func:`_record_scale`)."""
+    :func:`_record_scale`; lattice records hold integers and ignore it)."""
+    if rec.shape[1] == _LREC:
+        w = rec[g, t]
+        return np.float64(w & _M10), np.float64((w >> _S10) & _M10), np.float64((w >> _S20) & _M10)
     w = t >> 1
     sh = np.uint32(16 * (t & 1))
     return (np.float64((rec[g, w] >> sh) & _LO16) * iq, np.float64((rec[g, 2 + w] >> sh) & _LO16) * iq,
@@ -319,8 +349,11 @@ def record_scale(shape) -> float:
 
 
 def decode_records(records: np.ndarray, scale: float) -> np.ndarray:
-    """Candidates (n, 4, 3) float64 grid units of records (n, 8) uint32 (the numpy twins' view)."""
+    """Candidates (n, 4, 3) float64 grid units of records (n, 8) (fine, at ``scale``) or (n, 4)
+    (lattice) uint32 (the numpy twins' view)."""
     r = np.asarray(records)
+    if r.shape[1] == _LREC:
+        return np.stack([r & 1023, (r >> 10) & 1023, (r >> 20) & 1023], axis=-1).astype(np.float64)
     w = np.stack([r[:, 0:2], r[:, 2:4], r[:, 4:6]], axis=-1)  # (n, 2, 3)
     halves = np.stack([w & 0xFFFF, w >> 16], axis=2)  # (n, 2 words, 2 halves, 3)
     return halves.reshape(len(r), 4, 3).astype(np.float64) / scale
@@ -398,6 +431,7 @@ def _solid_records(occ, ft, k, rec, nbr):
     nx, ny, nz = occ.shape
     NB = nbr.shape[0]
     q = np.uint32(_record_scale(nx, ny, nz))  # ≥ 1: KnnGrid.layout caps the node counts
+    lattice = rec.shape[1] == _LREC
     f = ft.reshape(-1)
     cx = np.empty(NB, np.int64)
     cy = np.empty(NB, np.int64)
@@ -408,6 +442,10 @@ def _solid_records(occ, ft, k, rec, nbr):
             for l in range(nz):
                 g = (i * ny + j) * nz + l
                 if occ[i, j, l]:
+                    if lattice:
+                        w = _lattice_word(i, j, l)
+                        rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3] = w, w, w, w
+                        continue
                     wx, wy, wz = _word(i, i, q), _word(j, j, q), _word(l, l, q)
                     rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3], rec[g, 4], rec[g, 5] = wx, wx, wy, wy, wz, wz
                     rec[g, 6], rec[g, 7] = 0, 0
@@ -449,10 +487,85 @@ def _solid_records(occ, ft, k, rec, nbr):
                         cd[t], cd[b] = cd[b], cd[t]
                 for t in range(m, k):  # fewer than k: repeat the nearest
                     cx[t], cy[t], cz[t] = cx[0], cy[0], cz[0]
+                if lattice:
+                    for t in range(4):
+                        rec[g, t] = _lattice_word(cx[t], cy[t], cz[t])
+                    continue
                 rec[g, 0], rec[g, 1] = _word(cx[0], cx[1], q), _word(cx[2], cx[3], q)
                 rec[g, 2], rec[g, 3] = _word(cy[0], cy[1], q), _word(cy[2], cy[3], q)
                 rec[g, 4], rec[g, 5] = _word(cz[0], cz[1], q), _word(cz[2], cz[3], q)
                 rec[g, 6], rec[g, 7] = 0, 0
+
+
+@njit(inline="always")
+def _add_word(w, w0, cw, m):
+    """Candidate word w added to the m distinct words cw[0:m] (cw[0] = w0) unless already there;
+    returns the new count."""
+    if w == w0:
+        return m
+    for u in range(1, m):
+        if cw[u] == w:
+            return m
+    cw[m] = w
+    return m + 1
+
+
+@njit(nogil=True, cache=True)
+def _solid_lattice_records(occ, fw, k, rec):
+    """:func:`_solid_records` for lattice records (:func:`_lattice_word`) from the feature
+    transform as words (:func:`hullcap.distance._feature_words`, ``fw`` flat): the same
+    candidates in the same order (the node itself, then −x, +x, −y, +y, −z, +z), with one
+    comparison per neighbour instead of three and no re-encoding; the bounds tests are per row,
+    not per neighbour."""
+    nx, ny, nz = occ.shape
+    sx, sy = ny * nz, nz
+    cw = np.empty(7, np.uint32)
+    cd = np.empty(7, np.int64)
+    for i in range(nx):
+        im, ip = i > 0, i < nx - 1
+        for j in range(ny):
+            jm, jp = j > 0, j < ny - 1
+            base = (i * ny + j) * nz
+            for l in range(nz):
+                g = base + l
+                w0 = fw[g]
+                if occ[i, j, l]:
+                    rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3] = w0, w0, w0, w0
+                    continue
+                cw[0] = w0
+                m = 1
+                if im:
+                    m = _add_word(fw[g - sx], w0, cw, m)
+                if ip:
+                    m = _add_word(fw[g + sx], w0, cw, m)
+                if jm:
+                    m = _add_word(fw[g - sy], w0, cw, m)
+                if jp:
+                    m = _add_word(fw[g + sy], w0, cw, m)
+                if l > 0:
+                    m = _add_word(fw[g - 1], w0, cw, m)
+                if l < nz - 1:
+                    m = _add_word(fw[g + 1], w0, cw, m)
+                if m == 1:
+                    rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3] = w0, w0, w0, w0
+                    continue
+                for u in range(m):
+                    x = np.int64(cw[u] & _M10) - i
+                    y = np.int64((cw[u] >> _S10) & _M10) - j
+                    z = np.int64(cw[u] >> _S20) - l
+                    cd[u] = x * x + y * y + z * z
+                # the k nearest of the m distinct candidates to this node (partial selection)
+                for t in range(min(k, m)):
+                    b = t
+                    for u in range(t + 1, m):
+                        if cd[u] < cd[b]:
+                            b = u
+                    if b != t:
+                        cw[t], cw[b] = cw[b], cw[t]
+                        cd[t], cd[b] = cd[b], cd[t]
+                for t in range(m, k):  # fewer than k: repeat the nearest
+                    cw[t] = cw[0]
+                rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3] = cw[0], cw[1], cw[2], cw[3]
 
 
 @njit(cache=True)
@@ -489,7 +602,10 @@ def _solid_from_points(P, lo, h, nx, ny, nz, k, rec, nbr):
         j = int(np.rint((P[q, 1] - lo[1]) / h))
         l = int(np.rint((P[q, 2] - lo[2]) / h))
         occ[i, j, l] = True
-    _solid_records(occ, _feature_kernel(occ), k, rec, nbr)
+    if rec.shape[1] == _LREC:
+        _solid_lattice_records(occ, _feature_words(occ), k, rec)
+    else:
+        _solid_records(occ, _feature_kernel(occ), k, rec, nbr)
 
 
 @njit(parallel=True, cache=True)
@@ -526,12 +642,13 @@ def _balanced_bins(sizes: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarr
 _NBR = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], np.int64)
 
 
-def _aligned_records(n: int, zero: bool = True) -> np.ndarray:
-    """(n, 8) uint32 records whose rows start on 32-byte boundaries (no record straddles a cache
-    line), zeroed unless ``zero`` is False (records that the builders overwrite whole)."""
-    raw = (np.zeros if zero else np.empty)(n * _REC + 16, np.uint32)
+def _aligned_records(n: int, zero: bool = True, words: int = _REC) -> np.ndarray:
+    """(n, words) uint32 records (8: fine, 4: lattice) whose rows start on their own size's
+    boundaries (no record straddles a cache line), zeroed unless ``zero`` is False (records that
+    the builders overwrite whole)."""
+    raw = (np.zeros if zero else np.empty)(n * words + 16, np.uint32)
     shift = (-raw.ctypes.data % 64) // 4
-    return raw[shift:shift + n * _REC].reshape(n, _REC)
+    return raw[shift:shift + n * words].reshape(n, words)
 
 
 class KnnGrid:
@@ -540,33 +657,41 @@ class KnnGrid:
     ``points`` (M ≥ 1, 3) metres; ``spacing`` metres between nodes; ``margin`` metres the grid
     reaches beyond the points' bounding box. Attributes: ``origin`` (3,) metres (node (0, 0, 0), on
     the lattice of spacing ``spacing`` through the first point), ``spacing``, ``shape`` (3,) node
-    counts (each ≥ 2), ``records`` (X·Y·Z, 8) uint32: row ``(i·Y + j)·Z + l`` holds the node's 4
-    nearest points in grid units ``(p − origin) / spacing``, as uint16 counts of 1/``scale`` grid
-    units (:func:`_store`; :meth:`candidates` decodes them), nearest first (a set of fewer than 4
-    points repeats its nearest); ``scale`` (:func:`record_scale`: 1024 for grids of up to 64
-    nodes an axis, halved for each doubling beyond). A set of more than 256 points all on
-    the node lattice (voxel centres) is a *solid* instead (:func:`_solid_records`): a node that is
-    one of the points holds itself 4 times (the exact answer for every query nearest to it), any
-    other node its nearest point and the nearest of its face neighbours' nearest points.
-    ``records``: optional (X·Y·Z, 8) uint32 array to fill (a slice of a pack of grids).
+    counts (each ≥ 2), ``records`` (X·Y·Z, W) uint32: row ``(i·Y + j)·Z + l`` holds the node's 4
+    nearest points in grid units ``(p − origin) / spacing`` (:meth:`candidates` decodes them),
+    nearest first (a set of fewer than 4 points repeats its nearest). Points on the node lattice
+    (voxel centres) in a grid of up to 1024 nodes an axis get *lattice* records (W = 4, 16 bytes:
+    integer node coordinates, ``scale`` 1); other sets *fine* records (W = 8, 32 bytes: uint16
+    counts of 1/``scale`` grid units, :func:`_store`; ``scale`` :func:`record_scale`, 1024 for
+    grids of up to 64 nodes an axis, halved for each doubling beyond). A set of more than 256
+    points all on the node lattice is a *solid* (:func:`_solid_records`): a node that is one of
+    the points holds itself 4 times (the exact answer for every query nearest to it), any other
+    node its nearest point and the nearest of its face neighbours' nearest points.
+    ``records``: optional (X·Y·Z, W) uint32 array to fill (a slice of a pack of grids; its W
+    chooses the format, lattice only for a set on the lattice).
     """
 
     def __init__(self, points, spacing: float = DEFAULT_SPACING, margin: float = DEFAULT_MARGIN, *,
                  records: np.ndarray | None = None, _layout=None, _solid: bool | None = None,
-                 _deferred: bool = False):
-        # _layout / _solid: what :class:`_GridPack` already computed for this set; _deferred: a
-        # solid whose records the pack fills (:func:`_solid_pack_kernel`)
+                 _lattice: bool | None = None, _deferred: bool = False):
+        # _layout / _solid / _lattice: what :class:`_GridPack` already computed for this set;
+        # _deferred: a solid whose records the pack fills (:func:`_solid_pack_kernel`)
         P, h, lo, shape = self.layout(points, spacing, margin) if _layout is None else _layout
         self.origin, self.spacing, self.shape = lo, h, shape
-        self.scale = record_scale(shape)
         n_nodes = int(np.prod(shape))
+        if _lattice is None:
+            _lattice = self._on_lattice(P, lo, h)
         if records is None:
-            records = _aligned_records(n_nodes)
-        elif records.shape != (n_nodes, _REC) or records.dtype != np.uint32:
-            raise HullcapError(f"candidate grid: records must be ({n_nodes}, {_REC}) uint32")
+            words = _LREC if _lattice and shape.max() <= _LMAX else _REC
+            records = _aligned_records(n_nodes, words=words)
+        elif (records.shape not in ((n_nodes, _REC), (n_nodes, _LREC)) or records.dtype != np.uint32
+              or (records.shape[1] == _LREC and not (_lattice and shape.max() <= _LMAX))):
+            raise HullcapError(f"candidate grid: records must be ({n_nodes}, {_REC}) uint32, or ({n_nodes}, "
+                               f"{_LREC}) for points on the node lattice of a grid of at most {_LMAX} nodes an axis")
         self.records = records
+        self.scale = 1.0 if records.shape[1] == _LREC else record_scale(shape)
         if _solid is None:
-            _solid = self._is_solid(P, lo, h)
+            _solid = _lattice and len(P) > _SOLID_MIN_POINTS
         if _solid and _deferred:
             return
         if _solid:
@@ -579,11 +704,10 @@ class KnnGrid:
                     K, self.records)
 
     @staticmethod
-    def _is_solid(P, lo, h) -> bool:
-        """Whether points P (origin lo, spacing h) are built as a solid: more than 256 of them,
-        all on the lattice nodes."""
-        return len(P) > _SOLID_MIN_POINTS and _off_lattice(np.ascontiguousarray(P, dtype=np.float64),
-                                                          np.asarray(lo, np.float64), float(h)) < 1e-4
+    def _on_lattice(P, lo, h) -> bool:
+        """Whether points P all lie on the nodes of the lattice of origin lo and spacing h (voxel
+        centres of that spacing)."""
+        return _off_lattice(np.ascontiguousarray(P, dtype=np.float64), np.asarray(lo, np.float64), float(h)) < 1e-4
 
     @staticmethod
     def layout(points, spacing: float, margin: float):
@@ -629,9 +753,10 @@ class KnnGrid:
 
 class _GridPack:
     """The segments' grids built into one record array for the kernel: ``sets[s]`` is
-    ``(points, spacing, margin)`` or None (a segment that is never looked up)."""
+    ``(points, spacing, margin)`` or None (a segment that is never looked up); ``lattice``:
+    lattice records where every grid can hold them (False: fine records always)."""
 
-    def __init__(self, sets: list, spare: np.ndarray | None = None):
+    def __init__(self, sets: list, spare: np.ndarray | None = None, lattice: bool = True):
         # spare: a record array no longer in use (the last frame's); reused when large enough,
         # which spares the page faults of a fresh allocation of tens of MB per frame
         S = len(sets)
@@ -640,29 +765,35 @@ class _GridPack:
         self.spacing = np.ones(S)
         sizes = np.zeros(S, np.int64)
         solid = [False] * S
+        use_lattice, lattice = lattice, [True] * S
         layouts = [None] * S
         for s, spec in enumerate(sets):
             if spec is not None:
                 layouts[s] = KnnGrid.layout(*spec)
                 P, self.spacing[s], self.origin[s], self.shape[s] = layouts[s]
                 sizes[s] = int(np.prod(self.shape[s]))
-                solid[s] = KnnGrid._is_solid(P, self.origin[s], self.spacing[s])
+                lattice[s] = KnnGrid._on_lattice(P, self.origin[s], self.spacing[s])
+                solid[s] = lattice[s] and len(P) > _SOLID_MIN_POINTS
+        # one record format for the pack: lattice records when every grid can hold them
+        self.words = _LREC if all(lattice) and self.shape.max() <= _LMAX and use_lattice else _REC
         self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        if sizes.sum() * _REC >= 2**31:  # word offsets are int32 in the kernel
+        if sizes.sum() * self.words >= 2**31:  # word offsets are int32 in the kernel
             raise HullcapError(f"likelihood grids too large ({int(sizes.sum())} nodes): use a coarser spacing")
         n = max(int(sizes.sum()), 1)
-        if spare is not None and len(spare) >= n:
+        if spare is not None and len(spare) >= n and spare.shape[1] == self.words:
             buf = spare  # every node's record is written below: no zeroing needed
         else:
             # room to grow: the next frame's hull is rarely much larger
-            buf = _aligned_records(n if spare is None else int(1.25 * n), zero=spare is None)
+            buf = _aligned_records(n if spare is None else int(1.25 * n), zero=spare is None, words=self.words)
         self.buffer = buf  # the whole array, the next pack's spare
         self.records = buf[:n]
         # each grid fills its own slice of the pack (one copy of the records, none made); the
         # solids all in one parallel kernel, the few small point sets by the sweep
         self.grids = [None if sets[s] is None else
                       KnnGrid(*sets[s], records=self.records[self.offset[s]:self.offset[s] + sizes[s]],
-                              _layout=layouts[s], _solid=solid[s], _deferred=True) for s in range(S)]
+                              _layout=layouts[s], _solid=solid[s], _lattice=lattice[s],
+                              _deferred=True)
+                      for s in range(S)]
         todo = [s for s in range(S) if solid[s]]
         if todo:
             pts = [np.ascontiguousarray(layouts[s][0], dtype=np.float64) for s in todo]
@@ -686,13 +817,15 @@ class _GridPack:
 
 @njit(inline="always", fastmath=True)
 def _sum_nearest(px, py, pz, a0, a1, m00, m01, m02, m03, m10, m11, m12, m13, m20, m21, m22, m23,
-                 rec, off, nx, ny, nz, node, u):
+                 rec, words, off, nx, ny, nz, node, u):
     """Σ over points a0..a1 of the distance (grid units) from u = M p to the nearest of the 4
-    candidates of u's nearest node (clamped to the grid). Two passes so that LLVM vectorizes both:
-    the transform and node index (plain SIMD), then the record loads (6 gathers of packed uint16
-    pairs: the int32 word offsets and unsigned indices are what let it emit them)."""
+    candidates of u's nearest node (clamped to the grid), in records of ``words`` words (8 fine,
+    4 lattice). Two passes so that LLVM vectorizes both: the transform and node index (plain
+    SIMD), then the record loads (6 gathers of packed uint16 pairs, or 4 of packed 10-bit
+    integers: the int32 word offsets and unsigned indices are what let it emit them)."""
     zero, half = np.float32(0.0), np.float32(0.5)
-    q = np.float32(_record_scale(nx, ny, nz))
+    lattice = words == _LREC
+    q = np.float32(1.0) if lattice else np.float32(_record_scale(nx, ny, nz))
     lx, ly, lz = np.float32(nx - 1), np.float32(ny - 1), np.float32(nz - 1)
     o, sy, sz = np.int32(off), np.int32(ny), np.int32(nz)
     n = a1 - a0
@@ -704,11 +837,30 @@ def _sum_nearest(px, py, pz, a0, a1, m00, m01, m02, m03, m10, m11, m12, m13, m20
         ix = np.int32(min(max(ux, zero), lx) + half)
         iy = np.int32(min(max(uy, zero), ly) + half)
         iz = np.int32(min(max(uz, zero), lz) + half)
-        node[k] = (o + (ix * sy + iy) * sz + iz) * np.int32(_REC)
+        node[k] = (o + (ix * sy + iy) * sz + iz) * np.int32(words)
         u[0, k] = ux * q
         u[1, k] = uy * q
         u[2, k] = uz * q
     acc = np.float32(0.0)
+    if lattice:
+        for k in range(n):
+            b = _U(node[k])
+            ux, uy, uz = u[0, k], u[1, k], u[2, k]
+            w0, w1, w2, w3 = rec[b], rec[b + _U1], rec[b + _U2], rec[b + _U3]
+            x0, y0, z0 = (ux - np.float32(w0 & _M10), uy - np.float32((w0 >> _S10) & _M10),
+                          uz - np.float32(w0 >> _S20))
+            x1, y1, z1 = (ux - np.float32(w1 & _M10), uy - np.float32((w1 >> _S10) & _M10),
+                          uz - np.float32(w1 >> _S20))
+            x2, y2, z2 = (ux - np.float32(w2 & _M10), uy - np.float32((w2 >> _S10) & _M10),
+                          uz - np.float32(w2 >> _S20))
+            x3, y3, z3 = (ux - np.float32(w3 & _M10), uy - np.float32((w3 >> _S10) & _M10),
+                          uz - np.float32(w3 >> _S20))
+            d0 = x0 * x0 + y0 * y0 + z0 * z0
+            d1 = x1 * x1 + y1 * y1 + z1 * z1
+            d2 = x2 * x2 + y2 * y2 + z2 * z2
+            d3 = x3 * x3 + y3 * y3 + z3 * z3
+            acc += np.sqrt(min(min(d0, d1), min(d2, d3)))
+        return np.float64(acc)
     for k in range(n):
         b = _U(node[k])
         ux, uy, uz = u[0, k], u[1, k], u[2, k]
@@ -729,11 +881,11 @@ def _sum_nearest(px, py, pz, a0, a1, m00, m01, m02, m03, m10, m11, m12, m13, m20
 
 @njit(parallel=True, fastmath=True, cache=True)
 def _dst_kernel(T, p1x, p1y, p1z, start1, p2x, p2y, p2z, start2,
-                ga_rec, ga_off, ga_shape, ga_origin, ga_h,
-                gb_rec, gb_off, gb_shape, gb_origin, gb_h, c1, c2, n_chunks, out):
+                ga_rec, ga_words, ga_off, ga_shape, ga_origin, ga_h,
+                gb_rec, gb_words, gb_off, gb_shape, gb_origin, gb_h, c1, c2, n_chunks, out):
     """out[n, s] = Dst_s of particle n. Term A looks the template points, posed by T, up in the
     target grids ga; term B looks the target points, mapped by T⁻¹, up in the template's rest-frame
-    grids gb. The grid scale and origin are folded into one affine map per (particle, segment).
+    grids gb (``*_words``: each pack's record format, :func:`_sum_nearest`). The grid scale and origin are folded into one affine map per (particle, segment).
     The particles come in ``n_chunks`` contiguous chunks (one per thread), each chunk segment by
     segment: one segment's grids stay in cache across the chunk's particles (CPU time per
     evaluation 4-23 % lower than particle by particle in 3 of 4 measurements on the benchmark
@@ -765,7 +917,7 @@ def _dst_kernel(T, p1x, p1y, p1z, start1, p2x, p2y, p2z, start2,
                     f(r00 * ih), f(r01 * ih), f(r02 * ih), f((t0 - ga_origin[s, 0]) * ih),
                     f(r10 * ih), f(r11 * ih), f(r12 * ih), f((t1 - ga_origin[s, 1]) * ih),
                     f(r20 * ih), f(r21 * ih), f(r22 * ih), f((t2 - ga_origin[s, 2]) * ih),
-                    ga_rec, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2], node, u) * ga_h[s]
+                    ga_rec, ga_words, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2], node, u) * ga_h[s]
 
                 # term B: u = (Rᵀ (v − t) − origin) / h
                 ih = 1.0 / gb_h[s]
@@ -777,7 +929,7 @@ def _dst_kernel(T, p1x, p1y, p1z, start1, p2x, p2y, p2z, start2,
                     f(r00 * ih), f(r10 * ih), f(r20 * ih), f(q0 * ih),
                     f(r01 * ih), f(r11 * ih), f(r21 * ih), f(q1 * ih),
                     f(r02 * ih), f(r12 * ih), f(r22 * ih), f(q2 * ih),
-                    gb_rec, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2], node, u) * gb_h[s]
+                    gb_rec, gb_words, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2], node, u) * gb_h[s]
                 out[n, s] = sum_a / n1 + c2 * abs(n1 - n2) / (n1 * n2) * sum_b
 
 
@@ -810,7 +962,9 @@ class Likelihood:
     ``tpl_labels`` (M1,) in 0..S-1, and optionally ``tpl_dense = (points, labels)``, the dense
     labelled template voxels for the ``min_i`` search. ``spacing`` (metres) is the node spacing of
     the sample grids (see the module docstring) and ``template_margin`` / ``target_margin``
-    (metres) how far they reach beyond their segment's points. Grids of dense sets use
+    (metres) how far they reach beyond their segment's points; ``lattice_records``: the 16-byte
+    records where the grids allow them (False: the 32-byte fine ones, for comparisons: the same
+    D to float rounding). Grids of dense sets use
     ``dense_spacing`` (default: the sets' own voxel lattice spacing when they lie on one, where the
     lookups are exact; else ``spacing``) and ``dense_margin``. Then per frame :meth:`set_target`,
     and ``likelihood(T)`` for any number of particles.
@@ -823,8 +977,9 @@ class Likelihood:
     def __init__(self, tpl_points, tpl_labels, *, spacing: float = DEFAULT_SPACING,
                  template_margin: float = DEFAULT_MARGIN, target_margin: float = DEFAULT_MARGIN,
                  tpl_dense=None, dense_spacing: float | None = None, dense_margin: float = DENSE_MARGIN,
-                 c1: float = C1, c2: float = C2, n_segments: int = N_SEGMENTS):
+                 c1: float = C1, c2: float = C2, n_segments: int = N_SEGMENTS, lattice_records: bool = True):
         P, L = _check_labelled(tpl_points, tpl_labels, "template sample", n_segments)
+        self.lattice_records = bool(lattice_records)
         dense = _check_dense(tpl_dense, L, "dense template", n_segments)
         if not (np.isfinite(spacing) and spacing > 0):
             raise HullcapError(f"likelihood grid spacing {spacing!r} m must be positive")
@@ -850,7 +1005,7 @@ class Likelihood:
         order = label_order(lab)
         cut = np.searchsorted(lab[order], np.arange(self.n_segments + 1))
         return _GridPack([(pts[order[cut[s]:cut[s + 1]]], h, m) if wanted[s] else None
-                          for s in range(self.n_segments)], spare=spare)
+                          for s in range(self.n_segments)], spare=spare, lattice=self.lattice_records)
 
     def _dense_h(self, P: np.ndarray) -> float | None:
         """The lattice spacing of a dense set: the template's, when the set lies on a lattice of
@@ -889,8 +1044,8 @@ class Likelihood:
         out = np.empty((len(T), self.n_segments))
         ga, gb = self._ga, self._gb
         _dst_kernel(T, *self._p1, *self._p2,
-                    ga.flat, ga.offset, ga.shape, ga.origin, ga.spacing,
-                    gb.flat, gb.offset, gb.shape, gb.origin, gb.spacing, self.c1, self.c2,
+                    ga.flat, ga.words, ga.offset, ga.shape, ga.origin, ga.spacing,
+                    gb.flat, gb.words, gb.offset, gb.shape, gb.origin, gb.spacing, self.c1, self.c2,
                     max(1, min(len(T), numba.get_num_threads())), out)
         return out.mean(axis=1), out
 

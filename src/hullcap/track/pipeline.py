@@ -125,7 +125,7 @@ from numba import njit, prange
 from ..errors import HullcapError, RunMismatchError
 from .apf import APFConfig, annealed_search, predict_constant_velocity
 from .confidence import confidence, is_lost
-from .likelihood import _REC, _candidate, _record_scale
+from .likelihood import _candidate, _record_scale
 
 __all__ = [
     "STAGES",
@@ -356,7 +356,10 @@ class GridLabeller:
             raise HullcapError("labelling: the template has no segment grids")
         sizes = np.array([g.n_nodes if g is not None else 0 for g in grids], np.int64)
         self.off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        self.rec = np.zeros((max(int(sizes.sum()), 1), _REC), np.uint32)
+        words = {g.records.shape[1] for g in grids if g is not None}
+        if len(words) != 1:
+            raise HullcapError("labelling: the segment grids must share one record format")
+        self.rec = np.zeros((max(int(sizes.sum()), 1), words.pop()), np.uint32)
         self.shape = np.full((S, 3), 2, np.int64)
         self.origin = np.zeros((S, 3))
         self.h = np.ones(S)

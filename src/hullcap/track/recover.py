@@ -110,7 +110,7 @@ def _score_kernel(T, seg, P, field, origin, vs, U, cap, segs, rec, off, shape, g
     """out[n] = mean over the limb's segments s of mean_{i: seg[i] = s} min(outside(T[n, s] P[i]), cap)
     + mean_u min(min_{s in segs} |T[n, s]⁻¹ u − nearest core point of s|, cap), the second term's
     nearest points from the core points' rest-frame candidate grids (rec, off, shape, g_origin,
-    g_h: one per segment, indexed by segment)."""
+    g_h: one per segment, indexed by segment; fine or lattice records, :func:`_pack_lookup`)."""
     N = T.shape[0]
     m = P.shape[0]
     nu = U.shape[0]
