@@ -80,8 +80,13 @@ N_SEGMENTS = 15
 #: benchmarks/bench_likelihood.py.
 DEFAULT_SPACING = 0.02
 #: How far (metres) the grids reach beyond their segment's points (sample sets, dense sets).
+#: Dense sets: 2 cm, not 3: a walk frame's grids 17 % fewer nodes (431 k -> 359 k) and its
+#: target build 16 -> 12.5 ms, for the same tracking (ring8, ground-truth init: the 07_01 walk at
+#: seeds 0-4 17.8 -> 18.5 mm mean MPJPE, 4 frames over 80 mm at one seed either way (seed 1 at
+#: 3 cm, 4 at 2 cm); the 09_11 run at seeds 0-1 21.6 -> 18.7 mm; the 300-frame 55_01 dance 15.1
+#: -> 15.4 mm, drift 1.27-1.39 -> 1.18-1.34).
 DEFAULT_MARGIN = 0.06
-DENSE_MARGIN = 0.03
+DENSE_MARGIN = 0.02
 #: Points kept per node (the kernel's unrolled loop is written for this many).
 K = 4
 

@@ -342,7 +342,7 @@ class GridLabeller:
     its rest frame: :attr:`hullcap.track.likelihood.Likelihood.template_grids`): a hull voxel is
     mapped into every segment's rest frame and looked up there, and takes the segment whose
     candidate is nearest. With the likelihood's dense template grids this is the nearest
-    template voxel moved rigidly by its segment (exact inside each grid's 3 cm margin, the
+    template voxel moved rigidly by its segment (exact inside each grid's 2 cm margin, the
     distance to a real voxel of the segment beyond it), without building a search tree per
     frame. grids: per segment a :class:`~hullcap.track.likelihood.KnnGrid` or None; points
     (M, 3), labels (M,): the rest-pose points the grids were built from (bounding spheres).
