@@ -274,15 +274,19 @@ class TrackResult:
 # =========================================================================== labelling kernel
 
 @njit(inline="always")
-def _label_try(s, x, y, z, M, rec, off, shape, origin, h, iq, centre, radius, best):
+def _label_try(s, x, y, z, M, rec, off, shape, origin, h, iq, wc, radius, reach):
     """Squared distance (metres²) from world point (x, y, z) to segment s's nearest candidate
-    (``iq[s]``: 1 / its grid's record scale), or 2e300 when s's bounding sphere shows it cannot be nearer than ``best``."""
+    (``iq[s]``: 1 / its grid's record scale), or 2e300 when s's bounding sphere (world centre
+    ``wc[s]``) shows it cannot be nearer than the best so far, ``reach`` its square root: the
+    test needs no transform into s's rest frame, no square root."""
+    ex, ey, ez = x - wc[s, 0], y - wc[s, 1], z - wc[s, 2]
+    dd = ex * ex + ey * ey + ez * ez
+    far = radius[s] + reach
+    if dd >= far * far and dd > radius[s] * radius[s]:
+        return 2e300
     rx = M[s, 0, 0] * x + M[s, 0, 1] * y + M[s, 0, 2] * z + M[s, 0, 3]
     ry = M[s, 1, 0] * x + M[s, 1, 1] * y + M[s, 1, 2] * z + M[s, 1, 3]
     rz = M[s, 2, 0] * x + M[s, 2, 1] * y + M[s, 2, 2] * z + M[s, 2, 3]
-    lb = np.sqrt((rx - centre[s, 0]) ** 2 + (ry - centre[s, 1]) ** 2 + (rz - centre[s, 2]) ** 2) - radius[s]
-    if lb > 0.0 and lb * lb >= best:
-        return 2e300
     ux = (rx - origin[s, 0]) / h[s]
     uy = (ry - origin[s, 1]) / h[s]
     uz = (rz - origin[s, 2]) / h[s]
@@ -304,33 +308,41 @@ def _label_kernel(X, M, rec, off, shape, origin, h, active, centre, radius, out_
     M[s] (3, 4), looked up in s's candidate grid (records ``rec[off[s]:]``, ``shape[s]``,
     ``origin[s]``, spacing ``h[s]``); out_lab[q] the segment with the nearest candidate,
     out_d[q] that distance (metres). A segment whose bounding sphere (rest ``centre[s]``,
-    ``radius[s]``) is further than the best distance so far is skipped (it cannot be nearer).
+    ``radius[s]``, posed once per call) is further than the best distance so far is skipped (it
+    cannot be nearer), tested in world space: a walk frame's hull 1.9 lookups a voxel of 15.
     Points come in chunks, and each point first tries the label of the point before it: hull
     voxels arrive in scan order, neighbours mostly share a segment, and a near first answer lets
     the spheres skip most others. Ties go to the lowest segment index, as in a plain scan."""
     S = M.shape[0]
     N = X.shape[0]
     iq = np.empty(S)
+    wc = np.empty((S, 3))  # the spheres' centres posed: M⁻¹ c = Rᵀ (c − t) for M = [R | t]
     for s in range(S):
         iq[s] = 1.0 / _record_scale(shape[s, 0], shape[s, 1], shape[s, 2])
+        for e in range(3):
+            wc[s, e] = ((centre[s, 0] - M[s, 0, 3]) * M[s, 0, e] + (centre[s, 1] - M[s, 1, 3]) * M[s, 1, e]
+                        + (centre[s, 2] - M[s, 2, 3]) * M[s, 2, e])
     chunk = 256
     for c in prange((N + chunk - 1) // chunk):
         hint = -1
         for q in range(c * chunk, min(N, (c + 1) * chunk)):
             x, y, z = X[q, 0], X[q, 1], X[q, 2]
             best = 1e300
+            reach = 1e150
             bl = -1
             if hint >= 0:
-                d = _label_try(hint, x, y, z, M, rec, off, shape, origin, h, iq, centre, radius, best)
+                d = _label_try(hint, x, y, z, M, rec, off, shape, origin, h, iq, wc, radius, reach)
                 if d < best:
                     best = d
+                    reach = np.sqrt(d)
                     bl = hint
             for s in range(S):
                 if not active[s] or s == hint:
                     continue
-                d = _label_try(s, x, y, z, M, rec, off, shape, origin, h, iq, centre, radius, best)
+                d = _label_try(s, x, y, z, M, rec, off, shape, origin, h, iq, wc, radius, reach)
                 if d < best or (d == best and s < bl):
                     best = d
+                    reach = np.sqrt(d)
                     bl = s
             out_lab[q] = bl
             out_d[q] = np.sqrt(best)
