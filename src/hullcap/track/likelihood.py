@@ -51,9 +51,10 @@ nearest one. Dense voxel sets get grids at their own voxel spacing, built as sol
 feature transform (:func:`hullcap.distance.feature_transform`, :func:`_solid_records`): an
 occupied node answers itself, any other node holds its own nearest voxel and those of its face
 neighbours. Lookups are then exact for 99.3–99.7 % of queries within 2 cm of a segment (the rest
-0.008 mm too far on average), and a walk frame's labelled hull (15 grids, 410 k nodes) takes 18 ms
-on two threads, 31 ms on one (48 and 55 ms with the float32 records), instead of the ~300 ms of
-the z-sorted sweep.
+0.008 mm too far on average). A walk frame's labelled hull (15 grids, 336 k nodes with the 2 cm
+margin, 5.4 MB of lattice records) takes 16-18 ms on two threads and 21-29 ms on one, against
+24.5-25.5 and 37.5-44.5 ms for the 3 cm margin's 410 k nodes in 32-byte records, alternated on one
+machine (the ~300 ms of the z-sorted sweep before the solids).
 """
 
 from __future__ import annotations
