@@ -21,9 +21,10 @@ def test_matches_scipy(shape, density, seed):
     assert occ[ft[..., 0], ft[..., 1], ft[..., 2]].all()
     grid = np.indices(shape).transpose(1, 2, 3, 0)
     np.testing.assert_allclose(np.linalg.norm(ft - grid, axis=-1), d_ref, atol=1e-9)
-    # the packed variant the likelihood's lattice grids use holds the same voxels
+    # the packed keys the likelihood's solid grids use hold the same voxels
     w = _feature_words(occ).reshape(shape)
-    np.testing.assert_array_equal(np.stack([w & 1023, (w >> 10) & 1023, w >> 20], axis=-1), ft)
+    m = np.uint64(0x1FFFFF)
+    np.testing.assert_array_equal(np.stack([w & m, (w >> np.uint64(21)) & m, w >> np.uint64(42)], axis=-1), ft)
 
 
 def test_solid_blob():

@@ -72,9 +72,9 @@ def _scratch(n):
 @njit(nogil=True, cache=True)
 def _feature_core(occ, as_words):
     """Exact nearest occupied node of every node of ``occ`` (nx, ny, nz) bool (at least one
-    occupied), by three separable 1-D passes (z, y, x): ``(indices, words)``, the (nx, ny, nz, 3)
-    int32 node indices, or with ``as_words`` (nodes below 1024 an axis) each node's nearest as
-    one uint32 ``x | y << 10 | z << 20`` in a flat (nx·ny·nz,) array (the other one empty)."""
+    occupied), by three separable 1-D passes (z, y, x): ``(indices, keys)``, the (nx, ny, nz, 3)
+    int32 node indices, or with ``as_words`` each node's nearest as one uint64 key
+    ``x | y << 21 | z << 42`` in a flat (nx·ny·nz,) array (the other one empty)."""
     nx, ny, nz = occ.shape
     d = np.empty((nx, ny, nz), np.float64)
     fz = np.empty((nx, ny, nz), np.int32)
@@ -102,7 +102,7 @@ def _feature_core(occ, as_words):
                 fz[i, j, l] = col[oa[j]] if oa[j] >= 0 else -1
     n3 = 0 if as_words else nx
     out = np.empty((n3, ny, nz, 3), np.int32)
-    words = np.empty(nx * ny * nz if as_words else 0, np.uint32)
+    words = np.empty(nx * ny * nz if as_words else 0, np.uint64)
     for j in range(ny):
         f, v, z, od, oa = _scratch(nx)
         for l in range(nz):
@@ -112,8 +112,8 @@ def _feature_core(occ, as_words):
             for i in range(nx):
                 a = oa[i]
                 if as_words:
-                    words[(i * ny + j) * nz + l] = (np.uint32(a) | (np.uint32(fy[a, j, l]) << np.uint32(10))
-                                                    | (np.uint32(fz[a, j, l]) << np.uint32(20)))
+                    words[(i * ny + j) * nz + l] = (np.uint64(a) | (np.uint64(fy[a, j, l]) << np.uint64(21))
+                                                    | (np.uint64(fz[a, j, l]) << np.uint64(42)))
                 else:
                     out[i, j, l, 0] = a
                     out[i, j, l, 1] = fy[a, j, l]
@@ -129,7 +129,8 @@ def _feature_kernel(occ):
 
 @njit(nogil=True, cache=True)
 def _feature_words(occ):
-    """:func:`_feature_core`'s nearest nodes as packed words (nodes below 1024 an axis)."""
+    """:func:`_feature_core`'s nearest nodes as packed uint64 keys (one comparison tells two
+    apart: the likelihood's solid grids compare each node's with its neighbours')."""
     return _feature_core(occ, True)[1]
 
 

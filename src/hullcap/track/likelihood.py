@@ -64,7 +64,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import cKDTree
 
-from ..distance import _feature_kernel, _feature_words
+from ..distance import _feature_words
 from ..errors import HullcapError
 from ..labelling import label_order
 
@@ -425,87 +425,13 @@ def _word(a, b, q):
     return np.uint32(a) * q | (np.uint32(b) * q) << _SH16
 
 
-@njit(nogil=True, cache=True)
-def _solid_records(occ, ft, k, rec, nbr):
-    """Candidate records of a dense set on the node lattice from its feature transform ``ft``:
-    an occupied node holds itself (the exact answer for every query in its cell); any other node
-    the ``k`` nearest (to it) distinct nearest-occupied-nodes of itself and its offsets ``nbr``
-    (:data:`_NBR`: the node itself first, then its 6 face neighbours; where the nearest point
-    changes inside a node's cell, it is usually one of those: the 26 neighbours measured only
-    0.1-0.3 % more exact lookups for ~4x the build time). A neighbour whose nearest node is the
-    node's own is skipped before the duplicate scan (most are: 30 % off the build)."""
-    nx, ny, nz = occ.shape
-    NB = nbr.shape[0]
-    q = np.uint32(_record_scale(nx, ny, nz))  # ≥ 1: KnnGrid.layout caps the node counts
-    lattice = rec.shape[1] == _LREC
-    f = ft.reshape(-1)
-    cx = np.empty(NB, np.int64)
-    cy = np.empty(NB, np.int64)
-    cz = np.empty(NB, np.int64)
-    cd = np.empty(NB, np.int64)
-    for i in range(nx):
-        for j in range(ny):
-            for l in range(nz):
-                g = (i * ny + j) * nz + l
-                if occ[i, j, l]:
-                    if lattice:
-                        w = _lattice_word(i, j, l)
-                        rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3] = w, w, w, w
-                        continue
-                    wx, wy, wz = _word(i, i, q), _word(j, j, q), _word(l, l, q)
-                    rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3], rec[g, 4], rec[g, 5] = wx, wx, wy, wy, wz, wz
-                    rec[g, 6], rec[g, 7] = 0, 0
-                    continue
-                x0, y0, z0 = f[3 * g], f[3 * g + 1], f[3 * g + 2]
-                cx[0], cy[0], cz[0] = x0, y0, z0
-                cd[0] = (x0 - i) * (x0 - i) + (y0 - j) * (y0 - j) + (z0 - l) * (z0 - l)
-                m = 1
-                for e in range(1, NB):
-                    a = i + nbr[e, 0]
-                    b = j + nbr[e, 1]
-                    c = l + nbr[e, 2]
-                    if a < 0 or a >= nx or b < 0 or b >= ny or c < 0 or c >= nz:
-                        continue
-                    o = 3 * ((a * ny + b) * nz + c)
-                    x, y, w = f[o], f[o + 1], f[o + 2]
-                    if x == x0 and y == y0 and w == z0:
-                        continue
-                    dup = False
-                    for u in range(1, m):
-                        if cx[u] == x and cy[u] == y and cz[u] == w:
-                            dup = True
-                            break
-                    if dup:
-                        continue
-                    cx[m], cy[m], cz[m] = x, y, w
-                    cd[m] = (x - i) * (x - i) + (y - j) * (y - j) + (w - l) * (w - l)
-                    m += 1
-                # the k nearest of the m distinct candidates to this node (partial selection)
-                for t in range(min(k, m) if m > 1 else 0):
-                    b = t
-                    for u in range(t + 1, m):
-                        if cd[u] < cd[b]:
-                            b = u
-                    if b != t:
-                        cx[t], cx[b] = cx[b], cx[t]
-                        cy[t], cy[b] = cy[b], cy[t]
-                        cz[t], cz[b] = cz[b], cz[t]
-                        cd[t], cd[b] = cd[b], cd[t]
-                for t in range(m, k):  # fewer than k: repeat the nearest
-                    cx[t], cy[t], cz[t] = cx[0], cy[0], cz[0]
-                if lattice:
-                    for t in range(4):
-                        rec[g, t] = _lattice_word(cx[t], cy[t], cz[t])
-                    continue
-                rec[g, 0], rec[g, 1] = _word(cx[0], cx[1], q), _word(cx[2], cx[3], q)
-                rec[g, 2], rec[g, 3] = _word(cy[0], cy[1], q), _word(cy[2], cy[3], q)
-                rec[g, 4], rec[g, 5] = _word(cz[0], cz[1], q), _word(cz[2], cz[3], q)
-                rec[g, 6], rec[g, 7] = 0, 0
+_K21 = np.uint64(0x1FFFFF)
+_S21, _S42 = np.uint64(21), np.uint64(42)
 
 
 @njit(inline="always")
-def _add_word(w, w0, cw, m):
-    """Candidate word w added to the m distinct words cw[0:m] (cw[0] = w0) unless already there;
+def _add_key(w, w0, cw, m):
+    """Candidate key w added to the m distinct keys cw[0:m] (cw[0] = w0) unless already there;
     returns the new count."""
     if w == w0:
         return m
@@ -516,17 +442,32 @@ def _add_word(w, w0, cw, m):
     return m + 1
 
 
+@njit(inline="always")
+def _key_xyz(w):
+    """Node coordinates (x, y, z) int64 of a feature key ``x | y << 21 | z << 42``."""
+    return np.int64(w & _K21), np.int64((w >> _S21) & _K21), np.int64(w >> _S42)
+
+
 @njit(nogil=True, cache=True)
-def _solid_lattice_records(occ, fw, k, rec):
-    """:func:`_solid_records` for lattice records (:func:`_lattice_word`) from the feature
-    transform as words (:func:`hullcap.distance._feature_words`, ``fw`` flat): the same
-    candidates in the same order (the node itself, then −x, +x, −y, +y, −z, +z), with one
-    comparison per neighbour instead of three and no re-encoding; the bounds tests are per row,
-    not per neighbour."""
+def _solid_records(occ, fw, k, rec):
+    """Candidate records (fine or lattice, by ``rec``'s width) of a dense set on the node lattice
+    from its feature transform as keys ``fw`` (flat, :func:`hullcap.distance._feature_words`): an
+    occupied node holds itself (the exact answer for every query in its cell); any other node
+    the ``k`` nearest (to it) distinct nearest-occupied-nodes of itself and its 6 face
+    neighbours (−x, +x, −y, +y, −z, +z, in that order; where the nearest point changes inside a
+    node's cell, it is usually one of those: the 26 neighbours measured only 0.1-0.3 % more exact
+    lookups for ~4x the build time). One comparison per neighbour (keys, not coordinate triples),
+    the bounds tests per row, and most nodes (every neighbour's nearest its own) write their
+    record without a selection."""
     nx, ny, nz = occ.shape
+    lattice = rec.shape[1] == _LREC
+    q = np.uint32(_record_scale(nx, ny, nz))  # ≥ 1: KnnGrid.layout caps the node counts
     sx, sy = ny * nz, nz
-    cw = np.empty(7, np.uint32)
+    cw = np.empty(7, np.uint64)
     cd = np.empty(7, np.int64)
+    cx = np.empty(k, np.int64)
+    cy = np.empty(k, np.int64)
+    cz = np.empty(k, np.int64)
     for i in range(nx):
         im, ip = i > 0, i < nx - 1
         for j in range(ny):
@@ -535,43 +476,50 @@ def _solid_lattice_records(occ, fw, k, rec):
             for l in range(nz):
                 g = base + l
                 w0 = fw[g]
-                if occ[i, j, l]:
-                    rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3] = w0, w0, w0, w0
-                    continue
-                cw[0] = w0
                 m = 1
-                if im:
-                    m = _add_word(fw[g - sx], w0, cw, m)
-                if ip:
-                    m = _add_word(fw[g + sx], w0, cw, m)
-                if jm:
-                    m = _add_word(fw[g - sy], w0, cw, m)
-                if jp:
-                    m = _add_word(fw[g + sy], w0, cw, m)
-                if l > 0:
-                    m = _add_word(fw[g - 1], w0, cw, m)
-                if l < nz - 1:
-                    m = _add_word(fw[g + 1], w0, cw, m)
-                if m == 1:
-                    rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3] = w0, w0, w0, w0
+                if not occ[i, j, l]:
+                    cw[0] = w0
+                    if im:
+                        m = _add_key(fw[g - sx], w0, cw, m)
+                    if ip:
+                        m = _add_key(fw[g + sx], w0, cw, m)
+                    if jm:
+                        m = _add_key(fw[g - sy], w0, cw, m)
+                    if jp:
+                        m = _add_key(fw[g + sy], w0, cw, m)
+                    if l > 0:
+                        m = _add_key(fw[g - 1], w0, cw, m)
+                    if l < nz - 1:
+                        m = _add_key(fw[g + 1], w0, cw, m)
+                if m > 1:
+                    for u in range(m):
+                        x, y, z = _key_xyz(cw[u])
+                        cd[u] = (x - i) * (x - i) + (y - j) * (y - j) + (z - l) * (z - l)
+                    # the k nearest of the m distinct candidates to this node (partial selection)
+                    for t in range(min(k, m)):
+                        b = t
+                        for u in range(t + 1, m):
+                            if cd[u] < cd[b]:
+                                b = u
+                        if b != t:
+                            cw[t], cw[b] = cw[b], cw[t]
+                            cd[t], cd[b] = cd[b], cd[t]
+                    for t in range(m, k):  # fewer than k: repeat the nearest
+                        cw[t] = cw[0]
+                else:
+                    for t in range(k):
+                        cw[t] = w0
+                if lattice:
+                    for t in range(4):
+                        x, y, z = _key_xyz(cw[t])
+                        rec[g, t] = _lattice_word(x, y, z)
                     continue
-                for u in range(m):
-                    x = np.int64(cw[u] & _M10) - i
-                    y = np.int64((cw[u] >> _S10) & _M10) - j
-                    z = np.int64(cw[u] >> _S20) - l
-                    cd[u] = x * x + y * y + z * z
-                # the k nearest of the m distinct candidates to this node (partial selection)
-                for t in range(min(k, m)):
-                    b = t
-                    for u in range(t + 1, m):
-                        if cd[u] < cd[b]:
-                            b = u
-                    if b != t:
-                        cw[t], cw[b] = cw[b], cw[t]
-                        cd[t], cd[b] = cd[b], cd[t]
-                for t in range(m, k):  # fewer than k: repeat the nearest
-                    cw[t] = cw[0]
-                rec[g, 0], rec[g, 1], rec[g, 2], rec[g, 3] = cw[0], cw[1], cw[2], cw[3]
+                for t in range(4):
+                    cx[t], cy[t], cz[t] = _key_xyz(cw[t])
+                rec[g, 0], rec[g, 1] = _word(cx[0], cx[1], q), _word(cx[2], cx[3], q)
+                rec[g, 2], rec[g, 3] = _word(cy[0], cy[1], q), _word(cy[2], cy[3], q)
+                rec[g, 4], rec[g, 5] = _word(cz[0], cz[1], q), _word(cz[2], cz[3], q)
+                rec[g, 6], rec[g, 7] = 0, 0
 
 
 @njit(cache=True)
@@ -598,7 +546,7 @@ def _off_lattice(P, lo, h):
 
 
 @njit(nogil=True, cache=True)
-def _solid_from_points(P, lo, h, nx, ny, nz, k, rec, nbr):
+def _solid_from_points(P, lo, h, nx, ny, nz, k, rec):
     """:func:`_solid_records` of lattice points P (M, 3) metres on the grid (origin ``lo``, spacing
     ``h``, nx × ny × nz nodes): occupancy, feature transform and records in one serial call (a
     pack runs several side by side: :func:`_solid_pack_kernel`)."""
@@ -608,14 +556,11 @@ def _solid_from_points(P, lo, h, nx, ny, nz, k, rec, nbr):
         j = int(np.rint((P[q, 1] - lo[1]) / h))
         l = int(np.rint((P[q, 2] - lo[2]) / h))
         occ[i, j, l] = True
-    if rec.shape[1] == _LREC:
-        _solid_lattice_records(occ, _feature_words(occ), k, rec)
-    else:
-        _solid_records(occ, _feature_kernel(occ), k, rec, nbr)
+    _solid_records(occ, _feature_words(occ), k, rec)
 
 
 @njit(parallel=True, cache=True)
-def _solid_pack_kernel(P, start, lo, h, shape, offset, order, bin_start, k, rec, nbr):
+def _solid_pack_kernel(P, start, lo, h, shape, offset, order, bin_start, k, rec):
     """The solids of a pack in one parallel region: set t (points ``P[start[t]:start[t + 1]]``,
     grid origin ``lo[t]``, spacing ``h[t]``, ``shape[t]``, records from row ``offset[t]``) is
     built by :func:`_solid_from_points`; the bins ``order[bin_start[b]:bin_start[b + 1]]`` (sets
@@ -628,7 +573,7 @@ def _solid_pack_kernel(P, start, lo, h, shape, offset, order, bin_start, k, rec,
             t = order[e]
             n = shape[t, 0] * shape[t, 1] * shape[t, 2]
             _solid_from_points(P[start[t]:start[t + 1]], lo[t], h[t], shape[t, 0], shape[t, 1], shape[t, 2], k,
-                               rec[offset[t]:offset[t] + n], nbr)
+                               rec[offset[t]:offset[t] + n])
 
 
 def _balanced_bins(sizes: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
@@ -644,8 +589,6 @@ def _balanced_bins(sizes: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarr
     return order, np.concatenate([[0], np.cumsum([len(b) for b in bins])]).astype(np.int64)
 
 
-#: The node itself first, then its 6 face neighbours (the candidates of a node outside a solid).
-_NBR = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], np.int64)
 
 
 def _aligned_records(n: int, zero: bool = True, words: int = _REC) -> np.ndarray:
@@ -702,7 +645,7 @@ class KnnGrid:
             return
         if _solid:
             _solid_from_points(np.ascontiguousarray(P), np.asarray(lo, np.float64), float(h), int(shape[0]),
-                               int(shape[1]), int(shape[2]), K, self.records, _NBR)
+                               int(shape[1]), int(shape[2]), K, self.records)
             return
         q = ((P - lo) / h).astype(np.float32)
         q = q[np.argsort(q[:, 2], kind="stable")]
@@ -807,7 +750,7 @@ class _GridPack:
             order, bin_start = _balanced_bins(sizes[todo], min(numba.get_num_threads(), len(todo)))
             _solid_pack_kernel(np.concatenate(pts), start, self.origin[todo].copy(), self.spacing[todo].copy(),
                                self.shape[todo].copy(), self.offset[todo].copy(), order, bin_start, K,
-                               self.records, _NBR)
+                               self.records)
         self.flat = self.records.reshape(-1)
 
     @property
