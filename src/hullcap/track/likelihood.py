@@ -589,8 +589,6 @@ def _balanced_bins(sizes: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarr
     return order, np.concatenate([[0], np.cumsum([len(b) for b in bins])]).astype(np.int64)
 
 
-
-
 def _aligned_records(n: int, zero: bool = True, words: int = _REC) -> np.ndarray:
     """(n, words) uint32 records (8: fine, 4: lattice) whose rows start on their own size's
     boundaries (no record straddles a cache line), zeroed unless ``zero`` is False (records that
