@@ -848,25 +848,30 @@ def _dst_kernel(T, p1x, p1y, p1z, start1, p2x, p2y, p2z, start2,
             a0, a1 = start1[s], start1[s + 1]
             b0, b1 = start2[s], start2[s + 1]
             n1, n2 = a1 - a0, b1 - b0
-            for n in range(N * c // n_chunks, N * (c + 1) // n_chunks):
-                if n1 == 0 or n2 == 0:
+            n_lo, n_hi = N * c // n_chunks, N * (c + 1) // n_chunks
+            if n1 == 0 or n2 == 0:
+                for n in range(n_lo, n_hi):
                     out[n, s] = c1
-                    continue
+                continue
+            f = np.float32
+            # term A of the chunk's particles, then term B: one grid at a time in cache
+            for n in range(n_lo, n_hi):
+                # u = (R p + t − origin) / h
+                ih = 1.0 / ga_h[s]
+                out[n, s] = _sum_nearest(
+                    p1x, p1y, p1z, a0, a1,
+                    f(T[n, s, 0, 0] * ih), f(T[n, s, 0, 1] * ih), f(T[n, s, 0, 2] * ih),
+                    f((T[n, s, 0, 3] - ga_origin[s, 0]) * ih),
+                    f(T[n, s, 1, 0] * ih), f(T[n, s, 1, 1] * ih), f(T[n, s, 1, 2] * ih),
+                    f((T[n, s, 1, 3] - ga_origin[s, 1]) * ih),
+                    f(T[n, s, 2, 0] * ih), f(T[n, s, 2, 1] * ih), f(T[n, s, 2, 2] * ih),
+                    f((T[n, s, 2, 3] - ga_origin[s, 2]) * ih),
+                    ga_rec, ga_words, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2], node, u) * ga_h[s]
+            for n in range(n_lo, n_hi):
+                # u = (Rᵀ (v − t) − origin) / h
                 r00, r01, r02, t0 = T[n, s, 0, 0], T[n, s, 0, 1], T[n, s, 0, 2], T[n, s, 0, 3]
                 r10, r11, r12, t1 = T[n, s, 1, 0], T[n, s, 1, 1], T[n, s, 1, 2], T[n, s, 1, 3]
                 r20, r21, r22, t2 = T[n, s, 2, 0], T[n, s, 2, 1], T[n, s, 2, 2], T[n, s, 2, 3]
-                f = np.float32
-
-                # term A: u = (R p + t − origin) / h
-                ih = 1.0 / ga_h[s]
-                sum_a = _sum_nearest(
-                    p1x, p1y, p1z, a0, a1,
-                    f(r00 * ih), f(r01 * ih), f(r02 * ih), f((t0 - ga_origin[s, 0]) * ih),
-                    f(r10 * ih), f(r11 * ih), f(r12 * ih), f((t1 - ga_origin[s, 1]) * ih),
-                    f(r20 * ih), f(r21 * ih), f(r22 * ih), f((t2 - ga_origin[s, 2]) * ih),
-                    ga_rec, ga_words, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2], node, u) * ga_h[s]
-
-                # term B: u = (Rᵀ (v − t) − origin) / h
                 ih = 1.0 / gb_h[s]
                 q0 = -(r00 * t0 + r10 * t1 + r20 * t2) - gb_origin[s, 0]
                 q1 = -(r01 * t0 + r11 * t1 + r21 * t2) - gb_origin[s, 1]
@@ -877,7 +882,7 @@ def _dst_kernel(T, p1x, p1y, p1z, start1, p2x, p2y, p2z, start2,
                     f(r01 * ih), f(r11 * ih), f(r21 * ih), f(q1 * ih),
                     f(r02 * ih), f(r12 * ih), f(r22 * ih), f(q2 * ih),
                     gb_rec, gb_words, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2], node, u) * gb_h[s]
-                out[n, s] = sum_a / n1 + c2 * abs(n1 - n2) / (n1 * n2) * sum_b
+                out[n, s] = out[n, s] / n1 + c2 * abs(n1 - n2) / (n1 * n2) * sum_b
 
 
 def _lattice_spacing(P: np.ndarray) -> float | None:
