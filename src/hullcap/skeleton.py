@@ -245,6 +245,9 @@ class Skeleton:
                 pos_seg[self.segment_joint[s]] = self.parents[s]
         self._pos_segment = pos_seg
         self._distal = [sp.distal_index for sp in self.segment_points_rest()]
+        # per segment: its proximal joint, then its distal points (what its transform places)
+        self._segment_point_index = [np.concatenate([[self.segment_joint[s]], d]).astype(np.int64)
+                                     for s, d in enumerate(self._distal)]
         # fitting groups: the root, then chains (a segment joins its parent's group when the
         # parent is not the root and has no other child); each with the points it places
         nkids = np.bincount(self.parents[self.parents >= 0], minlength=S)

@@ -41,6 +41,7 @@ Units: metres, radians; transforms (4, 4) rigid, rest-pose template coordinates 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numba import njit, prange
@@ -259,11 +260,13 @@ def _rigid_inv(T: np.ndarray) -> np.ndarray:
     return out
 
 
+@lru_cache(maxsize=4096)
 def _spread(n: int, k: int) -> np.ndarray:
-    """Indices of at most k of n items, evenly spread (deterministic)."""
-    if n <= k:
-        return np.arange(n)
-    return np.unique(np.linspace(0, n - 1, k).round().astype(np.int64))
+    """Indices (read-only) of at most k of n items, evenly spread (deterministic; cached: every
+    ICP call asks for each segment's)."""
+    out = np.arange(n) if n <= k else np.unique(np.linspace(0, n - 1, k).round().astype(np.int64))
+    out.flags.writeable = False
+    return out
 
 
 def segment_twist_jacobian(skeleton, chi: np.ndarray, eps: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
@@ -502,10 +505,9 @@ def joint_targets(skeleton, T: np.ndarray, segments=None, markers: bool = False)
     wanted = set(range(len(skeleton.segment_names)) if segments is None else segments)
     X, idx = [], []
     rest = skeleton.rest_points
-    for s, sp in enumerate(skeleton.segment_points_rest()):
+    for s, pts in enumerate(skeleton._segment_point_index):
         if s not in wanted:
             continue
-        pts = np.concatenate([[sp.proximal_index], sp.distal_index]).astype(np.int64)
         X.append(rest[pts] @ T[s, :3, :3].T + T[s, :3, 3])
         idx.append(pts)
         if markers:
