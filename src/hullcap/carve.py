@@ -47,7 +47,7 @@ from numba import njit, prange
 
 from .cameras import Camera, project_point_nb
 from .errors import HullcapError, HullcapWarning, TakeError
-from .volume import VoxelGrid, grid_covering
+from .volume import VoxelGrid, _bounds, grid_covering
 
 __all__ = [
     "Hull",
@@ -75,22 +75,6 @@ _PAD_REL = 1e-10
 
 
 # =========================================================================== the result
-
-@njit(cache=True, nogil=True)
-def _index_bounds(ijk):
-    """``(min (3,), max (3,))`` int64 of voxel indices ijk (N ≥ 1, 3) in one pass (numpy's
-    ``min(axis=0)`` and ``max(axis=0)`` of a walk frame's hull: 2.8 against 0.2 ms)."""
-    lo = ijk[0].copy()
-    hi = ijk[0].copy()
-    for q in range(1, ijk.shape[0]):
-        for e in range(3):
-            v = ijk[q, e]
-            if v < lo[e]:
-                lo[e] = v
-            if v > hi[e]:
-                hi[e] = v
-    return lo, hi
-
 
 @dataclass
 class Hull:
@@ -132,7 +116,7 @@ class Hull:
         """``(occ, lo)``: the voxels as a dense bool volume over their bounding box and the box's
         minimum corner (3,) in voxel indices (read-only; at least one voxel)."""
         def make():
-            lo, hi = _index_bounds(self.ijk)
+            lo, hi = _bounds(self.ijk)
             occ = np.zeros(tuple(hi - lo + 1), dtype=bool)
             occ[tuple((self.ijk - lo).T)] = True
             return occ, lo
@@ -156,7 +140,7 @@ class Hull:
         if not len(self.ijk):
             return np.full((2, 3), np.nan)
         g = self.grid
-        lo, hi = _index_bounds(self.ijk)
+        lo, hi = _bounds(self.ijk)
         return np.stack([g.origin + lo * g.voxel_size, g.origin + (hi + 1) * g.voxel_size])
 
     def save_npz(self, path: str | Path) -> None:
@@ -945,7 +929,7 @@ def _bbox_impl(cameras, cams, mp, *, z_range, cell, max_misses, carve_unseen, mi
                 f"no volume where the silhouettes of the {len(cameras)} cameras meet inside the box "
                 f"{np.round(big, 3).tolist()} (empty masks, wrong calibration, or max_misses={max_misses} "
                 f"too strict?)")
-        lo, hi = _index_bounds(ijk)
+        lo, hi = _bounds(ijk)
         region = np.stack([grid.origin + lo * size, grid.origin + (hi + 1) * size])
     return np.stack([region[0] - pad, region[1] + pad])
 

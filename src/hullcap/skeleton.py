@@ -124,7 +124,9 @@ class Skeleton:
       (``ancestors[s, a]``: a is s or above it);
     - ``marker_rest`` (15, 3): one marker per segment, :attr:`MARKER_OFFSET` off its bone at
       rest; it moves with its segment (:meth:`markers`) and fixes the segment's twist about the
-      bone in fits (:meth:`fit_points`), which the joints alone leave free.
+      bone in fits (:meth:`fit_points`), which the joints alone leave free;
+    - ``segment_point_index`` (15 int arrays): per segment its proximal joint, then its distal
+      points (the points its transform places, :meth:`segment_points_rest`).
     """
 
     def __init__(self, spec: dict, rest_points: np.ndarray):
@@ -245,8 +247,7 @@ class Skeleton:
                 pos_seg[self.segment_joint[s]] = self.parents[s]
         self._pos_segment = pos_seg
         self._distal = [sp.distal_index for sp in self.segment_points_rest()]
-        # per segment: its proximal joint, then its distal points (what its transform places)
-        self._segment_point_index = [np.concatenate([[self.segment_joint[s]], d]).astype(np.int64)
+        self.segment_point_index = [np.concatenate([[self.segment_joint[s]], d]).astype(np.int64)
                                      for s, d in enumerate(self._distal)]
         # fitting groups: the root, then chains (a segment joins its parent's group when the
         # parent is not the root and has no other child); each with the points it places

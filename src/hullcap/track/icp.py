@@ -48,7 +48,7 @@ from numba import njit, prange
 
 from ..errors import HullcapError
 from ..labelling import label_order
-from .likelihood import _candidate, _record_scale
+from .likelihood import _candidate, _inv_scales, _record_scale
 
 __all__ = [
     "METHODS",
@@ -146,6 +146,7 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
     call on two threads against 6.1 ms on one (the walk benchmark's frame), for a few seconds
     more compilation on a fresh machine (cached after)."""
     S = T.shape[0]
+    iqa, iqb = _inv_scales(ga_shape), _inv_scales(gb_shape)
     for s in prange(S):
         if not active[s]:
             continue
@@ -156,8 +157,6 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
         dst = np.empty((n, 3))
         d = np.empty(n)
         M = T[s].copy()
-        iqa = 1.0 / _record_scale(ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2])
-        iqb = 1.0 / _record_scale(gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2])
         for it in range(1, iterations + 1):
             k = 0
             for j in range(a0, a1):
@@ -166,7 +165,7 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
                 wy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
                 wz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
                 bx, by, bz, dd = _pack_lookup(ga_rec, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2],
-                                              ga_origin[s, 0], ga_origin[s, 1], ga_origin[s, 2], ga_h[s], iqa,
+                                              ga_origin[s, 0], ga_origin[s, 1], ga_origin[s, 2], ga_h[s], iqa[s],
                                               wx, wy, wz)
                 src[k, 0], src[k, 1], src[k, 2] = x, y, z
                 dst[k, 0], dst[k, 1], dst[k, 2] = bx, by, bz
@@ -179,7 +178,7 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
                 ry = M[0, 1] * vx + M[1, 1] * vy + M[2, 1] * vz
                 rz = M[0, 2] * vx + M[1, 2] * vy + M[2, 2] * vz
                 bx, by, bz, dd = _pack_lookup(gb_rec, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2],
-                                              gb_origin[s, 0], gb_origin[s, 1], gb_origin[s, 2], gb_h[s], iqb,
+                                              gb_origin[s, 0], gb_origin[s, 1], gb_origin[s, 2], gb_h[s], iqb[s],
                                               rx, ry, rz)
                 src[k, 0], src[k, 1], src[k, 2] = bx, by, bz
                 dst[k, 0], dst[k, 1], dst[k, 2] = Q[j, 0], Q[j, 1], Q[j, 2]
@@ -505,7 +504,7 @@ def joint_targets(skeleton, T: np.ndarray, segments=None, markers: bool = False)
     wanted = set(range(len(skeleton.segment_names)) if segments is None else segments)
     X, idx = [], []
     rest = skeleton.rest_points
-    for s, pts in enumerate(skeleton._segment_point_index):
+    for s, pts in enumerate(skeleton.segment_point_index):
         if s not in wanted:
             continue
         X.append(rest[pts] @ T[s, :3, :3].T + T[s, :3, 3])

@@ -35,9 +35,10 @@ The grids (:class:`KnnGrid`) are not distance fields but *candidate* grids: ever
 uint16 coordinates in 32 bytes per node (to 1/1024 of the spacing on grids of up to 64 nodes an
 axis; integers, the nodes of a solid, exact), or, for points on the node lattice (voxel centres:
 all of the tracker's grids), as integer node coordinates in 16 bytes (*lattice* records: the same
-numbers in half the memory; a walk frame's dense grids 27.5 -> 13.7 MB with the template's, the
-search 1.13x and the target build 1.3x faster, measured interleaved in one process on the walk
-benchmark's frame). A query goes to its nearest node and returns its
+numbers in half the memory: a walk frame's dense grids 27.5 -> 13.7 MB with the template's; on
+that frame, interleaved in one process, 100 spread particles 1.28x and the 10-layer search 1.13x
+faster; benchmarks/bench_likelihood.py's "records" lines 56.0 k against 41.3 k evaluations/s on
+two threads). A query goes to its nearest node and returns its
 distance to the nearest of that node's 4 points: the distance to a real point (to within the
 rounding, 0.017 mm at 2 cm), so never below the true nearest-point distance and equal to it
 whenever the query's nearest point is among its node's 4 nearest. At the default 2 cm spacing
@@ -67,6 +68,7 @@ from scipy.spatial import cKDTree
 from ..distance import _feature_words
 from ..errors import HullcapError
 from ..labelling import label_order
+from ..volume import _bounds
 
 __all__ = ["C1", "C2", "DEFAULT_MARGIN", "DEFAULT_SPACING", "DENSE_MARGIN", "K", "N_SEGMENTS", "KnnGrid",
            "Likelihood", "decode_records", "record_scale", "reference_distances", "weights"]
@@ -102,7 +104,8 @@ K = 4
 #   integer node coordinates, x in bits 0-9, y in 10-19, z in 20-29. The same numbers as the fine
 #   format (integers are exact in both), in half the memory and with 4 gathers a lookup: a walk
 #   frame's dense grids fit the machine's caches better, and a search's particles, which spread
-#   over the grids, are looked up 1.2-1.4x faster (tests/test_likelihood.py checks both formats).
+#   over the grids, are looked up 1.28-1.36x faster (module docstring; tests/test_likelihood.py
+#   checks both formats).
 _REC = 8
 _LREC = 4
 _LMAX = 1024
@@ -349,6 +352,16 @@ def _candidate(rec, g, t, iq):
             np.float64((rec[g, 4 + w] >> sh) & _LO16) * iq)
 
 
+@njit(inline="always")
+def _inv_scales(shape):
+    """1 / :func:`_record_scale` of each grid of a pack (shape (S, 3)): the ``iq`` that
+    :func:`_candidate` takes (lattice records ignore it)."""
+    out = np.empty(shape.shape[0])
+    for s in range(shape.shape[0]):
+        out[s] = 1.0 / _record_scale(shape[s, 0], shape[s, 1], shape[s, 2])
+    return out
+
+
 def record_scale(shape) -> float:
     """:func:`_record_scale` of a grid shape (3,), in Python."""
     return float(_record_scale(int(shape[0]), int(shape[1]), int(shape[2])))
@@ -523,18 +536,6 @@ def _solid_records(occ, fw, k, rec):
 
 
 @njit(cache=True)
-def _bounds(P):
-    """(min (3,), max (3,)) of points P (M ≥ 1, 3): numpy's numbers in one pass."""
-    lo = P[0].copy()
-    hi = P[0].copy()
-    for q in range(1, P.shape[0]):
-        for e in range(3):
-            lo[e] = min(lo[e], P[q, e])
-            hi[e] = max(hi[e], P[q, e])
-    return lo, hi
-
-
-@njit(cache=True)
 def _off_lattice(P, lo, h):
     """max over points P (M, 3) of |(P − lo)/h − rint((P − lo)/h)|: 0 for nodes of the lattice."""
     worst = 0.0
@@ -629,16 +630,15 @@ class KnnGrid:
         if _lattice is None:
             _lattice = self._on_lattice(P, lo, h)
         if records is None:
-            words = _LREC if _lattice and shape.max() <= _LMAX else _REC
-            records = _aligned_records(n_nodes, words=words)
+            records = _aligned_records(n_nodes, words=self._words(_lattice, shape))
         elif (records.shape not in ((n_nodes, _REC), (n_nodes, _LREC)) or records.dtype != np.uint32
-              or (records.shape[1] == _LREC and not (_lattice and shape.max() <= _LMAX))):
+              or (records.shape[1] == _LREC and self._words(_lattice, shape) != _LREC)):
             raise HullcapError(f"candidate grid: records must be ({n_nodes}, {_REC}) uint32, or ({n_nodes}, "
                                f"{_LREC}) for points on the node lattice of a grid of at most {_LMAX} nodes an axis")
         self.records = records
         self.scale = 1.0 if records.shape[1] == _LREC else record_scale(shape)
         if _solid is None:
-            _solid = _lattice and len(P) > _SOLID_MIN_POINTS
+            _solid = self._is_solid(len(P), _lattice)
         if _solid and _deferred:
             return
         if _solid:
@@ -649,6 +649,17 @@ class KnnGrid:
         q = q[np.argsort(q[:, 2], kind="stable")]
         _knn_kernel(q[:, 0].copy(), q[:, 1].copy(), q[:, 2].copy(), int(shape[0]), int(shape[1]), int(shape[2]),
                     K, self.records)
+
+    @staticmethod
+    def _words(on_lattice: bool, shape) -> int:
+        """Record width of a grid of ``shape`` nodes: lattice records (4 words) for points on
+        its node lattice in at most 1024 nodes an axis, else fine ones (8)."""
+        return _LREC if on_lattice and int(np.max(shape)) <= _LMAX else _REC
+
+    @staticmethod
+    def _is_solid(n_points: int, on_lattice: bool) -> bool:
+        """Whether a set is built as a solid: more than 256 points, all on the node lattice."""
+        return on_lattice and n_points > _SOLID_MIN_POINTS
 
     @staticmethod
     def _on_lattice(P, lo, h) -> bool:
@@ -712,17 +723,18 @@ class _GridPack:
         self.spacing = np.ones(S)
         sizes = np.zeros(S, np.int64)
         solid = [False] * S
-        use_lattice, lattice = lattice, [True] * S
+        on_lattice = [True] * S
         layouts = [None] * S
         for s, spec in enumerate(sets):
             if spec is not None:
                 layouts[s] = KnnGrid.layout(*spec)
                 P, self.spacing[s], self.origin[s], self.shape[s] = layouts[s]
                 sizes[s] = int(np.prod(self.shape[s]))
-                lattice[s] = KnnGrid._on_lattice(P, self.origin[s], self.spacing[s])
-                solid[s] = lattice[s] and len(P) > _SOLID_MIN_POINTS
+                on_lattice[s] = KnnGrid._on_lattice(P, self.origin[s], self.spacing[s])
+                solid[s] = KnnGrid._is_solid(len(P), on_lattice[s])
         # one record format for the pack: lattice records when every grid can hold them
-        self.words = _LREC if all(lattice) and self.shape.max() <= _LMAX and use_lattice else _REC
+        fits = all(KnnGrid._words(on_lattice[s], self.shape[s]) == _LREC for s in range(S) if sets[s] is not None)
+        self.words = _LREC if lattice and fits else _REC
         self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         if sizes.sum() * self.words >= 2**31:  # word offsets are int32 in the kernel
             raise HullcapError(f"likelihood grids too large ({int(sizes.sum())} nodes): use a coarser spacing")
@@ -738,7 +750,7 @@ class _GridPack:
         # solids all in one parallel kernel, the few small point sets by the sweep
         self.grids = [None if sets[s] is None else
                       KnnGrid(*sets[s], records=self.records[self.offset[s]:self.offset[s] + sizes[s]],
-                              _layout=layouts[s], _solid=solid[s], _lattice=lattice[s],
+                              _layout=layouts[s], _solid=solid[s], _lattice=on_lattice[s],
                               _deferred=True)
                       for s in range(S)]
         todo = [s for s in range(S) if solid[s]]

@@ -125,7 +125,7 @@ from numba import njit, prange
 from ..errors import HullcapError, RunMismatchError
 from .apf import APFConfig, annealed_search, predict_constant_velocity
 from .confidence import confidence, is_lost
-from .likelihood import _candidate, _record_scale
+from .likelihood import _candidate, _inv_scales
 
 __all__ = [
     "STAGES",
@@ -315,10 +315,9 @@ def _label_kernel(X, M, rec, off, shape, origin, h, active, centre, radius, out_
     the spheres skip most others. Ties go to the lowest segment index, as in a plain scan."""
     S = M.shape[0]
     N = X.shape[0]
-    iq = np.empty(S)
+    iq = _inv_scales(shape)
     wc = np.empty((S, 3))  # the spheres' centres posed: M⁻¹ c = Rᵀ (c − t) for M = [R | t]
     for s in range(S):
-        iq[s] = 1.0 / _record_scale(shape[s, 0], shape[s, 1], shape[s, 2])
         for e in range(3):
             wc[s, e] = ((centre[s, 0] - M[s, 0, 3]) * M[s, 0, e] + (centre[s, 1] - M[s, 1, 3]) * M[s, 1, e]
                         + (centre[s, 2] - M[s, 2, 3]) * M[s, 2, e])

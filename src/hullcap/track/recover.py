@@ -48,7 +48,7 @@ from numba import njit, prange
 from ..errors import HullcapError
 from .confidence import UNEXPLAINED_M
 from .icp import _pack_lookup
-from .likelihood import _record_scale
+from .likelihood import _inv_scales
 from .likelihood import _GridPack
 
 __all__ = ["LIMBS", "LimbRecovery", "RecoveryOptions", "limb_scores_numpy"]
@@ -115,9 +115,7 @@ def _score_kernel(T, seg, P, field, origin, vs, U, cap, segs, rec, off, shape, g
     m = P.shape[0]
     nu = U.shape[0]
     S = T.shape[1]
-    iq = np.ones(S)
-    for e in range(segs.shape[0]):
-        iq[segs[e]] = 1.0 / _record_scale(shape[segs[e], 0], shape[segs[e], 1], shape[segs[e], 2])
+    iq = _inv_scales(shape)
     for n in prange(N):
         osum = np.zeros(S)
         ocnt = np.zeros(S)
