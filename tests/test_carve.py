@@ -211,6 +211,44 @@ def test_hierarchical_equals_dense_on_noisy_masks_strong_distortion():
         _same(carve(cams, masks, **kw), carve_dense_numpy(cams, masks, **kw))
 
 
+@pytest.mark.parametrize("tol", [1.0, 1.5, 2.3])
+def test_tolerance_dilates_the_crop_as_the_image(tol):
+    """The pack dilates each silhouette's box, not the image (the carve's tolerance): the same
+    boxes, crops and tables as packing the dilated images, for silhouettes cut by the image
+    border, specks, an empty mask and a one-pixel one; and the carve equals the dense reference's,
+    which dilates whole images."""
+    from hullcap.carve import _MaskPack, dilate_masks
+
+    rng = np.random.default_rng(11)
+    masks = []
+    for k, (h, w) in enumerate([(120, 160), (97, 133), (64, 64), (80, 90), (50, 70)]):
+        m = np.zeros((h, w), bool)
+        if k == 0:  # a blob cut by the left and top borders, specks in one corner
+            m[:40, :30] = True
+            m[100:, 140:] = rng.random((h - 100, w - 140)) < 0.1
+        elif k == 1:  # an ellipse cut by the right border
+            yy, xx = np.mgrid[0:h, 0:w]
+            m = ((yy - 50) / 30.0) ** 2 + ((xx - 125) / 20.0) ** 2 <= 1.0
+        elif k == 3:
+            m[45, 60] = True
+        elif k == 4:  # reaches every border
+            m[:, 35] = True
+            m[25, :] = True
+        masks.append(m)
+    got, ref = _MaskPack(masks, tol), _MaskPack(dilate_masks(masks, tol))
+    for name in ("box", "crop_off", "sat_off", "crop", "sat"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+    np.testing.assert_array_equal(_MaskPack(masks, 0.0).box, _MaskPack(masks).box)
+
+    scene = human_scene(0.05, 0.1)
+    cams = [Camera.look_at(f"c{i}", [2.6 * np.cos(a), 2.6 * np.sin(a), 1.4], [0, 0, 0.9], f=150, width=160,
+                           height=120) for i, a in enumerate(np.linspace(0, 2 * np.pi, 5, endpoint=False))]
+    sil = [scene.render(c) ^ (rng.random((120, 160)) < 0.003) for c in cams]
+    kw = dict(voxel_size=0.03, bbox=np.array([[-0.6, -0.6, -0.1], [0.6, 0.6, 1.9]]), tolerance_px=tol,
+              min_component_fraction=0.0)
+    _same(carve(cams, sil, **kw), carve_dense_numpy(cams, sil, **kw))
+
+
 def test_more_than_64_cameras_and_empty_masks():
     """Camera bitsets span several words; empty silhouettes carve everything away."""
     scene = human_scene()

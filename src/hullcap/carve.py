@@ -201,6 +201,17 @@ def _check_inputs(cameras: Sequence[Camera], masks: Sequence[np.ndarray], frame=
     return out
 
 
+def _disc(tolerance_px: float) -> np.ndarray | None:
+    """The structuring element of :func:`dilate_masks` (uint8, side 2r + 1), None when r = 0."""
+    if tolerance_px < 0 or not np.isfinite(tolerance_px):
+        raise HullcapError(f"tolerance_px must be >= 0, got {tolerance_px}")
+    r = int(np.floor(tolerance_px))
+    if r == 0:
+        return None
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    return ((xx * xx + yy * yy) <= tolerance_px * tolerance_px).astype(np.uint8)
+
+
 def dilate_masks(masks: Sequence[np.ndarray], tolerance_px: float) -> list[np.ndarray]:
     """Masks grown by a disc of ``tolerance_px`` pixels (unchanged when 0).
 
@@ -209,15 +220,11 @@ def dilate_masks(masks: Sequence[np.ndarray], tolerance_px: float) -> list[np.nd
     1000-px studio view, so the strict centre rule leaves ~1 % of thin-part and outline pixels
     uncovered) and sub-pixel calibration error, at the price of a slightly fatter hull.
     """
-    if tolerance_px < 0 or not np.isfinite(tolerance_px):
-        raise HullcapError(f"tolerance_px must be >= 0, got {tolerance_px}")
-    r = int(np.floor(tolerance_px))
-    if r == 0:
+    disc = _disc(tolerance_px)
+    if disc is None:
         return list(masks)
     import cv2
 
-    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-    disc = ((xx * xx + yy * yy) <= tolerance_px * tolerance_px).astype(np.uint8)
     # bool and 0/1 uint8 share their bytes: views, not copies (4.1 -> 3.0 ms for 8 studio masks)
     return [cv2.dilate(np.ascontiguousarray(m, dtype=np.bool_).view(np.uint8), disc).view(np.bool_) for m in masks]
 
@@ -248,26 +255,35 @@ class _MaskPack:
     """Per camera: the box of its silhouette pixels, the mask cropped to it and its summed-area table.
 
     Everything outside the crop box is background, so a camera costs memory and time in
-    proportion to its silhouette's box, not to its image.
+    proportion to its silhouette's box, not to its image. ``tolerance_px``: the masks are
+    :func:`dilate_masks`'s of ``masks`` (the crop dilated, not the image: the same pixels, as
+    nothing outside the silhouette's box grown by the disc's radius can change; 8 studio masks
+    whose silhouettes fill a seventh of the image: 3-4 ms -> well under 1).
     """
 
-    def __init__(self, masks: Sequence[np.ndarray]):
+    def __init__(self, masks: Sequence[np.ndarray], tolerance_px: float = 0.0):
         n = len(masks)
+        disc = _disc(tolerance_px)
+        r = 0 if disc is None else disc.shape[0] // 2
         self.box = np.zeros((n, 4), np.int64)  # x0, y0, cw, ch (cw = ch = 0: empty mask)
         self.crop_off = np.zeros(n + 1, np.int64)
         self.sat_off = np.zeros(n + 1, np.int64)
         crops = []
         for c, m in enumerate(masks):
-            rows = np.flatnonzero(_any_rows(m))
-            if len(rows) == 0:
-                crops.append(np.zeros((0, 0), np.uint8))
-            else:
-                y0, y1 = rows[0], rows[-1] + 1
-                band = m[y0:y1]
-                cols = np.flatnonzero(band.any(axis=0))
-                x0, x1 = cols[0], cols[-1] + 1
-                crops.append(band[:, x0:x1].view(np.uint8))
-                self.box[c] = (x0, y0, x1 - x0, y1 - y0)
+            crop, x0, y0 = _tight_crop(m)
+            if r and crop.size:
+                import cv2
+
+                # the box grown by r (inside the image), dilated there, then cropped tight again
+                h, w = m.shape
+                ya, yb = max(y0 - r, 0), min(y0 + crop.shape[0] + r, h)
+                xa, xb = max(x0 - r, 0), min(x0 + crop.shape[1] + r, w)
+                grown = cv2.dilate(np.ascontiguousarray(m[ya:yb, xa:xb]).view(np.uint8), disc).view(np.bool_)
+                crop, dx, dy = _tight_crop(grown)
+                x0, y0 = xa + dx, ya + dy
+            if crop.size:
+                self.box[c] = (x0, y0, crop.shape[1], crop.shape[0])
+            crops.append(crop.view(np.uint8))
             ch, cw = crops[-1].shape
             self.crop_off[c + 1] = self.crop_off[c] + ch * cw
             self.sat_off[c + 1] = self.sat_off[c] + (ch + 1) * (cw + 1)
@@ -276,6 +292,19 @@ class _MaskPack:
             self.crop[self.crop_off[c]:self.crop_off[c + 1]] = cr.ravel()
         self.sat = np.empty(self.sat_off[-1], np.int32)
         _build_sats(self.crop, self.crop_off, self.sat, self.sat_off, self.box)
+
+
+def _tight_crop(m: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """``(crop, x0, y0)``: the bool mask ``m`` (H, W) cut to the box of its True pixels (a view;
+    (0, 0) when there are none) and the box's corner."""
+    rows = np.flatnonzero(_any_rows(m))
+    if len(rows) == 0:
+        return np.zeros((0, 0), np.bool_), 0, 0
+    y0, y1 = int(rows[0]), int(rows[-1]) + 1
+    band = m[y0:y1]
+    cols = np.flatnonzero(band.any(axis=0))
+    x0, x1 = int(cols[0]), int(cols[-1]) + 1
+    return band[:, x0:x1], x0, y0
 
 
 def _any_rows(m: np.ndarray) -> np.ndarray:
@@ -978,10 +1007,10 @@ def _carve(cameras, masks, *, voxel_size, bbox, max_misses, unseen, min_views, m
            min_component_voxels, levels, z_range, tolerance_px, frame) -> tuple[Hull, np.ndarray]:
     """:func:`carve` and the occupancy (X, Y, Z) before blob removal."""
     t0 = time.perf_counter()
-    masks = dilate_masks(_check_inputs(cameras, masks, frame), tolerance_px)
+    masks = _check_inputs(cameras, masks, frame)
     max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views)
     cams = _CamPack(cameras)
-    mp = _MaskPack(masks)
+    mp = _MaskPack(masks, tolerance_px)
     grid = _resolve_grid(cameras, cams, mp, bbox, voxel_size, max_misses, min_views, z_range,
                          min_component_fraction)
     t1 = time.perf_counter()
@@ -1284,10 +1313,12 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
     if len(keep) < 2:
         raise TakeError(f"{where}: masks in {len(keep)} camera(s) only (the others are declared missing); "
                         "carving needs at least 2")
-    if not any(masks[i].any() for i in keep):
+    # one scan of each mask, 8 pixels a step where the rows allow it
+    empty = {i: not _any_rows(np.asarray(masks[i])).any() for i in keep}
+    if all(empty.values()):
         raise TakeError(f"{where}: every silhouette is empty (no subject in this frame?)")
     for i in keep:
-        if not masks[i].any():
+        if empty[i]:
             raise TakeError(f"{where}: the silhouette of camera {take.cameras[i].name!r} is empty (the subject is "
                             f"outside its view, or the mask is blank); declare frame {frame} missing for "
                             f"{take.cameras[i].name!r} in take.json to carve it without that camera")

@@ -966,9 +966,11 @@ class Likelihood:
         else:
             pts, lab, m = dense[0], dense[1], self.dense_margin
             h = self.dense_spacing or self._dense_h(pts) or self.spacing
+        # one gather by label, each segment's set a contiguous view of it
         order = label_order(lab)
-        cut = np.searchsorted(lab[order], np.arange(self.n_segments + 1))
-        return _GridPack([(pts[order[cut[s]:cut[s + 1]]], h, m) if wanted[s] else None
+        cut = np.concatenate([[0], np.cumsum(np.bincount(lab, minlength=self.n_segments))])
+        by_label = np.ascontiguousarray(pts[order], dtype=np.float64)
+        return _GridPack([(by_label[cut[s]:cut[s + 1]], h, m) if wanted[s] else None
                           for s in range(self.n_segments)], spare=spare, lattice=self.lattice_records)
 
     def _dense_h(self, P: np.ndarray) -> float | None:
