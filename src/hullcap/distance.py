@@ -69,46 +69,116 @@ def _scratch(n):
     return np.empty(n), np.empty(n, np.int64), np.empty(n + 1), np.empty(n), np.empty(n, np.int64)
 
 
+_NONE = np.int64(1) << np.int64(60)  # "no occupied node on this line" in the integer passes
+
+#: the largest axis of a feature transform: its integer passes' products stay below 2^53
+FEATURE_MAX_AXIS = 65536
+
+
+@njit(inline="always")
+def _envelope_int(f, n, v, zn, zd, out_d, out_a):
+    """:func:`_envelope_1d` on integer f (n,) int64 (``_NONE``: no parabola), with each
+    breakpoint kept as the exact fraction ``zn[k] / zd[k]`` (``zd`` 0: ±∞) and compared by
+    cross-multiplication, not division. The same minima and the same minimizers, ties
+    included: two breakpoints that differ as fractions differ as floats too (numerators below
+    2^35, denominators below 2^18), so every comparison goes the same way. No division in the
+    loop (with the z pass as two scans: the feature transform of a walk frame's 15 segment
+    solids, 358 k nodes, 12-20 -> 10-14 ms on one thread, the same keys)."""
+    k = -1
+    for q in range(n):
+        fq = f[q]
+        if fq >= _NONE:
+            continue
+        Fq = fq + q * q
+        if k < 0:
+            k = 0
+            v[0] = q
+            zd[0] = 0  # z[0] = −∞
+            zn[1], zd[1] = 1, 0  # z[1] = +∞
+            continue
+        vk = v[k]
+        num = Fq - (f[vk] + vk * vk)
+        den = 2 * (q - vk)
+        while k > 0 and num * zd[k] <= zn[k] * den:  # s <= z[k] (never below z[0] = −∞)
+            k -= 1
+            vk = v[k]
+            num = Fq - (f[vk] + vk * vk)
+            den = 2 * (q - vk)
+        k += 1
+        v[k] = q
+        zn[k], zd[k] = num, den
+        zn[k + 1], zd[k + 1] = 1, 0
+    if k < 0:
+        for q in range(n):
+            out_d[q] = _NONE
+            out_a[q] = -1
+        return
+    k = 0
+    for q in range(n):
+        while zd[k + 1] != 0 and zn[k + 1] < q * zd[k + 1]:  # z[k + 1] < q
+            k += 1
+        vk = v[k]
+        out_d[q] = (q - vk) * (q - vk) + f[vk]
+        out_a[q] = vk
+
+
 @njit(nogil=True, cache=True)
 def _feature_core(occ, as_words):
     """Exact nearest occupied node of every node of ``occ`` (nx, ny, nz) bool (at least one
-    occupied), by three separable 1-D passes (z, y, x): ``(indices, keys)``, the (nx, ny, nz, 3)
-    int32 node indices, or with ``as_words`` each node's nearest as one uint64 key
-    ``x | y << 21 | z << 42`` in a flat (nx·ny·nz,) array (the other one empty)."""
+    occupied, at most :data:`FEATURE_MAX_AXIS` nodes an axis), by three separable passes (z, y,
+    x) in integers: along z the nearest occupied node of each line by two scans, then the lower
+    envelopes (:func:`_envelope_int`); ties go to the lower index, as in :func:`_envelope_1d`.
+    Returns ``(indices, keys)``: the (nx, ny, nz, 3) int32 node indices, or with ``as_words``
+    each node's nearest as one uint64 key ``x | y << 21 | z << 42`` in a flat (nx·ny·nz,) array
+    (the other one empty)."""
     nx, ny, nz = occ.shape
-    d = np.empty((nx, ny, nz), np.float64)
+    d = np.empty((nx, ny, nz), np.int64)  # squared distances, −1: none on the line yet
     fz = np.empty((nx, ny, nz), np.int32)
     fy = np.empty((nx, ny, nz), np.int32)
     for i in range(nx):
-        f, v, z, od, oa = _scratch(nz)
         for j in range(ny):
+            last = -1
             for l in range(nz):
-                f[l] = 0.0 if occ[i, j, l] else _INF
-            _envelope_1d(f, nz, v, z, od, oa)
-            for l in range(nz):
-                d[i, j, l] = od[l]
-                fz[i, j, l] = oa[l]
+                if occ[i, j, l]:
+                    last = l
+                fz[i, j, l] = last
+            nxt = -1
+            for l in range(nz - 1, -1, -1):
+                if occ[i, j, l]:
+                    nxt = l
+                a = fz[i, j, l]
+                if nxt >= 0 and (a < 0 or nxt - l < l - a):
+                    a = nxt
+                fz[i, j, l] = a
+                d[i, j, l] = -1 if a < 0 else (l - a) * (l - a)
+    m = max(nx, ny, nz)
+    f = np.empty(m, np.int64)
+    v = np.empty(m, np.int64)
+    zn = np.empty(m + 1, np.int64)
+    zd = np.empty(m + 1, np.int64)
+    od = np.empty(m, np.int64)
+    oa = np.empty(m, np.int64)
+    col = np.empty(ny, np.int32)
     for i in range(nx):
-        f, v, z, od, oa = _scratch(ny)
-        col = np.empty(ny, np.int32)
         for l in range(nz):
             for j in range(ny):
-                f[j] = d[i, j, l]
+                x = d[i, j, l]
+                f[j] = _NONE if x < 0 else x
                 col[j] = fz[i, j, l]
-            _envelope_1d(f, ny, v, z, od, oa)
+            _envelope_int(f, ny, v, zn, zd, od, oa)
             for j in range(ny):
-                d[i, j, l] = od[j]
+                d[i, j, l] = -1 if od[j] >= _NONE else od[j]
                 fy[i, j, l] = oa[j]
                 fz[i, j, l] = col[oa[j]] if oa[j] >= 0 else -1
     n3 = 0 if as_words else nx
     out = np.empty((n3, ny, nz, 3), np.int32)
     words = np.empty(nx * ny * nz if as_words else 0, np.uint64)
     for j in range(ny):
-        f, v, z, od, oa = _scratch(nx)
         for l in range(nz):
             for i in range(nx):
-                f[i] = d[i, j, l]
-            _envelope_1d(f, nx, v, z, od, oa)
+                x = d[i, j, l]
+                f[i] = _NONE if x < 0 else x
+            _envelope_int(f, nx, v, zn, zd, od, oa)
             for i in range(nx):
                 a = oa[i]
                 if as_words:
@@ -144,9 +214,13 @@ def _check(occ) -> np.ndarray:
 
 
 def feature_transform(occ) -> np.ndarray:
-    """Nearest occupied voxel of every voxel of ``occ`` (X, Y, Z) bool (at least one occupied):
-    (X, Y, Z, 3) int32 voxel indices (an occupied voxel is its own)."""
-    return _feature_kernel(_check(occ))
+    """Nearest occupied voxel of every voxel of ``occ`` (X, Y, Z) bool (at least one occupied,
+    at most :data:`FEATURE_MAX_AXIS` voxels an axis): (X, Y, Z, 3) int32 voxel indices (an
+    occupied voxel is its own)."""
+    occ = _check(occ)
+    if max(occ.shape) > FEATURE_MAX_AXIS:
+        raise HullcapError(f"feature transform: {occ.shape} voxels, at most {FEATURE_MAX_AXIS} an axis")
+    return _feature_kernel(occ)
 
 
 @njit(parallel=True, cache=True)
