@@ -324,6 +324,21 @@ def test_clip_and_within_limits(sk):
     assert c[1, 0] == 100.0
 
 
+def test_clip_kernel_matches_numpy(sk):
+    """The compiled clip: the numpy reference's bits, for poses far outside the limits (full
+    turns wrapped, several turns away, on the limits exactly), batched or not, and NaN kept."""
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-4 * np.pi, 4 * np.pi, (500, 42))
+    X[:50] = np.where(rng.random((50, 42)) < 0.5, sk.lower, sk.upper)
+    X[50, 7] = np.nan
+    got, ref = sk.clip(X), sk.clip_numpy(X)
+    assert np.array_equal(got, ref, equal_nan=True)
+    assert np.array_equal(sk.clip(X[3]), ref[3]) and sk.clip(X[3]).shape == (42,)
+    assert np.array_equal(sk.clip(X[:12].reshape(3, 4, 42)), ref[:12].reshape(3, 4, 42))
+    with pytest.raises(ValueError):
+        sk.clip(np.zeros(41))
+
+
 def test_full_turn_dofs_wrap_instead_of_clipping(sk):
     c = sk.dof_names.index("right_shoulder_ry")
     assert sk.periodic[c] and sk.periodic[3] and not sk.periodic[sk.dof_names.index("left_knee_rx")]

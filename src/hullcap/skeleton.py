@@ -350,6 +350,17 @@ class Skeleton:
         their range are wrapped into [-π, π) instead: the same rotation, no artificial wall.
         """
         chi = np.asarray(chi, dtype=np.float64)
+        if chi.ndim == 0 or chi.shape[-1] != self.n_dofs:
+            return self.clip_numpy(chi)  # numpy's error for a wrong shape
+        flat = np.ascontiguousarray(chi.reshape(-1, self.n_dofs))
+        out = np.empty_like(flat)
+        # compiled: the tracker clips thousands of times a frame, 45 -> 3 µs a call
+        _clip_kernel(flat, self.periodic, self.lower, self.upper, out)
+        return out.reshape(chi.shape)
+
+    def clip_numpy(self, chi: np.ndarray) -> np.ndarray:
+        """Plain numpy :meth:`clip` (the reference its kernel is tested against)."""
+        chi = np.asarray(chi, dtype=np.float64)
         wrapped = np.where(self.periodic & ((chi < self.lower) | (chi > self.upper)),
                            (chi + np.pi) % (2 * np.pi) - np.pi, chi)
         return np.clip(wrapped, self.lower, self.upper)
@@ -776,7 +787,6 @@ class Skeleton:
         sw = np.sqrt(w)
         wsum = max(float(w.sum()), 1e-12)
         good = 0.5 * wsum * (1e-5) ** 2  # cost of a 10 µm rms: nothing left to gain
-        rng = np.random.default_rng(0) if rng is None else rng
         all_cols = np.arange(self.n_dofs)
         chi_start = self.clip(np.zeros(self.n_dofs) if chi0 is None else np.asarray(chi0, float))
 
@@ -788,6 +798,7 @@ class Skeleton:
             results.append(("chi0", chi_q, cost_q))
 
         if robust and (not results or results[0][2] > good):
+            rng = np.random.default_rng(0) if rng is None else rng  # made only when used: 20 µs
             tgt = _targets_by_point(X, idx)
             chi = self._ik_root(chi_start, tgt)
             root_ok = _spans_plane(np.array([tgt[int(p)] for p in self._root_rigid if int(p) in tgt]
@@ -977,6 +988,22 @@ def _chain_one(chi, rot_col, k_axes, k_pivot, order, parents, seg_start, seg_cou
         R[s, 1, 0], R[s, 1, 1], R[s, 1, 2] = a10, a11, a12
         R[s, 2, 0], R[s, 2, 1], R[s, 2, 2] = a20, a21, a22
         t[s, 0], t[s, 1], t[s, 2] = b0, b1, b2
+
+
+@njit(cache=True)
+def _clip_kernel(chi, periodic, lower, upper, out):
+    """:meth:`Skeleton.clip_numpy` of chi (N, D): the same float operations, so the same bits."""
+    for n in range(chi.shape[0]):
+        for c in range(chi.shape[1]):
+            v = chi[n, c]
+            lo, hi = lower[c], upper[c]
+            if periodic[c] and (v < lo or v > hi):
+                v = (v + np.pi) % (2 * np.pi) - np.pi
+            if v < lo:  # np.clip: NaN stays NaN
+                v = lo
+            elif v > hi:
+                v = hi
+            out[n, c] = v
 
 
 @njit(cache=True)

@@ -338,11 +338,8 @@ class SegmentMemory:
         global rotation), in limits. Segments not seen yet take ``chi_fallback``'s DOFs."""
         chi, _ = self._filled(chi_fallback)
         sk = self.skeleton
-        out = np.zeros(sk.n_dofs)
-        for s in range(len(sk.segment_names)):
-            cols = sk.segment_dofs(s)
-            out[cols] = chi[s, cols]
-        return sk.clip(out)
+        # column c is segment dof_segment[c]'s (every column is some segment's)
+        return sk.clip(chi[sk.dof_segment, np.arange(sk.n_dofs)])
 
     def joint_targets(self, chi_fallback=None) -> np.ndarray:
         """(20, 3): each named point from the best particle of the segment that places it."""
