@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from hullcap.distance import (_INF, _NONE, _envelope_1d, _envelope_int, _feature_words, capped_distance,
-                              distance_transform, feature_transform)
+from hullcap.distance import (_NONE, _envelope_int, _feature_words, capped_distance, distance_transform,
+                              feature_transform)
 from hullcap.errors import HullcapError
 
 
@@ -28,22 +28,25 @@ def test_matches_scipy(shape, density, seed):
     np.testing.assert_array_equal(np.stack([w & m, (w >> np.uint64(21)) & m, w >> np.uint64(42)], axis=-1), ft)
 
 
-def test_integer_envelope_matches_the_float_one():
-    """The feature transform's division-free envelope: the same minima and the same minimizers
-    as the float one, ties included, on lines of small squared distances (where ties abound),
-    gaps, single and empty lines."""
+def test_integer_envelope_matches_a_brute_force_minimum():
+    """The division-free envelope: for every q the minimum of (q − i)² + f[i] and its lowest
+    minimizer, on lines of small squared distances (where ties abound), gaps, single and empty
+    lines."""
     rng = np.random.default_rng(5)
     for trial in range(400):
         n = int(rng.integers(1, 60))
         f = rng.integers(0, [2, 10, 3000][trial % 3], n).astype(np.int64) ** 2
         f[rng.random(n) < [0.0, 0.3, 0.9, 1.0][trial % 4]] = _NONE
-        ff = np.where(f >= _NONE, _INF, f.astype(np.float64))
-        d1, a1 = np.empty(n), np.empty(n, np.int64)
-        _envelope_1d(ff, n, np.empty(n, np.int64), np.empty(n + 1), d1, a1)
-        d2, a2 = np.empty(n, np.int64), np.empty(n, np.int64)
-        _envelope_int(f, n, np.empty(n, np.int64), np.empty(n + 1, np.int64), np.empty(n + 1, np.int64), d2, a2)
-        np.testing.assert_array_equal(a2, a1)
-        np.testing.assert_array_equal(np.where(a2 < 0, _INF, d2.astype(np.float64)), d1)
+        d, a = np.empty(n, np.int64), np.empty(n, np.int64)
+        _envelope_int(f, n, np.empty(n, np.int64), np.empty(n + 1, np.int64), np.empty(n + 1, np.int64), d, a)
+        have = f < _NONE
+        if not have.any():
+            assert (a == -1).all() and (d == _NONE).all()
+            continue
+        q, i = np.arange(n)[:, None], np.flatnonzero(have)[None, :]
+        cost = (q - i) ** 2 + f[have][None, :]
+        np.testing.assert_array_equal(d, cost.min(axis=1))
+        np.testing.assert_array_equal(a, i[0, np.argmin(cost, axis=1)])  # argmin: the first, the lowest i
     # ties go to the lower index, on every axis
     occ = np.zeros((9, 9, 9), bool)
     occ[2, 4, 4] = occ[6, 4, 4] = occ[4, 1, 1] = occ[4, 1, 7] = True

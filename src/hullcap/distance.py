@@ -1,7 +1,8 @@
 """Exact Euclidean distance and feature transforms of voxel volumes (numba).
 
 Felzenszwalb and Huttenlocher's separable algorithm: three passes of the exact 1-D squared
-distance transform (the lower envelope of parabolas), along z, y and x. The feature transform's
+distance transform, along z (a binary line: two scans), y and x (the lower envelope of
+parabolas, in integers: :func:`_envelope_int`). The feature transform's
 kernel is serial and releases the GIL: the tracker builds its 15 segment grids per frame with
 it inside one parallel region, a balanced bin of segments per thread
 (:func:`hullcap.track.likelihood._solid_pack_kernel`), rather than one parallel region per
@@ -23,52 +24,6 @@ from .errors import HullcapError
 
 __all__ = ["capped_distance", "distance_transform", "feature_transform"]
 
-_INF = 3e38
-
-
-@njit(inline="always")
-def _envelope_1d(f, n, v, z, out_d, out_a):
-    """Lower envelope of the parabolas ``(q − i)² + f[i]`` over the finite f[i] (Felzenszwalb and
-    Huttenlocher's exact 1-D squared distance transform): out_d[q] the minimum, out_a[q] the
-    minimizing i (−1 and _INF when no f[i] is finite). v (n,) int, z (n + 1,) scratch."""
-    k = -1
-    for q in range(n):
-        fq = f[q]
-        if fq >= _INF:
-            continue
-        if k < 0:
-            k = 0
-            v[0] = q
-            z[0] = -_INF
-            z[1] = _INF
-            continue
-        s = ((fq + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-        while s <= z[k]:
-            k -= 1
-            s = ((fq + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-        k += 1
-        v[k] = q
-        z[k] = s
-        z[k + 1] = _INF
-    if k < 0:
-        for q in range(n):
-            out_d[q] = _INF
-            out_a[q] = -1
-        return
-    k = 0
-    for q in range(n):
-        while z[k + 1] < q:
-            k += 1
-        out_d[q] = (q - v[k]) * (q - v[k]) + f[v[k]]
-        out_a[q] = v[k]
-
-
-@njit(inline="always")
-def _scratch(n):
-    """The 1-D transform's buffers for lines of n nodes: f, v, z, out_d, out_a."""
-    return np.empty(n), np.empty(n, np.int64), np.empty(n + 1), np.empty(n), np.empty(n, np.int64)
-
-
 _NONE = np.int64(1) << np.int64(60)  # "no occupied node on this line" in the integer passes
 
 #: the largest axis of a feature transform: its integer passes' products stay below 2^53
@@ -77,13 +32,15 @@ FEATURE_MAX_AXIS = 65536
 
 @njit(inline="always")
 def _envelope_int(f, n, v, zn, zd, out_d, out_a):
-    """:func:`_envelope_1d` on integer f (n,) int64 (``_NONE``: no parabola), with each
-    breakpoint kept as the exact fraction ``zn[k] / zd[k]`` (``zd`` 0: ±∞) and compared by
-    cross-multiplication, not division. The same minima and the same minimizers, ties
-    included: two breakpoints that differ as fractions differ as floats too (numerators below
-    2^35, denominators below 2^18), so every comparison goes the same way. No division in the
-    loop (with the z pass as two scans: the feature transform of a walk frame's 15 segment
-    solids, 358 k nodes, 12-20 -> 10-14 ms on one thread, the same keys)."""
+    """Lower envelope of the parabolas ``(q − i)² + f[i]`` over the f[i] < ``_NONE`` (Felzenszwalb
+    and Huttenlocher's exact 1-D squared distance transform) of integer f (n,) int64: out_d[q]
+    the minimum, out_a[q] the minimizing i, the lowest on a tie (``_NONE`` and −1 when there is
+    no parabola). v (n,), zn, zd (n + 1,) int64 scratch: each breakpoint is kept as the exact
+    fraction ``zn[k] / zd[k]`` (``zd`` 0: ±∞) and compared by cross-multiplication (numerators
+    below 2^35, denominators below 2^18 for lines of up to :data:`FEATURE_MAX_AXIS` nodes).
+    No division in the loop: with the z pass as two scans, the feature transform of a walk
+    frame's 15 segment solids (358 k nodes) took 10-14 ms on one thread against 12-20 with the
+    float envelope's divisions, the same keys."""
     k = -1
     for q in range(n):
         fq = f[q]
@@ -122,12 +79,38 @@ def _envelope_int(f, n, v, zn, zd, out_d, out_a):
         out_a[q] = vk
 
 
+@njit(inline="always")
+def _nearest_along(occ, i, j, nz, out_a):
+    """out_a[l] (nz,) = the nearest occupied l' of the line occ[i, j, :] (the lower on a tie, as
+    the envelope's), −1 when the line has none: the exact 1-D transform of a binary line, by a
+    scan each way."""
+    last = -1
+    for l in range(nz):
+        if occ[i, j, l]:
+            last = l
+        out_a[l] = last
+    nxt = -1
+    for l in range(nz - 1, -1, -1):
+        if occ[i, j, l]:
+            nxt = l
+        a = out_a[l]
+        if nxt >= 0 and (a < 0 or nxt - l < l - a):
+            out_a[l] = nxt
+
+
+@njit(inline="always")
+def _scratch(n):
+    """The integer envelope's buffers for lines of up to n nodes: f, v, zn, zd, out_d, out_a."""
+    return (np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n + 1, np.int64), np.empty(n + 1, np.int64),
+            np.empty(n, np.int64), np.empty(n, np.int64))
+
+
 @njit(nogil=True, cache=True)
 def _feature_core(occ, as_words):
     """Exact nearest occupied node of every node of ``occ`` (nx, ny, nz) bool (at least one
     occupied, at most :data:`FEATURE_MAX_AXIS` nodes an axis), by three separable passes (z, y,
     x) in integers: along z the nearest occupied node of each line by two scans, then the lower
-    envelopes (:func:`_envelope_int`); ties go to the lower index, as in :func:`_envelope_1d`.
+    envelopes (:func:`_envelope_int`); ties go to the lower index.
     Returns ``(indices, keys)``: the (nx, ny, nz, 3) int32 node indices, or with ``as_words``
     each node's nearest as one uint64 key ``x | y << 21 | z << 42`` in a flat (nx·ny·nz,) array
     (the other one empty)."""
@@ -135,29 +118,14 @@ def _feature_core(occ, as_words):
     d = np.empty((nx, ny, nz), np.int64)  # squared distances, −1: none on the line yet
     fz = np.empty((nx, ny, nz), np.int32)
     fy = np.empty((nx, ny, nz), np.int32)
+    f, v, zn, zd, od, oa = _scratch(max(nx, ny, nz))
     for i in range(nx):
         for j in range(ny):
-            last = -1
+            _nearest_along(occ, i, j, nz, oa)
             for l in range(nz):
-                if occ[i, j, l]:
-                    last = l
-                fz[i, j, l] = last
-            nxt = -1
-            for l in range(nz - 1, -1, -1):
-                if occ[i, j, l]:
-                    nxt = l
-                a = fz[i, j, l]
-                if nxt >= 0 and (a < 0 or nxt - l < l - a):
-                    a = nxt
+                a = oa[l]
                 fz[i, j, l] = a
                 d[i, j, l] = -1 if a < 0 else (l - a) * (l - a)
-    m = max(nx, ny, nz)
-    f = np.empty(m, np.int64)
-    v = np.empty(m, np.int64)
-    zn = np.empty(m + 1, np.int64)
-    zd = np.empty(m + 1, np.int64)
-    od = np.empty(m, np.int64)
-    oa = np.empty(m, np.int64)
     col = np.empty(ny, np.int32)
     for i in range(nx):
         for l in range(nz):
@@ -210,6 +178,8 @@ def _check(occ) -> np.ndarray:
         raise HullcapError(f"distance transform: need a 3-D volume, got shape {occ.shape}")
     if not occ.any():
         raise HullcapError("distance transform: the volume has no occupied voxel")
+    if max(occ.shape) > FEATURE_MAX_AXIS:
+        raise HullcapError(f"distance transform: {occ.shape} voxels, at most {FEATURE_MAX_AXIS} an axis")
     return occ
 
 
@@ -217,41 +187,44 @@ def feature_transform(occ) -> np.ndarray:
     """Nearest occupied voxel of every voxel of ``occ`` (X, Y, Z) bool (at least one occupied,
     at most :data:`FEATURE_MAX_AXIS` voxels an axis): (X, Y, Z, 3) int32 voxel indices (an
     occupied voxel is its own)."""
-    occ = _check(occ)
-    if max(occ.shape) > FEATURE_MAX_AXIS:
-        raise HullcapError(f"feature transform: {occ.shape} voxels, at most {FEATURE_MAX_AXIS} an axis")
-    return _feature_kernel(occ)
+    return _feature_kernel(_check(occ))
 
 
 @njit(parallel=True, cache=True)
 def _edt_kernel(occ, d):
     """d (nx, ny, nz) = the distance (voxels) to the nearest occupied node of ``occ``: the
-    squared 1-D transforms along z, y and x, each pass parallel over its lines, without feature
-    indices (13 ms against 45 ms for :func:`_feature_kernel` on an 82 × 72 × 202 volume)."""
+    squared 1-D transforms along z (scans), y and x (:func:`_envelope_int`), each pass
+    parallel over its lines, without feature indices."""
     nx, ny, nz = occ.shape
+    g = np.empty((nx, ny, nz), np.int64)
     for i in prange(nx):
-        f, v, z, od, oa = _scratch(nz)
+        oa = np.empty(nz, np.int64)
         for j in range(ny):
+            _nearest_along(occ, i, j, nz, oa)
             for l in range(nz):
-                f[l] = 0.0 if occ[i, j, l] else _INF
-            _envelope_1d(f, nz, v, z, od, oa)
-            for l in range(nz):
-                d[i, j, l] = od[l]
+                g[i, j, l] = _NONE if oa[l] < 0 else (l - oa[l]) * (l - oa[l])
     for i in prange(nx):
-        _, v, z, od, oa = _scratch(ny)
+        f, v, zn, zd, od, oa = _scratch(ny)
         for l in range(nz):
-            _envelope_1d(d[i, :, l], ny, v, z, od, oa)
-            d[i, :, l] = od
+            for j in range(ny):
+                f[j] = g[i, j, l]
+            _envelope_int(f, ny, v, zn, zd, od, oa)
+            for j in range(ny):
+                g[i, j, l] = od[j]
     for j in prange(ny):
-        _, v, z, od, oa = _scratch(nx)
+        f, v, zn, zd, od, oa = _scratch(nx)
         for l in range(nz):
-            _envelope_1d(d[:, j, l], nx, v, z, od, oa)
-            d[:, j, l] = np.sqrt(od)
+            for i in range(nx):
+                f[i] = g[i, j, l]
+            _envelope_int(f, nx, v, zn, zd, od, oa)
+            for i in range(nx):
+                d[i, j, l] = np.sqrt(np.float64(od[i]))
 
 
 def distance_transform(occ) -> np.ndarray:
     """Distance (X, Y, Z) float64, in voxels, from every voxel centre to the nearest occupied
-    voxel centre of ``occ`` (0 on occupied voxels)."""
+    voxel centre of ``occ`` (0 on occupied voxels; at most :data:`FEATURE_MAX_AXIS` voxels an
+    axis)."""
     occ = _check(occ)
     out = np.empty(occ.shape)
     _edt_kernel(occ, out)
