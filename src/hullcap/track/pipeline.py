@@ -186,6 +186,16 @@ class TrackOptions:
     no clear gain. The 09_11 run (seeds 0-2) was unchanged; the 300-frame 55_01 dance (seed 0)
     16.6 mm, drift 1.41 (16.2 and 1.38 without). A rescued frame costs two more passes:
     bench_track's 20 walk frames 4.16 -> 3.73 frames/s.
+
+    The relabel pass's cost (a third of a frame), measured on the walk (seeds 0-4), run (0-1)
+    and dance (0-1) floors against 5 layers × 100 particles (walk 17.0-19.3 mm, 5 frames over
+    80 mm in all; run 19.2, 18.2 mm; dance 15.5, 15.3 mm): 3 layers gave walk (seeds 0-1) 20.2,
+    17.0, run 19.6, 20.9 (2 frames over 80); 2 layers run 21.9, 20.5 (7 frames over 80); no
+    annealing (labels and ICP only) run 26.7, 23.0 with a joint 0.3 m off; half the particles
+    where the hull agrees with the first pass's pose (confidence ≥ 0.9) held every floor (walk
+    16.9-19.9, run 21.2, 17.7, dance 14.6, 14.9) but was slower: bench_track's walk 3.2-3.4 ->
+    2.2-2.6 frames/s, as 8 of its 20 frames fell below the backward pass's confidence and were
+    tracked twice.
     """
 
     label_pose: str = "best"
