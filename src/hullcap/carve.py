@@ -257,8 +257,9 @@ class _MaskPack:
     Everything outside the crop box is background, so a camera costs memory and time in
     proportion to its silhouette's box, not to its image. ``tolerance_px``: the masks are
     :func:`dilate_masks`'s of ``masks`` (the crop dilated, not the image: the same pixels, as
-    nothing outside the silhouette's box grown by the disc's radius can change; 8 studio masks
-    whose silhouettes fill a seventh of the image: 3-4 ms -> well under 1).
+    nothing outside the silhouette's box grown by the disc's radius can change; dilating and
+    packing the walk benchmark's 8 masks, silhouettes a seventh of the image: 3.1-6.2 -> 3.7-4.1
+    ms, alternated in one process; 20-23 -> 11-14 ms with the test suite running beside).
     """
 
     def __init__(self, masks: Sequence[np.ndarray], tolerance_px: float = 0.0):

@@ -39,7 +39,7 @@ def _envelope_int(f, n, v, zn, zd, out_d, out_a):
     fraction ``zn[k] / zd[k]`` (``zd`` 0: ±∞) and compared by cross-multiplication (numerators
     below 2^35, denominators below 2^18 for lines of up to :data:`FEATURE_MAX_AXIS` nodes).
     No division in the loop: with the z pass as two scans, the feature transform of a walk
-    frame's 15 segment solids (358 k nodes) took 10-14 ms on one thread against 12-20 with the
+    frame's 15 segment solids (358 k nodes) took 10-15 ms on one thread against 12-20 with the
     float envelope's divisions, the same keys."""
     k = -1
     for q in range(n):

@@ -354,7 +354,7 @@ class Skeleton:
             return self.clip_numpy(chi)  # numpy's error for a wrong shape
         flat = np.ascontiguousarray(chi.reshape(-1, self.n_dofs))
         out = np.empty_like(flat)
-        # compiled: the tracker clips thousands of times a frame, 45 -> 3 µs a call
+        # compiled: the tracker clips about 100 times a frame (one pose 7 -> 4 µs, 100 poses 115 -> 51)
         _clip_kernel(flat, self.periodic, self.lower, self.upper, out)
         return out.reshape(chi.shape)
 
@@ -798,7 +798,7 @@ class Skeleton:
             results.append(("chi0", chi_q, cost_q))
 
         if robust and (not results or results[0][2] > good):
-            rng = np.random.default_rng(0) if rng is None else rng  # made only when used: 20 µs
+            rng = np.random.default_rng(0) if rng is None else rng  # made only when used: 13 µs
             tgt = _targets_by_point(X, idx)
             chi = self._ik_root(chi_start, tgt)
             root_ok = _spans_plane(np.array([tgt[int(p)] for p in self._root_rigid if int(p) in tgt]
