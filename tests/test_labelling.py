@@ -11,7 +11,7 @@ import pytest
 
 from hullcap.body import load_body
 from hullcap.errors import HullcapError
-from hullcap.labelling import label_accuracy, label_order, label_voxels, repair_extremities
+from hullcap.labelling import label_accuracy, label_order, label_runs, label_voxels, repair_extremities
 from hullcap.mesh.surface import voxelize_mesh
 from hullcap.skeleton_spec import segment_names
 
@@ -177,3 +177,16 @@ def test_label_order_is_numpys_stable_order():
         got = label_order(labels)
         assert got.dtype == np.int64
         assert np.array_equal(got, np.argsort(labels, kind="stable"))
+
+
+def test_label_runs_give_each_labels_indices():
+    """Each label's run of the stable order holds exactly its indices, in input order; labels
+    past the count fall outside every run, absent labels get empty runs."""
+    rng = np.random.default_rng(2)
+    lab = rng.integers(0, 7, 5000)
+    lab[::97] = 9
+    order, start = label_runs(lab, 8)
+    assert start.shape == (9,) and start[0] == 0
+    for s in range(8):
+        np.testing.assert_array_equal(order[start[s]:start[s + 1]], np.flatnonzero(lab == s))
+    assert start[-1] == np.count_nonzero(lab < 8)

@@ -266,6 +266,8 @@ class _MaskPack:
         n = len(masks)
         disc = _disc(tolerance_px)
         r = 0 if disc is None else disc.shape[0] // 2
+        if r:
+            import cv2
         self.box = np.zeros((n, 4), np.int64)  # x0, y0, cw, ch (cw = ch = 0: empty mask)
         self.crop_off = np.zeros(n + 1, np.int64)
         self.sat_off = np.zeros(n + 1, np.int64)
@@ -273,8 +275,6 @@ class _MaskPack:
         for c, m in enumerate(masks):
             crop, x0, y0 = _tight_crop(m)
             if r and crop.size:
-                import cv2
-
                 # the box grown by r (inside the image), dilated there, then cropped tight again
                 h, w = m.shape
                 ya, yb = max(y0 - r, 0), min(y0 + crop.shape[0] + r, h)

@@ -26,7 +26,8 @@ __all__ = ["capped_distance", "distance_transform", "feature_transform"]
 
 _NONE = np.int64(1) << np.int64(60)  # "no occupied node on this line" in the integer passes
 
-#: the largest axis of a feature transform: its integer passes' products stay below 2^53
+#: the largest axis of a feature or distance transform: the integer passes' products stay
+#: below 2^53
 FEATURE_MAX_AXIS = 65536
 
 
@@ -115,7 +116,7 @@ def _feature_core(occ, as_words):
     each node's nearest as one uint64 key ``x | y << 21 | z << 42`` in a flat (nx·ny·nz,) array
     (the other one empty)."""
     nx, ny, nz = occ.shape
-    d = np.empty((nx, ny, nz), np.int64)  # squared distances, −1: none on the line yet
+    d = np.empty((nx, ny, nz), np.int64)  # squared distances, _NONE: none on the line yet
     fz = np.empty((nx, ny, nz), np.int32)
     fy = np.empty((nx, ny, nz), np.int32)
     f, v, zn, zd, od, oa = _scratch(max(nx, ny, nz))
@@ -125,17 +126,16 @@ def _feature_core(occ, as_words):
             for l in range(nz):
                 a = oa[l]
                 fz[i, j, l] = a
-                d[i, j, l] = -1 if a < 0 else (l - a) * (l - a)
+                d[i, j, l] = _NONE if a < 0 else (l - a) * (l - a)
     col = np.empty(ny, np.int32)
     for i in range(nx):
         for l in range(nz):
             for j in range(ny):
-                x = d[i, j, l]
-                f[j] = _NONE if x < 0 else x
+                f[j] = d[i, j, l]
                 col[j] = fz[i, j, l]
             _envelope_int(f, ny, v, zn, zd, od, oa)
             for j in range(ny):
-                d[i, j, l] = -1 if od[j] >= _NONE else od[j]
+                d[i, j, l] = od[j]
                 fy[i, j, l] = oa[j]
                 fz[i, j, l] = col[oa[j]] if oa[j] >= 0 else -1
     n3 = 0 if as_words else nx
@@ -144,8 +144,7 @@ def _feature_core(occ, as_words):
     for j in range(ny):
         for l in range(nz):
             for i in range(nx):
-                x = d[i, j, l]
-                f[i] = _NONE if x < 0 else x
+                f[i] = d[i, j, l]
             _envelope_int(f, nx, v, zn, zd, od, oa)
             for i in range(nx):
                 a = oa[i]

@@ -50,6 +50,15 @@ def label_order(labels: np.ndarray) -> np.ndarray:
     return np.argsort(labels.astype(np.int16) if small else labels, kind="stable").astype(np.int64, copy=False)
 
 
+def label_runs(labels: np.ndarray, n_labels: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(order, start)``: :func:`label_order` of ``labels`` (N,) and the (n_labels + 1,) int64
+    offsets of each label's run in that order (label s is ``order[start[s]:start[s + 1]]``;
+    labels outside 0..n_labels−1 fall outside every run)."""
+    order = label_order(labels)
+    start = np.searchsorted(np.asarray(labels).reshape(-1)[order], np.arange(n_labels + 1)).astype(np.int64)
+    return order, start
+
+
 def label_voxels(centers: np.ndarray, mesh_vertices: np.ndarray, vertex_labels: np.ndarray,
                  *, return_distance: bool = False):
     """Label of the nearest mesh vertex for each voxel centre.

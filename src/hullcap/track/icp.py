@@ -47,7 +47,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import HullcapError
-from ..labelling import label_order
+from ..labelling import label_runs
 from .likelihood import _candidate, _inv_scales, _record_scale
 
 __all__ = [
@@ -343,8 +343,7 @@ class SegmentICP:
         if len(QL) != len(Q):
             raise HullcapError(f"ICP: {len(QL)} labels for {len(Q)} target points")
         # one stable sort (radix on small ints) instead of a mask per segment
-        order = label_order(QL)
-        cut = np.searchsorted(QL[order], np.arange(self.n_segments + 1))
+        order, cut = label_runs(QL, self.n_segments)
         return [Q[order[cut[s] + _spread(int(cut[s + 1] - cut[s]), self.max_points)]] for s in range(self.n_segments)]
 
     def _active(self, likelihood, tq) -> list[int]:

@@ -67,7 +67,7 @@ from scipy.spatial import cKDTree
 
 from ..distance import _feature_words
 from ..errors import HullcapError
-from ..labelling import label_order
+from ..labelling import label_runs
 from ..volume import _bounds
 
 __all__ = ["C1", "C2", "DEFAULT_MARGIN", "DEFAULT_SPACING", "DENSE_MARGIN", "K", "N_SEGMENTS", "KnnGrid",
@@ -911,9 +911,8 @@ def _lattice_spacing(P: np.ndarray) -> float | None:
 
 def _by_segment(P: np.ndarray, L: np.ndarray, n_segments: int):
     """SoA float32 coordinates sorted by label, and start offsets (S + 1,)."""
-    order = label_order(L)
+    order, start = label_runs(L, n_segments)
     Ps = P[order].astype(np.float32)
-    start = np.concatenate([[0], np.cumsum(np.bincount(L, minlength=n_segments))]).astype(np.int64)
     return Ps[:, 0].copy(), Ps[:, 1].copy(), Ps[:, 2].copy(), start
 
 
@@ -967,8 +966,7 @@ class Likelihood:
             pts, lab, m = dense[0], dense[1], self.dense_margin
             h = self.dense_spacing or self._dense_h(pts) or self.spacing
         # one gather by label, each segment's set a contiguous view of it
-        order = label_order(lab)
-        cut = np.concatenate([[0], np.cumsum(np.bincount(lab, minlength=self.n_segments))])
+        order, cut = label_runs(lab, self.n_segments)
         by_label = np.ascontiguousarray(pts[order], dtype=np.float64)
         return _GridPack([(by_label[cut[s]:cut[s + 1]], h, m) if wanted[s] else None
                           for s in range(self.n_segments)], spare=spare, lattice=self.lattice_records)
