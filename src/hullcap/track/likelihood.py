@@ -965,9 +965,10 @@ class Likelihood:
         else:
             pts, lab, m = dense[0], dense[1], self.dense_margin
             h = self.dense_spacing or self._dense_h(pts) or self.spacing
-        # one gather by label, each segment's set a contiguous view of it
+        # one gather by label, each segment's set a contiguous view of it (np.take: a walk
+        # frame's 69 k hull voxels 0.3 ms against 1.2 for pts[order], the same rows)
         order, cut = label_runs(lab, self.n_segments)
-        by_label = np.ascontiguousarray(pts[order], dtype=np.float64)
+        by_label = np.ascontiguousarray(np.take(pts, order, axis=0), dtype=np.float64)
         return _GridPack([(by_label[cut[s]:cut[s + 1]], h, m) if wanted[s] else None
                           for s in range(self.n_segments)], spare=spare, lattice=self.lattice_records)
 
