@@ -191,9 +191,9 @@ class TrackOptions:
     19.3 with it, the run and the dance (seed 0) 19.2 and 15.5 mm either way, 42 frames of the
     run with holed masks on two bodies 36.2 and 32.7 against 35.9 and 32.7, but the 4-camera
     walk 64.7 against 56.1 mm: it stays for sparse rigs. It triggered on 8-14 of the walk's 78
-    frames and was kept
-    on 1-4 (the pre-rescue confidence of the kept ones 0.91-0.97, of the others 0.91-0.99: no
-    gate there), on 2 of bench_track's 20 (about 6 % of its time, neither kept).
+    frames and was kept on 1-4 (the pre-rescue confidence of the kept ones 0.91-0.97, of the
+    others 0.91-0.99: no gate there), and on 2 of bench_track's 20, neither kept (those two
+    steps took 0.42 s each against 0.26 s for the others: about 6 % of the run).
 
     The relabel pass's cost (a third of a frame), measured on the walk (seeds 0-4), run (0-1)
     and dance (0-1) floors against 5 layers × 100 particles (walk 17.0-19.3 mm, 5 frames over
