@@ -186,7 +186,9 @@ class TrackOptions:
     no clear gain. The 09_11 run (seeds 0-2) was unchanged; the 300-frame 55_01 dance (seed 0)
     16.6 mm, drift 1.41 (16.2 and 1.38 without). A rescued frame costs two more passes:
     bench_track's 20 walk frames 4.16 -> 3.73 frames/s. Measured again on the current pipeline
-    (markers, relabel pass, recovery, backward pass; ring8 takes at seeds 0-4 unless named):
+    (markers, relabel pass, recovery, backward pass; ring8 takes at seeds 0-4 unless named;
+    :func:`track_take` and :func:`hullcap.metrics.evaluate_run` per take and seed, one numba
+    thread per process, the commands in issue 4's closing note of 2026-12-21):
     without the rescue the walk 17.5, 17.2, 18.4, 17.9, 19.2 mm against 17.1, 17.0, 18.5, 18.1,
     19.3 with it, the run and the dance (seed 0) 19.2 and 15.5 mm either way, 42 frames of the
     run with holed masks on two bodies 36.2 and 32.7 against 35.9 and 32.7, but the 4-camera
@@ -204,9 +206,9 @@ class TrackOptions:
     16.9-19.9, run 21.2, 17.7, dance 14.6, 14.9) but was slower: bench_track's walk 3.2-3.4 ->
     2.2-2.6 frames/s, as 8 of its 20 frames fell below the backward pass's confidence and were
     tracked twice. Half the particles in the relabel pass alone (the recovery's polish and the
-    rescue's second pass keeping all) lost the walk floor at seed 0: 19.9 mm with 4 frames over
-    80 mm (seeds 1-4 18.3, 20.2, 17.4, 17.7; run 17.9, 18.6; dance 14.7, 14.9; the 4-camera
-    walk 62.9 against 56.1).
+    rescue's second pass keeping all; measured as the rescue above) lost the walk floor at seed
+    0: 19.9 mm with 4 frames over 80 mm (seeds 1-4 18.3, 20.2, 17.4, 17.7; run 17.9, 18.6;
+    dance 14.7, 14.9; the 4-camera walk 62.9 against 56.1).
     """
 
     label_pose: str = "best"

@@ -48,8 +48,7 @@ from numba import njit, prange
 from ..errors import HullcapError
 from .confidence import UNEXPLAINED_M
 from .icp import _pack_lookup
-from .likelihood import _inv_scales
-from .likelihood import _GridPack
+from .likelihood import _GridPack, _inv_scales
 
 __all__ = ["LIMBS", "LimbRecovery", "RecoveryOptions", "limb_scores_numpy"]
 
