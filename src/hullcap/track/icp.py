@@ -48,7 +48,7 @@ from numba import njit, prange
 
 from ..errors import HullcapError
 from ..labelling import label_runs
-from .likelihood import _candidate, _inv_scales, _record_scale
+from .likelihood import _LREC, _M10, _S10, _S20, _candidate, _inv_scales, _record_scale
 
 __all__ = [
     "METHODS",
@@ -135,6 +135,43 @@ def _grid_nearest_kernel(P, M, rec, origin, h, nx, ny, nz, out_p, out_d):
             rec, 0, nx, ny, nz, origin[0], origin[1], origin[2], h, iq, wx, wy, wz)
 
 
+@njit(inline="always")
+def _nodes_of(wx, wy, wz, n, off, nx, ny, nz, ox, oy, oz, h, ux, uy, uz, g):
+    """:func:`_pack_lookup`'s first half for n query points (wx, wy, wz) in the grid's frame: grid
+    units (ux, uy, uz) and the nearest node's record row g (clamped to the grid). A loop of its
+    own, so that LLVM vectorizes it."""
+    for k in range(n):
+        a = (wx[k] - ox) / h
+        b = (wy[k] - oy) / h
+        c = (wz[k] - oz) / h
+        ux[k], uy[k], uz[k] = a, b, c
+        ix = np.int64(np.floor(min(max(a, 0.0), nx - 1.0) + 0.5))
+        iy = np.int64(np.floor(min(max(b, 0.0), ny - 1.0) + 0.5))
+        iz = np.int64(np.floor(min(max(c, 0.0), nz - 1.0) + 0.5))
+        g[k] = off + (ix * ny + iy) * nz + iz
+
+
+@njit(inline="always")
+def _nearest_of(rec, n, ux, uy, uz, g, iq, ox, oy, oz, h, bx_out, by_out, bz_out, d_out):
+    """:func:`_pack_lookup`'s second half for n points from :func:`_nodes_of`: the nearest of
+    each node's 4 candidates (metres, the grid's frame) and its distance; the record format is
+    tested once per call, not per candidate."""
+    lattice = rec.shape[1] == _LREC
+    for k in range(n):
+        best = 1e300
+        bx, by, bz = 0.0, 0.0, 0.0
+        for t in range(4):
+            if lattice:
+                w = rec[g[k], t]
+                cx, cy, cz = np.float64(w & _M10), np.float64((w >> _S10) & _M10), np.float64((w >> _S20) & _M10)
+            else:
+                cx, cy, cz = _candidate(rec, g[k], t, iq)
+            d = (cx - ux[k]) ** 2 + (cy - uy[k]) ** 2 + (cz - uz[k]) ** 2
+            if d < best:
+                best, bx, by, bz = d, cx, cy, cz
+        bx_out[k], by_out[k], bz_out[k], d_out[k] = ox + bx * h, oy + by * h, oz + bz * h, np.sqrt(best) * h
+
+
 @njit(parallel=True, cache=True)
 def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape, ga_origin, ga_h,
                      gb_rec, gb_off, gb_shape, gb_origin, gb_h, iterations, reject_factor, min_reject,
@@ -144,7 +181,10 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
     segment (start offsets a_start / q_start); ga_* the target grids (world), gb_* the template
     grids (rest frames), as packed by the likelihood. Parallel over the segments: 3.2 ms a
     call on two threads against 6.1 ms on one (the walk benchmark's frame), for a few seconds
-    more compilation on a fresh machine (cached after)."""
+    more compilation on a fresh machine (cached after). The pairs are kept as coordinate rows
+    (3, n) and each lookup runs as two loops (:func:`_nodes_of`, :func:`_nearest_of`): the same
+    numbers as one :func:`_pack_lookup` a point, in 0.55-0.75x the time (a walk frame's 15
+    segments, one thread, interleaved min and median of 41 calls)."""
     S = T.shape[0]
     iqa, iqb = _inv_scales(ga_shape), _inv_scales(gb_shape)
     for s in prange(S):
@@ -152,38 +192,42 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
             continue
         a0, a1 = a_start[s], a_start[s + 1]
         q0, q1 = q_start[s], q_start[s + 1]
-        n = (a1 - a0) + (q1 - q0)
-        src = np.empty((n, 3))
-        dst = np.empty((n, 3))
+        na, nq = a1 - a0, q1 - q0
+        n = na + nq
+        # pair j: src (rest frame) and dst (world); rows 0..na-1 template points and their
+        # nearest target points, then target points and their nearest template points
+        src = np.empty((3, n))
+        dst = np.empty((3, n))
         d = np.empty(n)
+        nmax = max(na, nq)
+        w = np.empty((3, nmax))
+        u = np.empty((3, nmax))
+        g = np.empty(nmax, np.int64)
+        for j in range(na):
+            src[0, j], src[1, j], src[2, j] = A[a0 + j, 0], A[a0 + j, 1], A[a0 + j, 2]
+        for j in range(nq):
+            dst[0, na + j], dst[1, na + j], dst[2, na + j] = Q[q0 + j, 0], Q[q0 + j, 1], Q[q0 + j, 2]
         M = T[s].copy()
         for it in range(1, iterations + 1):
-            k = 0
-            for j in range(a0, a1):
-                x, y, z = A[j, 0], A[j, 1], A[j, 2]
-                wx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
-                wy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
-                wz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
-                bx, by, bz, dd = _pack_lookup(ga_rec, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2],
-                                              ga_origin[s, 0], ga_origin[s, 1], ga_origin[s, 2], ga_h[s], iqa[s],
-                                              wx, wy, wz)
-                src[k, 0], src[k, 1], src[k, 2] = x, y, z
-                dst[k, 0], dst[k, 1], dst[k, 2] = bx, by, bz
-                d[k] = dd
-                k += 1
-            for j in range(q0, q1):
+            for j in range(na):
+                x, y, z = src[0, j], src[1, j], src[2, j]
+                w[0, j] = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
+                w[1, j] = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
+                w[2, j] = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+            _nodes_of(w[0], w[1], w[2], na, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2],
+                      ga_origin[s, 0], ga_origin[s, 1], ga_origin[s, 2], ga_h[s], u[0], u[1], u[2], g)
+            _nearest_of(ga_rec, na, u[0], u[1], u[2], g, iqa[s], ga_origin[s, 0], ga_origin[s, 1],
+                        ga_origin[s, 2], ga_h[s], dst[0], dst[1], dst[2], d)
+            for j in range(nq):
                 # into the rest frame: Mᵀ (q − t)
-                vx, vy, vz = Q[j, 0] - M[0, 3], Q[j, 1] - M[1, 3], Q[j, 2] - M[2, 3]
-                rx = M[0, 0] * vx + M[1, 0] * vy + M[2, 0] * vz
-                ry = M[0, 1] * vx + M[1, 1] * vy + M[2, 1] * vz
-                rz = M[0, 2] * vx + M[1, 2] * vy + M[2, 2] * vz
-                bx, by, bz, dd = _pack_lookup(gb_rec, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2],
-                                              gb_origin[s, 0], gb_origin[s, 1], gb_origin[s, 2], gb_h[s], iqb[s],
-                                              rx, ry, rz)
-                src[k, 0], src[k, 1], src[k, 2] = bx, by, bz
-                dst[k, 0], dst[k, 1], dst[k, 2] = Q[j, 0], Q[j, 1], Q[j, 2]
-                d[k] = dd
-                k += 1
+                vx, vy, vz = dst[0, na + j] - M[0, 3], dst[1, na + j] - M[1, 3], dst[2, na + j] - M[2, 3]
+                w[0, j] = M[0, 0] * vx + M[1, 0] * vy + M[2, 0] * vz
+                w[1, j] = M[0, 1] * vx + M[1, 1] * vy + M[2, 1] * vz
+                w[2, j] = M[0, 2] * vx + M[1, 2] * vy + M[2, 2] * vz
+            _nodes_of(w[0], w[1], w[2], nq, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2],
+                      gb_origin[s, 0], gb_origin[s, 1], gb_origin[s, 2], gb_h[s], u[0], u[1], u[2], g)
+            _nearest_of(gb_rec, nq, u[0], u[1], u[2], g, iqb[s], gb_origin[s, 0], gb_origin[s, 1],
+                        gb_origin[s, 2], gb_h[s], src[0, na:], src[1, na:], src[2, na:], d[na:])
             tau = max(min_reject, reject_factor * np.median(d))
             m = 0
             ca = np.zeros(3)
@@ -194,8 +238,8 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
                     m += 1
                     ss += d[j] * d[j]
                     for e in range(3):
-                        ca[e] += src[j, e]
-                        cb[e] += dst[j, e]
+                        ca[e] += src[e, j]
+                        cb[e] += dst[e, j]
             if m < 3:
                 break
             ca /= m
@@ -205,7 +249,7 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
                 if d[j] <= tau:
                     for e in range(3):
                         for f in range(3):
-                            H[e, f] += (src[j, e] - ca[e]) * (dst[j, f] - cb[f])
+                            H[e, f] += (src[e, j] - ca[e]) * (dst[f, j] - cb[f])
             U, _, Vt = np.linalg.svd(H)
             R = Vt.T @ U.T
             if np.linalg.det(R) < 0:
@@ -216,10 +260,10 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
             rms[s] = np.sqrt(ss / m)
             inl[s] = m / n
             move = 0.0
-            for j in range(a0, a1):
+            for j in range(na):
                 for e in range(3):
-                    v = ((R[e, 0] - M[e, 0]) * A[j, 0] + (R[e, 1] - M[e, 1]) * A[j, 1]
-                         + (R[e, 2] - M[e, 2]) * A[j, 2] + (tn[e] - M[e, 3]))
+                    v = ((R[e, 0] - M[e, 0]) * src[0, j] + (R[e, 1] - M[e, 1]) * src[1, j]
+                         + (R[e, 2] - M[e, 2]) * src[2, j] + (tn[e] - M[e, 3]))
                     move = max(move, abs(v))
             M[:3, :3] = R
             M[:3, 3] = tn
