@@ -125,6 +125,11 @@ def test_bad_spec_files_name_the_file(tmp_path):
     p.write_text(json.dumps(spec))
     with pytest.raises(HullcapError, match="left_knee"):
         load_spec(p)
+    spec = load_spec()
+    spec["dofs"]["right_elbow"][2]["neutral"] = "down"
+    p.write_text(json.dumps(spec))
+    with pytest.raises(HullcapError, match="bad.json.*right_elbow.*neutral"):
+        load_spec(p)
     p.write_text("{not json")
     with pytest.raises(HullcapError, match="bad.json"):
         load_spec(p)
@@ -222,6 +227,51 @@ def test_knee_flexion_of_90_degrees_puts_the_ankle_behind_the_knee(sk):
     # everything else stays
     other = [i for i, n in enumerate(sk.point_names) if n not in ("left_ankle", "left_toe_end")]
     np.testing.assert_array_equal(P[other], sk.rest_points[other])
+
+
+def test_limits_are_anatomical_whatever_the_rest_pose(sk):
+    """A rest pose that already bends knees and elbows (a first frame in a crouch, a run's arms):
+    the DOFs with a "neutral" in the spec keep anatomical limits (0: a straight knee or elbow),
+    so the limbs can be straightened from there (the limits shift by the rest angle), and a fit
+    of the straight pose's points from the bent rest is exact. The other DOFs (the hips' here,
+    bent too) keep the spec's limits, relative to the rest."""
+    chi = np.zeros(42)
+    bends = {"right_knee_rx": -66.0, "left_knee_rx": -30.0, "right_elbow_rx": 110.0, "left_elbow_rx": 45.0,
+             "right_hip_rx": 40.0, "left_hip_rx": -20.0, "left_hip_ry": 25.0}
+    for name, v in bends.items():
+        chi[sk.dof_names.index(name)] = np.deg2rad(v)
+    bent = Skeleton.from_points(sk.points(chi))
+    spec = load_spec()["dofs"]
+    lim = {f"{j}_r{'xyz'[int(np.argmax(np.abs(d['axis'])))]}": (np.deg2rad(d["limits"]), d.get("neutral"))
+           for j, ds in spec.items() for d in ds}
+    for c in range(6, 42):
+        (lo, hi), neutral = lim[sk.dof_names[c]]
+        for k in (sk, bent):
+            np.testing.assert_allclose([k.lower[c], k.upper[c]], [lo - k.rest_angle[c], hi - k.rest_angle[c]],
+                                       atol=1e-12)
+            if neutral is None:
+                assert k.rest_angle[c] == 0.0
+    # the standing human's legs are straight and hang: the rest angles are the ones added
+    for name, v in bends.items():
+        c = sk.dof_names.index(name)
+        if "elbow" not in name:
+            assert abs(sk.rest_angle[c]) < 1e-9
+            if "knee" in name:
+                # about the body's axes: the left knee's 30° is seen 0.9° larger through the
+                # hip's abduction, which tilts the leg's plane
+                np.testing.assert_allclose(np.rad2deg(bent.rest_angle[c]), v, atol=1.0 if "left" in name else 1e-9)
+            else:
+                assert bent.rest_angle[c] == 0.0
+        else:  # its elbows bend 9.5° sideways (the whole angle, signed as flexion), the added
+            # flexion forward: together more than the one, less than the sum
+            assert 0.0 < sk.rest_angle[c] < np.deg2rad(10.0)
+            assert np.deg2rad(v) < bent.rest_angle[c] < np.deg2rad(v) + sk.rest_angle[c]
+    # straightening every bent limb is inside the bent skeleton's limits, and found by a fit
+    assert bent.within_limits(-chi)
+    fit = bent.fit_points(sk.rest_points, np.arange(len(sk.point_names)))
+    np.testing.assert_allclose(bent.points(fit), sk.rest_points, atol=1e-4)
+    # with limits relative to the rest alone the straight knee was out of reach
+    assert lim["right_knee_rx"][0][1] < np.deg2rad(66.0)
 
 
 @pytest.mark.parametrize("which", ["sk", "body_sk"])

@@ -30,9 +30,16 @@ combination, ground truth of synthetic takes) with a numba Levenberg–Marquardt
 its SVD per iteration.
 
 Limits (degrees in the spec, radians here) are relative to the rest configuration, so they mean
-what they say when the rest pose is near the body model's (standing, arms down). Signs follow
-the right-hand rule about the body-frame axes: with x the subject's right, hip and elbow
-flexion and ankle dorsiflexion are positive, knee flexion and forward bending negative.
+what they say when the rest pose is near the body model's (standing, arms down), except for the
+DOFs the spec marks ``"neutral": "parent"`` (the knees' and elbows' flexion): their limits are
+anatomical, 0 a bone along its parent's, and the angle the rest points already have there
+(:attr:`Skeleton.rest_angle`) is taken off them. The rest configuration is usually a take's
+first frame, which may crouch or bend the arms: with limits relative to it, a start with a
+knee bent by 66° (the CMU cartwheel 49_08) could never straighten that knee (the ground-truth
+joints of that take fitted to 19.7 mm mean, 17.5 mm with the knees and elbows anatomical; the
+07_01 walk, whose right knee starts bent by 30°, 5.8 -> 3.3 mm). Signs follow the right-hand
+rule about the body-frame axes: with x the subject's right, hip and elbow flexion and ankle
+dorsiflexion are positive, knee flexion and forward bending negative.
 """
 
 from __future__ import annotations
@@ -115,7 +122,9 @@ class Skeleton:
     - ``point_names`` (20 str), ``point_segment`` (20,) the segment each point moves with,
       ``rest_points`` (20, 3), ``joint_centres`` (15, 3) (``rest_points[segment_joint]``);
     - ``R_body`` (3, 3) the body frame of the rest points (columns right, forward, up);
-    - ``dof_names`` (42 str), ``lower``/``upper`` (42,) limits (translation ±inf), ``dof_segment``
+    - ``dof_names`` (42 str), ``lower``/``upper`` (42,) limits (translation ±inf), ``rest_angle``
+      (42,) the angle the rest points give each DOF with a ``neutral`` in the spec, measured
+      from a straight limb and taken off its limits (0 for the others), ``dof_segment``
       (42,) the segment whose joint owns each DOF (translation and global rotation: the root),
       ``axes`` (42, 3) world unit axes of the rotational DOFs (zero rows for translation),
       ``axes_canonical`` (42, 3) the same in the body frame (the spec's), ``periodic`` (42,)
@@ -128,6 +137,33 @@ class Skeleton:
     - ``segment_point_index`` (15 int arrays): per segment its proximal joint, then its distal
       points (the points its transform places, :meth:`segment_points_rest`).
     """
+
+    @staticmethod
+    def _rest_angle(seg: int, axis: np.ndarray, segs: list, pidx: dict, rest: np.ndarray) -> float:
+        """The angle (radians) that the rest points already give the DOF of world unit ``axis``
+        at segment ``seg``'s joint, measured from a straight limb: the angle between the parent's
+        bone (parent joint -> joint) and the segment's bone (joint -> first child's joint, or its
+        end point), with the sign of the rotation about the axis that takes the one onto the
+        other, both projected on the plane normal to the axis (a hyperextended rest is negative
+        flexion). The whole angle, not its projection: an elbow bends in whatever plane the arm
+        turned it to (measured: a walk of another subject, CMU 08_02, its right elbow bent by
+        45° at rest, 18.2 mm over seeds 0-2 against 18.7 mm with the projected angle). 0 where
+        either projection is under a fifth of its bone (a bone about the axis, as a forearm of
+        a T-pose about the elbow's flexion axis: no sign to read there)."""
+        own = segs[seg]
+        kids = [s["joint"] for s in segs if s.get("parent") == own["name"]]
+        distal = kids[0] if kids else own.get("end")
+        if distal is None or own.get("parent") is None:
+            return 0.0
+        pj = next(s["joint"] for s in segs if s["name"] == own["parent"])
+        ref = rest[pidx[own["joint"]]] - rest[pidx[pj]]
+        bone = rest[pidx[distal]] - rest[pidx[own["joint"]]]
+        a = axis / np.linalg.norm(axis)
+        u, v = ref - (ref @ a) * a, bone - (bone @ a) * a
+        if not (np.linalg.norm(u) > 0.2 * np.linalg.norm(ref) and np.linalg.norm(v) > 0.2 * np.linalg.norm(bone)):
+            return 0.0
+        full = np.arccos(np.clip(ref @ bone / (np.linalg.norm(ref) * np.linalg.norm(bone)), -1.0, 1.0))
+        return float(np.sign(a @ np.cross(u, v)) * full)
 
     def __init__(self, spec: dict, rest_points: np.ndarray):
         _validate_spec(spec, spec.get("name", "<dict>"))
@@ -191,6 +227,7 @@ class Skeleton:
         upper = [np.inf] * 3
         dof_seg = [self.root] * 3
         axes_canon = [np.zeros(3)] * 3
+        rest_angle = [0.0] * 3
         for j in joint_order:
             for k, d in enumerate(spec["dofs"][j]):
                 ax = np.asarray(d["axis"], dtype=np.float64)
@@ -204,14 +241,21 @@ class Skeleton:
                     nm = f"{nm}{k}"
                 names.append(nm)
                 lo, hi = np.deg2rad(np.asarray(d["limits"], dtype=np.float64))
-                lower.append(lo)
-                upper.append(hi)
+                th = 0.0
+                if d.get("neutral") == "parent":
+                    # anatomical limits made relative to the rest pose, which may already bend
+                    # the joint (a first frame in a crouch, a run's bent elbows)
+                    th = self._rest_angle(joint_seg[j], self.R_body @ ax, segs, pidx, rest)
+                rest_angle.append(th)
+                lower.append(lo - th)
+                upper.append(hi - th)
                 dof_seg.append(joint_seg[j])
                 axes_canon.append(ax)
         self.dof_names: list[str] = names
         self.n_dofs = len(names)
         self.lower = np.array(lower)
         self.upper = np.array(upper)
+        self.rest_angle = np.array(rest_angle)
         # full-turn DOFs (range >= 360° covering [-180°, 180°]): their bounds are no barrier,
         # the optimizer runs them free and angles outside the range wrap into [-π, π)
         self.periodic = (self.upper - self.lower >= 2 * np.pi - 1e-9) & (self.lower <= -np.pi + 1e-9) \

@@ -29,7 +29,7 @@ def load_spec(path: str | Path | None = None) -> dict:
 
     Returns a fresh dict (callers may modify it). Raises :class:`HullcapError` naming the file
     when the spec is malformed: unknown parents/points, a cycle, a joint without DOFs entry,
-    zero axes, empty limit ranges, unattached points.
+    zero axes, empty limit ranges, an unknown ``neutral``, unattached points.
     """
     if path is None:
         return copy.deepcopy(_packaged())
@@ -99,6 +99,9 @@ def _validate_spec(spec: dict, where: str) -> None:
                 fail(f"joint '{j}': axis {d.get('axis')} is not a nonzero 3-vector")
             if lim.shape != (2,) or not lim[0] < lim[1]:
                 fail(f"joint '{j}': limits {d.get('limits')} are not [lower, upper] with lower < upper")
+            if d.get("neutral") not in (None, "parent"):
+                fail(f"joint '{j}': neutral must be 'parent' (limits measured from a bone along its "
+                     f"parent's) or absent (limits relative to the rest pose), got {d['neutral']!r}")
     if len(spec["dofs"].get(spec["segments"][names.index(spec["root"])]["joint"], [])) == 0:
         fail("the root joint needs its global-rotation DOFs")
 
