@@ -147,7 +147,8 @@ class Skeleton:
         other, both projected on the plane normal to the axis (a hyperextended rest is negative
         flexion). The whole angle, not its projection: an elbow bends in whatever plane the arm
         turned it to (measured: a walk of another subject, CMU 08_02, its right elbow bent by
-        45° at rest, 18.2 mm over seeds 0-2 against 18.7 mm with the projected angle). 0 where
+        45° at rest, tracked at seeds 0-2 to 18.2 mm with 7 frames over 80 mm against 18.7 mm
+        and 12 with the projected angle). 0 where
         either projection is under a fifth of its bone (a bone about the axis, as a forearm of
         a T-pose about the elbow's flexion axis: no sign to read there)."""
         own = segs[seg]
