@@ -129,8 +129,10 @@ def test_reference_surface_beats_the_tracked_pose(walk):
         m_ref = silhouette_mismatch(ref, tf, cams, r["masks"])[1]
         e_lbs = surface_distance(r["vs"], V[t], F).mean()
         e_ref = surface_distance(ref, V[t], F).mean()
-        # measured e.g. frame 14: mismatch 0.151 → 0.093, error 10.2 → 7.4 mm
-        assert m_ref < 0.85 * m_lbs
+        # measured (frames 5, 10, 14): mismatch 0.117 → 0.084, 0.079 → 0.068, 0.109 → 0.089,
+        # error 8.9 → 7.2, 6.25 → 6.23, 7.9 → 7.6 mm (with the hips' and knees' limits relative
+        # to frame 0 the fitted pose was worse, and the gain larger: frame 14 0.153 → 0.096)
+        assert m_ref < 0.9 * m_lbs
         assert e_ref < e_lbs
 
 

@@ -126,9 +126,14 @@ def test_bad_spec_files_name_the_file(tmp_path):
     with pytest.raises(HullcapError, match="left_knee"):
         load_spec(p)
     spec = load_spec()
-    spec["dofs"]["right_elbow"][2]["neutral"] = "down"
+    spec["dofs"]["right_elbow"][2]["neutral"] = "up"
     p.write_text(json.dumps(spec))
     with pytest.raises(HullcapError, match="bad.json.*right_elbow.*neutral"):
+        load_spec(p)
+    spec = load_spec()
+    spec["dofs"]["left_knee"][1]["neutral"] = "down"  # the knee has no y DOF to hang with
+    p.write_text(json.dumps(spec))
+    with pytest.raises(HullcapError, match="bad.json.*left_knee.*down"):
         load_spec(p)
     p.write_text("{not json")
     with pytest.raises(HullcapError, match="bad.json"):
@@ -230,14 +235,14 @@ def test_knee_flexion_of_90_degrees_puts_the_ankle_behind_the_knee(sk):
 
 
 def test_limits_are_anatomical_whatever_the_rest_pose(sk):
-    """A rest pose that already bends knees and elbows (a first frame in a crouch, a run's arms):
-    the DOFs with a "neutral" in the spec keep anatomical limits (0: a straight knee or elbow),
-    so the limbs can be straightened from there (the limits shift by the rest angle), and a fit
-    of the straight pose's points from the bent rest is exact. The other DOFs (the hips' here,
-    bent too) keep the spec's limits, relative to the rest."""
+    """A rest pose that already bends knees, elbows and hips (a first frame in a crouch or a
+    lunge, a run's arms): the DOFs with a "neutral" in the spec keep anatomical limits (0: a
+    straight knee or elbow, a hanging thigh), so the limbs can be straightened from there (the
+    limits shift by the rest angle), and a fit of the straight pose's points from the bent rest
+    is exact. The other DOFs keep the spec's limits, relative to the rest."""
     chi = np.zeros(42)
     bends = {"right_knee_rx": -66.0, "left_knee_rx": -30.0, "right_elbow_rx": 110.0, "left_elbow_rx": 45.0,
-             "right_hip_rx": 40.0, "left_hip_rx": -20.0, "left_hip_ry": 25.0}
+             "right_hip_rx": 113.0, "left_hip_rx": -20.0, "left_hip_ry": 25.0}
     for name, v in bends.items():
         chi[sk.dof_names.index(name)] = np.deg2rad(v)
     bent = Skeleton.from_points(sk.points(chi))
@@ -256,12 +261,10 @@ def test_limits_are_anatomical_whatever_the_rest_pose(sk):
         c = sk.dof_names.index(name)
         if "elbow" not in name:
             assert abs(sk.rest_angle[c]) < 1e-9
-            if "knee" in name:
-                # about the body's axes: the left knee's 30° is seen 0.9° larger through the
-                # hip's abduction, which tilts the leg's plane
-                np.testing.assert_allclose(np.rad2deg(bent.rest_angle[c]), v, atol=1.0 if "left" in name else 1e-9)
-            else:
-                assert bent.rest_angle[c] == 0.0
+            # the hips' angles exactly (the thigh flexed by 113° not read as 67° and abducted by
+            # 180°); about the body's axes the left knee's 30° is seen 0.9° larger through the
+            # hip's abduction, which tilts the leg's plane
+            np.testing.assert_allclose(np.rad2deg(bent.rest_angle[c]), v, atol=1.0 if name == "left_knee_rx" else 1e-9)
         else:  # its elbows bend 9.5° sideways (the whole angle, signed as flexion), the added
             # flexion forward: together more than the one, less than the sum
             assert 0.0 < sk.rest_angle[c] < np.deg2rad(10.0)

@@ -31,13 +31,15 @@ its SVD per iteration.
 
 Limits (degrees in the spec, radians here) are relative to the rest configuration, so they mean
 what they say when the rest pose is near the body model's (standing, arms down), except for the
-DOFs the spec marks ``"neutral": "parent"`` (the knees' and elbows' flexion): their limits are
-anatomical, 0 a bone along its parent's, and the angle the rest points already have there
+DOFs the spec gives a ``neutral``: their limits are anatomical, from where the bone points at 0
+(``"parent"``: along its parent's bone, the knees' and elbows' flexion; ``"down"``: down the
+trunk, the hips' flexion and abduction), and the angle the rest points already have there
 (:attr:`Skeleton.rest_angle`) is taken off them. The rest configuration is usually a take's
-first frame, which may crouch or bend the arms: with limits relative to it, a start with a
-knee bent by 66° (the CMU cartwheel 49_08) could never straighten that knee (the ground-truth
-joints of that take fitted to 19.7 mm mean, 17.5 mm with the knees and elbows anatomical; the
-07_01 walk, whose right knee starts bent by 30°, 5.8 -> 3.3 mm). Signs follow the right-hand
+first frame, which may crouch, lunge or bend the arms: with limits relative to it, a start with
+a knee bent by 66° and a hip flexed by 113° (the CMU cartwheel 49_08) could never straighten
+that leg (the ground-truth joints of that take fitted to 19.7 mm mean, 17.5 mm with the knees
+and elbows anatomical, 6.9 mm with the hips too; the 07_01 walk, whose right knee starts bent
+by 30°, 5.8 -> 3.2 mm). Signs follow the right-hand
 rule about the body-frame axes: with x the subject's right, hip and elbow flexion and ankle
 dorsiflexion are positive, knee flexion and forward bending negative.
 """
@@ -124,7 +126,7 @@ class Skeleton:
     - ``R_body`` (3, 3) the body frame of the rest points (columns right, forward, up);
     - ``dof_names`` (42 str), ``lower``/``upper`` (42,) limits (translation ±inf), ``rest_angle``
       (42,) the angle the rest points give each DOF with a ``neutral`` in the spec, measured
-      from a straight limb and taken off its limits (0 for the others), ``dof_segment``
+      from its anatomical 0 and taken off its limits (0 for the others), ``dof_segment``
       (42,) the segment whose joint owns each DOF (translation and global rotation: the root),
       ``axes`` (42, 3) world unit axes of the rotational DOFs (zero rows for translation),
       ``axes_canonical`` (42, 3) the same in the body frame (the spec's), ``periodic`` (42,)
@@ -165,6 +167,33 @@ class Skeleton:
             return 0.0
         full = np.arccos(np.clip(ref @ bone / (np.linalg.norm(ref) * np.linalg.norm(bone)), -1.0, 1.0))
         return float(np.sign(a @ np.cross(u, v)) * full)
+
+    @staticmethod
+    def _hanging_angles(seg: int, segs: list, pidx: dict, rest: np.ndarray, R_body: np.ndarray,
+                        lim_x, lim_y) -> tuple[float, float]:
+        """``(θx, θy)`` radians that the rest points already give a ball joint whose bone hangs
+        down the trunk at 0 (a hip: flexion about the body's x, abduction about its y):
+        ``Ry(θy) Rx(θx) (−z)`` is the segment's bone direction (joint -> first child's joint, or
+        its end point) in the body frame, the joint's DOF order with no twist (a direction shows
+        none). Of the two solutions the one inside the spec's limits ``lim_x``, ``lim_y``
+        (degrees), else the one with the smaller |θy|: a thigh flexed by 113° (the cartwheel's
+        first frame) is not one flexed by 67° and abducted by 180°. (0, 0) for a degenerate bone."""
+        own = segs[seg]
+        kids = [s["joint"] for s in segs if s.get("parent") == own["name"]]
+        distal = kids[0] if kids else own.get("end")
+        if distal is None:
+            return 0.0, 0.0
+        d = R_body.T @ (rest[pidx[distal]] - rest[pidx[own["joint"]]])
+        n = np.linalg.norm(d)
+        if not n > 1e-9:
+            return 0.0, 0.0
+        d = d / n
+        ax = float(np.arcsin(np.clip(d[1], -1.0, 1.0)))
+        sols = [(ax, float(np.arctan2(-d[0], -d[2]))),
+                (np.pi - ax if ax >= 0 else -np.pi - ax, float(np.arctan2(d[0], d[2])))]
+        lx, ly = np.deg2rad(lim_x), np.deg2rad(lim_y)
+        inside = [t for t in sols if lx[0] <= t[0] <= lx[1] and ly[0] <= t[1] <= ly[1]]
+        return min(inside or sols, key=lambda t: abs(t[1]))
 
     def __init__(self, spec: dict, rest_points: np.ndarray):
         _validate_spec(spec, spec.get("name", "<dict>"))
@@ -243,10 +272,15 @@ class Skeleton:
                 names.append(nm)
                 lo, hi = np.deg2rad(np.asarray(d["limits"], dtype=np.float64))
                 th = 0.0
+                # anatomical limits made relative to the rest pose, which may already bend the
+                # joint (a first frame in a crouch or a lunge, a run's bent elbows)
                 if d.get("neutral") == "parent":
-                    # anatomical limits made relative to the rest pose, which may already bend
-                    # the joint (a first frame in a crouch, a run's bent elbows)
                     th = self._rest_angle(joint_seg[j], self.R_body @ ax, segs, pidx, rest)
+                elif d.get("neutral") == "down":
+                    lim = {tuple(e["axis"]): e["limits"] for e in spec["dofs"][j]}
+                    hx, hy = self._hanging_angles(joint_seg[j], segs, pidx, rest, self.R_body,
+                                                  lim[(1, 0, 0)], lim[(0, 1, 0)])
+                    th = hx if list(d["axis"]) == [1, 0, 0] else hy
                 rest_angle.append(th)
                 lower.append(lo - th)
                 upper.append(hi - th)

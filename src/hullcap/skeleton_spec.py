@@ -99,9 +99,14 @@ def _validate_spec(spec: dict, where: str) -> None:
                 fail(f"joint '{j}': axis {d.get('axis')} is not a nonzero 3-vector")
             if lim.shape != (2,) or not lim[0] < lim[1]:
                 fail(f"joint '{j}': limits {d.get('limits')} are not [lower, upper] with lower < upper")
-            if d.get("neutral") not in (None, "parent"):
-                fail(f"joint '{j}': neutral must be 'parent' (limits measured from a bone along its "
-                     f"parent's) or absent (limits relative to the rest pose), got {d['neutral']!r}")
+            if d.get("neutral") not in (None, "parent", "down"):
+                fail(f"joint '{j}': neutral must be 'parent' or 'down' (limits measured from a bone along "
+                     f"its parent's or down the trunk) or absent (limits relative to the rest pose), "
+                     f"got {d['neutral']!r}")
+            if d.get("neutral") == "down":
+                axes = {tuple(e.get("axis", ())) for e in dofs}
+                if tuple(d["axis"]) not in ((1, 0, 0), (0, 1, 0)) or not {(1, 0, 0), (0, 1, 0)} <= axes:
+                    fail(f"joint '{j}': neutral 'down' is for the x and y DOFs of a joint that has both")
     if len(spec["dofs"].get(spec["segments"][names.index(spec["root"])]["joint"], [])) == 0:
         fail("the root joint needs its global-rotation DOFs")
 
