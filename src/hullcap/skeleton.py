@@ -140,27 +140,31 @@ class Skeleton:
       points (the points its transform places, :meth:`segment_points_rest`).
     """
 
-    @staticmethod
-    def _rest_angle(seg: int, axis: np.ndarray, segs: list, pidx: dict, rest: np.ndarray) -> float:
+    def _rest_bone(self, seg: int, segs: list, rest: np.ndarray) -> np.ndarray | None:
+        """Segment ``seg``'s bone in the rest points (3,): its joint -> its first child's joint
+        (spec order), or its end point; None for a segment with neither."""
+        kids = np.flatnonzero(self.parents == seg)
+        end = segs[seg].get("end")
+        if len(kids) == 0 and end is None:
+            return None
+        distal = self.segment_joint[kids[0]] if len(kids) else self.point_index[end]
+        return rest[distal] - rest[self.segment_joint[seg]]
+
+    def _rest_angle(self, seg: int, axis: np.ndarray, segs: list, rest: np.ndarray) -> float:
         """The angle (radians) that the rest points already give the DOF of world unit ``axis``
         at segment ``seg``'s joint, measured from a straight limb: the angle between the parent's
-        bone (parent joint -> joint) and the segment's bone (joint -> first child's joint, or its
-        end point), with the sign of the rotation about the axis that takes the one onto the
-        other, both projected on the plane normal to the axis (a hyperextended rest is negative
-        flexion). The whole angle, not its projection: an elbow bends in whatever plane the arm
-        turned it to (measured: a walk of another subject, CMU 08_02, its right elbow bent by
-        45° at rest, tracked at seeds 0-2 to 18.2 mm with 7 frames over 80 mm against 18.7 mm
-        and 12 with the projected angle). 0 where
-        either projection is under a fifth of its bone (a bone about the axis, as a forearm of
-        a T-pose about the elbow's flexion axis: no sign to read there)."""
-        own = segs[seg]
-        kids = [s["joint"] for s in segs if s.get("parent") == own["name"]]
-        distal = kids[0] if kids else own.get("end")
-        if distal is None or own.get("parent") is None:
+        bone (parent joint -> joint) and the segment's bone (:meth:`_rest_bone`), with the sign
+        of the rotation about the axis that takes the one onto the other, both projected on the
+        plane normal to the axis (a hyperextended rest is negative flexion). The whole angle,
+        not its projection: an elbow bends in whatever plane the arm turned it to (measured: a
+        walk of another subject, CMU 08_02, its right elbow bent by 45° at rest, tracked at seeds
+        0-2 to 18.2 mm with 7 frames over 80 mm against 18.7 mm and 12 with the projected angle).
+        0 where either projection is under a fifth of its bone (a bone about the axis, as a
+        forearm of a T-pose about the elbow's flexion axis: no sign to read there)."""
+        bone = self._rest_bone(seg, segs, rest)
+        if bone is None or self.parents[seg] < 0:
             return 0.0
-        pj = next(s["joint"] for s in segs if s["name"] == own["parent"])
-        ref = rest[pidx[own["joint"]]] - rest[pidx[pj]]
-        bone = rest[pidx[distal]] - rest[pidx[own["joint"]]]
+        ref = rest[self.segment_joint[seg]] - rest[self.segment_joint[self.parents[seg]]]
         a = axis / np.linalg.norm(axis)
         u, v = ref - (ref @ a) * a, bone - (bone @ a) * a
         if not (np.linalg.norm(u) > 0.2 * np.linalg.norm(ref) and np.linalg.norm(v) > 0.2 * np.linalg.norm(bone)):
@@ -168,22 +172,18 @@ class Skeleton:
         full = np.arccos(np.clip(ref @ bone / (np.linalg.norm(ref) * np.linalg.norm(bone)), -1.0, 1.0))
         return float(np.sign(a @ np.cross(u, v)) * full)
 
-    @staticmethod
-    def _hanging_angles(seg: int, segs: list, pidx: dict, rest: np.ndarray, R_body: np.ndarray,
-                        lim_x, lim_y) -> tuple[float, float]:
+    def _hanging_angles(self, seg: int, segs: list, rest: np.ndarray, lim_x, lim_y) -> tuple[float, float]:
         """``(θx, θy)`` radians that the rest points already give a ball joint whose bone hangs
         down the trunk at 0 (a hip: flexion about the body's x, abduction about its y):
-        ``Ry(θy) Rx(θx) (−z)`` is the segment's bone direction (joint -> first child's joint, or
-        its end point) in the body frame, the joint's DOF order with no twist (a direction shows
-        none). Of the two solutions the one inside the spec's limits ``lim_x``, ``lim_y``
-        (degrees), else the one with the smaller |θy|: a thigh flexed by 113° (the cartwheel's
-        first frame) is not one flexed by 67° and abducted by 180°. (0, 0) for a degenerate bone."""
-        own = segs[seg]
-        kids = [s["joint"] for s in segs if s.get("parent") == own["name"]]
-        distal = kids[0] if kids else own.get("end")
-        if distal is None:
+        ``Ry(θy) Rx(θx) (−z)`` is the segment's bone direction (:meth:`_rest_bone`) in the body
+        frame, the joint's DOF order with no twist (a direction shows none). Of the two
+        solutions the one inside the spec's limits ``lim_x``, ``lim_y`` (degrees), else the one
+        with the smaller |θy|: a thigh flexed by 113° (the cartwheel's first frame) is not one
+        flexed by 67° and abducted by 180°. (0, 0) for a degenerate bone."""
+        bone = self._rest_bone(seg, segs, rest)
+        if bone is None:
             return 0.0, 0.0
-        d = R_body.T @ (rest[pidx[distal]] - rest[pidx[own["joint"]]])
+        d = self.R_body.T @ bone
         n = np.linalg.norm(d)
         if not n > 1e-9:
             return 0.0, 0.0
@@ -259,6 +259,10 @@ class Skeleton:
         axes_canon = [np.zeros(3)] * 3
         rest_angle = [0.0] * 3
         for j in joint_order:
+            hanging = None  # the hip's (θx, θy), once per joint
+            if any(d.get("neutral") == "down" for d in spec["dofs"][j]):
+                lim = {tuple(e["axis"]): e["limits"] for e in spec["dofs"][j]}
+                hanging = self._hanging_angles(joint_seg[j], segs, rest, lim[(1, 0, 0)], lim[(0, 1, 0)])
             for k, d in enumerate(spec["dofs"][j]):
                 ax = np.asarray(d["axis"], dtype=np.float64)
                 ax = ax / np.linalg.norm(ax)
@@ -275,12 +279,9 @@ class Skeleton:
                 # anatomical limits made relative to the rest pose, which may already bend the
                 # joint (a first frame in a crouch or a lunge, a run's bent elbows)
                 if d.get("neutral") == "parent":
-                    th = self._rest_angle(joint_seg[j], self.R_body @ ax, segs, pidx, rest)
+                    th = self._rest_angle(joint_seg[j], self.R_body @ ax, segs, rest)
                 elif d.get("neutral") == "down":
-                    lim = {tuple(e["axis"]): e["limits"] for e in spec["dofs"][j]}
-                    hx, hy = self._hanging_angles(joint_seg[j], segs, pidx, rest, self.R_body,
-                                                  lim[(1, 0, 0)], lim[(0, 1, 0)])
-                    th = hx if list(d["axis"]) == [1, 0, 0] else hy
+                    th = hanging[0] if list(d["axis"]) == [1, 0, 0] else hanging[1]
                 rest_angle.append(th)
                 lower.append(lo - th)
                 upper.append(hi - th)
