@@ -257,7 +257,7 @@ def test_synth_with_bad_rig_leaves_an_existing_take_alone(capsys, base, tmp_path
     before = digest(tmp_path / "take")
     path, culprit = write_calibration("toml", tmp_path / "bad", "nan")
     rc, err = run_cli(capsys, "synth", "--motion", demo_clip_path(), "--frames", "0:2", "--rig", path,
-                      "--out", tmp_path / "take")
+                      "--out", tmp_path / "take", "--overwrite")
     assert_error(rc, err, "synth", culprit, "'cam01'", "non-finite")
     assert digest(tmp_path / "take") == before
 

@@ -31,6 +31,7 @@ from hullcap.bvh import read_bvh
 from hullcap.config import config_toml, default_config
 from hullcap.demo import demo_clip_path
 from hullcap.export.tables import read_csv_table
+from hullcap.folders import LOCK_NAME, PROBE_PREFIX
 from hullcap.io_utils import TEMP_NAME
 from hullcap.synth import synthesize
 
@@ -127,6 +128,8 @@ def check_folder(out: Path) -> dict:
         if not p.is_file():
             continue
         rel = str(p.relative_to(out))
+        if p.name == LOCK_NAME:
+            continue  # a killed run's lock: the kernel released it, the next run takes it over
         if p.name.startswith("."):
             # a killed writer's temporary file: hidden, named so no reader takes it for an output
             assert TEMP_NAME.match(p.name), f"{rel}: a hidden file that is not an atomic-write temporary"
@@ -183,7 +186,9 @@ def _check_write_log(reference) -> None:
     opened = [Path(e[1]) for e in reference["log"] if e[0] == "open"]
     renames = [(Path(e[1]), Path(e[2])) for e in reference["log"] if e[0] == "rename"]
     assert opened and renames
-    bad = [str(p.relative_to(out)) for p in opened if not TEMP_NAME.match(p.name)]
+    # the lock and the write probe are the folder's control files, not outputs (hullcap.folders)
+    bad = [str(p.relative_to(out)) for p in opened
+           if not TEMP_NAME.match(p.name) and p.name != LOCK_NAME and not p.name.startswith(PROBE_PREFIX)]
     assert not bad, f"opened for writing in place (not atomic): {bad}"
     for src, dst in renames:
         m = TEMP_NAME.match(src.name)

@@ -101,7 +101,7 @@ def test_cli_imports_and_refuses_to_clobber(dancer_src, tmp_path, capsys):
     assert cli_main(args) == 0
     assert "8 cameras, 1 frames" in capsys.readouterr().out
     assert open_take(out).frames == [8550]
-    with pytest.raises(TakeError, match="not empty"):
+    with pytest.raises(TakeError, match="a take is already there; pass --overwrite"):
         cli_main(args)
     args = p.parse_args([str(dancer_src), "--out", str(out), "--no-images", "--overwrite"])
     assert cli_main(args) == 0

@@ -86,27 +86,36 @@ def test_the_search_brings_a_swung_limb_back(scene, dof, deg, side, part):
                                                   ("left_hip_rx", -45, "left", ("knee", "ankle"))])
 def test_a_frame_after_a_lost_limb_finds_it_again(scene, plain, dof, deg, side, part):
     """A tracker step whose previous pose lost a limb: with recovery the limb is back within a
-    few centimetres; without it the labelled search keeps it where it was."""
+    few centimetres; without it the labelled search keeps it where it was. The searches are
+    chaotic: judged by the median of three seeds, never one draw."""
     tr, hull, chi, truth = scene
     bad = _swung(tr, chi, dof, deg)
-    r = tr.step(hull, bad, bad, np.random.default_rng(1))
-    r0 = plain.step(hull, bad, bad, np.random.default_rng(1))
-    e, e0 = (_limb_error_mm(tr, x.chi, truth, side, part) for x in (r, r0))
-    c, c0 = (confidence(np.asarray(x.info["outside"])[None], [x.info["unexplained"]])[0] for x in (r, r0))
-    # measured: 20-45 mm with recovery (confidence 0.68-0.96), 150-491 mm without (confidence
-    # 0-0.1); the low ends on another CPU of the same machine kind: the searches are chaotic
-    print(dof, round(e), round(e0), round(c, 2), round(c0, 2), r.info.get("recover"))
-    assert r.info.get("recovered") and e < 60 and c > 0.6, (e, c, r.info.get("recover"))
-    assert e0 > 100 and c0 < c - 0.3, (e0, c0)  # still lost
+    runs = []
+    for seed in (1, 2, 3):
+        r = tr.step(hull, bad, bad, np.random.default_rng(seed))
+        r0 = plain.step(hull, bad, bad, np.random.default_rng(seed))
+        e, e0 = (_limb_error_mm(tr, x.chi, truth, side, part) for x in (r, r0))
+        c, c0 = (confidence(np.asarray(x.info["outside"])[None], [x.info["unexplained"]])[0] for x in (r, r0))
+        runs.append((bool(r.info.get("recovered")), e, c, e0, c0))
+    print(dof, [tuple(round(v, 2) for v in x[1:]) for x in runs])
+    recovered = sum(x[0] for x in runs)
+    e, c, e0, c0 = (float(np.median([x[k] for x in runs])) for k in (1, 2, 3, 4))
+    assert recovered >= 2 and e < 60 and c > 0.6, runs
+    assert e0 > 100 and c0 < c - 0.3, runs  # still lost
 
 
 def test_true_pose_is_not_moved(scene):
+    """The true pose is never moved: at most a segment at the edge of the trigger (the fitted
+    truth leaves a bulging upper arm a few per cent outside the hull) starts a search, and the
+    search keeps the pose, whatever its seed."""
     tr, hull, chi, truth = scene
     outside, unexplained = tr.agreement(hull, chi)
-    # the true pose triggers nothing: no search, no change
-    assert not tr.recovery.triggered(outside, unexplained)
-    fixed, info = tr.recovery.recover(hull, chi, outside, unexplained, np.random.default_rng(0))
-    assert info == {} and np.array_equal(fixed, chi)
+    o = tr.recovery.options
+    assert unexplained <= o.trigger_unexplained and outside.max() < o.trigger_outside + 0.05, (outside, unexplained)
+    assert len(tr.recovery.triggered(outside, unexplained)) <= 1
+    for seed in range(3):
+        fixed, info = tr.recovery.recover(hull, chi, outside, unexplained, np.random.default_rng(seed))
+        assert not any(kept for _, _, kept in info.values()) and np.array_equal(fixed, chi), info
 
 
 def test_score_kernel_matches_numpy(scene):

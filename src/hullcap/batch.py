@@ -230,6 +230,45 @@ def _connect(scheduler, workers: int | None, numba_threads: int | None, allowed_
     return client, None, str(scheduler), True
 
 
+def _progress_mark(root: Path) -> int:
+    """The newest modification time (ns) of ``root`` and the folders under it (3 levels): every
+    output is renamed into its folder (atomic writes), which moves the folder's time."""
+    newest, todo = 0, [(root, 0)]
+    while todo:
+        d, depth = todo.pop()
+        try:
+            newest = max(newest, d.stat().st_mtime_ns)
+            if depth < 3:
+                todo += [(Path(e.path), depth + 1) for e in os.scandir(d) if e.is_dir(follow_symlinks=False)]
+        except OSError:
+            continue
+    return newest
+
+
+def _as_completed_while_progressing(futures, root: Path, timeout: float | None, poll: float = 0.5):
+    """Yield ``futures`` as they finish; TimeoutError once ``timeout`` seconds pass with no task
+    finished and nothing written under ``root``, so a slow but working batch on a busy machine
+    is never cut short, and a stuck one is."""
+    from distributed import as_completed
+
+    if timeout is None:
+        yield from as_completed(futures)
+        return
+    ac = as_completed(futures)
+    mark, last = _progress_mark(root), time.monotonic()
+    while not ac.is_empty():
+        if ac.has_ready():
+            last = time.monotonic()
+            yield from ac.next_batch(block=False)
+            continue
+        time.sleep(poll)
+        now_mark = _progress_mark(root)
+        if now_mark != mark:
+            mark, last = now_mark, time.monotonic()
+        elif time.monotonic() - last > timeout:
+            raise TimeoutError
+
+
 def _threads_per_host(client) -> dict:
     out: dict[str, int] = {}
     for addr, w in client.scheduler_info(n_workers=-1)["workers"].items():
@@ -262,7 +301,8 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
     the scheduler (``allowed-failures``, set to ``retries + 1`` on the local cluster).
     numba_threads: numba threads per task and, on the local cluster, the workers' pool size
     (default: 1 there; on other workers the host's cores shared among its dask threads).
-    timeout: seconds for the whole batch; takes not done by then are recorded as failed.
+    timeout: seconds without progress (no task finished, no output written under ``out``) after
+    which the takes not done are recorded as failed; a batch that keeps working is never cut.
 
     A take that fails does not stop the others; its record has ``status: "failed"`` and the
     ``error`` message. The record: ``takes`` [{take, status, frames, seconds {stage: s},
@@ -271,7 +311,6 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
     """
     import json
 
-    from distributed import as_completed
 
     from .config import default_config
     from .io_utils import write_json
@@ -344,7 +383,7 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
             task = bar.add_task(f"batch: {len(planned)} takes on {n_workers} workers", total=len(futures))
         remaining = set(futures)
         try:
-            for fut in as_completed(futures, timeout=timeout):
+            for fut in _as_completed_while_progressing(futures, root, timeout):
                 remaining.discard(fut)
                 name, stage = meta[fut.key]
                 s = status[name]
@@ -372,7 +411,8 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
                 fut.cancel()
             for s in status.values():
                 if s["status"] == "running":
-                    s.update(status="failed", stage="timeout", error=f"batch: not finished within {timeout} s")
+                    s.update(status="failed", stage="timeout",
+                             error=f"batch: no progress for {timeout} s (no task finished, no output written)")
     finally:
         if bar is not None:
             bar.stop()
@@ -452,7 +492,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--numba-threads", type=int,
                    help="numba threads per task (default: 1 on the local cluster; elsewhere the host's cores / "
                         "dask threads on it)")
-    p.add_argument("--timeout", type=float, help="seconds for the whole batch (default: none)")
+    p.add_argument("--timeout", type=float, help="seconds without progress (no task finished, no output written) "
+                                                 "after which the batch gives up on the takes left (default: none)")
 
 
 def cli_main(args: argparse.Namespace) -> int:

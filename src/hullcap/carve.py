@@ -1465,15 +1465,13 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
     Frames already written are not recomputed (a re-run resumes); each file is written atomically.
     Returns the paths of all selected frames' files.
     """
-    from .errors import TakeError
+    from .folders import check_output_folder
     from .take import open_take, parse_frames
 
     take = open_take(take_path)
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise TakeError(f"{out}: output path is a file, not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_folder(out, inputs=[take.root])
     sel = parse_frames(frames, take.frames)
+    out.mkdir(parents=True, exist_ok=True)
     paths = [out / f"{f:06d}.npz" for f in sel]
     todo = [(f, p) for f, p in zip(sel, paths) if not p.is_file()]
     it = todo

@@ -11,6 +11,7 @@ import argparse
 import importlib
 import sys
 import warnings
+from pathlib import Path
 
 from .errors import HullcapError, HullcapWarning
 
@@ -70,6 +71,16 @@ def main(argv: list[str] | None = None) -> int:
             return int(module.cli_main(args) or 0)
     except HullcapError as exc:
         print(f"hullcap {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        from .folders import is_write_error, write_error
+
+        if not is_write_error(exc):
+            raise
+        # a full disk or a read-only folder met mid-run: atomic writes kept every finished file
+        where = Path(exc.filename) if exc.filename else Path(".")
+        folder = where if where.is_dir() else where.parent
+        print(f"hullcap {args.command}: error: {write_error(folder, exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"hullcap {args.command}: interrupted", file=sys.stderr)

@@ -30,12 +30,9 @@ the background), unless told not to, and record what they did in ``take.json`` (
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
-import tempfile
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -43,6 +40,7 @@ import numpy as np
 
 from .cameras import Camera
 from .errors import CalibrationError, HullcapError, TakeError
+from .folders import check_take_destination, staged_take
 from .take import mask_path, open_take, parse_frames, write_mask, write_take_meta
 
 __all__ = [
@@ -95,62 +93,6 @@ def detect_layout(src: str | Path, *, video_name: str = "video.avi") -> str:
         f"{src}: not a capture layout hullcap can import: expected either camN/config.xml with "
         f"camN/{video_name} (video layout) or silh_<cam>_<seq>_<frame>.pbm silhouettes with "
         "calibration/<cam>.xml (dancer layout)")
-
-
-# =========================================================================== output folder
-
-def _check_out(out: Path, overwrite: bool) -> bool:
-    """Whether ``out`` holds a previous take to replace; TakeError if it cannot take a new one."""
-    if out.exists() and not out.is_dir():
-        raise TakeError(f"{out}: exists and is a file, not a take folder")
-    if out.is_dir() and any(out.iterdir()):
-        if not overwrite:
-            raise TakeError(f"{out}: folder exists and is not empty (pass overwrite=True / --overwrite "
-                            "to replace a previous take there)")
-        if not (out / "take.json").is_file() and not (out / "masks").is_dir():
-            raise TakeError(f"{out}: not empty and not a hullcap take; refusing to overwrite it")
-        return True
-    return False
-
-
-#: A take's own files, in the order they are set aside (take.json first: from then on the folder no
-#: longer claims to be a complete take) and put back in reverse (take.json last).
-_TAKE_FILES = ("take.json", "cameras.json", "masks", "images")
-
-
-@contextmanager
-def _replacing(out: Path, overwrite: bool) -> Iterator[None]:
-    """Make ``out`` ready for a new take for the duration of the block; never deletes anything but a
-    previous take's own files, and only once the new take is complete.
-
-    A previous take's files are moved aside (into a hidden folder inside ``out``, a rename); if the
-    block fails, what it wrote is removed and the previous take is put back, so a failed
-    ``--overwrite`` import leaves the take that was there as it was.
-    """
-    parked = None
-    if _check_out(out, overwrite):
-        parked = Path(tempfile.mkdtemp(prefix=".previous-take.", dir=out))
-        for name in _TAKE_FILES:
-            if (out / name).exists():
-                os.replace(out / name, parked / name)
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        yield
-    except BaseException:
-        for name in _TAKE_FILES:
-            q = out / name
-            if q.is_dir():
-                shutil.rmtree(q, ignore_errors=True)
-            else:
-                q.unlink(missing_ok=True)
-        if parked is not None:
-            for name in reversed(_TAKE_FILES):
-                if (parked / name).exists():
-                    os.replace(parked / name, out / name)
-            shutil.rmtree(parked, ignore_errors=True)
-        raise
-    if parked is not None:
-        shutil.rmtree(parked, ignore_errors=True)
 
 
 def _select(frames: FrameSel, available: list[int]) -> list[int]:
@@ -310,7 +252,7 @@ def import_dancer(src: str | Path, out: str | Path, *, frames: FrameSel = None, 
     """
     from .calibration import read_projection_xml, write_cameras_json
 
-    src, out = Path(src), Path(out)
+    src, out = Path(src), check_take_destination(out, overwrite=overwrite, inputs=[src])
     silh, imgs, seq = _scan_dancer(src, sequence)
     cdir = src / "calibration"
     if not cdir.is_dir():
@@ -351,8 +293,8 @@ def import_dancer(src: str | Path, out: str | Path, *, frames: FrameSel = None, 
             if size is not None and size != (cam.width, cam.height):
                 raise TakeError(f"{p}: silhouette is {size[0]}x{size[1]} but camera {cam.name!r} is "
                                 f"{cam.width}x{cam.height} (frame {f}; size of {size_from[cam.name]})")
-    with _replacing(out, overwrite):
-        write_cameras_json(out / "cameras.json", cameras, world_note="INRIA projection matrices, as is (metres, z up)")
+    with staged_take(out, overwrite=overwrite, inputs=[src]) as root:
+        write_cameras_json(root / "cameras.json", cameras, world_note="INRIA projection matrices, as is (metres, z up)")
         dropped = {c.name: 0 for c in cameras}
         filled = {c.name: 0 for c in cameras}
         n_images = 0
@@ -377,21 +319,22 @@ def import_dancer(src: str | Path, out: str | Path, *, frames: FrameSel = None, 
                     filled[cam.name] += int(np.count_nonzero(new) - np.count_nonzero(masks[i]))
                     masks[i] = new
             for cam, m in zip(cameras, masks):
-                write_mask(mask_path(out, cam.name, f), m)
+                write_mask(mask_path(root, cam.name, f), m)
                 ip = imgs.get(cam.name, {}).get(f) if images else None
                 if ip is not None:
                     w, h = _image_size(ip)
                     if (w, h) != (cam.width, cam.height):
                         raise TakeError(f"{ip}: image is {w}x{h} but camera {cam.name!r} is {cam.width}x{cam.height}")
-                    _copy_image(ip, mask_path(out, cam.name, f, "images"))
+                    _copy_image(ip, mask_path(root, cam.name, f, "images"))
                     n_images += 1
         source = {"kind": "masks", "layout": "dancer", "path": str(src.resolve()), "sequence": seq,
                   "images": n_images, "fps_assumed": fps is None,
                   "cleanup": {"support_check": bool(support), "pixels_dropped": dropped,
                               "hole_fill_max_pixels": int(fill_holes), "pixels_filled": filled}}
-        write_take_meta(out, fps=30.0 if fps is None else float(fps), frames=sel, cameras=cameras, source=source,
+        write_take_meta(root, fps=30.0 if fps is None else float(fps), frames=sel, cameras=cameras, source=source,
                         groundtruth=False)
         log(f"{out}: {len(cameras)} cameras, {len(sel)} frames, {n_images} images")
+        open_take(root)  # validate what was written, as every reader will, before it replaces anything
     return out
 
 
@@ -475,7 +418,7 @@ def import_video(src: str | Path, out: str | Path, *, frames: FrameSel = None, i
     )
     from .calibration import read_utrecht_folder, write_cameras_json
 
-    src, out = Path(src), Path(out)
+    src, out = Path(src), check_take_destination(out, overwrite=overwrite, inputs=[src])
     params = params or BgSubParams()
     subs = _video_cams(src, video_name) if src.is_dir() else []
     if not subs:
@@ -503,8 +446,8 @@ def import_video(src: str | Path, out: str | Path, *, frames: FrameSel = None, i
         fps = float(vals[0])
     start, stop, step, explicit = _frame_window(frames)
 
-    with _replacing(out, overwrite):
-        write_cameras_json(out / "cameras.json", cameras,
+    with staged_take(out, overwrite=overwrite, inputs=[src]) as root:
+        write_cameras_json(root / "cameras.json", cameras,
                            world_note="OpenCV FileStorage (mm, checkerboard world with -z up) -> metres, z up")
         centres = np.array([c.center for c in cameras])
         # the room's size: the largest horizontal distance between two cameras
@@ -545,9 +488,9 @@ def import_video(src: str | Path, out: str | Path, *, frames: FrameSel = None, i
                 for c, n in zip(cameras, dd):
                     dropped[c.name] += n
             for c, m, img in zip(cameras, masks, imgs):
-                write_mask(mask_path(out, c.name, f), m)
+                write_mask(mask_path(root, c.name, f), m)
                 if images:
-                    _write_png(mask_path(out, c.name, f, "images"), img)
+                    _write_png(mask_path(root, c.name, f, "images"), img)
                 fg[c.name].append(float(np.count_nonzero(m)) / m.size)
             done.append(f)
             if explicit is not None and len(done) == len(explicit):
@@ -574,8 +517,9 @@ def import_video(src: str | Path, out: str | Path, *, frames: FrameSel = None, i
                   "shadow_distance_m": None if shadow_distance == 0 else round(room if shadow_distance is None
                                                                                else float(shadow_distance), 3),
                   "bgsub_params": params.as_dict(), "cameras": per_cam}
-        write_take_meta(out, fps=fps, frames=common, cameras=cameras, source=source, groundtruth=False)
+        write_take_meta(root, fps=fps, frames=common, cameras=cameras, source=source, groundtruth=False)
         log(f"{out}: {len(cameras)} cameras, {len(common)} frames ({common[0]}..{common[-1]}), {fps:g} fps")
+        open_take(root)  # validate what was written, as every reader will, before it replaces anything
     return out
 
 
@@ -604,9 +548,7 @@ def import_take(src: str | Path, out: str | Path, *, frames: FrameSel = None, la
     if layout not in LAYOUTS:
         raise TakeError(f"layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
     fn = import_dancer if layout == "dancer" else import_video
-    out = fn(src, out, frames=frames, **kw)
-    open_take(out)  # validate what was written, as every reader will
-    return Path(out)
+    return Path(fn(src, out, frames=frames, **kw))
 
 
 def configure_parser(p) -> None:

@@ -148,6 +148,7 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
     Writes ``out/metrics.json`` (atomically) and returns the same dict.
     """
     from .io_utils import write_json
+    from .runstatus import warn_if_incomplete
     from .take import open_take
 
     out = Path(out)
@@ -159,7 +160,10 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
     explicit = truth is not None
     if truth is None and run.get("take"):
         truth = run["take"]
-    result: dict = {"run": str(out)}
+    status = warn_if_incomplete(out)
+    result: dict = {"run": str(out), "complete": status["complete"]}
+    if not status["complete"]:
+        result["incomplete"] = status["problems"]
     names, est = load_points(out / "joints.npz")
     frames = None
     if (out / "poses.npz").is_file():
@@ -220,6 +224,8 @@ def cli_main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(res))
         return 0
+    if not res["complete"]:
+        print(f"{'INCOMPLETE RUN':>22}: {'; '.join(res['incomplete'])}")
     for key in ("frames", "mpjpe_mm", "ends_mm", "max_joint_error_mm", "segment_distance_cm",
                 "segment_rotation_error_deg", "segment_twist_error_deg", "silhouette_mismatch", "surface_error_mm"):
         if key in res:

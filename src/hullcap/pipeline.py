@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 from .config import default_config, load_config
-from .errors import HullcapError
 from .surface.stage import SurfaceOptions
 from .track.apf import APFConfig
 from .track.pipeline import TrackOptions
@@ -27,13 +26,8 @@ def run_take(take, out, *, frames: str | None = None, config: dict | None = None
 
     hulls: optional folder of pre-carved frames (:func:`hullcap.carve.carve_take`), used where present.
     """
-    from .export.gltf import write_run_glb
-    from .export.tables import write_run_tables
-    from .metrics import evaluate_run
-    from .report import write_report
-    from .surface.stage import surface_run
+    from .folders import FolderLock, check_output_folder
     from .take import open_take
-    from .track.pipeline import track_take
 
     cfg = config or default_config()
     r = dict(cfg["run"])
@@ -41,16 +35,31 @@ def run_take(take, out, *, frames: str | None = None, config: dict | None = None
         r["seed"] = seed
     if method is not None:
         r["method"] = method
-    if init_joints is not None:
-        r["init_joints"] = init_joints
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise HullcapError(f"{out}: output path is a file, not a folder")
+    init = r["init_joints"] if init_joints is None else init_joints
+    r["init_joints"] = init if isinstance(init, str) or init is None else (
+        str(init) if isinstance(init, Path) else "array")  # run.json's record of it
     take_obj = take if hasattr(take, "cameras") else open_take(take)
+    out = check_output_folder(out, inputs=[take_obj.root])
+    cfg = {**cfg, "run": r}  # what this run uses, overrides included: run.json records it
     search = APFConfig(**{**cfg.get("search", {}), "method": r["method"], "seed": r["seed"]})
     topt = TrackOptions(**cfg.get("tracking", {}))
+    with FolderLock(out, "run"):
+        return _run_locked(take_obj, out, cfg, search, topt, init, frames=frames, hulls=hulls, progress=progress)
+
+
+def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOptions, init, *, frames, hulls,
+                progress: bool) -> dict:
+    """:func:`run_take`'s stages, once its folder is checked and locked."""
+    from .export.gltf import write_run_glb
+    from .export.tables import write_run_tables
+    from .metrics import evaluate_run
+    from .report import write_report
+    from .surface.stage import surface_run
+    from .track.pipeline import track_take
+
+    r = cfg["run"]
     t0 = time.perf_counter()
-    init = None if r["init_joints"] in (None, "auto") else r["init_joints"]
+    init = None if isinstance(init, str) and init == "auto" else init
     track_take(take_obj, out, frames=frames, method=r["method"], init_joints=init, config=search, options=topt,
                seed=r["seed"], voxel_size=r["voxel_size"], tolerance_px=r["tolerance_px"], hulls=hulls,
                progress=progress)

@@ -68,6 +68,7 @@ td, th { border: 1px solid #ddd; padding: 3px 8px; text-align: left; vertical-al
 th { background: #f4f4f4; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
 img { max-width: 100%; height: auto; display: block; margin: 0.4em 0; border: 1px solid #eee; }
+p.alarm { color: #fff; background: #b00020; padding: 8px 12px; font-weight: bold; }
 p.note { color: #8a5a00; background: #fff7e0; border-left: 4px solid #f0b400; padding: 6px 10px; }
 p.caption { color: #555; font-size: 0.88em; margin-top: 0; }
 nav a { margin-right: 12px; }
@@ -1052,6 +1053,7 @@ def write_report(run_dir, take=None, out=None, *, overlay_frames: int = 3, misma
     """
     from . import __version__
     from .io_utils import atomic_path
+    from .runstatus import warn_if_incomplete
 
     t0 = time.perf_counter()
     root = Path(run_dir)
@@ -1071,8 +1073,13 @@ def write_report(run_dir, take=None, out=None, *, overlay_frames: int = 3, misma
         est = est[:3] + (frames if frames is not None and len(frames) == len(est[0]) else None,) + est[4:]
     picks = _pick_frames(est[3] if est[3] is not None else frames, overlay_frames)
 
+    status = warn_if_incomplete(root)
     body = {}
     body["summary"] = _section_summary(run, tk, take_note, frames)
+    if not status["complete"]:
+        body["summary"] = (f'<p class="alarm">Incomplete run: {_esc("; ".join(status["problems"]))}. This report '
+                           "covers the finished part only; re-run the same command to finish it.</p>"
+                           + body["summary"])
     body["tracking"] = _section_tracking(run, frames)
     cache: dict = {}
     body["silhouettes"] = _section_silhouettes(run, tk, frames, est, mismatch_frames, cache)

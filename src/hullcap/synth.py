@@ -225,21 +225,24 @@ def outside_views(cameras: list[Camera], vertices: np.ndarray, stride: int = 7) 
 def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None, int | None] = (1, None),
                fps: float | None = 30.0, rig: str = "ring8", shape: dict | None = None, noise: Noise | None = None,
                seed: int = 0, images: bool = False, name_map: dict | None = None,
-               progress: bool = False) -> SynthResult:
+               overwrite: bool = False, progress: bool = False) -> SynthResult:
     """Render a synthetic take into ``out`` (see docs/take-format.md). Returns what was written.
 
     ``rig`` is a built-in rig name (:data:`RIGS`) or a calibration file loaded with
-    :func:`hullcap.calibration.load_cameras` (used as is).
+    :func:`hullcap.calibration.load_cameras` (used as is). A take already in ``out`` is replaced
+    only with ``overwrite``, and only once the new one is complete
+    (:func:`hullcap.folders.staged_take`).
     """
     from .calibration import load_cameras, write_cameras_json
     from .io_utils import save_npz, write_json
     from .render import render_silhouettes
     from .take import mask_path, write_joints_json, write_mask, write_take_meta
 
+    from .folders import check_take_destination, staged_take
+
     t0 = time.perf_counter()
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise TakeError(f"{out}: output path is a file, not a folder")
+    inputs = [motion] + ([] if rig in RIGS else [rig])
+    out = check_take_destination(out, overwrite=overwrite, inputs=inputs)
     noise = noise or Noise()
     rng = np.random.default_rng(seed)
     body, verts, points, src = pose_clip(motion, frames, fps, shape, name_map)
@@ -282,37 +285,36 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
                 continue
             if not noise.masks_are_exact:
                 m = degrade_mask(m, noise, np.random.default_rng(seeds[f, ci]))
-            write_mask(mask_path(out, cam.name, f), m)
+            write_mask(mask_path(stage, cam.name, f), m)
 
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "take.json").unlink(missing_ok=True)  # an incomplete take is not a take
-    frame_ids = list(range(n_frames))
-    iterator = frame_ids
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = pool.map(do_frame, iterator)
-        if progress:
-            from rich.progress import track
+    with staged_take(out, overwrite=overwrite, inputs=inputs) as stage:
+        frame_ids = list(range(n_frames))
+        iterator = frame_ids
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            futures = pool.map(do_frame, iterator)
+            if progress:
+                from rich.progress import track
 
-            futures = track(futures, total=n_frames, description="rendering masks")
-        for _ in futures:
-            pass
+                futures = track(futures, total=n_frames, description="rendering masks")
+            for _ in futures:
+                pass
 
-    write_cameras_json(out / "cameras.json", written_cams)
-    gt = out / "groundtruth"
-    from .skeleton_spec import point_names
+        write_cameras_json(stage / "cameras.json", written_cams)
+        gt = stage / "groundtruth"
+        from .skeleton_spec import point_names
 
-    names = point_names()
-    save_npz(gt / "joints.npz", names=np.array(names), positions=points.astype(np.float64))
-    write_joints_json(gt / "init_joints.json", names, points[0], frame=0)
-    save_npz(gt / "meshes.npz", vertices=verts.astype(np.float32), faces=body.faces.astype(np.int32),
-             labels=body.labels.astype(np.int16), segment_names=np.array(body.segment_names))
-    if written_cams is not cameras:
-        write_cameras_json(gt / "cameras_true.json", cameras)
-    write_json(gt / "info.json", {"motion": str(motion), "source_frames": [float(s) for s in src],
-                                  "shape": shape or {}, "noise": noise.as_dict(), "seed": seed})
-    write_take_meta(out, fps=float(fps or 1.0 / 1.0), frames=frame_ids, cameras=written_cams,
-                    missing=missing, source={"kind": "synthetic", "motion": Path(motion).name, "rig": rig},
-                    groundtruth=True)
+        names = point_names()
+        save_npz(gt / "joints.npz", names=np.array(names), positions=points.astype(np.float64))
+        write_joints_json(gt / "init_joints.json", names, points[0], frame=0)
+        save_npz(gt / "meshes.npz", vertices=verts.astype(np.float32), faces=body.faces.astype(np.int32),
+                 labels=body.labels.astype(np.int16), segment_names=np.array(body.segment_names))
+        if written_cams is not cameras:
+            write_cameras_json(gt / "cameras_true.json", cameras)
+        write_json(gt / "info.json", {"motion": str(motion), "source_frames": [float(s) for s in src],
+                                      "shape": shape or {}, "noise": noise.as_dict(), "seed": seed})
+        write_take_meta(stage, fps=float(fps or 1.0 / 1.0), frames=frame_ids, cameras=written_cams,
+                        missing=missing, source={"kind": "synthetic", "motion": Path(motion).name, "rig": rig},
+                        groundtruth=True)
     return SynthResult(out=out, frames=n_frames, cameras=cameras, seconds=time.perf_counter() - t0, outside=outside)
 
 
@@ -327,6 +329,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shape", action="append", help="body sliders, e.g. gender=0.2,weight=0.7,muscle=0.5,height=0.3 (0..1)")
     p.add_argument("--noise", action="append", help="erode=N, dilate=N, blobs=N, holes=N, missing=CAM:FRAC, calib=DEG:MM")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true", help="replace a take already in --out (once the new one is complete)")
 
 
 def cli_main(args: argparse.Namespace) -> int:
@@ -334,6 +337,7 @@ def cli_main(args: argparse.Namespace) -> int:
 
     s = parse_frames(args.frames)
     res = synthesize(args.motion, args.out, frames=(s.start, s.stop), fps=args.fps, rig=args.rig,
-                     shape=parse_shape(args.shape), noise=Noise.parse(args.noise), seed=args.seed, progress=True)
+                     shape=parse_shape(args.shape), noise=Noise.parse(args.noise), seed=args.seed,
+                     overwrite=args.overwrite, progress=True)
     print(f"wrote {res.out}: {res.frames} frames x {len(res.cameras)} cameras in {res.seconds:.1f} s")
     return 0

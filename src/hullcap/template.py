@@ -430,7 +430,10 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
 
 
 def cli_main(args: argparse.Namespace) -> int:
+    from .folders import check_output_folder
+
     joints = "auto" if args.auto_init or not args.init_joints else args.init_joints
+    check_output_folder(args.out, inputs=[p for p in (args.take, args.init_joints, args.mesh) if p])
     tpl = build_template(args.take, frame=args.frame, voxel_size=args.voxel_size, max_misses=args.max_misses,
                          joints=joints, mesh=args.mesh, seed=args.seed, segmentation=args.segmentation)
     tpl.save(args.out)

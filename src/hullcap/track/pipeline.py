@@ -807,6 +807,12 @@ def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[in
     if n == 0:
         raise HullcapError(f"{path}: the run in this folder starts at frame {done[0] if done else '?'}, "
                            f"not at {frames[0]}; use another --out")
+    if n < len(done):
+        # a re-run never discards finished frames: fewer or other frames go to another folder
+        raise HullcapError(f"{path.parent}: holds {len(done)} finished frames ({done[0]}..{done[-1]}); the frames "
+                           f"asked for ({len(frames)}: {frames[0]}..{frames[-1]}) would discard "
+                           f"{len(done) - n} of them. Use another --out for a shorter or different range, or ask "
+                           f"for the frames already done (and more, to extend the run)")
     chi, D, Dst, sec = arrays
     return n, chi[:n], D[:n], Dst[:n], sec[:n], fit[0][:n], fit[1][:n], fit[2][:n], bw
 
@@ -951,9 +957,8 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     :class:`TrackResult`.
     """
     from ..carve import DEFAULT_TOLERANCE_PX
-    from ..io_utils import save_npz
+    from ..folders import FolderLock, check_output_folder
     from ..take import Take, open_take
-    from ..template import Template, build_template
 
     tol = DEFAULT_TOLERANCE_PX if tolerance_px is None else float(tolerance_px)
     if not (np.isfinite(tol) and tol >= 0):
@@ -961,9 +966,20 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
 
     t_start = time.perf_counter()
     tk = take if isinstance(take, Take) else open_take(take)
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise HullcapError(f"{out}: output path is a file, not a folder")
+    out = check_output_folder(out, inputs=[tk.root] + ([init_joints] if isinstance(init_joints, (str, Path))
+                                                       and Path(init_joints).is_file() else []))
+    with FolderLock(out, "track"):
+        return _track_take(tk, out, frames=frames, method=method, init_joints=init_joints, config=config, seed=seed,
+                           voxel_size=voxel_size, options=options, template=template, hulls=hulls, tol=tol,
+                           max_misses=max_misses, progress=progress, t_start=t_start)
+
+
+def _track_take(tk, out: Path, *, frames, method, init_joints, config, seed, voxel_size, options, template, hulls,
+                tol: float, max_misses, progress: bool, t_start: float) -> TrackResult:
+    """:func:`track_take` once its take is open, its folder checked and locked."""
+    from ..io_utils import save_npz
+    from ..template import Template, build_template
+
     out.mkdir(parents=True, exist_ok=True)
     sel = _select_frames(tk, frames)
     holes = None
@@ -1056,6 +1072,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         return {"format": RUN_FORMAT, "command": "track", "take": str(tk.root), "out": str(out),
                 "frames": {"first": sel[0], "last": sel[n_done - 1] if n_done else None, "count": n_done,
                            "selected": F},
+                "complete": False,  # set by the final record only (hullcap.runstatus)
                 "params": params, "seed": int(seed), "versions": _versions(),
                 "template": {"frame": tpl.frame, "joints": tpl.info.get("joints"),
                              "seconds": tpl.info.get("seconds"), "n_voxels": len(tpl.voxel_labels),
@@ -1157,6 +1174,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     final, rec = checkpoint(F, bw)
     chi_f, D_f, Dst_f, sec_f, out_f, unex_f = final
     rec["seconds"]["wall"] = time.perf_counter() - t_start
+    rec["complete"] = True
     from ..io_utils import write_json
 
     write_json(out / "run.json", rec)
