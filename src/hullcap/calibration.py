@@ -35,7 +35,7 @@ import scipy.linalg
 
 from .cameras import Camera
 from .errors import CalibrationError
-from .io_utils import atomic_path
+from .io_utils import atomic_path, read_json
 
 __all__ = [
     "FORMAT_NAME",
@@ -195,10 +195,23 @@ def _check_unique(path, cameras: list[Camera]) -> list[Camera]:
     return cameras
 
 
+#: The largest calibration file read: every format holds a few numbers per camera, so a bigger
+#: file is not a calibration (and parsing it whole could exhaust memory).
+MAX_CALIBRATION_BYTES = 64 * 2**20
+#: The most numbers one node of an OpenCV file may hold (a matrix or a distortion vector has a few).
+MAX_NODE_ITEMS = 4096
+
+
 def _exists(path) -> Path:
+    """``path`` as a Path; CalibrationError when it does not exist or is a file too large to read."""
     p = Path(path)
     if not p.exists():
         raise CalibrationError(f"{p}: calibration file not found")
+    if p.is_file():
+        size = p.stat().st_size
+        if size > MAX_CALIBRATION_BYTES:
+            raise CalibrationError(f"{p}: {size} bytes is too large for a calibration file "
+                                   f"(at most {MAX_CALIBRATION_BYTES}): not a calibration?")
     return p
 
 
@@ -407,6 +420,9 @@ def _fs_open(path: Path):
 def _fs_numbers(path: Path, key: str, node) -> list[float]:
     """The items of a sequence node as floats; CalibrationError naming ``key`` for a non-number."""
     vals = []
+    if node.size() > MAX_NODE_ITEMS:
+        raise CalibrationError(f"{path}: {key} holds {node.size()} items, more than a calibration matrix "
+                               f"(at most {MAX_NODE_ITEMS})")
     for i in range(node.size()):
         it = node.at(i)
         if not (it.isReal() or it.isInt()):
@@ -704,6 +720,10 @@ def read_calib_toml(path, *, world=None) -> list[Camera]:
             doc = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise CalibrationError(f"{p}: malformed TOML ({exc})") from None
+    except RecursionError:
+        raise CalibrationError(f"{p}: malformed TOML (arrays or tables nested too deep for a calibration)") from None
+    except MemoryError:
+        raise CalibrationError(f"{p}: malformed TOML (too large to parse)") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise CalibrationError(f"{p}: cannot read ({exc})") from None
     cams = []
@@ -800,12 +820,7 @@ def write_cameras_json(path, cameras: Sequence[Camera], world_note: str | None =
 def read_cameras_json(path, *, return_note: bool = False):
     """Read hullcap's ``cameras.json``; returns ``list[Camera]`` (and the world note if asked)."""
     p = _exists(path)
-    try:
-        doc = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{p}: malformed JSON ({exc})") from None
-    except OSError as exc:
-        raise CalibrationError(f"{p}: cannot read ({exc})") from None
+    doc = read_json(p, "cameras.json", error=CalibrationError, expect=None)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
         raise CalibrationError(f"{p}: not a hullcap cameras.json (missing \"format\": \"{FORMAT_NAME}\")")
     ver = doc.get("version")

@@ -32,8 +32,10 @@ from typing import Iterator
 
 import numpy as np
 
-__all__ = ["TEMP_NAME", "atomic_path", "is_temp_file", "json_default", "save_npz", "sweep_stale_temps",
-           "write_bytes", "write_json", "write_text"]
+from .errors import HullcapError
+
+__all__ = ["TEMP_NAME", "atomic_path", "is_temp_file", "json_default", "load_npz", "read_json", "save_npz",
+           "sweep_stale_temps", "write_bytes", "write_json", "write_text"]
 
 #: The temporary files :func:`atomic_path` makes (match a file *name*, not a path).
 TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.(?P<host>[A-Za-z0-9-]+)\.(?P<pid>\d+)\.[A-Za-z0-9_]+\.tmp(\.[^.]*)?$")
@@ -166,3 +168,92 @@ def save_npz(path, **arrays) -> None:
     """``np.savez_compressed`` written atomically (``path`` should end in .npz)."""
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **arrays)
+
+
+# ---------------------------------------------------------------------------- reading user files
+#: The largest JSON file read whole: hullcap's JSON files are small (a take.json of a long take
+#: lists its frames), so a bigger one is not one of them.
+MAX_JSON_BYTES = 256 * 2**20
+
+
+def read_json(path, what: str, *, error: type[HullcapError] = HullcapError, expect: type | None = dict):
+    """The JSON document of a user's file ``path`` (``what`` names it in messages: "take.json").
+
+    Every failure raises ``error`` naming the file: missing or unreadable, larger than
+    :data:`MAX_JSON_BYTES`, not UTF-8, malformed, nested too deep for the parser, or (when
+    ``expect`` is a type) a top level of another type. NaN and Infinity tokens are accepted, as
+    Python writes them: callers check their values.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {what} is missing" if not path.exists() else f"{path}: {what} is not a file")
+    try:
+        size = path.stat().st_size
+        if size > MAX_JSON_BYTES:
+            raise error(f"{path}: {size} bytes is too large for a {what} (at most {MAX_JSON_BYTES})")
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        doc = json.loads(raw.decode("utf-8-sig"))
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: malformed JSON (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: malformed JSON ({exc})") from None
+    except RecursionError:
+        raise error(f"{path}: malformed JSON (nested too deep to be a {what})") from None
+    except (ValueError, MemoryError) as exc:  # e.g. an integer of too many digits
+        raise error(f"{path}: malformed JSON ({type(exc).__name__}: {str(exc)[:160]})") from None
+    if expect is not None and not isinstance(doc, expect):
+        raise error(f"{path}: not a {what}: its top level is a JSON {_json_kind(doc)}, expected a JSON "
+                    f"{_json_kind(expect())}")
+    return doc
+
+
+def _json_kind(v) -> str:
+    return {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null"}.get(
+        type(v), "number")
+
+
+def load_npz(path, what: str, keys=(), *, optional=None, numeric=(), error: type[HullcapError] = HullcapError
+             ) -> dict[str, np.ndarray]:
+    """The arrays of a user's ``.npz`` file, read at once: ``keys`` (required) and those of
+    ``optional`` that it holds (None: every other array); ``what`` names the file in messages
+    ("joints file").
+
+    Never unpickles (``allow_pickle=False``). Every failure raises ``error`` naming the file (and
+    the array): missing, empty (0 bytes), truncated or not an npz archive, an array of pickled
+    objects or that does not decompress, a key of ``keys`` absent, an array of ``numeric`` that
+    does not hold numbers.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {what} is missing" if not path.exists() else f"{path}: {what} is not a file")
+    try:
+        if path.stat().st_size == 0:
+            raise error(f"{path}: empty file (0 bytes), not a {what}: an interrupted write? write it again")
+        z = np.load(path, allow_pickle=False)
+    except HullcapError:
+        raise
+    except Exception as exc:  # zip, npy-header and I/O errors of a truncated or foreign file
+        raise error(f"{path}: not a {what} (not a readable .npz archive: {type(exc).__name__}: "
+                    f"{str(exc)[:160]})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise error(f"{path}: not a {what} (a single .npy array, not an .npz archive)")
+    with z:
+        names = list(z.files)
+        missing = [k for k in keys if k not in names]
+        if missing:
+            raise error(f"{path}: not a {what}: no array {missing[0]!r} (it holds {', '.join(names) or 'none'})")
+        out = {}
+        wanted = [*keys, *(k for k in (names if optional is None else optional) if k in names and k not in keys)]
+        for k in wanted:
+            try:
+                out[k] = z[k]
+            except Exception as exc:  # a bad member: CRC, inflate, header, pickled objects, size
+                raise error(f"{path}: array {k!r} of the {what} cannot be read ({type(exc).__name__}: "
+                            f"{str(exc)[:160]}; truncated or written with pickled objects?)") from None
+    for k in numeric:
+        if k in out and out[k].dtype.kind not in "biuf":
+            raise error(f"{path}: array {k!r} of the {what} holds {out[k].dtype} values, not numbers")
+    return out

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import HullcapError
+from .io_utils import load_npz, read_json
 from .skeleton_spec import load_spec
 
 END_POINTS = ("head_top", "left_hand_end", "right_hand_end", "left_toe_end", "right_toe_end")
@@ -102,13 +103,14 @@ def segment_rotation_metrics(out: Path, take, frames: list[int] | None) -> dict:
     if not (mesh_path.is_file() and (out / "poses.npz").is_file() and (out / "template" / "template.npz").is_file()):
         return {}
     tpl = Template.load(out / "template")
-    with np.load(out / "poses.npz", allow_pickle=False) as z:
-        chi = z["chi"].astype(np.float64)
-        fr = [int(f) for f in z["frames"]] if "frames" in z else frames
+    z = load_npz(out / "poses.npz", "poses file", ["chi"], optional=["frames"], numeric=["chi", "frames"])
+    chi = z["chi"].astype(np.float64)
+    fr = [int(f) for f in z["frames"].ravel()] if "frames" in z else frames
     if fr is None or tpl.frame not in take.frames or any(f not in take.frames for f in fr):
         return {}
-    with np.load(mesh_path, allow_pickle=False) as z:
-        V, labels, mesh_names = z["vertices"], z["labels"], [str(n) for n in z["segment_names"]]
+    z = load_npz(mesh_path, "ground-truth meshes file", ["vertices", "labels", "segment_names"],
+                 numeric=["vertices", "labels"])
+    V, labels, mesh_names = z["vertices"], z["labels"], [str(n) for n in z["segment_names"].ravel()]
     sk = tpl.skeleton()
     # the meshes are indexed as the take's frames (as the ground-truth joints are)
     f0, idx = take.frames.index(tpl.frame), [take.frames.index(f) for f in fr]
@@ -133,12 +135,12 @@ def segment_rotation_metrics(out: Path, take, frames: list[int] | None) -> dict:
 def load_points(path: Path) -> tuple[list[str], np.ndarray]:
     """``joints.npz`` (``names``, ``positions`` (frames, points, 3)) -> names, positions."""
     path = Path(path)
-    if not path.is_file():
-        raise HullcapError(f"{path}: missing")
-    with np.load(path, allow_pickle=False) as z:
-        if "names" not in z or "positions" not in z:
-            raise HullcapError(f"{path}: needs arrays 'names' and 'positions'")
-        return [str(n) for n in z["names"]], z["positions"].astype(np.float64)
+    z = load_npz(path, "joints file", ["names", "positions"], numeric=["positions"])
+    names, pos = z["names"].ravel(), z["positions"]
+    if pos.ndim != 3 or pos.shape[1:] != (names.size, 3):
+        raise HullcapError(f"{path}: 'positions' has shape {pos.shape}, expected (frames, {names.size}, 3) for its "
+                           f"{names.size} names")
+    return [str(n) for n in names], pos.astype(np.float64)
 
 
 def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
@@ -155,7 +157,7 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
         raise HullcapError(f"{out}: run folder does not exist")
     run = {}
     if (out / "run.json").is_file():
-        run = json.loads((out / "run.json").read_text())
+        run = read_json(out / "run.json", "run.json")
     explicit = truth is not None
     if truth is None and run.get("take"):
         truth = run["take"]
@@ -163,26 +165,27 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
     names, est = load_points(out / "joints.npz")
     frames = None
     if (out / "poses.npz").is_file():
-        with np.load(out / "poses.npz", allow_pickle=False) as z:
-            if "frames" in z:
-                frames = [int(f) for f in z["frames"]]
+        z = load_npz(out / "poses.npz", "poses file", [], optional=["frames"], numeric=["frames"])
+        if "frames" in z:
+            frames = [int(f) for f in z["frames"].ravel()]
     if (out / "tracking.npz").is_file():
-        with np.load(out / "tracking.npz", allow_pickle=False) as z:
-            if "segment_distance" in z:
-                sd = z["segment_distance"]  # (frames, 15) metres
-                result["segment_distance_cm"] = float(sd.mean() * 100.0)
-                seg_names = [s["name"] for s in load_spec()["segments"]]
-                result["per_segment_distance_cm"] = {n: float(v * 100.0) for n, v in zip(seg_names, sd.mean(0))}
-                result["per_frame_segment_distance_cm"] = [float(x) for x in sd.mean(1) * 100.0]
-            if "confidence" in z:
-                conf = z["confidence"]
-                fr = [int(f) for f in z["frames"]] if "frames" in z else list(range(len(conf)))
-                result["per_frame_confidence"] = [None if not np.isfinite(c) else float(c) for c in conf]
-                result["lost_frames"] = [f for f, c, lost in zip(fr, conf, z["lost"]) if np.isfinite(c) and lost]
-                finite = conf[np.isfinite(conf)]
-                result["mean_confidence"] = float(finite.mean()) if len(finite) else None
-            if "frames" in z and frames is None:
-                frames = [int(f) for f in z["frames"]]
+        z = load_npz(out / "tracking.npz", "tracking file",
+                     numeric=["segment_distance", "confidence", "frames", "lost"])
+        if "segment_distance" in z:
+            sd = z["segment_distance"]  # (frames, 15) metres
+            result["segment_distance_cm"] = float(sd.mean() * 100.0)
+            seg_names = [s["name"] for s in load_spec()["segments"]]
+            result["per_segment_distance_cm"] = {n: float(v * 100.0) for n, v in zip(seg_names, sd.mean(0))}
+            result["per_frame_segment_distance_cm"] = [float(x) for x in sd.mean(1) * 100.0]
+        if "confidence" in z:
+            conf = z["confidence"]
+            fr = [int(f) for f in z["frames"]] if "frames" in z else list(range(len(conf)))
+            result["per_frame_confidence"] = [None if not np.isfinite(c) else float(c) for c in conf]
+            result["lost_frames"] = [f for f, c, lost in zip(fr, conf, z["lost"]) if np.isfinite(c) and lost]
+            finite = conf[np.isfinite(conf)]
+            result["mean_confidence"] = float(finite.mean()) if len(finite) else None
+        if "frames" in z and frames is None:
+            frames = [int(f) for f in z["frames"]]
     if truth is not None:
         take = open_take(truth, check_files=False)
         if not take.has_groundtruth and explicit:
@@ -204,7 +207,7 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
             result["tracking_max_joint_error_mm"] = tm["max_joint_error_mm"]
             result["tracking_per_frame_mpjpe_mm"] = tm["per_frame_mpjpe_mm"]
     if (out / "surface_metrics.json").is_file():
-        result.update(json.loads((out / "surface_metrics.json").read_text()))
+        result.update(read_json(out / "surface_metrics.json", "surface_metrics.json"))
     write_json(out / "metrics.json", result)
     return result
 

@@ -79,12 +79,10 @@ def run_take(take, out, *, frames: str | None = None, config: dict | None = None
 
 def _record_stages(out: Path, stages: dict, cfg: dict) -> None:
     """Add the run's stage times and full config to run.json (written by the tracker)."""
-    import json
-
-    from .io_utils import write_json
+    from .io_utils import read_json, write_json
 
     p = out / "run.json"
-    rec = json.loads(p.read_text()) if p.is_file() else {}
+    rec = read_json(p, "run.json") if p.is_file() else {}
     rec["pipeline_seconds"] = {k: round(v, 3) for k, v in stages.items()}
     rec["config"] = cfg
     write_json(p, rec)

@@ -30,9 +30,7 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import time
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +38,7 @@ import numpy as np
 
 from .errors import HullcapError
 from .export.gltf import SEGMENT_COLORS
+from .io_utils import load_npz, read_json
 
 __all__ = [
     "CONTOUR_RGB",
@@ -332,24 +331,19 @@ def _load_json(path: Path, problems: list[str]) -> dict:
     if not path.is_file():
         return {}
     try:
-        obj = json.loads(path.read_text())
-        return obj if isinstance(obj, dict) else {}
-    except (OSError, json.JSONDecodeError) as exc:
+        return read_json(path, path.name)
+    except HullcapError as exc:  # the report says so and goes on
         problems.append(f"{path.name} cannot be read ({exc})")
         return {}
-
-
-_NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 
 def _load_npz(path: Path, problems: list[str]) -> dict | None:
     if not path.is_file():
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except _NPZ_ERRORS as exc:  # truncated or foreign file: the report says so and goes on
-        problems.append(f"{path}: cannot be read ({type(exc).__name__}: {exc})")
+        return load_npz(path, path.name)
+    except HullcapError as exc:  # truncated or foreign file: the report says so and goes on
+        problems.append(str(exc))
         return None
 
 
@@ -948,9 +942,10 @@ def _section_surfaces(run: _Run, take, est, picks, height_px: int) -> str:
     gt_meshes = None
     if take is not None and (take.groundtruth_dir / "meshes.npz").is_file():
         try:
-            with np.load(take.groundtruth_dir / "meshes.npz", allow_pickle=False) as z:
-                gt_meshes = (z["vertices"], z["faces"].astype(np.int64), z["labels"].astype(np.int64))
-        except _NPZ_ERRORS:  # unreadable ground truth: show the estimate alone
+            z = load_npz(take.groundtruth_dir / "meshes.npz", "ground-truth meshes file",
+                         ["vertices", "faces", "labels"], numeric=["vertices", "faces", "labels"])
+            gt_meshes = (z["vertices"], z["faces"].astype(np.int64), z["labels"].astype(np.int64))
+        except HullcapError:  # unreadable ground truth: show the estimate alone
             gt_meshes = None
     from .skeleton_spec import segment_names
 

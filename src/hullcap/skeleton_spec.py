@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import HullcapError
+from .io_utils import read_json
 
 
 @lru_cache(maxsize=None)
@@ -34,14 +35,7 @@ def load_spec(path: str | Path | None = None) -> dict:
     if path is None:
         return copy.deepcopy(_packaged())
     where = str(path)
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise HullcapError(f"skeleton spec {where}: cannot read ({exc})") from exc
-    try:
-        spec = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise HullcapError(f"skeleton spec {where}: not valid JSON ({exc})") from exc
+    spec = read_json(path, "skeleton spec")
     _validate_spec(spec, where)
     return spec
 

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import HullcapError
+from .io_utils import load_npz, read_json
 
 __all__ = ["Template", "build_template", "cli_main", "configure_parser", "resolve_joints", "segment_mesh"]
 
@@ -145,22 +146,20 @@ class Template:
         path = Path(directory)
         if path.is_dir():
             path = path / "template.npz"
-        if not path.is_file():
-            raise HullcapError(f"{path}: template file is missing")
+        z = load_npz(path, "template file")
+        if "format" not in z or str(z["format"]) != TEMPLATE_FORMAT:
+            raise HullcapError(f"{path}: not a hullcap template (no format tag)")
         try:
-            with np.load(path, allow_pickle=False) as z:
-                if "format" not in z or str(z["format"]) != TEMPLATE_FORMAT:
-                    raise HullcapError(f"{path}: not a hullcap template (no format tag)")
-                if int(z["version"]) > TEMPLATE_VERSION:
-                    raise HullcapError(f"{path}: template version {int(z['version'])} is newer than this hullcap")
-                return cls(vertices=z["vertices"], faces=z["faces"], vertex_labels=z["vertex_labels"],
-                           points=z["points"], voxel_ijk=z["voxel_ijk"], voxel_labels=z["voxel_labels"],
-                           sample=z["sample"], voxel_size=float(z["voxel_size"]), grid_origin=z["grid_origin"],
-                           frame=int(z["frame"]), segment_names=[str(s) for s in z["segment_names"]],
-                           point_names=[str(s) for s in z["point_names"]], info=json.loads(str(z["info"])))
+            if int(z["version"]) > TEMPLATE_VERSION:
+                raise HullcapError(f"{path}: template version {int(z['version'])} is newer than this hullcap")
+            return cls(vertices=z["vertices"], faces=z["faces"], vertex_labels=z["vertex_labels"],
+                       points=z["points"], voxel_ijk=z["voxel_ijk"], voxel_labels=z["voxel_labels"],
+                       sample=z["sample"], voxel_size=float(z["voxel_size"]), grid_origin=z["grid_origin"],
+                       frame=int(z["frame"]), segment_names=[str(s) for s in z["segment_names"]],
+                       point_names=[str(s) for s in z["point_names"]], info=json.loads(str(z["info"])))
         except HullcapError:
             raise
-        except Exception as exc:  # zip / key errors of a truncated or foreign file
+        except Exception as exc:  # a missing or ill-typed array, nested JSON: a foreign or damaged file
             raise HullcapError(f"{path}: cannot be read as a template ({type(exc).__name__}: {exc})") from exc
 
 
@@ -196,9 +195,11 @@ def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0) -> tup
         path = Path(joints)
         pts = read_joints_json(path)
         try:
-            doc_frame = json.loads(path.read_text()).get("frame")
-        except (ValueError, AttributeError):
+            doc_frame = read_json(path, "joints file").get("frame")
+        except HullcapError:
             doc_frame = None
+        if isinstance(doc_frame, bool) or not isinstance(doc_frame, (int, float)) or not np.isfinite(doc_frame):
+            doc_frame = None  # no frame recorded (or not a number): the file is taken as this frame's
         # a file naming another frame of this take is a mistake worth stopping for
         if doc_frame is not None and int(doc_frame) != int(frame) and int(doc_frame) in take.frames:
             raise HullcapError(f"{path}: joints are for frame {doc_frame}, the template is built at frame {frame}")

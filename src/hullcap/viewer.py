@@ -12,7 +12,6 @@ Open the printed address in a browser; the server runs until interrupted.
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from pathlib import Path
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import HullcapError
+from .io_utils import load_npz, read_json
 
 __all__ = ["RunViewer", "cli_main", "configure_parser", "open_viewer", "serve_run", "skeleton_edges"]
 
@@ -50,16 +50,8 @@ def skeleton_edges(spec: dict | None = None) -> np.ndarray:
 
 
 def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in keys if k not in z]
-            if missing:
-                raise HullcapError(f"{path}: missing arrays {missing}")
-            return {k: z[k] for k in z.files}
-    except HullcapError:
-        raise
-    except Exception as exc:
-        raise HullcapError(f"{path}: cannot be read ({type(exc).__name__}: {exc})") from exc
+    """Every array of a run's .npz file; HullcapError naming the file when it lacks one of ``keys``."""
+    return load_npz(path, path.name, list(keys))
 
 
 def _reorder_points(names, positions: np.ndarray, wanted: list[str], where: Path) -> np.ndarray:
@@ -165,10 +157,9 @@ class RunViewer:
             rj = self.run_dir / "run.json"
             if not rj.is_file():
                 return None
-            try:
-                take = json.loads(rj.read_text()).get("take")
-            except ValueError as exc:
-                raise HullcapError(f"{rj}: not valid JSON ({exc})") from None
+            take = read_json(rj, "run.json").get("take")
+            if take is not None and not isinstance(take, str):
+                raise HullcapError(f"{rj}: 'take' must be the take folder's path, got {take!r}")
             if not take or not Path(take).is_dir():
                 return None  # a run moved off its take: show it without cameras
         return open_take(take, check_files=False)

@@ -38,13 +38,12 @@ returned info (and ``asset.extras``) says so.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import HullcapError
-from ..io_utils import atomic_path
+from ..io_utils import atomic_path, load_npz, read_json
 
 __all__ = [
     "DEFAULT_MAX_MORPH_VALUES",
@@ -439,15 +438,18 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
     pp = run / "poses.npz"
     if not pp.is_file():
         raise HullcapError(f"{pp}: missing (run hullcap track first)")
-    with np.load(pp, allow_pickle=False) as z:
-        chi = z["chi"].astype(np.float64)
-        frames = z["frames"].astype(np.int64) if "frames" in z else np.arange(len(chi))
+    z = load_npz(pp, "poses file", ["chi"], optional=["frames"], numeric=["chi", "frames"])
+    chi = z["chi"].astype(np.float64)
+    frames = z["frames"].astype(np.int64) if "frames" in z else np.arange(len(chi))
     if fps is None and (run / "run.json").is_file():
         # run.json's own "fps" is the tracking speed; the animation runs at the take's rate
-        rj = json.loads((run / "run.json").read_text())
+        rj = read_json(run / "run.json", "run.json")
         tj = Path(str(rj.get("take", ""))) / "take.json"
         if rj.get("take") and tj.is_file():
-            fps = json.loads(tj.read_text()).get("fps")
+            fps = read_json(tj, "take.json").get("fps")
+            if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0
+                                    or not np.isfinite(fps)):
+                raise HullcapError(f"{tj}: 'fps' must be a positive number, got {fps!r}")
     fps = float(fps or 30.0)
     sk = Skeleton.from_points(tpl.points)
     T, _ = sk.fk(chi)
@@ -457,14 +459,16 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
     sp = run / "surfaces" / "surfaces.npz"
     notes = []
     if sp.is_file():
-        with np.load(sp, allow_pickle=False) as z:
-            sfr = z["frames"].astype(np.int64) if "frames" in z else None
-            if "weights" in z and isinstance(weights, str) and weights == "auto":
-                W = z["weights"].astype(np.float64)
-            if sfr is not None and np.array_equal(sfr, frames) and z["vertices"].shape[1] == len(tpl.vertices):
-                surfaces = z["vertices"].astype(np.float64)
-            else:
-                notes.append(f"{sp}: frames or vertex count differ from the poses'; surfaces left out")
+        z = load_npz(sp, "surfaces file", ["vertices"], optional=["frames", "weights"],
+                     numeric=["vertices", "frames", "weights"])
+        sfr = z["frames"].astype(np.int64) if "frames" in z else None
+        if "weights" in z and isinstance(weights, str) and weights == "auto":
+            W = z["weights"].astype(np.float64)
+        if (sfr is not None and np.array_equal(sfr, frames) and z["vertices"].ndim == 3
+                and z["vertices"].shape[1:] == (len(tpl.vertices), 3)):
+            surfaces = z["vertices"].astype(np.float64)
+        else:
+            notes.append(f"{sp}: frames or vertex count differ from the poses'; surfaces left out")
     if isinstance(weights, str):
         if weights == "rigid":
             W = None

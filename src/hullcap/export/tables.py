@@ -15,14 +15,13 @@ Missing values (NaN) are written as empty cells, which spreadsheets read as blan
 from __future__ import annotations
 
 import csv
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import HullcapError
-from ..io_utils import atomic_path
+from ..io_utils import atomic_path, load_npz, read_json
 
 __all__ = [
     "per_frame_columns",
@@ -173,29 +172,31 @@ def write_run_tables(run_dir) -> list[Path]:
     for src in ("poses.npz", "tracking.npz"):
         p = run / src
         if frames is None and p.is_file():
-            with np.load(p, allow_pickle=False) as z:
-                if "frames" in z:
-                    frames = z["frames"].astype(np.int64)
+            z = load_npz(p, f"{p.stem} file", [], optional=["frames"], numeric=["frames"])
+            if "frames" in z:
+                frames = z["frames"].astype(np.int64).ravel()
     written = []
     if (run / "joints.npz").is_file():
-        with np.load(run / "joints.npz", allow_pickle=False) as z:
-            names, pos = [str(n) for n in z["names"]], z["positions"]
+        from ..metrics import load_points
+
+        names, pos = load_points(run / "joints.npz")
         fr = frames if frames is not None and len(frames) == len(pos) else None
         written.append(write_joints_csv(run / "joints.csv", names, pos, fr))
     metrics: dict = {}
     if (run / "metrics.json").is_file():
-        metrics = dict(json.loads((run / "metrics.json").read_text()))
+        metrics = dict(read_json(run / "metrics.json", "metrics.json"))
     if (run / "tracking.npz").is_file():
         from ..skeleton_spec import segment_names
 
-        with np.load(run / "tracking.npz", allow_pickle=False) as z:
-            if "segment_distance" in z:
-                sd = z["segment_distance"]
-                segs = segment_names()
-                if sd.ndim == 2 and sd.shape[1] == len(segs):
-                    metrics["segment_distance_m"] = {s: sd[:, i] for i, s in enumerate(segs)}
-            if "D" in z:
-                metrics["D"] = z["D"]
+        z = load_npz(run / "tracking.npz", "tracking file", [], optional=["segment_distance", "D"],
+                     numeric=["segment_distance", "D"])
+        if "segment_distance" in z:
+            sd = z["segment_distance"]
+            segs = segment_names()
+            if sd.ndim == 2 and sd.shape[1] == len(segs):
+                metrics["segment_distance_m"] = {s: sd[:, i] for i, s in enumerate(segs)}
+        if "D" in z:
+            metrics["D"] = z["D"]
     if metrics:
         if frames is not None:
             metrics["frames"] = [int(f) for f in frames]

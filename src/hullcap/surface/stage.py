@@ -12,7 +12,6 @@ Each finished frame is kept in ``surfaces/frames/<frame>.npz``, so a re-run resu
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from dataclasses import dataclass
@@ -22,7 +21,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import HullcapError
-from ..io_utils import atomic_path, save_npz, write_json
+from ..io_utils import atomic_path, load_npz, read_json, save_npz, write_json
 
 
 @dataclass
@@ -152,7 +151,7 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
     run = Path(run_dir)
     if not (run / "poses.npz").is_file() or not (run / "template").is_dir():
         raise HullcapError(f"{run}: not a tracked run (needs poses.npz and template/; run hullcap track first)")
-    record = json.loads((run / "run.json").read_text()) if (run / "run.json").is_file() else {}
+    record = read_json(run / "run.json", "run.json") if (run / "run.json").is_file() else {}
     if take is None:
         if not record.get("take"):
             raise HullcapError(f"{run}/run.json does not say which take was tracked")
@@ -161,20 +160,21 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
         take = open_take(take)
     tpl = Template.load(run / "template")
     # poses.npz straight from the tracker (no "stage" mark) is the tracking-only motion: keep it
-    with np.load(run / "poses.npz", allow_pickle=False) as z:
-        from_tracker = "stage" not in z
+    from_tracker = "stage" not in load_npz(run / "poses.npz", "poses file", ["chi"], optional=["stage"])
     if from_tracker or not (run / "poses_tracking.npz").is_file():
         for name in ("poses", "joints"):
             with atomic_path(run / f"{name}_tracking.npz") as tmp:
                 shutil.copyfile(run / f"{name}.npz", tmp)
-    with np.load(run / "poses_tracking.npz", allow_pickle=False) as z:
-        chi_track, frames = z["chi"].astype(np.float64), [int(f) for f in z["frames"]]
-        dof_names = [str(n) for n in z["dof_names"]]
+    z = load_npz(run / "poses_tracking.npz", "poses file", ["chi", "frames", "dof_names"], optional=(),
+                 numeric=["chi", "frames"])
+    chi_track, frames = z["chi"].astype(np.float64), [int(f) for f in z["frames"].ravel()]
+    dof_names = [str(n) for n in z["dof_names"].ravel()]
     step = FrameSurface(tpl, opt)
     sk, faces, labels, W = step.sk, step.faces, step.labels, step.W
     gt = None
     if take.has_groundtruth and (take.groundtruth_dir / "meshes.npz").is_file():
-        gt = np.load(take.groundtruth_dir / "meshes.npz", allow_pickle=False)
+        gt = load_npz(take.groundtruth_dir / "meshes.npz", "ground-truth meshes file", ["vertices", "faces"],
+                      optional=(), numeric=["vertices", "faces"])
     frame_dir = run / "surfaces" / "frames"
     frame_dir.mkdir(parents=True, exist_ok=True)
     timing = {"skin": 0.0, "render+match+solve": 0.0, "refine": 0.0, "metrics": 0.0}
@@ -233,7 +233,8 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
             bar.stop()
 
     # gather the per-frame results into the run's outputs
-    recs = [np.load(frame_dir / f"{f:06d}.npz", allow_pickle=False) for f in frames]
+    recs = [load_npz(frame_dir / f"{f:06d}.npz", "surface frame file", ["vertices", "chi", "mismatch",
+                                                                       "mismatch_skinned"]) for f in frames]
     verts = np.stack([r["vertices"] for r in recs])
     chi_ref = np.stack([r["chi"] for r in recs])
     mism = np.stack([r["mismatch"] for r in recs])
@@ -262,7 +263,7 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
         "per_frame_silhouette_mismatch": [float(x) for x in per_frame],
         "per_camera_silhouette_mismatch": {c.name: float(np.nanmean(mism[:, k])) for k, c in enumerate(take.cameras)},
         "surface_frames": frames,
-        "refined_frames": [f for f, r in zip(frames, recs) if "refined" in r.files and bool(r["refined"])],
+        "refined_frames": [f for f, r in zip(frames, recs) if "refined" in r and bool(r["refined"])],
     }
     if all("error_to_gt" in r for r in recs):
         err = np.stack([r["error_to_gt"] for r in recs]) * 1000.0
