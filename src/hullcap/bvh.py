@@ -65,6 +65,9 @@ _AXIS = {"X": 0, "Y": 1, "Z": 2}
 # keeps float() from accepting "nan", "inf" or "1_000".
 _NOT_NUMERIC = re.compile(r"[^0-9eE+\-.\s]")
 _NAME_OK = re.compile(r"^[^\s{}]+$")
+#: The deepest joint hierarchy read or written (ROOT at depth 1): a body has a few dozen levels at
+#: most, and the parser and writer recurse once per level.
+MAX_DEPTH = 256
 
 #: Candidate file units (metres per unit) for :func:`guess_scale`.
 _UNIT_CANDIDATES = {
@@ -118,9 +121,15 @@ class Motion:
             raise MotionError(f"{where}: parents/offsets do not match the {j} joint names")
         if len(self.channels) != j or len(self.end_sites) != j:
             raise MotionError(f"{where}: channels/end_sites do not match the {j} joint names")
+        depth = np.ones(j, np.int64)
         for i, p in enumerate(self.parents):
             if not (p == -1 or 0 <= p < i):
                 raise MotionError(f"{where}: joint {self.names[i]!r} has parent index {p}; parents must come first")
+            if p >= 0:
+                depth[i] = depth[p] + 1
+                if depth[i] > MAX_DEPTH:
+                    raise MotionError(f"{where}: joint {self.names[i]!r} is {depth[i]} levels deep; a hierarchy "
+                                      f"may have at most {MAX_DEPTH}")
         for i, ch in enumerate(self.channels):
             if len(set(ch)) != len(ch):
                 raise MotionError(f"{where}: joint {self.names[i]!r} repeats a channel: {' '.join(ch)}")
@@ -322,7 +331,8 @@ def _parse_hierarchy(lines: Sequence[str], source: str) -> dict:
     if tk.peek() is None:
         raise MotionError(f"{source}:1: empty hierarchy")
     tk.expect("HIERARCHY")
-    out = {"names": [], "parents": [], "offsets": [], "channels": [], "end_sites": [], "n_channels": 0}
+    out = {"names": [], "parents": [], "offsets": [], "channels": [], "end_sites": [], "n_channels": 0,
+           "known": set()}
     if tk.peek() is None or tk.peek().upper() != "ROOT":
         tok = tk.peek()
         raise MotionError(f"{source}:{tk.line()}: expected ROOT, found {tok!r}" if tok else f"{source}: no ROOT joint")
@@ -334,14 +344,19 @@ def _parse_hierarchy(lines: Sequence[str], source: str) -> dict:
     return out
 
 
-def _parse_joint(tk: _Tokens, out: dict, parent: int) -> None:
+def _parse_joint(tk: _Tokens, out: dict, parent: int, depth: int = 1) -> None:
+    """Parse one joint (its name onwards) and, recursively, its children; ``depth``: ROOT = 1."""
     source = tk.source
     name, n = tk.next("a joint name")
+    if depth > MAX_DEPTH:
+        raise MotionError(f"{source}:{n}: joint {name!r} is nested {depth} levels deep; a hierarchy may have at "
+                          f"most {MAX_DEPTH} (a body has a few dozen)")
     if name in ("{", "}"):
         raise MotionError(f"{source}:{n}: joint without a name")
-    if name in out["names"]:
+    if name in out["known"]:
         raise MotionError(f"{source}:{n}: duplicate joint name {name!r}")
     j = len(out["names"])
+    out["known"].add(name)
     out["names"].append(name)
     out["parents"].append(parent)
     out["offsets"].append(None)
@@ -388,7 +403,7 @@ def _parse_joint(tk: _Tokens, out: dict, parent: int) -> None:
         elif key == "JOINT":
             if out["offsets"][j] is None:
                 raise MotionError(f"{source}:{n}: joint {name!r} has no OFFSET before its children")
-            _parse_joint(tk, out, parent=j)
+            _parse_joint(tk, out, parent=j, depth=depth + 1)
         elif key == "END":
             tk.expect("Site")
             if out["end_sites"][j] is not None:
