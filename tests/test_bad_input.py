@@ -522,7 +522,7 @@ def test_frames_option_selecting_nothing(capsys, take, out):
 
 TAKE_JSON_FAULTS = {
     "missing": (lambda p: p.unlink(), ["missing (not a hullcap take"]),
-    "malformed": (lambda p: p.write_text('{"format": "hullcap-take", "frames": [0, 1'), ["not valid JSON"]),
+    "malformed": (lambda p: p.write_text('{"format": "hullcap-take", "frames": [0, 1'), ["malformed JSON"]),
     "frames_text": (lambda p: edit_json(p, lambda d: d.update(frames="0:3")), ["'frames' must be a list"]),
     "frame_negative": (lambda p: edit_json(p, lambda d: d.update(frames=[-1, 0, 1])), ["holds -1"]),
     "frames_unsorted": (lambda p: edit_json(p, lambda d: d.update(frames=[1, 0, 2])), ["increasing and unique"]),

@@ -47,6 +47,7 @@ from numba import njit, prange
 
 from .cameras import Camera, project_point_nb
 from .errors import HullcapError, HullcapWarning, TakeError
+from .maskio import check_silhouettes
 from .volume import VoxelGrid, _bounds, grid_covering
 
 __all__ = [
@@ -161,19 +162,19 @@ class Hull:
     @classmethod
     def load_npz(cls, path: str | Path) -> "Hull":
         """Read a hull written by :meth:`save_npz`; raise :class:`HullcapError` naming the file if bad."""
+        from .io_utils import load_npz
+
         path = Path(path)
-        if not path.is_file():
-            raise HullcapError(f"{path}: hull file is missing")
+        z = load_npz(path, "hull file", [], optional=["format", "origin", "voxel_size", "shape", "ijk", "info"])
+        if "format" not in z or str(z["format"]) != "hullcap-hull":
+            raise HullcapError(f"{path}: not a hullcap hull file (no format tag)")
         try:
-            with np.load(path, allow_pickle=False) as z:
-                if "format" not in z or str(z["format"]) != "hullcap-hull":
-                    raise HullcapError(f"{path}: not a hullcap hull file (no format tag)")
-                grid = VoxelGrid(z["origin"], float(z["voxel_size"]), z["shape"])
-                ijk = np.asarray(z["ijk"], dtype=np.int64).reshape(-1, 3)
-                info = json.loads(str(z["info"])) if "info" in z else {}
+            grid = VoxelGrid(z["origin"], float(z["voxel_size"]), z["shape"])
+            ijk = np.asarray(z["ijk"], dtype=np.int64).reshape(-1, 3)
+            info = json.loads(str(z["info"])) if "info" in z else {}
         except HullcapError:
             raise
-        except Exception as exc:  # zip/format errors: a truncated or foreign file
+        except Exception as exc:  # a missing or ill-typed array, nested JSON: a foreign or damaged file
             raise HullcapError(f"{path}: cannot be read as a hull ({type(exc).__name__}: {exc})") from exc
         if len(ijk) and (ijk.min() < 0 or np.any(ijk.max(0) >= grid.shape)):
             raise HullcapError(f"{path}: voxel indices fall outside the grid {grid.shape.tolist()}")
@@ -1315,11 +1316,14 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
     strict hull (walk, run, 300-frame dance: none falls back).
 
     Raises :class:`TakeError` naming the take and the frame when the frame cannot be carved: fewer
-    than 2 cameras, an empty silhouette, silhouettes that meet nowhere (the subject outside the
+    than 2 cameras, an empty silhouette, a full or inverted one
+    (:func:`hullcap.maskio.check_silhouettes`), silhouettes that meet nowhere (the subject outside the
     cameras' common view, or a wrong calibration), an empty hull. Warns
     (:class:`~hullcap.errors.HullcapWarning`) when the subject is cut by the image border of some
     camera or the hull reaches the edge of the carving volume: the hull is then cut there too.
     """
+    from .take import mask_path
+
     kw.setdefault("tolerance_px", DEFAULT_TOLERANCE_PX)
     where = f"{take.root}: frame {frame}"
     if masks is None:
@@ -1337,6 +1341,8 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
                             f"outside its view, or the mask is blank); declare frame {frame} missing for "
                             f"{take.cameras[i].name!r} in take.json to carve it without that camera")
     cams = [take.cameras[i] for i in keep]
+    check_silhouettes([c.name for c in cams], [masks[i] for i in keep], where, frame,
+                      [mask_path(take.root, c.name, frame) for c in cams])
     cut = _border_cut_cameras(cams, [masks[i] for i in keep])
     if cut:
         warnings.warn(f"{where}: the subject is cut by the image border in camera(s) {', '.join(cut)}: it is "

@@ -29,7 +29,6 @@ the background), unless told not to, and record what they did in ``take.json`` (
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -43,6 +42,8 @@ import numpy as np
 
 from .cameras import Camera
 from .errors import CalibrationError, HullcapError, TakeError
+from .io_utils import read_json
+from .maskio import check_silhouettes, read_mask_file
 from .take import mask_path, open_take, parse_frames, write_mask, write_take_meta
 
 __all__ = [
@@ -260,12 +261,9 @@ def _scan_dancer(src: Path, sequence: str | None) -> tuple[dict, dict, str]:
 
 
 def _read_silhouette(path: Path) -> np.ndarray:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise TakeError(f"{path}: cannot be read as a silhouette image (corrupt or unsupported?)")
-    return img > 127
+    """bool (H, W) silhouette in any mask encoding (:func:`hullcap.maskio.read_mask_file`)."""
+    return read_mask_file(path, what="silhouette",
+                          unreadable="cannot be read as a silhouette image (corrupt or unsupported?)")
 
 
 def _header_size(path: Path) -> tuple[int, int] | None:
@@ -365,6 +363,8 @@ def import_dancer(src: str | Path, out: str | Path, *, frames: FrameSel = None, 
                     raise TakeError(f"{p}: silhouette is {m.shape[1]}x{m.shape[0]} but camera {cam.name!r} is "
                                     f"{cam.width}x{cam.height} (size of {size_from[cam.name]})")
                 masks.append(m)
+            check_silhouettes([c.name for c in cameras], masks, f"{src}: frame {f}", f,
+                              [silh[c.name][f] for c in cameras], hint="fix or replace that silhouette file")
             if support:
                 masks, d = prune_unsupported(cameras, masks, frame=f)
                 for cam, k in zip(cameras, d):
@@ -648,6 +648,6 @@ def cli_main(args) -> int:
         kw = dict(background_frames=args.background_frames, threshold=args.threshold, align=args.align,
                   shadow_distance=args.shadow_distance)
     out = import_take(src, args.out, layout=layout, **common, **kw)
-    meta = json.loads((out / "take.json").read_text())
+    meta = read_json(out / "take.json", "take.json", error=TakeError)
     print(f"wrote {out} ({layout} layout): {len(meta['cameras'])} cameras, {len(meta['frames'])} frames")
     return 0

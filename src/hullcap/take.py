@@ -25,7 +25,8 @@ import numpy as np
 
 from .cameras import Camera
 from .errors import TakeError
-from .io_utils import atomic_path, write_json
+from .io_utils import atomic_path, load_npz, read_json, write_json
+from .maskio import read_mask_file
 
 TAKE_FORMAT = "hullcap-take"
 TAKE_VERSION = 1
@@ -36,20 +37,10 @@ def mask_path(root: Path, camera: str, frame: int, kind: str = "masks") -> Path:
 
 
 def read_mask(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
-    """Read an 8-bit mask file as bool (H, W); raise TakeError naming the file if unreadable or mis-sized."""
-    import cv2
-
-    path = Path(path)
-    if not path.is_file():
-        raise TakeError(f"{path}: mask file is missing")
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise TakeError(f"{path}: cannot be read as an image (corrupt or truncated?)")
-    if shape is not None and img.shape != tuple(shape):
-        raise TakeError(
-            f"{path}: mask is {img.shape[1]}x{img.shape[0]} but its camera is {shape[1]}x{shape[0]}"
-        )
-    return img > 127
+    """Read a mask file as bool (H, W) in any common encoding (:func:`hullcap.maskio.read_mask_file`:
+    0/255, 0/1, 8 or 16 bit, grey RGB, alpha); TakeError naming the file if it is unreadable, not a
+    mask or mis-sized."""
+    return read_mask_file(path, shape)
 
 
 def write_mask(path: Path, mask: np.ndarray) -> None:
@@ -67,27 +58,43 @@ def write_mask(path: Path, mask: np.ndarray) -> None:
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_PNG_IEND = b"IEND\xaeB`\x82"  # the IEND chunk type and its CRC: the last 8 bytes of every complete PNG
+#: A chunk walk longer than this many chunks stops there and trusts the decoder with the rest (a
+#: mask holds a few dozen; a hostile file of empty chunks would otherwise cost a read per 12 bytes).
+_PNG_MAX_CHUNKS = 100_000
 
 
 def _png_check(path: Path) -> tuple[tuple[int, int] | None, bool]:
-    """``((width, height) or None, complete)`` of a PNG from its header and its tail, without decoding.
+    """``((width, height) or None, complete)`` of a PNG from its chunk headers, without decoding.
 
-    The size is None when the file is not a readable PNG. ``complete`` is False when the file lacks
-    the closing IEND chunk near its end (cut short: an interrupted copy or write).
+    The size is None when the file is not a readable PNG. ``complete`` is False when the file is
+    cut short: a chunk runs past the end of the file, or the file ends before its IEND chunk (an
+    interrupted copy or write). Bytes after IEND are allowed (some writers pad files). The walk
+    reads each chunk's 8-byte header and seeks over its data and CRC.
     """
     try:
         with open(path, "rb") as fh:
             head = fh.read(24)
-            fh.seek(0, 2)
-            n = fh.tell()
-            fh.seek(max(0, n - 1024))
-            tail = fh.read()
+            if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+                return None, False
+            size = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+            n = os.fstat(fh.fileno()).st_size
+            pos = 8
+            for _ in range(_PNG_MAX_CHUNKS):
+                fh.seek(pos)
+                hdr = fh.read(8)
+                if len(hdr) < 8:
+                    return size, False
+                length = int.from_bytes(hdr[:4], "big")
+                if length > 2**31 - 1:  # the PNG limit: not a chunk header
+                    return None, False
+                pos += 12 + length  # length, type, data, CRC
+                if pos > n:
+                    return size, False
+                if hdr[4:8] == b"IEND":
+                    return size, True
+            return size, True
     except OSError:
         return None, False
-    if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
-        return None, False
-    return (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")), _PNG_IEND in tail
 
 
 def _frame_list(meta_path: Path, key: str, value) -> list[int]:
@@ -181,8 +188,11 @@ class Take:
         p = self.groundtruth_dir / "joints.npz"
         if not p.is_file():
             raise TakeError(f"{p}: this take has no ground truth")
-        with np.load(p, allow_pickle=False) as z:
-            return [str(n) for n in z["names"]], z["positions"].astype(np.float64)
+        z = load_npz(p, "ground-truth joints file", ["names", "positions"], numeric=["positions"], error=TakeError)
+        pos = z["positions"]
+        if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[1] != z["names"].size:
+            raise TakeError(f"{p}: 'positions' has shape {pos.shape}, expected (frames, {z['names'].size}, 3)")
+        return [str(n) for n in z["names"].ravel()], pos.astype(np.float64)
 
     def init_joints(self) -> dict[str, np.ndarray]:
         """The frame-0 points of groundtruth/init_joints.json (name -> (3,))."""
@@ -236,12 +246,7 @@ def open_take(path: str | Path, *, check_files: bool = True) -> Take:
     meta_path = root / "take.json"
     if not meta_path.is_file():
         raise TakeError(f"{meta_path}: missing (not a hullcap take; see docs/take-format.md)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
-        raise TakeError(f"{meta_path}: not valid JSON ({exc})") from None
-    except OSError as exc:
-        raise TakeError(f"{meta_path}: cannot read ({exc})") from None
+    meta = read_json(meta_path, "take.json", error=TakeError)
     if not isinstance(meta, dict) or meta.get("format") != TAKE_FORMAT:
         raise TakeError(f"{meta_path}: 'format' is not {TAKE_FORMAT!r}")
     ver = meta.get("version")
