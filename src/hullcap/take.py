@@ -189,21 +189,111 @@ class Take:
         return read_joints_json(self.groundtruth_dir / "init_joints.json")
 
 
-def read_joints_json(path: Path) -> dict[str, np.ndarray]:
-    """A joints file: ``{"units": "m", "points": {name: [x, y, z], ...}}`` -> name -> (3,) array."""
-    path = Path(path)
+#: The units a joints file may give (``"units"``), as how many make a metre; a file without
+#: the key is in metres.
+JOINT_UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0, "in": 1.0 / 0.0254}
+_UNIT_NAMES = {**{a: "m" for a in ("m", "meter", "meters", "metre", "metres")},
+               **{a: "cm" for a in ("cm", "centimeter", "centimeters", "centimetre", "centimetres")},
+               **{a: "mm" for a in ("mm", "millimeter", "millimeters", "millimetre", "millimetres")},
+               **{a: "in" for a in ("in", "inch", "inches")}}
+
+
+@dataclass
+class JointsFile:
+    """A joints file as read: ``points`` name -> (3,) metres (the file's units converted),
+    ``units`` the file's unit (None when it gives none: metres), ``frame`` its ``"frame"`` or None."""
+
+    path: Path
+    points: dict
+    units: str | None
+    frame: int | None
+
+
+def _unique_object(pairs):
+    """json object hook: a dict, or ValueError naming the first key given twice."""
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"name {k!r} appears more than once")
+        out[k] = v
+    return out
+
+
+def _joint_units(path: Path, value) -> tuple[str | None, float]:
+    if value is None:
+        return None, 1.0
+    unit = _UNIT_NAMES.get(value.strip().lower()) if isinstance(value, str) else None
+    if unit is None:
+        raise TakeError(f'{path}: "units" is {json.dumps(value)}; a joints file gives "m", "cm", "mm" or "in"')
+    return unit, JOINT_UNITS[unit]
+
+
+def _joint_point(path: Path, name: str, value, per: float) -> np.ndarray:
+    """One point's [x, y, z] as (3,) metres (``per`` file units make a metre); TakeError naming it."""
+    ok = (isinstance(value, list) and len(value) == 3
+          and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value))
+    if not ok:
+        raise TakeError(f"{path}: point {name!r} must be [x, y, z], three numbers, got {json.dumps(value)[:80]}")
     try:
-        doc = json.loads(path.read_text())
-        pts = doc["points"]
-        out = {str(k): np.asarray(v, dtype=np.float64).reshape(3) for k, v in pts.items()}
+        p = np.array(value, dtype=np.float64)
+    except OverflowError:  # an integer beyond float range
+        p = np.full(3, np.inf)
+    if not np.all(np.isfinite(p)):
+        raise TakeError(f"{path}: point {name!r} has non-finite coordinates {json.dumps(value)}")
+    # dividing by the count per metre gives back numbers written as metres times 1000 or 100
+    # (multiplying by 0.001 would round them differently)
+    return p / per
+
+
+def read_joints_doc(path: Path, names: list[str] | None = None) -> JointsFile:
+    """Read and check a joints file ``{"units": "m", "frame": F, "points": {name: [x, y, z]}}``.
+
+    names: the point names it must give, each exactly once, and no others (default the
+    skeleton spec's 20). Raises :class:`TakeError` naming the file, and the point or key, for a
+    missing or unreadable file, malformed JSON, a top level or ``points`` that is not an object,
+    a name given twice, a point that is not three finite numbers, unknown or missing names, an
+    unknown ``units`` or a ``frame`` that is not a frame number.
+    """
+    from .skeleton_spec import point_names
+
+    path = Path(path)
+    want = point_names() if names is None else list(names)
+    try:
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise TakeError(f"{path}: joints file is missing") from None
-    except (ValueError, KeyError, TypeError) as exc:
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TakeError(f"{path}: cannot read the joints file ({exc})") from None
+    try:
+        doc = json.loads(text, object_pairs_hook=_unique_object)
+    except (ValueError, RecursionError) as exc:
         raise TakeError(f"{path}: not a joints file ({exc})") from None
-    bad = [k for k, v in out.items() if not np.all(np.isfinite(v))]
-    if bad:
-        raise TakeError(f"{path}: non-finite coordinates for {', '.join(bad)}")
-    return out
+    if not isinstance(doc, dict):
+        raise TakeError(f'{path}: not a joints file: expected an object {{"units": "m", "points": {{name: '
+                        f"[x, y, z], ...}}}}, got {type(doc).__name__}")
+    if "points" not in doc:
+        raise TakeError(f'{path}: not a joints file: no "points" (an object name -> [x, y, z])')
+    pts = doc["points"]
+    if not isinstance(pts, dict):
+        raise TakeError(f'{path}: "points" must be an object name -> [x, y, z] (e.g. {{"pelvis": [0, 0, 0.9], '
+                        f"...}}), got {type(pts).__name__}")
+    frame = doc.get("frame")
+    if frame is not None and (isinstance(frame, bool) or not isinstance(frame, int) or frame < 0):
+        raise TakeError(f'{path}: "frame" must be a frame number (an integer >= 0) or null, got {json.dumps(frame)}')
+    units, per = _joint_units(path, doc.get("units"))
+    unknown = [k for k in pts if k not in want]
+    missing = [n for n in want if n not in pts]
+    if unknown or missing:
+        parts = ([f"joints file lacks points {missing}"] if missing else []) + \
+                ([f"unknown point names {unknown}"] if unknown else [])
+        raise TakeError(f"{path}: {'; '.join(parts)} (needs each of: {', '.join(want)})")
+    out = {n: _joint_point(path, n, pts[n], per) for n in want}
+    return JointsFile(path=path, points=out, units=units, frame=frame)
+
+
+def read_joints_json(path: Path, names: list[str] | None = None) -> dict[str, np.ndarray]:
+    """A joints file (:func:`read_joints_doc`) -> name -> (3,) array, metres."""
+    return read_joints_doc(path, names).points
 
 
 def write_joints_json(path: Path, names: list[str], positions: np.ndarray, frame: int | None = None) -> None:

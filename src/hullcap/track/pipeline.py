@@ -749,9 +749,10 @@ def _joints_arg(init_joints):
     if isinstance(init_joints, str) and init_joints in ("truth", "groundtruth"):
         return "groundtruth", "groundtruth"
     if isinstance(init_joints, (str, Path)):
+        from ..take import read_joints_doc
+
         p = Path(init_joints)
-        if not p.is_file():
-            raise HullcapError(f"{p}: joints file is missing")
+        read_joints_doc(p)  # a malformed file fails here, before any frame is carved
         digest = hashlib.sha256(p.read_bytes()).hexdigest()[:16]
         return str(p), {"file": str(p.resolve()), "sha256": digest}
     arr = np.asarray(init_joints, dtype=np.float64)
