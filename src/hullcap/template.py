@@ -166,17 +166,22 @@ class Template:
 
 # ============================================================================ pieces
 
-def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0) -> tuple[np.ndarray, str]:
+def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0,
+                   check: bool = True) -> tuple[np.ndarray, str]:
     """The 20 named points (spec order) for ``frame`` and where they came from.
 
     joints: ``None`` or ``"auto"`` (fit the default skeleton to ``hull``), ``"groundtruth"``
     (the take's ground-truth points of that frame), a path to a joints JSON file, a mapping
     name -> (3,), or a (20, 3) array. Raises HullcapError naming the file and the missing points.
+    check: given joints (not ``"auto"``) are checked against ``hull`` when there is one
+    (:func:`hullcap.initcheck.check_init_joints`: units, placement, left and right), since
+    they fix the skeleton for the whole take.
     """
     from .skeleton_spec import point_names
-    from .take import read_joints_json
+    from .take import read_joints_doc
 
     names = point_names()
+    units = None
     if joints is None or (isinstance(joints, str) and joints == "auto"):
         from .autofit import fit_skeleton_to_hull
 
@@ -191,30 +196,33 @@ def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0) -> tup
         missing = [n for n in names if n not in gt_names]
         if missing:
             raise HullcapError(f"{take.groundtruth_dir / 'joints.npz'}: ground truth lacks points {missing}")
-        return np.array([pos[gt_names.index(n)] for n in names]), "groundtruth"
-    if isinstance(joints, (str, Path)):
-        path = Path(joints)
-        pts = read_joints_json(path)
-        try:
-            doc_frame = json.loads(path.read_text()).get("frame")
-        except (ValueError, AttributeError):
-            doc_frame = None
+        points, source = np.array([pos[gt_names.index(n)] for n in names]), "groundtruth"
+        where = str(take.groundtruth_dir / "joints.npz")
+    elif isinstance(joints, (str, Path)):
+        doc = read_joints_doc(Path(joints), names)
         # a file naming another frame of this take is a mistake worth stopping for
-        if doc_frame is not None and int(doc_frame) != int(frame) and int(doc_frame) in take.frames:
-            raise HullcapError(f"{path}: joints are for frame {doc_frame}, the template is built at frame {frame}")
-        missing = [n for n in names if n not in pts]
-        if missing:
-            raise HullcapError(f"{path}: joints file lacks points {missing} (needs all of: {', '.join(names)})")
-        return np.array([pts[n] for n in names]), str(path)
-    if isinstance(joints, dict):
+        if doc.frame is not None and doc.frame != int(frame) and doc.frame in take.frames:
+            raise HullcapError(f"{doc.path}: joints are for frame {doc.frame}, the template is built at frame {frame}")
+        points, source, where, units = np.array([doc.points[n] for n in names]), str(doc.path), str(doc.path), doc.units
+    elif isinstance(joints, dict):
         missing = [n for n in names if n not in joints]
         if missing:
             raise HullcapError(f"joints: missing points {missing}")
-        return np.array([np.asarray(joints[n], dtype=np.float64).reshape(3) for n in names]), "given"
-    arr = np.asarray(joints, dtype=np.float64)
-    if arr.shape != (len(names), 3) or not np.all(np.isfinite(arr)):
-        raise HullcapError(f"joints: expected a ({len(names)}, 3) finite array, got {arr.shape}")
-    return arr.copy(), "given"
+        points = np.array([np.asarray(joints[n], dtype=np.float64).reshape(3) for n in names])
+        source, where = "given", "the given joints"
+    else:
+        arr = np.asarray(joints, dtype=np.float64)
+        if arr.shape != (len(names), 3):
+            raise HullcapError(f"joints: expected a ({len(names)}, 3) finite array, got {arr.shape}")
+        points, source, where = arr.copy(), "given", "the given joints"
+    if not np.all(np.isfinite(points)):
+        raise HullcapError(f"{where}: non-finite joint coordinates")
+    if check and hull is not None:
+        from .initcheck import check_init_joints
+
+        check_init_joints(points, hull, f"{where} (frame {frame})", names, units=units,
+                          views=lambda: list(zip(take.cameras, take.masks(frame))))
+    return points, source
 
 
 def segment_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *,
@@ -355,6 +363,9 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     hull = carve_frame(tk, frame, voxel_size=voxel_size, max_misses=max_misses,
                        **{"tolerance_px": 0.0, **(carve_options or {})})
     t_carve = time.perf_counter()
+    # the joints first: given ones are checked against the hull, and a bad file fails before meshing
+    points, joints_source = resolve_joints(joints, tk, frame, hull, seed=seed)
+    t_joints = time.perf_counter()
     if mesh is not None:
         v, f = load_mesh(mesh)
         if not is_closed_manifold(f, v):
@@ -367,8 +378,6 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
         v, f = mesh_from_occupancy(occ, origin, hull.grid.voxel_size, target_vertices=target_vertices)
         mesh_source = "hull"
     t_mesh = time.perf_counter()
-    points, joints_source = resolve_joints(joints, tk, frame, hull, seed=seed)
-    t_joints = time.perf_counter()
     vlab, seg_info = segment_mesh(v, f, points, method=segmentation)
     t_seg = time.perf_counter()
     centers = hull.centers
@@ -401,8 +410,8 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
         "n_vertices": len(v), "n_voxels": len(lab), "n_sample": len(sample),
         "voxels_per_segment": counts.tolist(), "sample_per_segment": np.bincount(lab[sample], minlength=S).tolist(),
         "repair_changed": changed, "limb_voxels_moved": n_limb_moved,
-        "seconds": {"carve": t_carve - t0, "mesh": t_mesh - t_carve, "joints": t_joints - t_mesh,
-                    "segment": t_seg - t_joints, "label_sample": t_end - t_seg, "total": t_end - t0},
+        "seconds": {"carve": t_carve - t0, "joints": t_joints - t_carve, "mesh": t_mesh - t_joints,
+                    "segment": t_seg - t_mesh, "label_sample": t_end - t_seg, "total": t_end - t0},
     }
     return Template(vertices=v, faces=f, vertex_labels=vlab, points=points, voxel_ijk=hull.ijk,
                     voxel_labels=lab, sample=sample, voxel_size=hull.grid.voxel_size,
