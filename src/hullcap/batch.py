@@ -37,8 +37,10 @@ import time
 import uuid
 from pathlib import Path
 
+from . import rules
 from .carve import DEFAULT_TOLERANCE_PX
 from .errors import HullcapError
+from .rules import NONNEG_INT, POSITIVE_FLOAT, POSITIVE_INT, Invalid
 
 __all__ = ["BATCH_FORMAT", "configure_parser", "cli_main", "local_cluster", "print_summary", "run_batch"]
 
@@ -73,12 +75,8 @@ def local_cluster(workers: int | None = None, *, threads: int | None = None, all
     import dask
     from distributed import LocalCluster
 
-    n = int(workers or _cores())
-    if n < 1:
-        raise HullcapError(f"batch: --workers must be ≥ 1, got {n}")
-    nt = int(threads or 1)
-    if nt < 1:
-        raise HullcapError(f"batch: --numba-threads must be ≥ 1, got {nt}")
+    n = _count("--workers", workers, POSITIVE_INT) or _cores()
+    nt = _count("--numba-threads", threads, POSITIVE_INT) or 1
     env = {v: str(nt) for v in _THREAD_VARS}
     env.setdefault("NUMBA_CACHE_DIR", os.environ.get("NUMBA_CACHE_DIR", ""))
     env = {k: v for k, v in env.items() if v}
@@ -88,6 +86,17 @@ def local_cluster(workers: int | None = None, *, threads: int | None = None, all
         # ":0": a free port, as several clusters may run on one machine (two batches, test workers)
         return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                             env=env, silence_logs=logging.ERROR if silence_logs is None else silence_logs)
+
+
+def _count(option: str, value, rule, optional: bool = True):
+    """``value`` of a batch setting checked by ``rule`` (None passes when ``optional``): 0 workers
+    is an error, not "the default"."""
+    if value is None and optional:
+        return None
+    try:
+        return rule.coerce(value)
+    except Invalid:
+        raise HullcapError(f"batch: {option} = {rules.show(value)}: expected {rule.expected(option.lstrip('-'))}") from None
 
 
 # =========================================================================== worker side
@@ -273,13 +282,17 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
 
     from distributed import as_completed
 
-    from .config import default_config
+    from .config import config_tree, run_settings
     from .io_utils import write_json
 
-    if chunk < 1:
-        raise HullcapError(f"batch: --chunk must be ≥ 1, got {chunk}")
-    if retries < 0:
-        raise HullcapError(f"batch: --retries must be ≥ 0, got {retries}")
+    # every setting is checked before a take is opened or a cluster started
+    chunk = _count("--chunk", chunk, POSITIVE_INT, optional=False)
+    retries = _count("--retries", retries, NONNEG_INT, optional=False)
+    _count("--workers", workers, POSITIVE_INT)
+    _count("--numba-threads", numba_threads, POSITIVE_INT)
+    _count("--timeout", timeout, POSITIVE_FLOAT)
+    checked = config_tree(config, "config")
+    run_settings(checked, "run_batch", seed=seed, method=method, init_joints=init_joints)
     takes = [str(t) for t in takes]
     if not takes:
         raise HullcapError("batch: no takes given")
@@ -287,7 +300,7 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
     if root.exists() and not root.is_dir():
         raise HullcapError(f"{root}: output path is a file, not a folder")
     root.mkdir(parents=True, exist_ok=True)
-    cfg = json.loads(json.dumps(config or default_config()))  # plain data, the same on every worker
+    cfg = json.loads(json.dumps(checked))  # plain data, the same on every worker
     voxel = float(cfg["run"]["voxel_size"])
     tolerance = float(cfg["run"].get("tolerance_px", DEFAULT_TOLERANCE_PX))
     if isinstance(init_joints, (str, Path)) and str(init_joints) not in ("auto", "truth", "groundtruth"):
@@ -445,14 +458,14 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="ROOT: one run folder ROOT/<take>/ per take, ROOT/batch.json")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="a running dask scheduler (tcp://host:port); default: a local cluster")
-    p.add_argument("--workers", type=int, help="local cluster: worker processes (default: one per core)")
+    p.add_argument("--workers", type=rules.positive_int, help="local cluster: worker processes (default: one per core)")
     add_run_options(p)  # --config, --frames, --method, --init-joints, --seed, --no-progress: for every take
-    p.add_argument("--chunk", type=int, default=8, help="frames per carve task (default 8)")
-    p.add_argument("--retries", type=int, default=2, help="re-runs of a task that raised (default 2)")
-    p.add_argument("--numba-threads", type=int,
+    p.add_argument("--chunk", type=rules.positive_int, default=8, help="frames per carve task (default 8)")
+    p.add_argument("--retries", type=rules.nonneg_int, default=2, help="re-runs of a task that raised (default 2)")
+    p.add_argument("--numba-threads", type=rules.positive_int,
                    help="numba threads per task (default: 1 on the local cluster; elsewhere the host's cores / "
                         "dask threads on it)")
-    p.add_argument("--timeout", type=float, help="seconds for the whole batch (default: none)")
+    p.add_argument("--timeout", type=rules.positive_float, help="seconds for the whole batch, > 0 (default: none)")
 
 
 def cli_main(args: argparse.Namespace) -> int:

@@ -46,6 +46,7 @@ import numba
 from numba import njit, prange
 
 from .cameras import Camera, project_point_nb
+from . import rules
 from .errors import HullcapError, HullcapWarning, TakeError
 from .volume import VoxelGrid, _bounds, grid_covering
 
@@ -1490,9 +1491,9 @@ def configure_parser(p) -> None:
     p.add_argument("take", help="take folder (docs/take-format.md)")
     p.add_argument("--out", required=True, help="folder for one <frame>.npz hull per frame")
     p.add_argument("--frames", help="START:STOP (STOP excluded) of the take's frame numbers")
-    p.add_argument("--voxel-size", type=float, default=0.01, help="metres (default 0.01)")
-    p.add_argument("--max-misses", type=int, default=0, help="silhouettes a voxel may miss and still be kept (default 0)")
-    p.add_argument("--tolerance-px", type=float, default=DEFAULT_TOLERANCE_PX,
+    p.add_argument("--voxel-size", type=rules.voxel_size, default=0.01, help="metres, 0.001 to 0.2 (default 0.01)")
+    p.add_argument("--max-misses", type=rules.nonneg_int, default=0, help="silhouettes a voxel may miss and still be kept (default 0)")
+    p.add_argument("--tolerance-px", type=rules.tolerance_px, default=DEFAULT_TOLERANCE_PX,
                    help=f"a voxel within this many pixels of a silhouette counts as inside (default {DEFAULT_TOLERANCE_PX})")
     p.add_argument("--unseen", choices=["keep", "carve"], default="keep",
                    help="what a camera that does not see a voxel does to it (default keep)")

@@ -13,6 +13,8 @@ import time
 from importlib import resources
 from pathlib import Path
 
+from . import rules
+
 DEMO_CLIP = "demo_walk.bvh"
 
 
@@ -61,7 +63,7 @@ def run_demo(out: str | Path = "hullcap-demo", *, frames: str | None = None, see
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="hullcap-demo", help="folder for the demo take and run (default ./hullcap-demo)")
     p.add_argument("--frames", help="START:STOP of the take's frames (default all 60)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=rules.seed, default=0)
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object, and nothing else")
 
 

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .cameras import Camera
+from . import rules
 from .errors import CalibrationError, HullcapError, TakeError
 from .take import mask_path, open_take, parse_frames, write_mask, write_take_meta
 
@@ -620,16 +621,16 @@ def configure_parser(p) -> None:
     p.add_argument("--no-images", dest="images", action="store_false", help="do not copy/write colour images")
     p.add_argument("--no-support-check", dest="support", action="store_false",
                    help="keep mask components that no multi-view volume supports")
-    p.add_argument("--fps", type=float, default=None, help="frame rate (default: the videos'; 30 for silhouettes)")
+    p.add_argument("--fps", type=rules.positive_float, default=None, help="frame rate (default: the videos'; 30 for silhouettes)")
     p.add_argument("--sequence", default=None, help="dancer: the <seq> field to import when there are several")
-    p.add_argument("--fill-holes", type=int, default=0, metavar="PIXELS",
+    p.add_argument("--fill-holes", type=rules.nonneg_int, default=0, metavar="PIXELS",
                    help="dancer: fill enclosed silhouette holes up to this many pixels")
-    p.add_argument("--background-frames", type=int, default=31, help="video: frames in the median background plate")
-    p.add_argument("--threshold", type=float, default=None,
+    p.add_argument("--background-frames", type=rules.positive_int, default=31, help="video: frames in the median background plate")
+    p.add_argument("--threshold", type=rules.nonneg_float, default=None,
                    help="video: fixed colour-difference threshold (grey levels) instead of the measured ones")
     p.add_argument("--no-align", dest="align", action="store_false",
                    help="video: do not re-align the background plate onto the take")
-    p.add_argument("--shadow-distance", type=float, default=None, metavar="METRES",
+    p.add_argument("--shadow-distance", type=rules.nonneg_float, default=None, metavar="METRES",
                    help="video: explain darker pixels as shadows only where they see the floor within "
                         "this distance of the camera (default: the room's size; 0: anywhere)")
 

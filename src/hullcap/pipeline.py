@@ -15,17 +15,23 @@ import argparse
 import time
 from pathlib import Path
 
-from .config import default_config, load_config
+from . import rules
+from .config import config_tree, load_config, run_settings
 from .errors import HullcapError
 from .surface.stage import SurfaceOptions
 from .track.apf import APFConfig
 from .track.pipeline import TrackOptions
 
+
 def run_take(take, out, *, frames: str | None = None, config: dict | None = None, seed: int | None = None,
              method: str | None = None, init_joints=None, hulls=None, progress: bool = True) -> dict:
     """Run every stage on ``take`` into ``out``; returns the metrics (as ``hullcap eval`` computes them).
 
-    hulls: optional folder of pre-carved frames (:func:`hullcap.carve.carve_take`), used where present.
+    config: {section: {key: value}} over :func:`hullcap.config.default_config` (missing keys keep
+    their defaults); seed, method, init_joints override its [run]. Every value is checked before
+    any work starts (:func:`hullcap.config.config_tree`), so a wrong [surface] value is an error
+    up front, not after tracking. hulls: optional folder of pre-carved frames
+    (:func:`hullcap.carve.carve_take`), used where present.
     """
     from .export.gltf import write_run_glb
     from .export.tables import write_run_tables
@@ -35,14 +41,8 @@ def run_take(take, out, *, frames: str | None = None, config: dict | None = None
     from .take import open_take
     from .track.pipeline import track_take
 
-    cfg = config or default_config()
-    r = dict(cfg["run"])
-    if seed is not None:
-        r["seed"] = seed
-    if method is not None:
-        r["method"] = method
-    if init_joints is not None:
-        r["init_joints"] = init_joints
+    cfg = config_tree(config, "config")
+    r = run_settings(cfg, "run_take", seed=seed, method=method, init_joints=init_joints)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise HullcapError(f"{out}: output path is a file, not a folder")
@@ -113,7 +113,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", help="START:STOP of the take's frames; the first is the template frame")
     p.add_argument("--method", choices=["apf", "apf-lm"], help="search method (default apf-lm)")
     p.add_argument("--init-joints", help="frame-0 joints JSON, 'truth' for a synthetic take's, or 'auto' (default)")
-    p.add_argument("--seed", type=int)
+    p.add_argument("--seed", type=rules.seed, help="every random step's seed, 0 <= seed < 2**32 (default: [run] seed)")
     p.add_argument("--no-progress", action="store_true")
 
 

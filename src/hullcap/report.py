@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import rules
 from .errors import HullcapError
 from .export.gltf import SEGMENT_COLORS
 
@@ -1116,7 +1117,7 @@ def configure_parser(p) -> None:
     p.add_argument("run", help="run folder (from hullcap run / hullcap track)")
     p.add_argument("--take", help="the take (default: the one recorded in run.json)")
     p.add_argument("--out", help="report file or folder (default: RUN/report.html)")
-    p.add_argument("--frames", type=int, default=3, help="frames with overlays and surface pictures (default 3)")
+    p.add_argument("--frames", type=rules.nonneg_int, default=3, help="frames with overlays and surface pictures (default 3)")
 
 
 def cli_main(args) -> int:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .cameras import Camera
+from . import rules
 from .errors import HullcapError, TakeError
 
 # --------------------------------------------------------------------------- camera rigs
@@ -321,12 +322,12 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--motion", required=True, help="BVH clip (CMU or any skeleton the name map knows)")
     p.add_argument("--frames", default="1:", help="clip frames START:STOP at the clip's rate, STOP excluded (default 1:, skipping the T-pose)")
-    p.add_argument("--fps", type=float, default=30.0, help="take frame rate; the clip is resampled (default 30)")
+    p.add_argument("--fps", type=rules.positive_float, default=30.0, help="take frame rate; the clip is resampled (default 30)")
     p.add_argument("--rig", default="ring8", help=f"camera rig: {', '.join(RIGS)} or a calibration file")
     p.add_argument("--out", required=True, help="take folder to write")
     p.add_argument("--shape", action="append", help="body sliders, e.g. gender=0.2,weight=0.7,muscle=0.5,height=0.3 (0..1)")
     p.add_argument("--noise", action="append", help="erode=N, dilate=N, blobs=N, holes=N, missing=CAM:FRAC, calib=DEG:MM")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=rules.seed, default=0)
 
 
 def cli_main(args: argparse.Namespace) -> int:

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import rules
 from .errors import HullcapError
 
 __all__ = ["Template", "build_template", "cli_main", "configure_parser", "resolve_joints", "segment_mesh"]
@@ -421,12 +422,12 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     g.add_argument("--auto-init", action="store_true",
                    help="fit the default skeleton to the hull automatically (the default)")
     p.add_argument("--mesh", metavar="FILE", help="closed PLY/OBJ template mesh to use instead of the hull's")
-    p.add_argument("--voxel-size", type=float, default=0.01, help="metres (default 0.01)")
-    p.add_argument("--max-misses", type=int, default=0, help="silhouettes a voxel may miss (default 0)")
-    p.add_argument("--frame", type=int, help="take frame number to build from (default the first)")
+    p.add_argument("--voxel-size", type=rules.voxel_size, default=0.01, help="metres, 0.001 to 0.2 (default 0.01)")
+    p.add_argument("--max-misses", type=rules.nonneg_int, default=0, help="silhouettes a voxel may miss (default 0)")
+    p.add_argument("--frame", type=rules.nonneg_int, help="take frame number to build from (default the first)")
     p.add_argument("--segmentation", choices=["auto", "bones", "geodesic", "planes"], default="auto",
                    help="mesh segmentation (default auto: bones, the radius-normalized nearest bone)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=rules.seed, default=0)
 
 
 def cli_main(args: argparse.Namespace) -> int:

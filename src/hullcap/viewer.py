@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import rules
 from .errors import HullcapError
 
 __all__ = ["RunViewer", "cli_main", "configure_parser", "open_viewer", "serve_run", "skeleton_edges"]
@@ -391,7 +392,7 @@ def serve_run(run_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080,
 def configure_parser(p) -> None:
     p.add_argument("out", metavar="OUT", help="run folder (written by hullcap run / track)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; 0.0.0.0 for all)")
-    p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    p.add_argument("--port", type=rules.port, default=8080, help="port (default 8080; the next free one if taken)")
     p.add_argument("--take", default=None, help="take folder (default: the one named in OUT/run.json)")
 
 

@@ -3,6 +3,7 @@
 The BVH writer is :mod:`hullcap.export_bvh`; the HTML report is :mod:`hullcap.report`.
 """
 
+from .. import rules
 from .gltf import SEGMENT_COLORS, top_weights, write_animation_glb, write_run_glb
 from .tables import (
     read_csv_table,
@@ -31,7 +32,7 @@ def configure_parser(p) -> None:
     p.add_argument("--no-csv", action="store_true", help="skip joints.csv and metrics.csv")
     p.add_argument("--weights", choices=("auto", "rigid"), default="auto",
                    help="skin weights of the glTF: the surface stage's / bone heat (auto) or rigid by segment")
-    p.add_argument("--max-morph-values", type=int, default=None,
+    p.add_argument("--max-morph-values", type=rules.positive_int, default=None,
                    help="write per-frame surfaces as morph targets only when frames x vertices is at most this")
 
 

@@ -122,7 +122,9 @@ from pathlib import Path
 import numpy as np
 from numba import njit, prange
 
+from .. import rules
 from ..errors import HullcapError, RunMismatchError
+from ..rules import SEED, TOLERANCE_PX, VOXEL_SIZE
 from .apf import APFConfig, annealed_search, predict_constant_velocity
 from .confidence import confidence, is_lost
 from .likelihood import _candidate, _inv_scales
@@ -758,6 +760,17 @@ def _joints_arg(init_joints):
     return arr, {"array_sha256": hashlib.sha256(arr.tobytes()).hexdigest()[:16]}
 
 
+def _checked(name: str, value, rule):
+    """A :func:`track_take` argument checked by its :mod:`hullcap.rules` rule (as the config's)."""
+    from ..rules import Invalid, show
+
+    try:
+        return rule.coerce(value)
+    except Invalid as exc:
+        raise HullcapError(f"track: {name} = {show(value)}: expected {rule.expected(name)}"
+                           + (f" {exc.hint}" if exc.hint else "")) from None
+
+
 def _select_frames(take, frames) -> list[int]:
     from ..take import parse_frames
 
@@ -955,9 +968,13 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     from ..take import Take, open_take
     from ..template import Template, build_template
 
-    tol = DEFAULT_TOLERANCE_PX if tolerance_px is None else float(tolerance_px)
-    if not (np.isfinite(tol) and tol >= 0):
-        raise HullcapError(f"track: tolerance_px must be ≥ 0, got {tolerance_px}")
+    tol = DEFAULT_TOLERANCE_PX if tolerance_px is None else float(_checked("tolerance_px", tolerance_px, TOLERANCE_PX))
+    seed, voxel_size = _checked("seed", seed, SEED), _checked("voxel_size", voxel_size, VOXEL_SIZE)
+    # the settings are checked before the run folder is touched
+    cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
+    cfg.validate()
+    opts = TrackOptions() if options is None else options
+    opts.validate()
 
     t_start = time.perf_counter()
     tk = take if isinstance(take, Take) else open_take(take)
@@ -984,9 +1001,6 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                           stacklevel=2)
     elif max_misses not in (0, 1):
         raise HullcapError(f"track: max_misses must be 0, 1 or None (decide from the masks), got {max_misses!r}")
-    cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
-    opts = TrackOptions() if options is None else options
-    opts.validate()
     given = None
     if template is not None:
         given = template if isinstance(template, Template) else Template.load(template)
@@ -1241,11 +1255,14 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     g.add_argument("--auto-init", action="store_true", help="fit the default skeleton to the first hull (the default)")
     p.add_argument("--template", metavar="DIR", help="a template folder from 'hullcap template' (built at the first "
                                                      "tracked frame) instead of building one")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--particles", type=int, default=100, help="particles per layer, N (default 100)")
-    p.add_argument("--layers", type=int, default=10, help="annealing layers, M (default 10)")
-    p.add_argument("--voxel-size", type=float, default=0.01, help="metres (default 0.01)")
-    p.add_argument("--tolerance-px", type=float, default=None,
+    from ..config import option_type
+
+    p.add_argument("--seed", type=rules.seed, default=0, help="every random step's seed, 0 <= seed < 2**32 (default 0)")
+    p.add_argument("--particles", type=option_type("search", "n_particles"), default=100,
+                   help="particles per layer, N (default 100)")
+    p.add_argument("--layers", type=option_type("search", "n_layers"), default=10, help="annealing layers, M (default 10)")
+    p.add_argument("--voxel-size", type=rules.voxel_size, default=0.01, help="metres, 0.001 to 0.2 (default 0.01)")
+    p.add_argument("--tolerance-px", type=rules.tolerance_px, default=None,
                    help="carving tolerance in pixels (default 1; raise it when thin parts vanish from the hulls "
                         "because the calibration is off by a few pixels)")
     p.add_argument("--icp", choices=["segments", "articulated", "none"], default="segments",
