@@ -987,13 +987,13 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     out = check_output_folder(out, inputs=[tk.root] + ([init_joints] if isinstance(init_joints, (str, Path))
                                                        and Path(init_joints).is_file() else []))
     with FolderLock(out, "track"):
-        return _track_take(tk, out, frames=frames, method=method, init_joints=init_joints, config=config, seed=seed,
-                           voxel_size=voxel_size, options=options, template=template, hulls=hulls, tol=tol,
+        return _track_take(tk, out, frames=frames, method=method, init_joints=init_joints, cfg=cfg, seed=seed,
+                           voxel_size=voxel_size, opts=opts, template=template, hulls=hulls, tol=tol,
                            max_misses=max_misses, progress=progress, t_start=t_start)
 
 
-def _track_take(tk, out: Path, *, frames, method, init_joints, config, seed, voxel_size, options, template, hulls,
-                tol: float, max_misses, progress: bool, t_start: float) -> TrackResult:
+def _track_take(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig, seed, voxel_size, opts: TrackOptions,
+                template, hulls, tol: float, max_misses, progress: bool, t_start: float) -> TrackResult:
     """:func:`track_take` once its take is open, its folder checked and locked."""
     from ..io_utils import save_npz
     from ..template import Template, build_template
