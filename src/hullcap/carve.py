@@ -47,6 +47,7 @@ from numba import njit, prange
 
 from .cameras import Camera, project_point_nb
 from .errors import HullcapError, HullcapWarning, TakeError
+from .rigcheck import check_rig, rig_fingerprint
 from .volume import VoxelGrid, _bounds, grid_covering
 
 __all__ = [
@@ -58,6 +59,10 @@ __all__ = [
     "capture_box_from_cameras",
     "render_hull_masks",
     "silhouette_coverage",
+    "coverage_estimate",
+    "check_max_misses",
+    "check_grid_memory",
+    "check_take_rig",
     "remove_small_components",
 ]
 
@@ -229,14 +234,56 @@ def dilate_masks(masks: Sequence[np.ndarray], tolerance_px: float) -> list[np.nd
     return [cv2.dilate(np.ascontiguousarray(m, dtype=np.bool_).view(np.uint8), disc).view(np.bool_) for m in masks]
 
 
-def _check_policy(max_misses: int, unseen: str, min_views: int) -> tuple[int, bool, int]:
+def _check_policy(max_misses: int, unseen: str, min_views: int, n_cameras: int | None = None) -> tuple[int, bool, int]:
     if unseen not in ("keep", "carve"):
         raise HullcapError(f"unseen must be 'keep' or 'carve', got {unseen!r}")
     if int(max_misses) < 0:
         raise HullcapError(f"max_misses must be >= 0, got {max_misses}")
+    if n_cameras is not None:
+        check_max_misses(max_misses, n_cameras)
     if int(min_views) < 0:
         raise HullcapError(f"min_views must be >= 0, got {min_views}")
     return int(max_misses), unseen == "carve", int(min_views)
+
+
+def check_max_misses(max_misses: int, n_cameras: int, what: str = "cameras") -> None:
+    """Raise :class:`HullcapError` unless ``max_misses`` leaves at least 2 of ``n_cameras`` that
+    must agree: with ``n_cameras - 1`` misses or more a voxel needs one silhouette or none, and the
+    hull fills the cones of single cameras (the whole box)."""
+    m, n = int(max_misses), int(n_cameras)
+    if m > max(n - 2, 0):
+        need = n - m
+        most = f"at most {n - 2}" if n >= 2 else "0"
+        raise HullcapError(
+            f"max_misses (--max-misses) {m} with {n} {what}: a voxel would need {max(need, 0)} silhouette(s) to "
+            f"agree and the hull would fill the volume; at least 2 cameras must agree, so use {most}")
+
+
+#: Bytes :func:`carve` may allocate per voxel of its grid, at worst (a grid the hull fills): the
+#: occupancy (1), the hull's int64 indices (24) and their copy when saved or cropped.
+BYTES_PER_VOXEL = 40
+#: Fraction of the machine's available memory a carve may plan to use.
+MEMORY_FRACTION = 0.5
+
+
+def check_grid_memory(grid: VoxelGrid, what: str = "the carving grid") -> None:
+    """Raise :class:`HullcapError` with the estimate when carving ``grid`` could need more than
+    :data:`MEMORY_FRACTION` of the available memory (:data:`BYTES_PER_VOXEL` per voxel), before
+    anything is allocated; a grid under 256 MB is never refused (no memory query)."""
+    need = float(np.prod(grid.shape.astype(np.float64))) * BYTES_PER_VOXEL
+    if need < 256e6:
+        return
+    import psutil
+
+    avail = float(psutil.virtual_memory().available)
+    if need <= MEMORY_FRACTION * avail:
+        return
+    ext = grid.shape * grid.voxel_size
+    raise HullcapError(
+        f"{what} is {ext[0]:.3g} x {ext[1]:.3g} x {ext[2]:.3g} m at {grid.voxel_size:g} m voxels: "
+        f"{need / BYTES_PER_VOXEL:.3g} voxels, up to {need / 1e9:.3g} GB, more than {MEMORY_FRACTION:g} of the "
+        f"{avail / 1e9:.3g} GB available; use a larger --voxel-size or a smaller volume (bbox / z_range), "
+        "or check the calibration's units")
 
 
 class _CamPack:
@@ -949,7 +996,8 @@ def bounding_box_from_cameras(cameras: Sequence[Camera], masks: Sequence[np.ndar
     :class:`HullcapError` when nothing survives (empty masks, disjoint cones).
     """
     masks = _check_inputs(cameras, masks)
-    max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views)
+    max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views, len(cameras))
+    check_rig(cameras, warn=False)
     return _bbox_impl(cameras, _CamPack(cameras), _MaskPack(masks), z_range=z_range, cell=cell,
                       max_misses=max_misses, carve_unseen=carve_unseen, min_views=min_views,
                       min_component_fraction=min_component_fraction, box=box, pad=pad)
@@ -964,6 +1012,7 @@ def _bbox_impl(cameras, cams, mp, *, z_range, cell, max_misses, carve_unseen, mi
     region = big
     for size in (16 * cell, 4 * cell, cell):
         grid = grid_covering(region, size)
+        check_grid_memory(grid, f"the box search's grid ({size:g} m cells)")
         stats: dict = {}
         vol = _carve_volume(grid, cams, mp, levels=_auto_levels(size, 16 * size), max_misses=max_misses,
                             min_views=min_views, carve_unseen=carve_unseen, conservative=True, stats=stats)
@@ -1006,7 +1055,13 @@ def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size:
     ``tolerance_px``: a camera counts a voxel as inside when its centre projects within that many
     pixels of the silhouette (:func:`dilate_masks`; 0 is the strict rule above).
     ``frame`` only names the frame in error messages. Returns a :class:`Hull`.
+
+    Raises :class:`~hullcap.errors.CalibrationError` for an implausible rig
+    (:func:`hullcap.rigcheck.check_rig`, whose warnings only the take-level callers issue), and
+    :class:`HullcapError` for ``max_misses`` that leaves fewer than 2 cameras to agree or a grid
+    too large for the available memory, before carving.
     """
+    check_rig(cameras, warn=False)
     return _carve(cameras, masks, voxel_size=voxel_size, bbox=bbox, max_misses=max_misses, unseen=unseen,
                   min_views=min_views, min_component_fraction=min_component_fraction,
                   min_component_voxels=min_component_voxels, levels=levels, z_range=z_range,
@@ -1023,11 +1078,12 @@ def _carve(cameras, masks, *, voxel_size, bbox, max_misses, unseen, min_views, m
     """:func:`carve` and the occupancy (X, Y, Z) before blob removal."""
     t0 = time.perf_counter()
     masks = _check_inputs(cameras, masks, frame)
-    max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views)
+    max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views, len(cameras))
     cams = _CamPack(cameras)
     mp = _MaskPack(masks, tolerance_px)
     grid = _resolve_grid(cameras, cams, mp, bbox, voxel_size, max_misses, min_views, z_range,
                          min_component_fraction)
+    check_grid_memory(grid)
     t1 = time.perf_counter()
     L = _auto_levels(grid.voxel_size) if levels is None else int(levels)
     if not 0 <= L <= 12:
@@ -1061,7 +1117,7 @@ def carve_dense_numpy(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *,
     from scipy import ndimage
 
     masks = dilate_masks(_check_inputs(cameras, masks, frame), tolerance_px)
-    max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views)
+    max_misses, carve_unseen, min_views = _check_policy(max_misses, unseen, min_views, len(cameras))
     if isinstance(bbox, VoxelGrid):
         grid = bbox
     elif bbox is None:  # the box is an input of the rule, not part of it: share carve's
@@ -1206,6 +1262,55 @@ def silhouette_coverage(hull: Hull, cameras: Sequence[Camera], masks: Sequence[n
     return np.array(cov)
 
 
+@njit(cache=True)
+def _mark_centres(ijk, origin, vs, R, t, K, dist, x0, y0, out):
+    """Set ``out[v - y0, u - x0]`` for the pixel of each voxel centre in front of the camera
+    (``out`` (h, w) uint8: the window of the image at ``(x0, y0)``)."""
+    h, w = out.shape
+    for m in range(ijk.shape[0]):
+        X = origin[0] + (ijk[m, 0] + 0.5) * vs
+        Y = origin[1] + (ijk[m, 1] + 0.5) * vs
+        Z = origin[2] + (ijk[m, 2] + 0.5) * vs
+        u, v, z = project_point_nb(X, Y, Z, R, t, K, dist)
+        if z <= 0.0:
+            continue
+        i = int(math.floor(u + 0.5)) - x0
+        j = int(math.floor(v + 0.5)) - y0
+        if 0 <= i < w and 0 <= j < h:
+            out[j, i] = 1
+
+
+def coverage_estimate(hull: Hull, cameras: Sequence[Camera], masks: Sequence[np.ndarray]) -> np.ndarray:
+    """(C,) fraction of each camera's silhouette pixels near the projection of a hull voxel's
+    centre (within the projected half-diagonal of a voxel at the hull's nearest depth): a cheap
+    stand-in for :func:`silhouette_coverage` (it reads only the window of the silhouette's box),
+    1 where a silhouette is empty, 0 where the hull is."""
+    import cv2
+
+    out = np.ones(len(cameras))
+    if hull.n_voxels == 0:
+        return np.zeros(len(cameras))
+    centres = hull.centers
+    vs = hull.grid.voxel_size
+    for c, (cam, m) in enumerate(zip(cameras, masks)):
+        crop, x0, y0 = _tight_crop(np.asarray(m, dtype=bool))
+        n_sil = np.count_nonzero(crop)
+        if n_sil == 0:
+            continue
+        z = cam.to_camera(centres[:: max(1, len(centres) // 256)])[:, 2]
+        z = z[z > 0]
+        if len(z) == 0:
+            out[c] = 0.0
+            continue
+        r = max(1, int(math.ceil(0.9 * vs * float(max(cam.K[0, 0], cam.K[1, 1])) / float(z.min()))))
+        img = np.zeros((crop.shape[0] + 2 * r, crop.shape[1] + 2 * r), np.uint8)
+        R, t, K, d = cam.as_arrays()
+        _mark_centres(hull.ijk, hull.grid.origin, vs, R, t, K, d, x0 - r, y0 - r, img)
+        img = cv2.dilate(img, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        out[c] = np.count_nonzero(crop & (img[r:r + crop.shape[0], r:r + crop.shape[1]] != 0)) / n_sil
+    return out
+
+
 # --------------------------------------------------------------------------- a take's frames
 
 #: The pipeline's silhouette tolerance (see :func:`dilate_masks`): one pixel.
@@ -1297,6 +1402,57 @@ def _border_cut_cameras(cameras: Sequence[Camera], masks: Sequence[np.ndarray]) 
     return out
 
 
+#: A camera whose silhouette the hull's projection covers less than this fraction of has lost
+#: most of it (a warning); every camera under it: the calibration does not fit the masks (an
+#: error). Good takes, synthetic and real, cover over nine tenths.
+COVERAGE_MIN = 0.5
+#: :func:`carve_frame` measures the coverage on a take's first carved frame and every this many
+#: after (a bad calibration spoils every frame alike; the estimate costs a few ms a frame).
+COVERAGE_EVERY = 10
+
+
+def _check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
+    """Warn (once per camera and take) for each camera whose silhouette the hull mostly leaves
+    uncovered; raise :class:`TakeError` when it leaves every camera's mostly uncovered."""
+    n = take.__dict__.get("_coverage_calls", 0)
+    take.__dict__["_coverage_calls"] = n + 1
+    if n % COVERAGE_EVERY:
+        return
+    cov = coverage_estimate(hull, cams, masks)
+    low = [(c.name, float(v)) for c, v in zip(cams, cov) if v < COVERAGE_MIN]
+    if not low:
+        return
+    if len(low) == len(cams):
+        raise TakeError(f"{where}: the hull covers only {100 * min(cov):.0f}-{100 * max(cov):.0f} % of every camera's "
+                        "silhouette (the cameras' cones meet in a small part of the subject): the calibration does "
+                        "not fit the masks; check each camera's K, R, t and distortion, and that the masks are "
+                        "this take's")
+    warned = take.__dict__.setdefault("_coverage_warned", set())
+    new = [(nm, v) for nm, v in low if nm not in warned]
+    warned.update(nm for nm, _ in new)
+    if new:
+        which = ", ".join(f"{nm!r} ({100 * v:.0f} %)" for nm, v in new)
+        warnings.warn(f"{where}: the hull covers under {100 * COVERAGE_MIN:.0f} % of the silhouette of camera(s) "
+                      f"{which}: it lost most of what they see, probably a bad calibration of one of them or of a "
+                      "camera whose cone cuts the others' (later frames are not reported)", HullcapWarning,
+                      stacklevel=3)
+
+
+def check_take_rig(take, max_misses: int = 0) -> None:
+    """The checks a take's carving needs once, before any frame: the rig's plausibility
+    (:func:`hullcap.rigcheck.check_rig`, its warnings issued once per take and rig) and
+    ``max_misses`` against the take's camera count. Raises naming ``take.root``'s cameras.json."""
+    try:
+        check_max_misses(max_misses, len(take.cameras), "cameras in the take")
+    except HullcapError as exc:
+        raise HullcapError(f"{take.root}: {exc}") from None
+    key = rig_fingerprint(take.cameras)
+    if take.__dict__.get("_rig_checked") == key:
+        return
+    check_rig(take.cameras, where=str(take.root / "cameras.json"))
+    take.__dict__["_rig_checked"] = key
+
+
 def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback: bool = True, **kw) -> Hull:
     """Visual hull of one frame of a :class:`hullcap.take.Take`; cameras whose mask is declared
     missing for that frame are left out. ``kw`` as for :func:`carve`, with the pipeline's
@@ -1319,8 +1475,15 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
     cameras' common view, or a wrong calibration), an empty hull. Warns
     (:class:`~hullcap.errors.HullcapWarning`) when the subject is cut by the image border of some
     camera or the hull reaches the edge of the carving volume: the hull is then cut there too.
+
+    Before the first frame, :func:`check_take_rig` checks the take's rig and ``max_misses``
+    (:class:`~hullcap.errors.CalibrationError` / :class:`HullcapError`, warnings once per take).
+    After carving (on the take's first carved frame and every :data:`COVERAGE_EVERY`-th), warns
+    for each camera whose silhouette the hull covers less than :data:`COVERAGE_MIN` of, and raises
+    :class:`TakeError` when that holds for every camera (the calibration does not fit the masks).
     """
     kw.setdefault("tolerance_px", DEFAULT_TOLERANCE_PX)
+    check_take_rig(take, kw.get("max_misses", 0))
     where = f"{take.root}: frame {frame}"
     if masks is None:
         masks = take.masks(frame)
@@ -1356,7 +1519,8 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
                 # explain: a part cut off in one view, which the other views still see (a ghost,
                 # a blob where the cones meet in empty space, projects onto the body's own
                 # pixels and stays removed). One miss keeps it
-                hull = carve(cams, [masks[i] for i in keep], frame=frame, **{**kw, "max_misses": 1})
+                hull = _carve(cams, [masks[i] for i in keep], **{**_CARVE_DEFAULTS, **kw, "frame": frame,
+                                                                   "max_misses": 1})[0]
                 hull.info["severed_fallback"] = {"strict_voxels_removed": int(lost),
                                                  "uncovered_fraction": [round(float(u), 5) for u in unc]}
     except HullcapError as exc:
@@ -1370,6 +1534,7 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
     if hull.n_voxels == 0:
         raise TakeError(f"{where}: the visual hull is empty (silhouettes do not agree with "
                         f"the calibration, or the subject left the carving volume)")
+    faces = []
     if kw.get("bbox") is None:
         box = capture_box_from_cameras(cams, z_range=kw.get("z_range", (-0.5, 3.0)))
         lo, hi = hull.bounds()
@@ -1380,6 +1545,8 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
         if faces:
             warnings.warn(f"{where}: the hull reaches the edge of the carving volume at {', '.join(faces)}: the "
                           "subject leaves it and is cut there", HullcapWarning, stacklevel=2)
+    if not cut and not faces:  # a subject cut by a border or the box loses coverage for that reason
+        _check_coverage(take, hull, cams, [masks[i] for i in keep], where)
     return hull
 
 
@@ -1469,6 +1636,7 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
     from .take import open_take, parse_frames
 
     take = open_take(take_path)
+    check_take_rig(take, kw.get("max_misses", 0))
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise TakeError(f"{out}: output path is a file, not a folder")
