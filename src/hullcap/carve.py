@@ -1404,10 +1404,10 @@ def _border_cut_cameras(cameras: Sequence[Camera], masks: Sequence[np.ndarray]) 
 
 #: A camera whose silhouette the hull's projection covers less than this fraction of has lost
 #: most of it (a warning); every camera under it: the calibration does not fit the masks (an
-#: error). Good takes, synthetic and real, cover over nine tenths.
+#: error). Good takes, synthetic and real, cover nearly all of every silhouette.
 COVERAGE_MIN = 0.5
 #: :func:`carve_frame` measures the coverage on a take's first carved frame and every this many
-#: after (a bad calibration spoils every frame alike; the estimate costs a few ms a frame).
+#: after (a bad calibration spoils every frame alike, and the estimate is not free).
 COVERAGE_EVERY = 10
 
 
