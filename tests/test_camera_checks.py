@@ -164,7 +164,7 @@ def test_library_carve_checks_max_misses_and_the_rig(base):
 def test_grid_too_large_for_memory_is_refused_with_the_estimate(capsys, take, out):
     before = digest(out)
     t0 = time.perf_counter()
-    rc, err = run_cli(capsys, "carve", take, "--out", out, "--voxel-size", "0.0001")
+    rc, err = run_cli(capsys, "carve", take, "--out", out, "--voxel-size", "0.001")
     assert time.perf_counter() - t0 < QUICK_S
     assert_error(rc, err, "carve", "frame 1", "voxels", "GB", "available", "--voxel-size")
     assert digest(out) == before

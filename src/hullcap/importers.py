@@ -43,6 +43,7 @@ from .errors import CalibrationError, HullcapError, TakeError
 from .folders import check_take_destination, staged_take
 from .io_utils import read_json
 from .maskio import check_silhouettes, read_mask_file
+from .rigcheck import check_rig
 from .take import mask_path, open_take, parse_frames, write_mask, write_take_meta
 
 __all__ = [
@@ -142,8 +143,8 @@ def prune_unsupported(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *,
     masks = [np.asarray(m, dtype=bool) for m in masks]
     try:
         hull = carve(cameras, masks, voxel_size=voxel_size, max_misses=0, frame=frame)
-    except TakeError:
-        raise
+    except (TakeError, CalibrationError):
+        raise  # bad masks or an implausible rig: the import must say so, not carry on
     except HullcapError:
         return masks, [0] * len(masks)
     if hull.n_voxels == 0:
@@ -292,6 +293,7 @@ def import_dancer(src: str | Path, out: str | Path, *, frames: FrameSel = None, 
             if size is not None and size != (cam.width, cam.height):
                 raise TakeError(f"{p}: silhouette is {size[0]}x{size[1]} but camera {cam.name!r} is "
                                 f"{cam.width}x{cam.height} (frame {f}; size of {size_from[cam.name]})")
+    check_rig(cameras, where=str(cdir))  # after the sizes (a wrong size also moves the principal point)
     with staged_take(out, overwrite=overwrite, inputs=[src]) as root:
         write_cameras_json(root / "cameras.json", cameras, world_note="INRIA projection matrices, as is (metres, z up)")
         dropped = {c.name: 0 for c in cameras}
@@ -425,6 +427,7 @@ def import_video(src: str | Path, out: str | Path, *, frames: FrameSel = None, i
     if not subs:
         raise TakeError(f"{src}: no camN/config.xml + camN/{video_name} folders (video layout)")
     cameras = read_utrecht_folder(src)
+    check_rig(cameras, where=str(src))  # before anything is written
     by_name = {c.name: c for c in cameras}
     rates = {}
     for s in subs:
