@@ -58,7 +58,8 @@ def main() -> None:
     from hullcap.mesh.segment import segment_template
     from hullcap.mesh.surface import mesh_from_occupancy, voxelize_mesh
     from hullcap.skeleton import Skeleton
-    from hullcap.surface import (SilhouetteDeformer, kabsch, pose_template, refine_pose, silhouette_mismatch,
+    from hullcap.rigid import kabsch
+    from hullcap.surface import (SilhouetteDeformer, pose_template, refine_pose, silhouette_mismatch,
                                  skeleton_bones, skin_weights, surface_distance, weight_difference)
     from hullcap.synth import synthesize
     from hullcap.take import open_take

@@ -9,7 +9,8 @@ from hullcap import skinning
 from hullcap.body import Body, Rig, blender_bone_matrix, load_body, macro_target_weights
 from hullcap.errors import HullcapError
 from hullcap.skeleton_spec import load_spec
-from hullcap.skinning import lbs, rigid_inverse, skinning_matrices
+from hullcap.rigid import rigid_inverse
+from hullcap.skinning import lbs, skinning_matrices
 
 SHAPES = [
     {},

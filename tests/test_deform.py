@@ -16,11 +16,11 @@ import pytest
 from hullcap.cameras import Camera
 from hullcap.errors import HullcapError
 from hullcap.render import render_silhouettes
+from hullcap.rigid import kabsch
 from hullcap.surface import (
     ContourField,
     SilhouetteDeformer,
     icp_segments,
-    kabsch,
     pose_template,
     refine_pose,
     rim_correspondences,

@@ -11,7 +11,8 @@ from scipy.stats import spearmanr
 
 from hullcap.errors import HullcapError
 from hullcap.sampling import octree_sample
-from hullcap.track.likelihood import C1, KnnGrid, Likelihood, reference_distances, weights
+from hullcap.spatial import KnnGrid
+from hullcap.track.likelihood import C1, Likelihood, reference_distances, weights
 
 # --------------------------------------------------------------------------- a capsule body
 
@@ -346,7 +347,7 @@ def test_record_format():
     in range: integers (solid nodes) exact, other points rounded to 1/scale grid units; a grid
     hundreds of nodes long (a 3 m limb at 1 cm) still answers as the exact search does."""
     from scipy.spatial import cKDTree
-    from hullcap.track.likelihood import decode_records, record_scale
+    from hullcap.spatial.records import decode_records, record_scale
     assert record_scale((10, 10, 10)) == 1024 and record_scale((64, 2, 2)) == 1024
     assert record_scale((65, 2, 2)) == 512 and record_scale((2, 2, 600)) == 64
     rng = np.random.default_rng(3)
@@ -372,12 +373,12 @@ def test_lattice_records_hold_the_fine_records_candidates(n, margin):
     """Points on the node lattice get 16-byte lattice records: the same candidates, in the same
     order, as the 32-byte fine records of the same set (the sweep for small sets, the solid build
     for large ones), and the same answers."""
-    from hullcap.track.likelihood import _aligned_records
+    from hullcap.spatial.records import aligned_records
     rng = np.random.default_rng(n)
     ijk = np.unique(rng.integers(0, 30, (n, 3)) * [1, 1, 2], axis=0)
     P = ijk * 0.01 + [0.3, -0.2, 0.004]
     lat = KnnGrid(P, 0.01, margin)
-    fine = KnnGrid(P, 0.01, margin, records=_aligned_records(lat.n_nodes, words=8))
+    fine = KnnGrid(P, 0.01, margin, records=aligned_records(lat.n_nodes, words=8))
     assert lat.records.shape[1] == 4 and fine.records.shape[1] == 8 and lat.scale == 1
     np.testing.assert_array_equal(lat.candidates(), fine.candidates())
     x = P[rng.integers(0, len(P), 2000)] + rng.normal(0, 0.02, (2000, 3))

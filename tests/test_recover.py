@@ -13,7 +13,7 @@ from hullcap.take import open_take
 from hullcap.template import build_template
 from hullcap.track.confidence import confidence
 from hullcap.track.pipeline import Tracker, TrackOptions
-from hullcap.track.recover import _Scorer, limb_scores_numpy
+from hullcap.track.recover import _Scorer, score_reference
 
 
 @pytest.fixture(scope="module")
@@ -130,12 +130,12 @@ def test_score_kernel_matches_numpy(scene):
     T = tr.sk.fk(X)[0]
     got = _Scorer(lb["seg"], lb["P"], field, origin, vs, U, 0.1, 15, lb["grids"])(T)[0]
     grids = {s: g for s, g in enumerate(lb["grids"].grids) if g is not None}
-    want = limb_scores_numpy(T, lb["seg"], lb["P"], field, origin, vs, U, 0.1, grids)
+    want = score_reference(T, lb["seg"], lb["P"], field, origin, vs, U, 0.1, grids)
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)  # float32 grid records
     assert np.ptp(got) > 1e-3  # the poses differ, and so do their scores
     # the coverage term's candidate grids against exact nearest points: never nearer, and off by
     # a fraction of a millimetre on these scores of centimetres
-    exact = limb_scores_numpy(T, lb["seg"], lb["P"], field, origin, vs, U, 0.1)
+    exact = score_reference(T, lb["seg"], lb["P"], field, origin, vs, U, 0.1)
     assert np.all(got >= exact - 1e-6)
     assert np.max(got - exact) < 5e-4
 

@@ -9,7 +9,8 @@ from hullcap.body import load_body
 from hullcap.errors import HullcapError
 from hullcap.skeleton import Skeleton
 from hullcap.skinning import lbs
-from hullcap.surface import kabsch, skeleton_bones, skin_weights, weight_difference
+from hullcap.rigid import kabsch
+from hullcap.surface import skeleton_bones, skin_weights, weight_difference
 from hullcap.surface.weights import bone_distances
 
 

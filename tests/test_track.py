@@ -21,13 +21,12 @@ from hullcap.metrics import evaluate_run
 from hullcap.synth import synthesize
 from hullcap.take import open_take
 from hullcap.template import build_template
+from hullcap.rigid import kabsch
+from hullcap.spatial.lookup import grid_nearest, grid_nearest_reference
 from hullcap.track.apf import APFConfig
 from hullcap.track.icp import (
     SegmentICP,
-    grid_nearest,
-    grid_nearest_numpy,
     joint_targets,
-    kabsch_weighted,
     refine_pose,
     segment_twist_jacobian,
 )
@@ -206,7 +205,7 @@ def test_icp_pieces(scene):
     A = rng.normal(size=(50, 3))
     ang = 0.4
     R = np.array([[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1]])
-    T = kabsch_weighted(A, A @ R.T + [0.1, -0.2, 0.3])
+    T = kabsch(A, A @ R.T + [0.1, -0.2, 0.3])
     assert np.allclose(T[:3, :3], R) and np.allclose(T[:3, 3], [0.1, -0.2, 0.3])
     # the twist Jacobian predicts small pose changes
     chi = sk.clip(rng.normal(0, 0.2, sk.n_dofs))
@@ -249,7 +248,7 @@ def test_icp_pieces(scene):
     # grid lookups: kernel and numpy twin agree
     g = tr.likelihood.target_grids[1]
     x = hull.centers[::50] + rng.normal(0, 0.02, (len(hull.centers[::50]), 3))
-    a, b = grid_nearest(g, x), grid_nearest_numpy(g, x)
+    a, b = grid_nearest(g, x), grid_nearest_reference(g, x)
     assert np.allclose(a[0], b[0]) and np.allclose(a[1], b[1])
     # joint targets: two estimates per joint, one per end
     X, idx = joint_targets(sk, sk.fk(chi_t)[0])
@@ -455,7 +454,8 @@ def test_segment_rotation_errors(scene, run_a):
     well-tracked take, and the angle / twist split right on known rotations."""
     from scipy.spatial.transform import Rotation
 
-    from hullcap.metrics import procrustes_rotations, rotation_errors
+    from hullcap.metrics import rotation_errors
+    from hullcap.rigid import procrustes_rotations
 
     _, m = run_a
     per_frame = m["per_frame_segment_rotation_error_deg"]

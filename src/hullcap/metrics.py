@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import HullcapError
 from .io_utils import load_npz, read_json
+from .rigid import procrustes_rotations, twist_angle, wrap_angle
 from .skeleton_spec import load_spec
 
 END_POINTS = ("head_top", "left_hand_end", "right_hand_end", "left_toe_end", "right_toe_end")
@@ -59,35 +60,17 @@ def pose_metrics(est_names, est, gt_names, gt) -> dict:
     return out
 
 
-def procrustes_rotations(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Rotations R (F, 3, 3) minimizing ``Σ_i ||R (a_i − ā) − (b_fi − b̄_f)||²``: the best rigid
-    rotation of the points A (K, 3) onto each frame's B (F, K, 3) (Kabsch, no reflection)."""
-    A0 = np.asarray(A, dtype=np.float64) - np.mean(A, axis=0)
-    B = np.asarray(B, dtype=np.float64)
-    B0 = B - B.mean(axis=1, keepdims=True)
-    H = np.einsum("ki,fkj->fij", A0, B0)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("fij,fjk->fik", U, Vt)))
-    d[d == 0] = 1.0
-    D = np.zeros((len(B), 3, 3))
-    D[:, 0, 0] = D[:, 1, 1] = 1.0
-    D[:, 2, 2] = d
-    return np.einsum("fji,fjk,fkl->fil", Vt, D, np.swapaxes(U, 1, 2))
-
-
 def rotation_errors(R_est: np.ndarray, R_gt: np.ndarray, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Angle and twist (both (F, S) degrees) between estimated and true segment rotations
     R_est, R_gt (F, S, 3, 3), each taking the template's segment to the frame's. The error
     rotation ``E = R_gtᵀ R_est`` acts on template-frame vectors; ``angle`` is its whole angle and
     ``twist`` the magnitude of its twist about the segment's long axis ``axes`` (S, 3) unit
     vectors in the template frame (swing–twist: ``2 atan2(q_v · a, q_w)`` of E's quaternion)."""
-    from .skeleton import _twist_angle, _wrap
-
     E = np.einsum("fsji,fsjk->fsik", R_gt, R_est)
     tr = np.trace(E, axis1=2, axis2=3)
     angle = np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
-    tw = np.stack([_twist_angle(E[:, s], axes[s]) for s in range(E.shape[1])], axis=1)
-    return angle, np.abs(np.degrees(_wrap(tw)))
+    tw = np.stack([twist_angle(E[:, s], axes[s]) for s in range(E.shape[1])], axis=1)
+    return angle, np.abs(np.degrees(wrap_angle(tw)))
 
 
 def segment_rotation_metrics(out: Path, take, frames: list[int] | None) -> dict:

@@ -43,15 +43,14 @@ kernels release the GIL, so calls from several Python threads overlap.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from contextlib import contextmanager
 from functools import lru_cache
 
-import numba
 import numpy as np
 from numba import njit, prange
 
 from .cameras import Camera
 from .errors import HullcapError
+from .threads import numba_threads
 
 __all__ = [
     "DISTORTION_RADIUS_CAP",
@@ -697,19 +696,9 @@ _RASTER_PER_THREAD = 60_000  # faces × cameras
 _FINISH_PER_THREAD = 2_000_000  # pixels
 
 
-@contextmanager
 def _threads_for(work, per_thread):
     """Run numba kernels on ``min(all, work / per_thread)`` threads (at least one); yields the count."""
-    nt = numba.get_num_threads()
-    want = int(max(1, min(nt, work // per_thread)))
-    if want == nt:
-        yield nt
-        return
-    numba.set_num_threads(want)
-    try:
-        yield want
-    finally:
-        numba.set_num_threads(nt)
+    return numba_threads(int(work // per_thread))
 
 
 def _prepare(vertices, faces, cameras, near):

@@ -10,22 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import HullcapError
+from .rigid import rigid_inverse
 
-__all__ = ["lbs", "skinning_matrices", "rigid_inverse"]
+__all__ = ["lbs", "skinning_matrices"]
 
 # frames per chunk are chosen so the blended (chunk, V, 12) matrices stay near this many bytes
 _CHUNK_BYTES = 64 * 2**20
-
-
-def rigid_inverse(frames: np.ndarray) -> np.ndarray:
-    """Inverse of rigid 4x4 transforms (..., 4, 4): ``[R^T, -R^T t]`` (exact for rotations)."""
-    f = np.asarray(frames, dtype=np.float64)
-    out = np.zeros_like(f)
-    rt = np.swapaxes(f[..., :3, :3], -1, -2)
-    out[..., :3, :3] = rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", rt, f[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
 
 
 def skinning_matrices(rest_frames: np.ndarray, posed_frames: np.ndarray) -> np.ndarray:

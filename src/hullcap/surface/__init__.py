@@ -30,7 +30,7 @@ from .deform import (
     surface_distance,
     vertex_normals,
 )
-from .reference import icp_segments, kabsch, refine_pose, segment_transforms
+from .reference import icp_segments, refine_pose, segment_transforms
 from .weights import bone_distances, skeleton_bones, skin_weights, weight_difference
 
 __all__ = [
@@ -41,7 +41,6 @@ __all__ = [
     "bone_distances",
     "deform_to_silhouettes",
     "icp_segments",
-    "kabsch",
     "pose_template",
     "refine_pose",
     "rim_correspondences",

@@ -7,7 +7,7 @@ deformed one is the least-squares problem of eq. 12,
 
     T_i = argmin Σ_j w_j ||v*_j − T_i v_j||²     (j: vertices labelled i)
 
-solved in closed form (Kabsch / Umeyama without scale, :func:`kabsch`). The weight of a vertex is
+solved in closed form (Kabsch / Umeyama without scale, :func:`hullcap.rigid.kabsch`). The weight of a vertex is
 its skin weight for the segment (``W[j, i]``): vertices near a joint, which LBS blends with the
 neighbour and the deformation bends, count less than the segment's core. Then, optionally, the
 segmented volumetric sample of the template is registered to the frame's labelled target
@@ -31,38 +31,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import HullcapError
+from ..rigid import kabsch
 from ..skinning import lbs
 
-__all__ = ["kabsch", "segment_transforms", "icp_segments", "refine_pose"]
-
-
-def kabsch(A: np.ndarray, B: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """The rigid transform ``T (4, 4)`` minimizing ``Σ w ||B − (R A + t)||²``.
-
-    A, B: (N, 3) corresponding points (N ≥ 3, not collinear for a unique rotation); weights:
-    (N,) ≥ 0 or None. The rotation is proper (det +1; Umeyama's reflection fix).
-    """
-    A = np.asarray(A, dtype=np.float64).reshape(-1, 3)
-    B = np.asarray(B, dtype=np.float64).reshape(-1, 3)
-    if A.shape != B.shape or len(A) == 0:
-        raise HullcapError(f"kabsch: point sets of shapes {A.shape} and {B.shape}")
-    w = np.ones(len(A)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
-    if w.shape != (len(A),) or np.any(w < 0) or not np.isfinite(w).all():
-        raise HullcapError("kabsch: weights must be (N,) finite and >= 0")
-    sw = w.sum()
-    if sw <= 0:
-        raise HullcapError("kabsch: all weights are zero")
-    ca = (w @ A) / sw
-    cb = (w @ B) / sw
-    H = (A - ca).T @ ((B - cb) * w[:, None])
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T))
-    D = np.diag([1.0, 1.0, d if d != 0 else 1.0])
-    R = Vt.T @ D @ U.T
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = cb - R @ ca
-    return T
+__all__ = ["segment_transforms", "icp_segments", "refine_pose"]
 
 
 def _check_T(T, S, name):
@@ -114,7 +86,7 @@ def icp_segments(T_init: np.ndarray, sample: np.ndarray, sample_labels: np.ndarr
     Each segment's sample, moved by its transform, is paired with the nearest target point of
     the same label (pykdtree); pairs further than ``max_distance`` m or beyond the ``trim``
     quantile of the distances are dropped; the transform is re-solved from the rest sample
-    (:func:`kabsch`) until it moves no point by more than ``tol`` m or after ``iterations``.
+    (:func:`hullcap.rigid.kabsch`) until it moves no point by more than ``tol`` m or after ``iterations``.
     A segment with fewer than ``min_points`` points or pairs keeps its current transform.
     Returns T (S, 4, 4) (and ``info`` dict with per-segment ``iterations``, ``rms_before``,
     ``rms_after`` (m, over the kept pairs) with ``return_info``).

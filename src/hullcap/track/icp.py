@@ -28,10 +28,10 @@ labelled target is shorter or longer than the template segment from sliding alon
 segment contributes at most ``max_points`` query points per direction, so small segments (hands,
 feet) weigh as much as the torso, as they do in the likelihood's ``D``.
 
-Nearest points come from the likelihood's candidate grids (:class:`hullcap.track.likelihood.
-KnnGrid`): the template grid of each segment in its rest frame and the frame's target grid, both
-already built; with dense voxel sets these lookups are exact (a numba kernel,
-:func:`grid_nearest`; :func:`grid_nearest_numpy` its twin). Queries beyond a grid's margin get a
+Nearest points come from the likelihood's candidate grids (:class:`hullcap.spatial.grid.KnnGrid`):
+the template grid of each segment in its rest frame and the frame's target grid, both already
+built; with dense voxel sets these lookups are exact (:mod:`hullcap.spatial.lookup`). The rigid
+solves are :func:`hullcap.rigid.kabsch` (inline in the numba kernel). Queries beyond a grid's margin get a
 real but not necessarily nearest point; the pair rejection then drops them.
 
 :func:`refine_pose` keeps the refinement only when the likelihood's ``D`` improves.
@@ -48,128 +48,22 @@ from numba import njit, prange
 
 from ..errors import HullcapError
 from ..labelling import label_runs
-from .likelihood import _LREC, _M10, _S10, _S20, _candidate, _inv_scales, _record_scale
+from ..rigid import kabsch, rigid_inverse
+from ..spatial.lookup import grid_nearest, grid_nearest_reference, nearest_of, nodes_of
+from ..spatial.records import inverse_scales
+
+grid_nearest_numpy = grid_nearest_reference  # transitional: removed at merge (issue 22)
 
 __all__ = [
     "METHODS",
     "ICPResult",
     "SegmentICP",
-    "grid_nearest",
-    "grid_nearest_numpy",
     "joint_targets",
-    "kabsch_weighted",
     "refine_pose",
     "segment_twist_jacobian",
 ]
 
 METHODS = ("articulated", "segments")
-
-
-# --------------------------------------------------------------------------- nearest points
-
-def grid_nearest(grid, points: np.ndarray, M: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest candidate of a :class:`~hullcap.track.likelihood.KnnGrid` for points (K, 3) first
-    mapped by the rigid ``M`` (3, 4) or (4, 4) (None: identity). Returns ``(nearest (K, 3) metres
-    in the grid's frame, distance (K,) metres)`` (numba; :func:`grid_nearest_numpy` the twin)."""
-    P = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
-    Mx = np.eye(4)[:3] if M is None else np.ascontiguousarray(np.asarray(M, dtype=np.float64)[:3, :4])
-    out_p = np.empty((len(P), 3))
-    out_d = np.empty(len(P))
-    sh = grid.shape
-    _grid_nearest_kernel(P, Mx, grid.records, np.asarray(grid.origin, np.float64), float(grid.spacing),
-                         int(sh[0]), int(sh[1]), int(sh[2]), out_p, out_d)
-    return out_p, out_d
-
-
-def grid_nearest_numpy(grid, points: np.ndarray, M: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Plain numpy twin of :func:`grid_nearest` (same inputs and outputs)."""
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    Mx = np.eye(4)[:3] if M is None else np.asarray(M, dtype=np.float64)[:3, :4]
-    W = P @ Mx[:, :3].T + Mx[:, 3]
-    u = (W - grid.origin) / grid.spacing
-    node = np.floor(np.clip(u, 0, grid.shape - 1) + 0.5).astype(np.int64)
-    g = (node[:, 0] * grid.shape[1] + node[:, 1]) * grid.shape[2] + node[:, 2]
-    cand = grid.candidates(g)  # (K, 4, 3)
-    d2 = ((cand - u[:, None, :]) ** 2).sum(-1)
-    k = np.argmin(d2, axis=1)  # first of equals, as the kernel
-    best = cand[np.arange(len(P)), k]
-    return grid.origin + best * grid.spacing, np.sqrt(d2[np.arange(len(P)), k]) * grid.spacing
-
-
-@njit(inline="always")
-def _pack_lookup(rec, off, nx, ny, nz, ox, oy, oz, h, iq, wx, wy, wz):
-    """The grids' lookup rule on one grid of a pack (records from row ``off``, fine or lattice:
-    ``iq`` = 1 / a fine grid's record scale, :func:`hullcap.track.likelihood.record_scale`,
-    ignored by lattice records): the query's
-    nearest node (clamped to the grid), the nearest of that node's 4 candidates; returns
-    ``(x, y, z, d)``, that candidate (metres, the grid's frame) and its distance."""
-    ux = (wx - ox) / h
-    uy = (wy - oy) / h
-    uz = (wz - oz) / h
-    ix = int(np.floor(min(max(ux, 0.0), nx - 1.0) + 0.5))
-    iy = int(np.floor(min(max(uy, 0.0), ny - 1.0) + 0.5))
-    iz = int(np.floor(min(max(uz, 0.0), nz - 1.0) + 0.5))
-    g = off + (ix * ny + iy) * nz + iz
-    best = 1e300
-    bx, by, bz = 0.0, 0.0, 0.0
-    for t in range(4):
-        cx, cy, cz = _candidate(rec, g, t, iq)
-        d = (cx - ux) ** 2 + (cy - uy) ** 2 + (cz - uz) ** 2
-        if d < best:
-            best, bx, by, bz = d, cx, cy, cz
-    return ox + bx * h, oy + by * h, oz + bz * h, np.sqrt(best) * h
-
-
-@njit(cache=True, fastmath=False)
-def _grid_nearest_kernel(P, M, rec, origin, h, nx, ny, nz, out_p, out_d):
-    """For each row p of P (K, 3): u = (M[:, :3] p + M[:, 3] − origin) / h, its nearest node
-    (clamped to the grid), the nearest of that node's 4 candidates; out_p (K, 3) the candidate in
-    world metres (the grid's frame), out_d (K,) its distance to the mapped point."""
-    iq = 1.0 / _record_scale(nx, ny, nz)
-    for q in range(P.shape[0]):
-        x, y, z = P[q, 0], P[q, 1], P[q, 2]
-        wx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
-        wy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
-        wz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
-        out_p[q, 0], out_p[q, 1], out_p[q, 2], out_d[q] = _pack_lookup(
-            rec, 0, nx, ny, nz, origin[0], origin[1], origin[2], h, iq, wx, wy, wz)
-
-
-@njit(inline="always")
-def _nodes_of(wx, wy, wz, n, off, nx, ny, nz, ox, oy, oz, h, ux, uy, uz, g):
-    """:func:`_pack_lookup`'s first half for n query points (wx, wy, wz) in the grid's frame: grid
-    units (ux, uy, uz) and the nearest node's record row g (clamped to the grid). A loop of its
-    own, so that LLVM vectorizes it."""
-    for k in range(n):
-        a = (wx[k] - ox) / h
-        b = (wy[k] - oy) / h
-        c = (wz[k] - oz) / h
-        ux[k], uy[k], uz[k] = a, b, c
-        ix = np.int64(np.floor(min(max(a, 0.0), nx - 1.0) + 0.5))
-        iy = np.int64(np.floor(min(max(b, 0.0), ny - 1.0) + 0.5))
-        iz = np.int64(np.floor(min(max(c, 0.0), nz - 1.0) + 0.5))
-        g[k] = off + (ix * ny + iy) * nz + iz
-
-
-@njit(inline="always")
-def _nearest_of(rec, n, ux, uy, uz, g, iq, ox, oy, oz, h, bx_out, by_out, bz_out, d_out):
-    """:func:`_pack_lookup`'s second half for n points from :func:`_nodes_of`: the nearest of
-    each node's 4 candidates (metres, the grid's frame) and its distance; the record format is
-    tested once per call, not per candidate."""
-    lattice = rec.shape[1] == _LREC
-    for k in range(n):
-        best = 1e300
-        bx, by, bz = 0.0, 0.0, 0.0
-        for t in range(4):
-            if lattice:
-                w = rec[g[k], t]
-                cx, cy, cz = np.float64(w & _M10), np.float64((w >> _S10) & _M10), np.float64((w >> _S20) & _M10)
-            else:
-                cx, cy, cz = _candidate(rec, g[k], t, iq)
-            d = (cx - ux[k]) ** 2 + (cy - uy[k]) ** 2 + (cz - uz[k]) ** 2
-            if d < best:
-                best, bx, by, bz = d, cx, cy, cz
-        bx_out[k], by_out[k], bz_out[k], d_out[k] = ox + bx * h, oy + by * h, oz + bz * h, np.sqrt(best) * h
 
 
 @njit(parallel=True, cache=True)
@@ -179,14 +73,16 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
     """:meth:`SegmentICP.register_reference`'s loop for all active segments at once:
     T (S, 4, 4) updated in place; A / Q the template / target query points by
     segment (start offsets a_start / q_start); ga_* the target grids (world), gb_* the template
-    grids (rest frames), as packed by the likelihood. Parallel over the segments: 3.2 ms a
-    call on two threads against 6.1 ms on one (the walk benchmark's frame), for a few seconds
-    more compilation on a fresh machine (cached after). The pairs are kept as coordinate rows
-    (3, n) and each lookup runs as two loops (:func:`_nodes_of`, :func:`_nearest_of`): the same
-    numbers as one :func:`_pack_lookup` a point, in 0.55-0.75x the time (a walk frame's 15
-    segments, one thread, interleaved min and median of 41 calls)."""
+    grids (rest frames), as packed by the likelihood. Parallel over the segments. The pairs are
+    kept as coordinate rows (3, n) and each lookup runs as two loops
+    (:func:`hullcap.spatial.lookup.nodes_of`, :func:`~hullcap.spatial.lookup.nearest_of`): the
+    same numbers as one :func:`~hullcap.spatial.lookup.pack_lookup` a point, faster (timings:
+    docs/design-notes/geometry.md). Kabsch is written out here (numba cannot call
+    :func:`hullcap.rigid.kabsch`); :meth:`SegmentICP.register_reference` calls it and is tested
+    against this kernel. One kernel of 99 lines: the pairing, trimming and solve share the
+    per-segment scratch arrays of one parallel iteration."""
     S = T.shape[0]
-    iqa, iqb = _inv_scales(ga_shape), _inv_scales(gb_shape)
+    iqa, iqb = inverse_scales(ga_shape), inverse_scales(gb_shape)
     for s in prange(S):
         if not active[s]:
             continue
@@ -214,9 +110,9 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
                 w[0, j] = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
                 w[1, j] = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
                 w[2, j] = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
-            _nodes_of(w[0], w[1], w[2], na, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2],
+            nodes_of(w[0], w[1], w[2], na, ga_off[s], ga_shape[s, 0], ga_shape[s, 1], ga_shape[s, 2],
                       ga_origin[s, 0], ga_origin[s, 1], ga_origin[s, 2], ga_h[s], u[0], u[1], u[2], g)
-            _nearest_of(ga_rec, na, u[0], u[1], u[2], g, iqa[s], ga_origin[s, 0], ga_origin[s, 1],
+            nearest_of(ga_rec, na, u[0], u[1], u[2], g, iqa[s], ga_origin[s, 0], ga_origin[s, 1],
                         ga_origin[s, 2], ga_h[s], dst[0], dst[1], dst[2], d)
             for j in range(nq):
                 # into the rest frame: Mᵀ (q − t)
@@ -224,9 +120,9 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
                 w[0, j] = M[0, 0] * vx + M[1, 0] * vy + M[2, 0] * vz
                 w[1, j] = M[0, 1] * vx + M[1, 1] * vy + M[2, 1] * vz
                 w[2, j] = M[0, 2] * vx + M[1, 2] * vy + M[2, 2] * vz
-            _nodes_of(w[0], w[1], w[2], nq, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2],
+            nodes_of(w[0], w[1], w[2], nq, gb_off[s], gb_shape[s, 0], gb_shape[s, 1], gb_shape[s, 2],
                       gb_origin[s, 0], gb_origin[s, 1], gb_origin[s, 2], gb_h[s], u[0], u[1], u[2], g)
-            _nearest_of(gb_rec, nq, u[0], u[1], u[2], g, iqb[s], gb_origin[s, 0], gb_origin[s, 1],
+            nearest_of(gb_rec, nq, u[0], u[1], u[2], g, iqb[s], gb_origin[s, 0], gb_origin[s, 1],
                         gb_origin[s, 2], gb_h[s], src[0, na:], src[1, na:], src[2, na:], d[na:])
             tau = max(min_reject, reject_factor * np.median(d))
             m = 0
@@ -274,34 +170,6 @@ def _register_kernel(T, active, A, a_start, Q, q_start, ga_rec, ga_off, ga_shape
 
 
 # --------------------------------------------------------------------------- small geometry
-
-def kabsch_weighted(A: np.ndarray, B: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-    """The rigid transform (4, 4) minimizing ``Σ w_i |R a_i + t − b_i|²`` (A, B (K, 3), w (K,))."""
-    A = np.asarray(A, dtype=np.float64)
-    B = np.asarray(B, dtype=np.float64)
-    w = np.ones(len(A)) if w is None else np.asarray(w, dtype=np.float64)
-    ws = float(w.sum())
-    if len(A) < 3 or ws <= 0:
-        raise HullcapError("kabsch: at least 3 weighted point pairs are needed")
-    ca = (w @ A) / ws
-    cb = (w @ B) / ws
-    H = ((A - ca) * w[:, None]).T @ (B - cb)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ D @ U.T
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = cb - R @ ca
-    return T
-
-
-def _rigid_inv(T: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
-
 
 @lru_cache(maxsize=4096)
 def _spread(n: int, k: int) -> np.ndarray:
@@ -401,7 +269,7 @@ class SegmentICP:
         (K, 3), distance (K,), kept fraction)."""
         A = self.tpl_query[s]
         b_near, d1 = grid_nearest(likelihood.target_grids[s], A, T)
-        a_near, d2 = grid_nearest(likelihood.template_grids[s], tq_s, _rigid_inv(T))
+        a_near, d2 = grid_nearest(likelihood.template_grids[s], tq_s, rigid_inverse(T))
         src = np.concatenate([A, a_near])
         dst = np.concatenate([b_near, tq_s])
         d = np.concatenate([d1, d2])
@@ -429,7 +297,7 @@ class SegmentICP:
         rms = np.full(S, np.nan)
         inl = np.full(S, np.nan)
         iters = np.zeros(S, np.int64)
-        ga, gb = likelihood._ga, likelihood._gb
+        ga, gb = likelihood.target_pack, likelihood.template_pack
         _register_kernel(T, active, self._A, self._a_start, np.ascontiguousarray(Q, dtype=np.float64), q_start,
                          ga.records, ga.offset, ga.shape, ga.origin, ga.spacing,
                          gb.records, gb.offset, gb.shape, gb.origin, gb.spacing,
@@ -456,7 +324,7 @@ class SegmentICP:
                 src, dst, d, frac = self._pairs(s, T[s], likelihood, tq[s])
                 if len(src) < 3:
                     break
-                Tn = kabsch_weighted(src, dst)
+                Tn = kabsch(src, dst)
                 rms[s], inl[s] = float(np.sqrt(np.mean(d ** 2))), frac
                 move = np.abs(A @ (Tn[:3, :3] - T[s, :3, :3]).T + (Tn[:3, 3] - T[s, :3, 3])).max()
                 T[s] = Tn

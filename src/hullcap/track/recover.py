@@ -35,7 +35,7 @@ dance 16.5 either way, at 2.6 against 2.1 frames/s on the dance). At the true po
 terms are a few centimetres, and the trigger fires on the template's own segmentation errors
 too; the acceptance rules keep those frames as they were.
 
-:func:`limb_scores_numpy` is the plain numpy twin of the numba score kernel (tests).
+:func:`score_reference` is the plain numpy twin of the numba score kernel (tests).
 """
 
 from __future__ import annotations
@@ -46,11 +46,12 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import HullcapError
+from ..spatial.grid import GridPack
+from ..spatial.lookup import pack_lookup
+from ..spatial.records import inverse_scales
 from .confidence import UNEXPLAINED_M
-from .icp import _pack_lookup
-from .likelihood import _GridPack, _inv_scales
 
-__all__ = ["LIMBS", "LimbRecovery", "RecoveryOptions", "limb_scores_numpy"]
+__all__ = ["LIMBS", "LimbRecovery", "RecoveryOptions", "score_reference"]
 
 #: The chains searched as one limb, proximal first.
 LIMBS = (("left_arm", ("left_upper_arm", "left_forearm", "left_hand")),
@@ -109,12 +110,12 @@ def _score_kernel(T, seg, P, field, origin, vs, U, cap, segs, rec, off, shape, g
     """out[n] = mean over the limb's segments s of mean_{i: seg[i] = s} min(outside(T[n, s] P[i]), cap)
     + mean_u min(min_{s in segs} |T[n, s]⁻¹ u − nearest core point of s|, cap), the second term's
     nearest points from the core points' rest-frame candidate grids (rec, off, shape, g_origin,
-    g_h: one per segment, indexed by segment; fine or lattice records, :func:`_pack_lookup`)."""
+    g_h: one per segment, indexed by segment; fine or lattice records, :func:`pack_lookup`)."""
     N = T.shape[0]
     m = P.shape[0]
     nu = U.shape[0]
     S = T.shape[1]
-    iq = _inv_scales(shape)
+    iq = inverse_scales(shape)
     for n in prange(N):
         osum = np.zeros(S)
         ocnt = np.zeros(S)
@@ -141,13 +142,13 @@ def _score_kernel(T, seg, P, field, origin, vs, U, cap, segs, rec, off, shape, g
                 x = T[n, s, 0, 0] * ax + T[n, s, 1, 0] * ay + T[n, s, 2, 0] * az
                 y = T[n, s, 0, 1] * ax + T[n, s, 1, 1] * ay + T[n, s, 2, 1] * az
                 z = T[n, s, 0, 2] * ax + T[n, s, 1, 2] * ay + T[n, s, 2, 2] * az
-                best = min(best, _pack_lookup(rec, off[s], shape[s, 0], shape[s, 1], shape[s, 2], g_origin[s, 0],
+                best = min(best, pack_lookup(rec, off[s], shape[s, 0], shape[s, 1], shape[s, 2], g_origin[s, 0],
                                               g_origin[s, 1], g_origin[s, 2], g_h[s], iq[s], x, y, z)[3])
             c += best
         out[n] = o / k + (c / nu if nu > 0 else 0.0)
 
 
-def limb_scores_numpy(T, seg, P, field, origin, vs, U, cap, grids=None) -> np.ndarray:
+def score_reference(T, seg, P, field, origin, vs, U, cap, grids=None) -> np.ndarray:
     """Plain numpy twin of the score kernel: T (N, S, 4, 4), seg (m,) segment of each core point
     P (m, 3) (rest frame), field (X, Y, Z) outside distance m on voxels of size ``vs`` from
     ``origin``, U (u, 3) hull points; returns (N,) metres. ``grids``: {segment: KnnGrid of its
@@ -232,7 +233,7 @@ class LimbRecovery:
             dofs = np.concatenate([sk.segment_dofs(s) for s in segs])
             # the coverage term's nearest core points: rest-frame candidate grids reaching the cap
             # (beyond it every distance is capped anyway), in place of |U| x |P| distances
-            pack = _GridPack([(P[seg == s], self.options.grid_spacing, self.options.cap)
+            pack = GridPack([(P[seg == s], self.options.grid_spacing, self.options.cap)
                               if np.any(seg == s) else None for s in range(len(names))])
             self.limbs.append({"name": limb, "segments": np.array(segs), "dofs": dofs,
                                "P": np.ascontiguousarray(P, dtype=np.float64), "seg": seg.astype(np.int64),
