@@ -49,7 +49,7 @@ def main() -> None:
 
     for n in (1, 100, 1000):
         chi = random_chi(n)
-        for impl, f in (("numba", sk.fk), ("numpy", sk.fk_numpy)):
+        for impl, f in (("numba", sk.fk), ("numpy", sk.fk_reference)):
             t = median_time(lambda: f(chi), args.repeat)
             print(json.dumps({"bench": "fk", "impl": impl, "particles": n, "us": round(t * 1e6, 1),
                               "us_per_particle": round(t * 1e6 / n, 3)}))

@@ -9,7 +9,9 @@ import pytest
 from scipy.linalg import expm
 
 from hullcap.errors import HullcapError
-from hullcap.skeleton import Skeleton, _tait_bryan, load_spec
+from hullcap.skeleton import Skeleton
+from hullcap.skeleton.geometry import tait_bryan
+from hullcap.skeleton_spec import load_spec
 
 # A simple standing human (metres, x subject's right, y forward, z up): pelvis at 1 m, arms
 # hanging slightly forward of the shoulders, straight legs, feet pointing forward.
@@ -160,7 +162,7 @@ def test_segment_points_rest(sk):
 @pytest.mark.parametrize("which", ["sk", "body_sk"])
 def test_zero_pose_is_the_rest_configuration(which, request):
     s = request.getfixturevalue(which)
-    for fk in (s.fk, s.fk_numpy):
+    for fk in (s.fk, s.fk_reference):
         T, P = fk(np.zeros(42))
         assert T.shape == (15, 4, 4) and P.shape == (20, 3)
         np.testing.assert_array_equal(P, s.rest_points)
@@ -338,7 +340,7 @@ def test_numba_fk_matches_numpy_and_batches(sk):
     rng = np.random.default_rng(4)
     chi = random_chi(sk, rng, 300)
     T, P = sk.fk(chi)
-    Tn, Pn = sk.fk_numpy(chi)
+    Tn, Pn = sk.fk_reference(chi)
     assert T.shape == (300, 15, 4, 4) and P.shape == (300, 20, 3)
     np.testing.assert_allclose(T, Tn, atol=1e-12)
     np.testing.assert_allclose(P, Pn, atol=1e-12)
@@ -384,7 +386,7 @@ def test_clip_kernel_matches_numpy(sk):
     X = rng.uniform(-4 * np.pi, 4 * np.pi, (500, 42))
     X[:50] = np.where(rng.random((50, 42)) < 0.5, sk.lower, sk.upper)
     X[50, 7] = np.nan
-    got, ref = sk.clip(X), sk.clip_numpy(X)
+    got, ref = sk.clip(X), sk.clip_reference(X)
     assert np.array_equal(got, ref, equal_nan=True)
     assert np.array_equal(sk.clip(X[3]), ref[3]) and sk.clip(X[3]).shape == (42,)
     assert np.array_equal(sk.clip(X[:12].reshape(3, 4, 42)), ref[:12].reshape(3, 4, 42))
@@ -418,7 +420,7 @@ def test_tait_bryan_decomposition_all_orders():
             ang = rng.uniform(-np.pi, np.pi, 3)
             ang[1] = rng.uniform(-np.pi / 2, np.pi / 2)
             R = rodrigues(E[seq[0]], ang[0]) @ rodrigues(E[seq[1]], ang[1]) @ rodrigues(E[seq[2]], ang[2])
-            got = _tait_bryan(R, seq)
+            got = tait_bryan(R, seq)
             R2 = rodrigues(E[seq[0]], got[0]) @ rodrigues(E[seq[1]], got[1]) @ rodrigues(E[seq[2]], got[2])
             np.testing.assert_allclose(R2, R, atol=1e-10)
 
@@ -553,7 +555,8 @@ def test_untwist_moves_the_elbows_twist_into_the_shoulders(body_sk):
     were, the elbow's twist about that bone is then zero, and a second call changes nothing."""
     from scipy.spatial.transform import Rotation
 
-    from hullcap.skeleton import HINGE_SEGMENTS, _wrap
+    from hullcap.rigid import wrap_angle
+    from hullcap.skeleton import HINGE_SEGMENTS
 
     s = body_sk
     rng = np.random.default_rng(5)
@@ -578,8 +581,8 @@ def test_untwist_moves_the_elbows_twist_into_the_shoulders(body_sk):
             return 2 * np.arctan2(q[:, :3] @ b, q[:, 3])
 
         changed = np.any(out[:, s.segment_dofs(k)] != chi[:, s.segment_dofs(k)], axis=1)
-        assert changed.sum() > 10 and np.abs(_wrap(twist(R1)[changed])).max() < 1e-9
-        moved += int((np.abs(_wrap(twist(R0))) > np.deg2rad(5)).sum())
+        assert changed.sum() > 10 and np.abs(wrap_angle(twist(R1)[changed])).max() < 1e-9
+        moved += int((np.abs(wrap_angle(twist(R0))) > np.deg2rad(5)).sum())
     assert moved > 20  # the random poses did twist their elbows
     # most poses are untwisted (the rest would leave a limit: kept as they were)
     assert np.any(out != chi, axis=1).mean() > 0.5

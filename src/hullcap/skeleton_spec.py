@@ -21,7 +21,7 @@ from .io_utils import read_json
 @lru_cache(maxsize=None)
 def _packaged() -> dict:
     spec = json.loads(resources.files("hullcap.data").joinpath("skeleton.json").read_text())
-    _validate_spec(spec, "packaged skeleton.json")
+    validate_spec(spec, "packaged skeleton.json")
     return spec
 
 
@@ -36,11 +36,11 @@ def load_spec(path: str | Path | None = None) -> dict:
         return copy.deepcopy(_packaged())
     where = str(path)
     spec = read_json(path, "skeleton spec")
-    _validate_spec(spec, where)
+    validate_spec(spec, where)
     return spec
 
 
-def _validate_spec(spec: dict, where: str) -> None:
+def validate_spec(spec: dict, where: str) -> None:
     def fail(msg: str):
         raise HullcapError(f"skeleton spec {where}: {msg}")
 
