@@ -41,6 +41,20 @@ def load_spec(path: str | Path | None = None) -> dict:
 
 
 def validate_spec(spec: dict, where: str) -> None:
+    """Check a parsed skeleton spec (the rules :func:`load_spec` names).
+
+    Parameters
+    ----------
+    spec : dict
+        The parsed spec.
+    where : str
+        What to name it in error messages (a path, ``"<dict>"``).
+
+    Raises
+    ------
+    HullcapError
+        The first problem found.
+    """
     def fail(msg: str):
         raise HullcapError(f"skeleton spec {where}: {msg}")
 

@@ -46,21 +46,43 @@ def off_lattice(P, lo, h):
 class KnnGrid:
     """The ``K`` (4) nearest points of every node of a grid around a point set.
 
-    ``points`` (M ≥ 1, 3) metres; ``spacing`` metres between nodes; ``margin`` metres the grid
-    reaches beyond the points' bounding box. Attributes: ``origin`` (3,) metres (node (0, 0, 0), on
-    the lattice of spacing ``spacing`` through the first point), ``spacing``, ``shape`` (3,) node
-    counts (each ≥ 2), ``records`` (X·Y·Z, W) uint32: row ``(i·Y + j)·Z + l`` holds the node's 4
-    nearest points in grid units ``(p − origin) / spacing`` (:meth:`candidates` decodes them),
-    nearest first (a set of fewer than 4 points repeats its nearest). Points on the node lattice
+    Parameters
+    ----------
+    points : (M, 3) ndarray
+        The point set, metres (M ≥ 1).
+    spacing : float
+        Metres between nodes.
+    margin : float
+        Metres the grid reaches beyond the points' bounding box.
+    records : (X·Y·Z, W) uint32 ndarray, optional
+        Array to fill (a slice of a pack of grids; its W chooses the format, lattice only for a
+        set on the lattice).
+
+    Attributes
+    ----------
+    origin : (3,) ndarray
+        Node (0, 0, 0), metres, on the lattice of spacing ``spacing`` through the first point.
+    spacing : float
+        Metres.
+    shape : (3,) ndarray of int
+        Node counts (each ≥ 2).
+    records : (X·Y·Z, W) uint32 ndarray
+        Row ``(i·Y + j)·Z + l`` holds the node's 4 nearest points in grid units
+        ``(p − origin) / spacing`` (:meth:`candidates` decodes them), nearest first (a set of
+        fewer than 4 points repeats its nearest).
+    scale : float
+        Record units per grid unit (1 for lattice records).
+
+    Notes
+    ----- Points on the node lattice
     (voxel centres) in a grid of up to 1024 nodes an axis get *lattice* records (W = 4, 16 bytes:
     integer node coordinates, ``scale`` 1); other sets *fine* records (W = 8, 32 bytes: uint16
-    counts of 1/``scale`` grid units, :func:`store_record`; ``scale`` :func:`record_scale`, 1024 for
+    counts of 1/``scale`` grid units, :func:`~hullcap.spatial.records.store_record`; ``scale``
+    :func:`~hullcap.spatial.records.record_scale`, 1024 for
     grids of up to 64 nodes an axis, halved for each doubling beyond). A set of more than 256
     points all on the node lattice is a *solid* (:func:`solid_records`): a node that is one of
     the points holds itself 4 times (the exact answer for every query nearest to it), any other
     node its nearest point and the nearest of its face neighbours' nearest points.
-    ``records``: optional (X·Y·Z, W) uint32 array to fill (a slice of a pack of grids; its W
-    chooses the format, lattice only for a set on the lattice).
     """
 
     def __init__(self, points, spacing: float = DEFAULT_SPACING, margin: float = DEFAULT_MARGIN, *,
@@ -154,9 +176,31 @@ class KnnGrid:
 
 
 class GridPack:
-    """The segments' grids built into one record array for the kernel: ``sets[s]`` is
-    ``(points, spacing, margin)`` or None (a segment that is never looked up); ``lattice``:
-    lattice records where every grid can hold them (False: fine records always)."""
+    """The segments' grids built into one record array, the form the lookup kernels take.
+
+    Parameters
+    ----------
+    sets : list
+        Per segment ``(points (M, 3) metres, spacing m, margin m)``, or None (a segment that is
+        never looked up).
+    spare : (n, W) uint32 ndarray, optional
+        A record array no longer in use (the last frame's :attr:`buffer`), reused when large
+        enough.
+    lattice : bool
+        Lattice records where every grid can hold them (False: fine records always).
+
+    Attributes
+    ----------
+    grids : list of KnnGrid or None
+        Per segment its grid (a view of :attr:`records`).
+    records, flat : uint32 ndarray
+        All records (nodes, W) and the same flat; :attr:`buffer` the whole allocation.
+    words : int
+        The record format's width (8 fine, 4 lattice).
+    offset, shape, origin, spacing : ndarray
+        Per segment its first record row (S,), node counts (S, 3), origin (S, 3) metres,
+        spacing (S,) metres (placeholders for segments without a grid).
+    """
 
     def __init__(self, sets: list, spare: np.ndarray | None = None, lattice: bool = True):
         # spare: a record array no longer in use (the last frame's); reused when large enough,

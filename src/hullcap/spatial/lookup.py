@@ -18,9 +18,24 @@ __all__ = ["grid_nearest", "grid_nearest_reference", "nearest_of", "nodes_of", "
 
 
 def grid_nearest(grid, points: np.ndarray, M: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest candidate of a :class:`~hullcap.track.likelihood.KnnGrid` for points (K, 3) first
-    mapped by the rigid ``M`` (3, 4) or (4, 4) (None: identity). Returns ``(nearest (K, 3) metres
-    in the grid's frame, distance (K,) metres)`` (numba; :func:`grid_nearest_reference` the twin)."""
+    """The nearest candidate of each point in a grid (numba; :func:`grid_nearest_reference` the twin).
+
+    Parameters
+    ----------
+    grid : hullcap.spatial.grid.KnnGrid
+        The grid (its frame: metres).
+    points : (K, 3) ndarray
+        Query points, metres, first mapped by ``M``.
+    M : (3, 4) or (4, 4) ndarray, optional
+        Rigid map into the grid's frame (None: identity).
+
+    Returns
+    -------
+    nearest : (K, 3) ndarray
+        The candidate found for each point, metres in the grid's frame.
+    distance : (K,) ndarray
+        Its distance to the mapped point, metres.
+    """
     P = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
     Mx = np.eye(4)[:3] if M is None else np.ascontiguousarray(np.asarray(M, dtype=np.float64)[:3, :4])
     out_p = np.empty((len(P), 3))
@@ -32,7 +47,24 @@ def grid_nearest(grid, points: np.ndarray, M: np.ndarray | None = None) -> tuple
 
 
 def grid_nearest_reference(grid, points: np.ndarray, M: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Plain numpy twin of :func:`grid_nearest` (same inputs and outputs)."""
+    """Plain numpy twin of :func:`grid_nearest` (the tests' reference).
+
+    Parameters
+    ----------
+    grid : hullcap.spatial.grid.KnnGrid
+        The grid.
+    points : (K, 3) ndarray
+        Query points, metres.
+    M : (3, 4) or (4, 4) ndarray, optional
+        Rigid map into the grid's frame (None: identity).
+
+    Returns
+    -------
+    nearest : (K, 3) ndarray
+        Metres in the grid's frame (the first of equally near candidates, as the kernel).
+    distance : (K,) ndarray
+        Metres.
+    """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     Mx = np.eye(4)[:3] if M is None else np.asarray(M, dtype=np.float64)[:3, :4]
     W = P @ Mx[:, :3].T + Mx[:, 3]

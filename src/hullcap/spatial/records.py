@@ -43,8 +43,7 @@ SHIFT16 = np.uint32(16)
 def node_record_scale(nx, ny, nz):
     """Record units per grid unit of a grid of nx × ny × nz nodes: the largest power of two up
     to 1024 at which its farthest node (every candidate lies in the grid) still fits a uint16.
-    Integers (the nodes of a solid) are exact; other points are rounded to 1/q grid units
-    (0.02 mm on a 2 cm grid of up to 64 nodes an axis)."""
+    Integers (the nodes of a solid) are exact; other points are rounded to 1/q grid units."""
     m = max(max(nx, ny), nz) - 1
     q = 1024.0
     while q * m > 65535.0:
@@ -105,13 +104,36 @@ def inverse_scales(shape):
 
 
 def record_scale(shape) -> float:
-    """:func:`node_record_scale` of a grid shape (3,), in Python."""
+    """Record units per grid unit of a grid's fine records (:func:`node_record_scale`, in Python).
+
+    Parameters
+    ----------
+    shape : (3,) array_like of int
+        Node counts of the grid.
+
+    Returns
+    -------
+    float
+        A power of two, at most 1024.
+    """
     return float(node_record_scale(int(shape[0]), int(shape[1]), int(shape[2])))
 
 
 def decode_records(records: np.ndarray, scale: float) -> np.ndarray:
-    """Candidates (n, 4, 3) float64 grid units of records (n, 8) (fine, at ``scale``) or (n, 4)
-    (lattice) uint32 (the numpy twins' view)."""
+    """The candidates stored in records (the numpy twins' view of them).
+
+    Parameters
+    ----------
+    records : (n, 8) or (n, 4) uint32 ndarray
+        Fine or lattice records.
+    scale : float
+        The fine records' :func:`record_scale` (ignored by lattice records).
+
+    Returns
+    -------
+    (n, 4, 3) float64 ndarray
+        Each record's 4 candidates, grid units.
+    """
     r = np.asarray(records)
     if r.shape[1] == LATTICE_WORDS:
         return np.stack([r & 1023, (r >> 10) & 1023, (r >> 20) & 1023], axis=-1).astype(np.float64)
@@ -127,9 +149,21 @@ def fine_word(a, b, q):
 
 
 def aligned_records(n: int, zero: bool = True, words: int = FINE_WORDS) -> np.ndarray:
-    """(n, words) uint32 records (8: fine, 4: lattice) whose rows start on their own size's
-    boundaries (no record straddles a cache line), zeroed unless ``zero`` is False (records that
-    the builders overwrite whole)."""
+    """Record memory whose rows start on their own size's boundaries (no record straddles a cache line).
+
+    Parameters
+    ----------
+    n : int
+        Records (nodes).
+    zero : bool
+        Zero them (False: records that the builders overwrite whole).
+    words : int
+        ``FINE_WORDS`` (8) or ``LATTICE_WORDS`` (4).
+
+    Returns
+    -------
+    (n, words) uint32 ndarray
+    """
     raw = (np.zeros if zero else np.empty)(n * words + 16, np.uint32)
     shift = (-raw.ctypes.data % 64) // 4
     return raw[shift:shift + n * words].reshape(n, words)

@@ -48,8 +48,8 @@ def solid_records(occ, fw, k, rec):
     occupied node holds itself (the exact answer for every query in its cell); any other node
     the ``k`` nearest (to it) distinct nearest-occupied-nodes of itself and its 6 face
     neighbours (−x, +x, −y, +y, −z, +z, in that order; where the nearest point changes inside a
-    node's cell, it is usually one of those: the 26 neighbours measured only 0.1-0.3 % more exact
-    lookups for ~4x the build time). One comparison per neighbour (keys, not coordinate triples),
+    node's cell, it is usually one of those: the 26 neighbours gain little for several times the
+    build time, docs/design-notes/geometry.md). One comparison per neighbour (keys, not coordinate triples),
     the bounds tests per row, and most nodes (every neighbour's nearest its own) write their
     record without a selection."""
     nx, ny, nz = occ.shape
@@ -135,9 +135,8 @@ def solid_pack_kernel(P, start, lo, h, shape, offset, order, bin_start, k, rec):
     grid origin ``lo[t]``, spacing ``h[t]``, ``shape[t]``, records from row ``offset[t]``) is
     built by :func:`solid_from_points`; the bins ``order[bin_start[b]:bin_start[b + 1]]`` (sets
     balanced by node count) run side by side, one per thread: one barrier for the whole pack
-    instead of one per volume, and no extra threads beside numba's (measured against a thread
-    pool of the same builds: 21 against 24 ms a pack alone, 42 against 40 ms beside a busy
-    process)."""
+    instead of one per volume, and no extra threads beside numba's (against a thread pool:
+    docs/design-notes/geometry.md)."""
     for b in prange(len(bin_start) - 1):
         for e in range(bin_start[b], bin_start[b + 1]):
             t = order[e]

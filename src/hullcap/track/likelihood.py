@@ -139,14 +139,39 @@ def _check_transforms(T, n_segments: int) -> np.ndarray:
 def reference_distances(T, tpl_points, tpl_labels, tgt_points, tgt_labels, c1: float = C1, c2: float = C2,
                         *, tpl_dense=None, tgt_dense=None, n_segments: int = N_SEGMENTS
                         ) -> tuple[np.ndarray, np.ndarray]:
-    """Brute-force eqs. 5–7 with exact nearest-neighbour queries: ``(D (N,), Dst (N, S))`` metres.
+    """Brute-force eqs. 5–7 with exact nearest-neighbour queries (k-d trees): the ground truth.
 
-    T: (N, S, 4, 4) rigid transforms, template point ``p`` of segment ``s`` posed at ``T[n, s] @ p``;
-    tpl_points (M1, 3) rest-pose template sample, tpl_labels (M1,) in 0..S-1; tgt_points (M2, 3),
-    tgt_labels (M2,) the frame's labelled sample. ``tpl_dense`` / ``tgt_dense``: optional
-    ``(points (K, 3), labels (K,))`` dense sets the nearest-point searches then run against (the
-    counts and averages stay over the samples). ``min_i |T p_i − v_j|`` is computed as
-    ``min_i |p_i − T⁻¹ v_j|`` (the same number for a rigid T).
+    Parameters
+    ----------
+    T : (N, S, 4, 4) ndarray
+        Rigid transforms; template point ``p`` of segment ``s`` is posed at ``T[n, s] @ p``.
+    tpl_points, tpl_labels : (M1, 3) ndarray, (M1,) int ndarray
+        Rest-pose template sample, metres, and its segments in 0..S-1.
+    tgt_points, tgt_labels : (M2, 3) ndarray, (M2,) int ndarray
+        The frame's labelled sample.
+    c1, c2 : float
+        Eq. 6's constants (metres, unitless).
+    tpl_dense, tgt_dense : tuple, optional
+        ``(points (K, 3), labels (K,))`` dense sets the nearest-point searches run against (the
+        counts and averages stay over the samples).
+    n_segments : int
+        S.
+
+    Returns
+    -------
+    D : (N,) ndarray
+        Eq. 7, metres.
+    Dst : (N, S) ndarray
+        Eq. 5 per segment, metres.
+
+    Notes
+    -----
+    ``min_i |T p_i − v_j|`` is computed as ``min_i |p_i − T⁻¹ v_j|`` (the same number for a
+    rigid T).
+
+    References
+    ----------
+    Paper section 5, eqs. 5–7 (/work/shared/PAPER.txt).
     """
     T = _check_transforms(T, n_segments)
     P1, L1 = _check_labelled(tpl_points, tpl_labels, "template sample", n_segments)
@@ -173,10 +198,25 @@ def reference_distances(T, tpl_points, tpl_labels, tgt_points, tgt_labels, c1: f
 
 
 def weights(D, beta: float = 1.0, *, normalize: bool = False) -> np.ndarray:
-    """Particle weights ``exp(−β D)`` (eq. 8) of distances ``D`` (N,) metres.
+    """Particle weights ``exp(−β D)`` (eq. 8).
 
-    With ``normalize`` they sum to 1, computed as ``exp(−β (D − min D))`` so that a large β (late
-    annealing layers) does not underflow every weight to zero.
+    Parameters
+    ----------
+    D : (N,) array_like
+        Distances, metres.
+    beta : float
+        β, per metre.
+    normalize : bool
+        Make them sum to 1, computed as ``exp(−β (D − min D))`` so that a large β (late
+        annealing layers) does not underflow every weight to zero.
+
+    Returns
+    -------
+    (N,) ndarray
+
+    References
+    ----------
+    Paper section 5, eq. 8.
     """
     D = np.asarray(D, dtype=np.float64)
     if not normalize:

@@ -23,17 +23,10 @@ held) on the score, with the self-intersection test; the result is kept when it 
 score to at most ``accept_ratio`` of the current pose's. The tracker then polishes a recovered
 pose with a labelled pass (:meth:`hullcap.track.pipeline.Tracker.step`).
 
-Measured (synthetic ring8 takes, 1 cm, clean masks, ground-truth init, five seeds each; the
-template with :func:`hullcap.template.limb_voxels_by_bones`): MPJPE of the 79-frame 07_01 walk
-22.3 mm mean (19.4-26.5) with recovery at triggers 0.10 / 0.01 against 29.1 (20.9-42.3) at 0.25
-/ 0.03, and 23.7 at 0.15 / 0.015; the 42-frame 09_11 run 24.9 mm (20.7-29.2), 27.3 and 28.1.
-Without recovery the same template gave 29.0, 61.3, 35.8 mm on the run's first three seeds (48.6
-on the walk's third). The lower triggers cost about 15 % of tracking speed (more frames are
-searched); not searching a triggered limb whose score is already below ``skip_below`` (0.03 m)
-won most of that back (walk 23.3 mm mean over the same seeds, run 22.3, the 300-frame 55_01
-dance 16.5 either way, at 2.6 against 2.1 frames/s on the dance). At the true pose the score's
-terms are a few centimetres, and the trigger fires on the template's own segmentation errors
-too; the acceptance rules keep those frames as they were.
+The triggers and ``skip_below`` were chosen on synthetic takes (MPJPE and speed with and
+without recovery: docs/design-notes/geometry.md). At the true pose the score's terms are a few
+centimetres, and the trigger fires on the template's own segmentation errors too; the
+acceptance rules keep those frames as they were.
 
 :func:`score_reference` is the plain numpy twin of the numba score kernel (tests).
 """
