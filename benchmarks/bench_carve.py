@@ -13,7 +13,7 @@ unseen="keep", automatic bounding box, blob removal). Prints one JSON line per m
 ``ms`` is the median wall-clock time of a whole ``carve`` call (mask tables, automatic box, carve,
 components) after a warm-up, ``cpu_ms`` the median process CPU time (the steadier figure on a
 machine shared with other jobs); ``stages_ms`` the median of each stage. ``dense_ms`` is
-``carve_dense_numpy`` of the same frame on the same grid in the same run (``--dense-repeat``
+``carve_reference`` of the same frame on the same grid in the same run (``--dense-repeat``
 runs, median), and ``same_voxels`` says whether both gave the same voxel set.
 """
 
@@ -27,7 +27,7 @@ import numba
 import numpy as np
 
 from hullcap.cameras import Camera
-from hullcap.carve import carve, carve_dense_numpy
+from hullcap.carve import carve, carve_reference
 
 
 def ring(n=8, size=1000, radius=3.5, f=1250.0):
@@ -110,7 +110,7 @@ def main(argv=None):
             hull, wall, cpu, _ = timed(run, args.repeat)
             if dense_ms is None and not args.no_dense:
                 reps = args.dense_repeat if vs >= 0.01 else 1
-                dense, dense_s, _, _ = timed(lambda: carve_dense_numpy(cams, masks, voxel_size=vs, bbox=hull.grid),
+                dense, dense_s, _, _ = timed(lambda: carve_reference(cams, masks, voxel_size=vs, bbox=hull.grid),
                                              reps)
                 dense_ms = dense_s * 1e3
                 same = bool(np.array_equal(dense.ijk, hull.ijk))

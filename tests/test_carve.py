@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hullcap.cameras import Camera
-from hullcap.carve import (Hull, bounding_box_from_cameras, carve, carve_dense_numpy, remove_small_components,
+from hullcap.carve import (Hull, bounding_box_from_cameras, carve, carve_reference, remove_small_components,
                            render_hull_masks, silhouette_coverage)
 from hullcap.errors import HullcapError, TakeError
 from hullcap.volume import VoxelGrid, grid_covering
@@ -179,7 +179,7 @@ def test_hierarchical_equals_dense_on_synthetic_scene(human_close, max_misses, u
     scene, cams, masks = human_close
     box = np.array([[-1.2, -1.0, -0.2], [1.2, 1.0, 2.1]])
     h = carve(cams, masks, voxel_size=vs, bbox=box, max_misses=max_misses, unseen=unseen, levels=levels)
-    d = carve_dense_numpy(cams, masks, voxel_size=vs, bbox=box, max_misses=max_misses, unseen=unseen)
+    d = carve_reference(cams, masks, voxel_size=vs, bbox=box, max_misses=max_misses, unseen=unseen)
     _same(h, d)
     assert h.n_voxels > 1000
     # the coarse levels did the work: far fewer single-voxel tests than voxels in the grid
@@ -208,7 +208,7 @@ def test_hierarchical_equals_dense_on_noisy_masks_strong_distortion():
     for max_misses, unseen in ((0, "keep"), (1, "carve"), (1, "keep")):
         kw = dict(voxel_size=0.027, bbox=box, max_misses=max_misses, unseen=unseen, min_views=3,
                   min_component_fraction=0.0)
-        _same(carve(cams, masks, **kw), carve_dense_numpy(cams, masks, **kw))
+        _same(carve(cams, masks, **kw), carve_reference(cams, masks, **kw))
 
 
 @pytest.mark.parametrize("tol", [1.0, 1.5, 2.3])
@@ -217,7 +217,7 @@ def test_tolerance_dilates_the_crop_as_the_image(tol):
     boxes, crops and tables as packing the dilated images, for silhouettes cut by the image
     border, specks, an empty mask and a one-pixel one; and the carve equals the dense reference's,
     which dilates whole images."""
-    from hullcap.carve import _MaskPack, dilate_masks
+    from hullcap.carve.masks import MaskPack, dilate_masks
 
     rng = np.random.default_rng(11)
     masks = []
@@ -235,10 +235,10 @@ def test_tolerance_dilates_the_crop_as_the_image(tol):
             m[:, 35] = True
             m[25, :] = True
         masks.append(m)
-    got, ref = _MaskPack(masks, tol), _MaskPack(dilate_masks(masks, tol))
+    got, ref = MaskPack(masks, tol), MaskPack(dilate_masks(masks, tol))
     for name in ("box", "crop_off", "sat_off", "crop", "sat"):
         np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
-    np.testing.assert_array_equal(_MaskPack(masks, 0.0).box, _MaskPack(masks).box)
+    np.testing.assert_array_equal(MaskPack(masks, 0.0).box, MaskPack(masks).box)
 
     scene = human_scene(0.05, 0.1)
     cams = [Camera.look_at(f"c{i}", [2.6 * np.cos(a), 2.6 * np.sin(a), 1.4], [0, 0, 0.9], f=150, width=160,
@@ -246,7 +246,7 @@ def test_tolerance_dilates_the_crop_as_the_image(tol):
     sil = [scene.render(c) ^ (rng.random((120, 160)) < 0.003) for c in cams]
     kw = dict(voxel_size=0.03, bbox=np.array([[-0.6, -0.6, -0.1], [0.6, 0.6, 1.9]]), tolerance_px=tol,
               min_component_fraction=0.0)
-    _same(carve(cams, sil, **kw), carve_dense_numpy(cams, sil, **kw))
+    _same(carve(cams, sil, **kw), carve_reference(cams, sil, **kw))
 
 
 def test_more_than_64_cameras_and_empty_masks():
@@ -257,7 +257,7 @@ def test_more_than_64_cameras_and_empty_masks():
     masks = [scene.render(c) for c in cams]
     kw = dict(voxel_size=0.05, bbox=BOX, max_misses=3)
     h = carve(cams, masks, **kw)
-    _same(h, carve_dense_numpy(cams, masks, **kw))
+    _same(h, carve_reference(cams, masks, **kw))
     assert h.n_voxels > 200
     empty = carve(cams, [np.zeros_like(m) for m in masks], **kw)
     assert empty.n_voxels == 0 and empty.dense().shape == tuple(empty.grid.shape)
@@ -311,7 +311,7 @@ def dancer(shared_data):
 def test_hierarchical_equals_dense_on_dancer(dancer, vs, max_misses):
     cams, masks = dancer
     h = carve(cams, masks, voxel_size=vs, max_misses=max_misses)
-    _same(h, carve_dense_numpy(cams, masks, voxel_size=vs, max_misses=max_misses, bbox=h.grid))
+    _same(h, carve_reference(cams, masks, voxel_size=vs, max_misses=max_misses, bbox=h.grid))
 
 
 # =========================================================================== quality

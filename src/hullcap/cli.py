@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("hullcap.demo", "render the embedded default take and run the pipeline on it"),
     "synth": ("hullcap.synth", "render a synthetic take (masks + ground truth) from a BVH clip"),
     "import": ("hullcap.importers", "import a real capture (INRIA-style P matrices + silhouettes, or videos + background) as a take"),
-    "carve": ("hullcap.carve", "visual hulls of a take's frames"),
+    "carve": ("hullcap.carve.cli", "visual hulls of a take's frames"),
     "template": ("hullcap.template", "build the segmented template from a take's first frame"),
     "track": ("hullcap.track.pipeline", "track the skeleton through a take"),
     "eval": ("hullcap.metrics", "compare a run against ground truth"),

@@ -16,7 +16,7 @@ from numba import njit
 
 from .errors import HullcapError
 
-__all__ = ["VoxelGrid", "grid_covering"]
+__all__ = ["VoxelGrid", "grid_covering", "row_bounds"]
 
 
 @dataclass
@@ -71,9 +71,6 @@ class VoxelGrid:
         axes = [self.origin[d] + (np.arange(self.shape[d]) + 0.5) * self.voxel_size for d in range(3)]
         return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
 
-    def to_dict(self) -> dict:
-        return {"origin": self.origin.tolist(), "voxel_size": self.voxel_size, "shape": self.shape.tolist()}
-
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, VoxelGrid):
             return NotImplemented
@@ -107,10 +104,20 @@ def grid_covering(box: np.ndarray, voxel_size: float, *, snap: bool = True) -> V
 
 
 @njit(cache=True, nogil=True)
-def _bounds(P):
-    """``(min (3,), max (3,))`` of the rows of P (N ≥ 1, 3), any number type, in one pass
-    (numpy's ``min(axis=0)`` and ``max(axis=0)`` of a walk frame's hull indices: 2.8 against
-    0.2 ms)."""
+def row_bounds(P):
+    """Per-column minimum and maximum of the rows of ``P``, in one pass (faster than numpy's
+    ``min(axis=0)`` and ``max(axis=0)``: docs/design-notes/carve.md).
+
+    Parameters
+    ----------
+    P : ndarray
+        (N, 3), N >= 1, any number type (voxel indices, points).
+
+    Returns
+    -------
+    lo, hi : ndarray
+        (3,) each, of ``P``'s type.
+    """
     lo = P[0].copy()
     hi = P[0].copy()
     for q in range(1, P.shape[0]):

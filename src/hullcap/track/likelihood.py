@@ -68,7 +68,7 @@ from scipy.spatial import cKDTree
 from ..distance import _feature_words
 from ..errors import HullcapError
 from ..labelling import label_runs
-from ..volume import _bounds
+from ..volume import row_bounds as _bounds
 
 __all__ = ["C1", "C2", "DEFAULT_MARGIN", "DEFAULT_SPACING", "DENSE_MARGIN", "K", "N_SEGMENTS", "KnnGrid",
            "Likelihood", "decode_records", "record_scale", "reference_distances", "weights"]

@@ -1,0 +1,59 @@
+"""Carving a take's frames into a folder of hull files (``hullcap carve``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .checks import check_take_rig
+from .frame import carve_frame
+from .options import DEFAULT_TOLERANCE_PX, CarveOptions
+
+__all__ = ["carve_take"]
+
+
+def carve_take(take_path, out, *, frames: str | None = None, progress: bool = False,
+               options: CarveOptions | None = None, **settings) -> list[Path]:
+    """Carve the selected frames of a take into ``out/<frame:06d>.npz`` (one
+    :class:`~hullcap.carve.hull.Hull` each, :func:`hullcap.carve.frame.carve_frame`).
+
+    Frames already written are not recomputed (a re-run resumes); each file is written atomically.
+
+    Parameters
+    ----------
+    take_path : str or Path
+        The take folder (docs/take-format.md).
+    out : str or Path
+        The output folder (:func:`hullcap.folders.check_output_folder`).
+    frames : str, optional
+        ``START:STOP`` of the take's frame numbers (default all).
+    progress : bool
+        Show a progress bar.
+    options : CarveOptions, optional
+        Default: ``CarveOptions(tolerance_px=DEFAULT_TOLERANCE_PX)``.
+    **settings
+        :class:`CarveOptions` fields that override ``options``.
+
+    Returns
+    -------
+    list of Path
+        The files of all selected frames.
+    """
+    from ..folders import check_output_folder
+    from ..take import open_take, parse_frames
+
+    opts = CarveOptions.resolve(options, settings, tolerance_px=DEFAULT_TOLERANCE_PX)
+    take = open_take(take_path)
+    out = check_output_folder(out, inputs=[take.root])
+    check_take_rig(take, opts.max_misses)
+    sel = parse_frames(frames, take.frames)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / f"{f:06d}.npz" for f in sel]
+    todo = [(f, p) for f, p in zip(sel, paths) if not p.is_file()]
+    it = todo
+    if progress and todo:
+        from rich.progress import track
+
+        it = track(todo, description="carving")
+    for f, p in it:
+        carve_frame(take, f, options=opts).save_npz(p)
+    return paths
