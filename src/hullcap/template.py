@@ -32,6 +32,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 
@@ -330,7 +331,7 @@ def _cropped_occupancy(hull) -> tuple[np.ndarray, np.ndarray]:
 def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, max_misses: int = 0,
                    joints=None, mesh=None, target_vertices: int = 15000, seed: int = 0,
                    segmentation: str = "auto", repair: bool = True, sample_rate: float = 0.02,
-                   carve_options: dict | None = None) -> Template:
+                   carve_options: Mapping | None = None) -> Template:
     """Build the segmented template of ``take`` (a :class:`hullcap.take.Take` or its folder).
 
     frame: take frame number (default the first); voxel_size m and max_misses: the carve's;
@@ -339,9 +340,10 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     frame) instead of the hull's; target_vertices: the hull mesh's size after decimation;
     seed: the auto-fit and the sample's randomness; segmentation: see :func:`segment_mesh`;
     repair: apply :func:`hullcap.labelling.repair_extremities` to the voxel labels;
-    carve_options: more :func:`hullcap.carve.carve` keywords (e.g. ``tolerance_px``).
+    carve_options: more :class:`hullcap.carve.CarveOptions` fields (e.g. ``{"tolerance_px": 1.0}``)
+    over the template's strict centre rule (``tolerance_px`` 0).
     """
-    from .carve import carve_frame
+    from .carve import CarveOptions, carve_frame
     from .labelling import label_voxels, repair_extremities
     from .mesh.surface import (
         is_closed_manifold,
@@ -360,8 +362,9 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
         raise HullcapError(f"{tk.root}: frame {frame} is not in the take ({tk.frames[0]}..{tk.frames[-1]})")
     # carve_frame leaves out cameras whose mask is declared missing and names empty silhouettes;
     # the template keeps the strict centre rule unless carve_options asks for a tolerance
-    hull = carve_frame(tk, frame, voxel_size=voxel_size, max_misses=max_misses,
-                       **{"tolerance_px": 0.0, **(carve_options or {})})
+    options = CarveOptions.resolve(None, carve_options, voxel_size=voxel_size, max_misses=max_misses,
+                                   tolerance_px=0.0)
+    hull = carve_frame(tk, frame, options=options)
     t_carve = time.perf_counter()
     # the joints first: given ones are checked against the hull, and a bad file fails before meshing
     points, joints_source = resolve_joints(joints, tk, frame, hull, seed=seed)
@@ -394,12 +397,12 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     counts = np.bincount(lab, minlength=S)
     if np.any(counts == 0):
         empty = [segment_names()[s] for s in np.flatnonzero(counts == 0)]
-        tol = (carve_options or {}).get("tolerance_px", 0.0)
+        tol = options.tolerance_px
         raise HullcapError(f"{tk.root} frame {frame}: no hull voxel took the labels {empty}; check the joints "
                            f"against the hull, and if a thin part (a hand, a foot) is missing from the hull "
                            f"itself, the calibration may be off by more than the carving tolerance ({tol} px): "
                            f"raise it (run.tolerance_px in the config, --tolerance-px for hullcap track)")
-    _warn_lopsided(counts, f"{tk.root} frame {frame}", (carve_options or {}).get("tolerance_px", 0.0))
+    _warn_lopsided(counts, f"{tk.root} frame {frame}", options.tolerance_px)
     rng = np.random.default_rng(seed)
     sample = octree_sample(hull.ijk, lab, rng, rate=sample_rate, n_segments=S)
     t_end = time.perf_counter()
