@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import HullcapError
-from ..volume import _bounds
+from ..volume import row_bounds
 from .records import FINE_WORDS, K, LATTICE_MAX, LATTICE_WORDS, aligned_records, decode_records, record_scale
 from .solid import balanced_bins, solid_from_points, solid_pack_kernel
 from .sweep import knn_kernel
@@ -146,7 +146,7 @@ class KnnGrid:
         if not (np.isfinite(margin) and margin >= 0):
             raise HullcapError(f"candidate grid margin {margin!r} m must be ≥ 0")
         h = float(spacing)
-        pmin, pmax = _bounds(np.ascontiguousarray(P))
+        pmin, pmax = row_bounds(np.ascontiguousarray(P))
         lo = P[0] + np.floor((pmin - margin - P[0]) / h) * h
         shape = np.maximum(np.ceil((pmax + margin - lo) / h - 1e-9).astype(np.int64) + 1, 2)
         if shape.max() > 65536:  # the records' uint16 coordinates
