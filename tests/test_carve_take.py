@@ -58,7 +58,7 @@ def test_a_limb_severed_in_one_view_is_kept_by_the_fallback(run_take):
     removal deletes it; carve_frame carves that frame again with one miss and keeps the hand."""
     import cv2
 
-    from hullcap.metrics import load_points
+    from hullcap.runfolder import load_points
 
     take = open_take(run_take)
     f = 5

@@ -29,7 +29,7 @@ from hullcap.carve import Hull
 from hullcap.errors import CalibrationError, HullcapError, MotionError, TakeError
 from hullcap.io_utils import load_npz, read_json
 from hullcap.maskio import decode_mask
-from hullcap.metrics import load_points
+from hullcap.runfolder import load_points
 from hullcap.take import Take, open_take
 from hullcap.template import Template
 from hullcap.volume import VoxelGrid

@@ -300,7 +300,7 @@ def test_frames_with_a_severed_part_are_reported(scene, tmp_path):
     import cv2
 
     from hullcap.carve import carve_frame
-    from hullcap.metrics import load_points
+    from hullcap.runfolder import load_points
     from hullcap.take import mask_path, write_mask
 
     root, tk, tpl = scene

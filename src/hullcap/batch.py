@@ -66,8 +66,7 @@ def local_cluster(workers: int | None = None, *, threads: int | None = None, all
                   silence_logs: int | None = None):
     """A :class:`distributed.LocalCluster` of ``workers`` (default: cores) single-threaded worker
     processes whose numba/OpenMP/BLAS pools have ``threads`` threads (default 1: more cores are
-    better used by more workers; on a busy 2-core machine one worker's tracking was 3× slower
-    with 2 numba threads than with 1, docs/batch.md). ``allowed_failures``: worker deaths a task
+    better used by more workers, docs/batch.md and docs/design-notes/outputs.md). ``allowed_failures``: worker deaths a task
     may see before the scheduler gives up on it (the scheduler is in this process, so the
     setting applies)."""
     import logging
@@ -157,9 +156,8 @@ def run_one(take_path: str, run_dir: str, hull_dir: str, *, frames: str | None, 
     hulls of ``hull_dir``, once its carve tasks' results ``carves`` are in. Returns the take's
     record (``status``, ``frames``, ``seconds`` per stage, ``metrics`` summary, run.json
     figures) or, for an input error, ``{"status": "failed", "error": message}``."""
-    import json
-
     from .pipeline import run_take
+    from .runfolder import RunFolder
 
     bad = [c for c in carves if isinstance(c, dict) and "error" in c]
     if bad:
@@ -172,7 +170,7 @@ def run_one(take_path: str, run_dir: str, hull_dir: str, *, frames: str | None, 
     except HullcapError as exc:
         return {"status": "failed", "stage": "run", "error": str(exc)}
     wall = time.perf_counter() - t0
-    rec = json.loads((Path(run_dir) / "run.json").read_text())
+    rec = RunFolder(run_dir).record()
     keep = ("frames", "mpjpe_mm", "tracking_mpjpe_mm", "segment_distance_cm", "silhouette_mismatch",
             "surface_error_mm")
     return {"status": "ok", "frames": int(rec["frames"]["count"]),
@@ -294,37 +292,15 @@ def _error_text(fut) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config: dict | None = None,
-              seed: int | None = None, method: str | None = None, init_joints=None, frames: str | None = None,
-              chunk: int = 8, retries: int = 2, numba_threads: int | None = None, timeout: float | None = None,
-              progress: bool = True) -> dict:
-    """Process ``takes`` (take folders) into ``out`` on a dask cluster; returns the batch record
-    (also written to ``out/batch.json``).
-
-    Per take: carve tasks of ``chunk`` frames each into ``out/<take>/hulls/``, then one run task
-    (:func:`hullcap.pipeline.run_take`, with ``config``, ``seed``, ``method``, ``init_joints``,
-    ``frames`` ``"A:B"`` applied to every take) into the run folder ``out/<take>/``.
-    scheduler: None (a :func:`local_cluster` of ``workers`` processes, default one per core), a
-    scheduler address ``"tcp://host:port"`` or a :class:`distributed.Client`. retries: how often
-    a task that raised (other than an input error) is run again; a worker's death is handled by
-    the scheduler (``allowed-failures``, set to ``retries + 1`` on the local cluster).
-    numba_threads: numba threads per task and, on the local cluster, the workers' pool size
-    (default: 1 there; on other workers the host's cores shared among its dask threads).
-    timeout: seconds without progress (no task finished, no output written under ``out``) after
-    which the takes not done are recorded as failed; a batch that keeps working is never cut.
-
-    A take that fails does not stop the others; its record has ``status: "failed"`` and the
-    ``error`` message. The record: ``takes`` [{take, status, frames, seconds {stage: s},
-    seconds_per_frame, metrics, error}], ``frames``, ``wall_seconds``, ``fps`` (frames of
-    finished takes / wall time of the batch, cluster start excluded), ``workers``.
-    """
+def _checked_settings(takes, out, config, seed, method, init_joints, chunk, retries, workers, numba_threads,
+                      timeout):
+    """Every setting of :func:`run_batch` checked before a take is opened or a cluster started:
+    ``(takes, root, cfg, chunk, retries, init_joints)`` with ``root`` the output folder (made)
+    and ``cfg`` the checked configuration as plain data."""
     import json
 
-
     from .config import config_tree, run_settings
-    from .io_utils import write_json
 
-    # every setting is checked before a take is opened or a cluster started
     chunk = _count("--chunk", chunk, POSITIVE_INT, optional=False)
     retries = _count("--retries", retries, NONNEG_INT, optional=False)
     _count("--workers", workers, POSITIVE_INT)
@@ -340,12 +316,105 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
         raise HullcapError(f"{root}: output path is a file, not a folder")
     root.mkdir(parents=True, exist_ok=True)
     cfg = json.loads(json.dumps(checked))  # plain data, the same on every worker
-    voxel = float(cfg["run"]["voxel_size"])
-    tolerance = float(cfg["run"].get("tolerance_px", DEFAULT_TOLERANCE_PX))
     if isinstance(init_joints, (str, Path)) and str(init_joints) not in ("auto", "truth", "groundtruth"):
         init_joints = str(Path(init_joints).expanduser().resolve())
-    planned, records = _plan(takes, frames, int(chunk))
+    return takes, root, cfg, chunk, retries, init_joints
 
+
+def _submit(client, planned: list[dict], root: Path, cfg: dict, tph: dict, *, frames, seed, method, init_joints,
+            retries: int, numba_threads) -> tuple[dict, list, dict]:
+    """Submit every take's carve tasks and its run task: ``(key -> (take, stage), futures,
+    take -> its running record)``."""
+    voxel = float(cfg["run"]["voxel_size"])
+    tolerance = float(cfg["run"].get("tolerance_px", DEFAULT_TOLERANCE_PX))
+    token = uuid.uuid4().hex[:8]  # keys unique per batch: a long-lived scheduler must not reuse results
+    meta, futures, status = {}, [], {}
+    for p in planned:
+        name = p["take"]
+        run_dir = root / name
+        hull_dir = run_dir / HULLS
+        status[name] = {"take": name, "path": p["path"], "status": "running", "frames": 0,
+                        "carve_seconds": 0.0, "carved": 0, "carve_tasks": len(p["chunks"])}
+        cf = []
+        for i, ch in enumerate(p["chunks"]):
+            f = client.submit(carve_chunk, p["path"], str(hull_dir), ch, voxel, tph, numba_threads, tolerance,
+                              key=f"carve-{name}-{i}-{token}", retries=retries, pure=False)
+            meta[f.key] = (name, "carve")
+            cf.append(f)
+        # run tasks first once ready: tracking is a take's critical path
+        f = client.submit(run_one, p["path"], str(run_dir), str(hull_dir), frames=frames, config=cfg, seed=seed,
+                          method=method, init_joints=init_joints, threads_per_host=tph,
+                          numba_threads=numba_threads, carves=cf, key=f"run-{name}-{token}",
+                          retries=retries, pure=False, priority=10)
+        meta[f.key] = (name, "run")
+        futures += cf + [f]
+    return meta, futures, status
+
+
+def _collect(futures, meta: dict, status: dict, root: Path, timeout, bar, task, n_takes: int) -> None:
+    """Fold each task's result into its take's record in ``status`` as it finishes; on
+    ``timeout`` seconds without progress, cancel the rest and mark the takes not done failed."""
+    remaining = set(futures)
+    try:
+        for fut in _as_completed_while_progressing(futures, root, timeout):
+            remaining.discard(fut)
+            name, stage = meta[fut.key]
+            s = status[name]
+            if fut.status != "finished":
+                if s["status"] == "running":
+                    s.update(status="failed", stage=stage, error=_error_text(fut))
+            else:
+                r = fut.result()
+                if stage == "carve":
+                    if "error" in r:
+                        s.setdefault("error", r["error"])
+                    else:
+                        s["carve_seconds"] += r["seconds"]
+                        s["carved"] += r["carved"]
+                elif r["status"] == "ok":
+                    s.update({k: v for k, v in r.items() if k != "status"}, status="ok")
+                else:
+                    s.update(status="failed", stage=r.get("stage", "run"), error=r["error"])
+            if bar is not None:
+                done = sum(v["status"] != "running" for v in status.values())
+                bar.update(task, advance=1, description=f"batch: {done}/{n_takes} takes done "
+                                                        f"({stage} {name})")
+    except TimeoutError:
+        for fut in remaining:
+            fut.cancel()
+        for s in status.values():
+            if s["status"] == "running":
+                s.update(status="failed", stage="timeout",
+                         error=f"batch: no progress for {timeout} s (no task finished, no output written)")
+
+
+def _finish_take_record(s: dict) -> dict:
+    """A take's record with its seconds per stage, per frame and its frames per second."""
+    sec = {"carve": round(s.pop("carve_seconds"), 3)}
+    sec.update({k: round(float(v), 3) for k, v in (s.pop("seconds", None) or {}).items()})
+    s["seconds"] = sec
+    n = s.get("frames") or 0
+    carved = s.get("carved") or 0
+    tr = s.get("tracking_seconds") or {}
+    per = {}
+    if carved:
+        per["carve"] = sec["carve"] / carved
+    if n > 1 and "track" in sec:
+        # the template frame is built, not tracked: its cost is template_and_setup
+        per["track"] = (sec["track"] - tr.get("template_and_setup", 0.0)) / (n - 1)
+        per["template"] = tr.get("template_and_setup", 0.0)
+    if n and "surface" in sec:
+        per["surface"] = sec["surface"] / n
+    s["seconds_per_frame"] = {k: round(v, 4) for k, v in per.items()}
+    busy = sum(v for k, v in sec.items())
+    s["fps"] = round(n / busy, 4) if s["status"] == "ok" and busy > 0 else None
+    return s
+
+
+def _run_on_cluster(planned: list[dict], root: Path, cfg: dict, *, scheduler, workers, frames, seed, method,
+                    init_joints, retries: int, numba_threads, timeout, progress: bool) -> dict:
+    """Connect (or start a local cluster), run the planned takes and close what was opened:
+    ``{"status": take -> record, "where", "n_workers", "wall", "startup"}``."""
     t_connect = time.perf_counter()
     client = cluster = None
     ours = False
@@ -353,7 +422,7 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
     n_workers = 0
     status: dict[str, dict] = {}
     t0 = time.perf_counter()
-    bar = None
+    bar = task = None
     try:
         if planned:
             client, cluster, where, ours = _connect(scheduler, workers, numba_threads, retries + 1)
@@ -365,67 +434,18 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
             tph = _threads_per_host(client)
         startup = time.perf_counter() - t_connect
         t0 = time.perf_counter()
-        token = uuid.uuid4().hex[:8]  # keys unique per batch: a long-lived scheduler must not reuse results
-        meta = {}
-        futures = []
-        for p in planned:
-            name = p["take"]
-            run_dir = root / name
-            hull_dir = run_dir / HULLS
-            status[name] = {"take": name, "path": p["path"], "status": "running", "frames": 0,
-                            "carve_seconds": 0.0, "carved": 0, "carve_tasks": len(p["chunks"])}
-            cf = []
-            for i, ch in enumerate(p["chunks"]):
-                f = client.submit(carve_chunk, p["path"], str(hull_dir), ch, voxel, tph, numba_threads, tolerance,
-                                  key=f"carve-{name}-{i}-{token}", retries=retries, pure=False)
-                meta[f.key] = (name, "carve")
-                cf.append(f)
-            # run tasks first once ready: tracking is a take's critical path
-            f = client.submit(run_one, p["path"], str(run_dir), str(hull_dir), frames=frames, config=cfg, seed=seed,
-                              method=method, init_joints=init_joints, threads_per_host=tph,
-                              numba_threads=numba_threads, carves=cf, key=f"run-{name}-{token}",
-                              retries=retries, pure=False, priority=10)
-            meta[f.key] = (name, "run")
-            futures += cf + [f]
-
+        meta, futures = {}, []
+        if planned:
+            meta, futures, status = _submit(client, planned, root, cfg, tph, frames=frames, seed=seed,
+                                            method=method, init_joints=init_joints, retries=retries,
+                                            numba_threads=numba_threads)
         if progress and futures:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
             bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
             bar.start()
             task = bar.add_task(f"batch: {len(planned)} takes on {n_workers} workers", total=len(futures))
-        remaining = set(futures)
-        try:
-            for fut in _as_completed_while_progressing(futures, root, timeout):
-                remaining.discard(fut)
-                name, stage = meta[fut.key]
-                s = status[name]
-                if fut.status != "finished":
-                    if s["status"] == "running":
-                        s.update(status="failed", stage=stage, error=_error_text(fut))
-                else:
-                    r = fut.result()
-                    if stage == "carve":
-                        if "error" in r:
-                            s.setdefault("error", r["error"])
-                        else:
-                            s["carve_seconds"] += r["seconds"]
-                            s["carved"] += r["carved"]
-                    elif r["status"] == "ok":
-                        s.update({k: v for k, v in r.items() if k != "status"}, status="ok")
-                    else:
-                        s.update(status="failed", stage=r.get("stage", "run"), error=r["error"])
-                if bar is not None:
-                    done = sum(v["status"] != "running" for v in status.values())
-                    bar.update(task, advance=1, description=f"batch: {done}/{len(planned)} takes done "
-                                                            f"({stage} {name})")
-        except TimeoutError:
-            for fut in remaining:
-                fut.cancel()
-            for s in status.values():
-                if s["status"] == "running":
-                    s.update(status="failed", stage="timeout",
-                             error=f"batch: no progress for {timeout} s (no task finished, no output written)")
+        _collect(futures, meta, status, root, timeout, bar, task, len(planned))
     finally:
         if bar is not None:
             bar.stop()
@@ -434,36 +454,68 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
             client.close()
         if cluster is not None:
             cluster.close()
+    return {"status": status, "where": where, "n_workers": n_workers, "wall": wall, "startup": startup}
 
-    for name, s in status.items():
-        sec = {"carve": round(s.pop("carve_seconds"), 3)}
-        sec.update({k: round(float(v), 3) for k, v in (s.pop("seconds", None) or {}).items()})
-        s["seconds"] = sec
-        n = s.get("frames") or 0
-        carved = s.get("carved") or 0
-        tr = s.get("tracking_seconds") or {}
-        per = {}
-        if carved:
-            per["carve"] = sec["carve"] / carved
-        if n > 1 and "track" in sec:
-            # the template frame is built, not tracked: its cost is template_and_setup
-            per["track"] = (sec["track"] - tr.get("template_and_setup", 0.0)) / (n - 1)
-            per["template"] = tr.get("template_and_setup", 0.0)
-        if n and "surface" in sec:
-            per["surface"] = sec["surface"] / n
-        s["seconds_per_frame"] = {k: round(v, 4) for k, v in per.items()}
-        busy = sum(v for k, v in sec.items())
-        s["fps"] = round(n / busy, 4) if s["status"] == "ok" and busy > 0 else None
-        records.append(s)
+
+def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config: dict | None = None,
+              seed: int | None = None, method: str | None = None, init_joints=None, frames: str | None = None,
+              chunk: int = 8, retries: int = 2, numba_threads: int | None = None, timeout: float | None = None,
+              progress: bool = True) -> dict:
+    """Process ``takes`` (take folders) into ``out`` on a dask cluster.
+
+    Per take: carve tasks of ``chunk`` frames each into ``out/<take>/hulls/``, then one run task
+    (:func:`hullcap.pipeline.run_take`, with ``config``, ``seed``, ``method``, ``init_joints``,
+    ``frames`` ``"A:B"`` applied to every take) into the run folder ``out/<take>/``. A take that
+    fails does not stop the others.
+
+    Parameters
+    ----------
+    takes : sequence of str or Path
+        Take folders (their folder names must differ).
+    out : str or Path
+        ROOT: one run folder per take and ``batch.json``.
+    scheduler : None, str or distributed.Client
+        None (a :func:`local_cluster` of ``workers`` processes, default one per core), a
+        scheduler address ``"tcp://host:port"`` or a client.
+    retries : int
+        How often a task that raised (other than an input error) is run again; a worker's death
+        is handled by the scheduler (``allowed-failures``, set to ``retries + 1`` on the local
+        cluster).
+    numba_threads : int, optional
+        numba threads per task and, on the local cluster, the workers' pool size (default: 1
+        there; on other workers the host's cores shared among its dask threads).
+    timeout : float, optional
+        Seconds without progress (no task finished, no output written under ``out``) after which
+        the takes not done are recorded as failed; a batch that keeps working is never cut.
+
+    Returns
+    -------
+    dict
+        The batch record (also written to ``out/batch.json``): ``takes`` [{take, status, frames,
+        seconds {stage: s}, seconds_per_frame, metrics, error}] (a failed take has ``status:
+        "failed"`` and the ``error`` message), ``frames``, ``wall_seconds``, ``fps`` (frames of
+        finished takes / wall time of the batch, cluster start excluded), ``workers``.
+    """
+    from .io_utils import write_json
+
+    takes, root, cfg, chunk, retries, init_joints = _checked_settings(
+        takes, out, config, seed, method, init_joints, chunk, retries, workers, numba_threads, timeout)
+    planned, records = _plan(takes, frames, int(chunk))
+    ran = _run_on_cluster(planned, root, cfg, scheduler=scheduler, workers=workers, frames=frames, seed=seed,
+                          method=method, init_joints=init_joints, retries=retries, numba_threads=numba_threads,
+                          timeout=timeout, progress=progress)
+    wall = ran["wall"]
+    for s in ran["status"].values():
+        records.append(_finish_take_record(s))
     order = {str(Path(t).expanduser().resolve().name): i for i, t in enumerate(takes)}
     records.sort(key=lambda r: order.get(r["take"], 0))
     ok_frames = sum(r.get("frames") or 0 for r in records if r["status"] == "ok")
     computed = sum((r.get("frames") or 0) - (r.get("frames_reused") or 0) for r in records if r["status"] == "ok")
-    rec = {"format": BATCH_FORMAT, "out": str(root), "scheduler": where, "workers": n_workers,
+    rec = {"format": BATCH_FORMAT, "out": str(root), "scheduler": ran["where"], "workers": ran["n_workers"],
            "config": cfg, "seed": seed, "method": method, "frames_spec": frames, "chunk": int(chunk),
            "retries": int(retries), "takes": records, "frames": ok_frames, "frames_computed": computed,
            "failed": sum(r["status"] != "ok" for r in records),
-           "wall_seconds": round(wall, 3) if planned else 0.0, "startup_seconds": round(startup, 3),
+           "wall_seconds": round(wall, 3) if planned else 0.0, "startup_seconds": round(ran["startup"], 3),
            "fps": round(ok_frames / wall, 4) if planned and wall > 0 else 0.0}
     write_json(root / "batch.json", rec)
     if progress:

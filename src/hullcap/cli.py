@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "batch": ("hullcap.batch", "process many takes on a dask cluster (local by default)"),
     "view": ("hullcap.viewer", "browse a run in a local 3D web viewer (viser)"),
     "config": ("hullcap.config", "print the default run configuration (TOML) or check a config file"),
-    "report": ("hullcap.report", "write the self-contained HTML report of a run"),
+    "report": ("hullcap.report.cli", "write the self-contained HTML report of a run"),
     "export": ("hullcap.export", "export a run: animation.glb, joints.csv, metrics.csv"),
 }
 

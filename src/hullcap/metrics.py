@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import HullcapError
-from .io_utils import load_npz, read_json
+from .io_utils import load_npz
 from .skeleton_spec import load_spec
 
 END_POINTS = ("head_top", "left_hand_end", "right_hand_end", "left_toe_end", "right_toe_end")
@@ -97,13 +97,14 @@ def segment_rotation_metrics(out: Path, take, frames: list[int] | None) -> dict:
     each true mesh segment's vertices from the template frame to the frame (Procrustes). The
     joint errors cannot see a limb turned about its own bone; these can. Empty when the run has
     no poses or template, or the take no meshes or not the template's frame."""
-    from .template import Template
+    from .runfolder import RunFolder
 
+    rf = RunFolder(out)
     mesh_path = take.groundtruth_dir / "meshes.npz"
-    if not (mesh_path.is_file() and (out / "poses.npz").is_file() and (out / "template" / "template.npz").is_file()):
+    if not (mesh_path.is_file() and rf.has_poses() and rf.has_template()):
         return {}
-    tpl = Template.load(out / "template")
-    z = load_npz(out / "poses.npz", "poses file", ["chi"], optional=["frames"], numeric=["chi", "frames"])
+    tpl = rf.template()
+    z = rf.poses()
     chi = z["chi"].astype(np.float64)
     fr = [int(f) for f in z["frames"].ravel()] if "frames" in z else frames
     if fr is None or tpl.frame not in take.frames or any(f not in take.frames for f in fr):
@@ -132,33 +133,30 @@ def segment_rotation_metrics(out: Path, take, frames: list[int] | None) -> dict:
             "per_frame_segment_rotation_error_deg": [float(v) for v in angle.mean(1)]}
 
 
-def load_points(path: Path) -> tuple[list[str], np.ndarray]:
-    """``joints.npz`` (``names``, ``positions`` (frames, points, 3)) -> names, positions."""
-    path = Path(path)
-    z = load_npz(path, "joints file", ["names", "positions"], numeric=["positions"])
-    names, pos = z["names"].ravel(), z["positions"]
-    if pos.ndim != 3 or pos.shape[1:] != (names.size, 3):
-        raise HullcapError(f"{path}: 'positions' has shape {pos.shape}, expected (frames, {names.size}, 3) for its "
-                           f"{names.size} names")
-    return [str(n) for n in names], pos.astype(np.float64)
-
-
 def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
-    """All metrics of a run folder ``out`` (joints.npz, tracking.npz, surface metrics if present).
+    """All metrics of a run folder (joints.npz, tracking.npz, surface metrics if present).
 
-    ``truth``: the take with ground truth (defaults to the take recorded in ``out/run.json``).
-    Writes ``out/metrics.json`` (atomically) and returns the same dict.
+    Parameters
+    ----------
+    out : str or Path
+        The run folder (:class:`hullcap.runfolder.RunFolder`).
+    truth : str or Path, optional
+        The take with ground truth (defaults to the take recorded in ``out/run.json``).
+
+    Returns
+    -------
+    dict
+        What docs/outputs.md lists for ``metrics.json`` (MPJPE in mm, per-segment distance in
+        cm, confidence, ``complete``); also written to ``out/metrics.json`` (atomically).
     """
-    from .io_utils import write_json
-    from .runstatus import warn_if_incomplete
+    from .runfolder import RunFolder, warn_if_incomplete
     from .take import open_take
 
     out = Path(out)
     if not out.is_dir():
         raise HullcapError(f"{out}: run folder does not exist")
-    run = {}
-    if (out / "run.json").is_file():
-        run = read_json(out / "run.json", "run.json")
+    rf = RunFolder(out)
+    run = rf.record()
     explicit = truth is not None
     if truth is None and run.get("take"):
         truth = run["take"]
@@ -166,15 +164,14 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
     result: dict = {"run": str(out), "complete": status["complete"]}
     if not status["complete"]:
         result["incomplete"] = status["problems"]
-    names, est = load_points(out / "joints.npz")
+    names, est = rf.points()
     frames = None
-    if (out / "poses.npz").is_file():
-        z = load_npz(out / "poses.npz", "poses file", [], optional=["frames"], numeric=["frames"])
+    if rf.has_poses():
+        z = rf.poses(keys=(), numeric=("frames",))
         if "frames" in z:
             frames = [int(f) for f in z["frames"].ravel()]
-    if (out / "tracking.npz").is_file():
-        z = load_npz(out / "tracking.npz", "tracking file",
-                     numeric=["segment_distance", "confidence", "frames", "lost"])
+    if rf.has_tracking():
+        z = rf.tracking()
         if "segment_distance" in z:
             sd = z["segment_distance"]  # (frames, 15) metres
             result["segment_distance_cm"] = float(sd.mean() * 100.0)
@@ -203,16 +200,15 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
             raise HullcapError(f"{out}: {est.shape[0]} frames but the take has {gt.shape[0]}; record 'frames' in poses.npz")
         result.update(pose_metrics(names, est, gt_names, gt))
         result.update(segment_rotation_metrics(out, take, frames))
-        if (out / "joints_tracking.npz").is_file():
-            # the surface stage replaced joints.npz by the refined motion: report tracking alone too
-            tn, te = load_points(out / "joints_tracking.npz")
+        if rf.has_joints("tracking"):
+            # the surface stage replaced the final motion by the refined one: report tracking alone too
+            tn, te = rf.points("tracking")
             tm = pose_metrics(tn, te, gt_names, gt)
             result["tracking_mpjpe_mm"] = tm["mpjpe_mm"]
             result["tracking_max_joint_error_mm"] = tm["max_joint_error_mm"]
             result["tracking_per_frame_mpjpe_mm"] = tm["per_frame_mpjpe_mm"]
-    if (out / "surface_metrics.json").is_file():
-        result.update(read_json(out / "surface_metrics.json", "surface_metrics.json"))
-    write_json(out / "metrics.json", result)
+    result.update(rf.surface_metrics())
+    rf.write_metrics(result)
     return result
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import rules
 from .errors import HullcapError
-from .io_utils import load_npz, read_json
+from .io_utils import load_npz
 
 __all__ = ["RunViewer", "cli_main", "configure_parser", "open_viewer", "serve_run", "skeleton_edges"]
 
@@ -48,11 +48,6 @@ def skeleton_edges(spec: dict | None = None) -> np.ndarray:
         if s.get("end") is not None:
             edges.append((points.index(s["joint"]), points.index(s["end"])))
     return np.asarray(edges, dtype=np.int64)
-
-
-def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """Every array of a run's .npz file; HullcapError naming the file when it lacks one of ``keys``."""
-    return load_npz(path, path.name, list(keys))
 
 
 def _reorder_points(names, positions: np.ndarray, wanted: list[str], where: Path) -> np.ndarray:
@@ -117,16 +112,20 @@ class RunViewer:
 
     # ------------------------------------------------------------------ data
     def _load_run(self) -> None:
+        from .runfolder import RunFolder
+
         d = self.run_dir
+        rf = RunFolder(d)
         self.joints = None  # (F, 20, 3)
         self.surface = None  # (F, V, 3)
         frames = None
-        if (d / "joints.npz").is_file():
-            z = _load_npz(d / "joints.npz", ("names", "positions"))
-            self.joints = _reorder_points(z["names"], z["positions"], self.point_names, d / "joints.npz")
-        sp = d / "surfaces" / "surfaces.npz"
+        jp = rf.joints_path()
+        if jp.is_file():
+            z = rf.arrays(jp, ("names", "positions"))
+            self.joints = _reorder_points(z["names"], z["positions"], self.point_names, jp)
+        sp = rf.surfaces_path
         if sp.is_file():
-            z = _load_npz(sp, ("vertices", "faces"))
+            z = rf.arrays(sp, ("vertices", "faces"))
             self.surface = np.asarray(z["vertices"], dtype=np.float32)
             self.faces = np.asarray(z["faces"], dtype=np.int64)
             self.surface_labels = z.get("labels")
@@ -134,17 +133,15 @@ class RunViewer:
                 frames = np.asarray(z["frames"], dtype=np.int64)
         if self.joints is None and self.surface is None:
             raise HullcapError(f"{d}: neither joints.npz nor surfaces/surfaces.npz found (not a run folder?)")
-        if frames is None and (d / "poses.npz").is_file():
-            frames = np.asarray(_load_npz(d / "poses.npz", ("frames",))["frames"], dtype=np.int64)
+        if frames is None and rf.has_poses():
+            frames = np.asarray(rf.arrays(rf.poses_path(), ("frames",))["frames"], dtype=np.int64)
         n = len(self.joints) if self.joints is not None else len(self.surface)
         if self.joints is not None and self.surface is not None and len(self.surface) != n:
             raise HullcapError(f"{sp}: {len(self.surface)} frames but joints.npz has {n}")
         self.frames = frames if frames is not None and len(frames) == n else np.arange(n)
         self.template = None
-        if (d / "template" / "template.npz").is_file():
-            from .template import Template
-
-            self.template = Template.load(d / "template")
+        if rf.has_template():
+            self.template = rf.template()
         if self.surface is not None and self.surface_labels is None and self.template is not None \
                 and len(self.template.vertex_labels) == self.surface.shape[1]:
             self.surface_labels = self.template.vertex_labels
@@ -155,10 +152,13 @@ class RunViewer:
         if isinstance(take, Take):
             return take
         if take is None:
-            rj = self.run_dir / "run.json"
+            from .runfolder import RunFolder
+
+            rf = RunFolder(self.run_dir)
+            rj = rf.record_path
             if not rj.is_file():
                 return None
-            take = read_json(rj, "run.json").get("take")
+            take = rf.record().get("take")
             if take is not None and not isinstance(take, str):
                 raise HullcapError(f"{rj}: 'take' must be the take folder's path, got {take!r}")
             if not take or not Path(take).is_dir():
@@ -178,7 +178,7 @@ class RunViewer:
             self.gt_joints = _reorder_points(names, pos, self.point_names, self.take.groundtruth_dir)[rows]
         mp = self.take.groundtruth_dir / "meshes.npz"
         if mp.is_file():
-            z = _load_npz(mp, ("vertices", "faces"))
+            z = load_npz(mp, mp.name, ["vertices", "faces"])
             if len(z["vertices"]) == len(take_frames):
                 self.gt_mesh = (np.asarray(z["vertices"][rows], np.float32), np.asarray(z["faces"], np.int64))
 

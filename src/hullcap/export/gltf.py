@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HullcapError
-from ..io_utils import atomic_path, load_npz, read_json
+from ..io_utils import atomic_path, read_json
 
 __all__ = [
     "DEFAULT_MAX_MORPH_VALUES",
@@ -239,44 +239,15 @@ def _morph_displacements(v32: np.ndarray, joints: np.ndarray, weights: np.ndarra
     return out
 
 
-def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_labels: np.ndarray,
-                        rest_points: np.ndarray, transforms: np.ndarray, weights: np.ndarray | None = None,
-                        fps: float = 30.0, surfaces: np.ndarray | None = None, *, frames=None,
-                        max_morph_values: int = DEFAULT_MAX_MORPH_VALUES, spec: dict | None = None,
-                        name: str = "hullcap") -> dict:
-    """Write a skinned, animated GLB (see the module docstring for the layout and conventions).
-
-    vertices: (V, 3) rest template, metres, hullcap world (z up); faces: (F, 3) vertex indices,
-    counter-clockwise from outside; vertex_labels: (V,) segment per vertex (0…14);
-    rest_points: (20, 3) the skeleton's named points or (15, 3) its joint centres, rest
-    configuration; transforms: (N, 15, 4, 4) rigid segment transforms per frame, rest world →
-    posed world (``Skeleton.fk(chi)[0]``); weights: (V, 15) skin weights (None: rigid by label),
-    reduced to the 4 largest per vertex; fps: frames per second; surfaces: optional (N, V, 3)
-    per-frame meshes of the same topology (metres) written as morph targets when
-    ``N × V ≤ max_morph_values``; frames: (N,) take frame numbers (key times are
-    ``(frame − frame₀) / fps``; None: 0 … N−1); spec: skeleton spec (None: packaged).
-
-    Returns info: ``path``, ``bytes``, ``frames``, ``joints``, ``vertices``, ``morph_targets``
-    (count written), ``max_top4_error_m`` / ``mean_top4_error_m`` (largest / mean vertex distance
-    over frames between LBS with the full weights and with the written top-4 weights; 0 when
-    no vertex has more than 4) and ``notes``.
-    """
-    from ..skeleton_spec import load_spec
-
-    path = Path(path)
-    spec = load_spec() if spec is None else spec
-    seg_names = [s["name"] for s in spec["segments"]]
-    S = len(seg_names)
-    sidx = {n: i for i, n in enumerate(seg_names)}
-    parents = np.array([-1 if s.get("parent") is None else sidx[s["parent"]] for s in spec["segments"]])
-
+def _checked_inputs(where: str, vertices, faces, vertex_labels, transforms, fps: float, frames, S: int):
+    """The GLB's inputs as float64/int64 arrays ``(v, f, lab, T, fr)``; HullcapError naming
+    ``where`` when a shape, a value or the rigidity of the transforms is wrong."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     lab = np.asarray(vertex_labels, dtype=np.int64).reshape(-1)
     T = np.asarray(transforms, dtype=np.float64)
     if T.ndim == 3:
         T = T[None]
-    where = str(path)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
         raise HullcapError(f"{where}: vertices of shape {v.shape}, expected (V, 3)")
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or f.min() < 0 or f.max() >= len(v):
@@ -297,8 +268,14 @@ def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_la
     fr = np.arange(nF) if frames is None else np.asarray(frames, dtype=np.float64).reshape(-1)
     if len(fr) != nF or np.any(np.diff(fr) <= 0):
         raise HullcapError(f"{where}: frames must be {nF} increasing numbers")
-    times = (fr - fr[0]) / float(fps)
-    centres = _joint_centres(rest_points, spec)
+    return v, f, lab, T, fr
+
+
+def _top4_skin(where: str, v: np.ndarray, lab: np.ndarray, weights, T: np.ndarray, S: int, notes: list[str]):
+    """``(joints4, weights4, max error m, mean error m)``: the 4 largest weights per vertex
+    (rigid by label when ``weights`` is None) and how far the truncation moves the skinned
+    surface over frames (reported in ``notes``, not corrected)."""
+    from ..skinning import lbs
 
     if weights is None:
         Wfull = rigid_weights(lab, S)
@@ -307,24 +284,24 @@ def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_la
         if Wfull.shape != (len(v), S):
             raise HullcapError(f"{where}: skin weights of shape {Wfull.shape}, expected ({len(v)}, {S})")
     joints4, weights4 = top_weights(Wfull, 4)
-    notes: list[str] = []
-
-    # how much the top-4 truncation changes the skinned surface (reported, not corrected)
-    from ..skinning import lbs
-
     W4 = np.zeros_like(Wfull)
     np.add.at(W4, (np.repeat(np.arange(len(v)), 4), joints4.ravel()), weights4.astype(np.float64).ravel())
     top4_err = top4_mean = 0.0
     if np.abs(W4 - Wfull).max() > 1e-6:
-        step = max(1, nF // 20)
+        step = max(1, len(T) // 20)
         d = np.linalg.norm(lbs(v, Wfull, T[::step]) - lbs(v, W4, T[::step]), axis=2)
         top4_err, top4_mean = float(d.max()), float(d.mean())
         notes.append(f"skin weights cut to the 4 largest per vertex: {top4_mean * 1000:.2f} mm on average, "
                      f"up to {top4_err * 1000:.2f} mm from LBS with all weights")
+    return joints4, weights4, top4_err, top4_mean
 
-    w = _Writer()
+
+def _add_skinned_mesh(w: _Writer, v, f, lab, joints4, weights4, centres, parents, seg_names, name: str):
+    """The scene of the file into ``w``: the rest mesh's accessors, the world node, one joint
+    node per segment, the mesh node, skin and material. Returns the mesh's (primitive, mesh)."""
     g = w.g
     gl = w.gltf
+    S = len(seg_names)
     v32 = v.astype(np.float32)
     pos_acc = w.accessor(v32, _FLOAT, "VEC3", target=_ARRAY_BUFFER, bounds=True, name="rest_positions")
     nrm_acc = w.accessor(_vertex_normals(v, f), _FLOAT, "VEC3", target=_ARRAY_BUFFER, name="normals")
@@ -364,40 +341,124 @@ def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_la
                        indices=idx_acc, material=0, mode=4)
     mesh = g.Mesh(name=f"{name}_template", primitives=[prim])
     gl.meshes = [mesh]
+    return prim, mesh
 
-    # animation
+
+def _add_joint_animation(w: _Writer, T, centres, parents, seg_names, times):
+    """The animation ``motion``: a translation and a rotation channel per joint node, one key per
+    frame. Returns (animation, its time accessor)."""
+    g = w.g
     trans, rot = _local_transforms(T, centres, parents)
     time_acc = w.accessor(times, _FLOAT, "SCALAR", bounds=True, name="times")
     anim = g.Animation(name="motion")
-    for s in range(S):
+    for s in range(len(seg_names)):
         ta = w.accessor(trans[:, s], _FLOAT, "VEC3", name=f"{seg_names[s]}_translation")
         ra = w.accessor(_continuous_quats(rot[:, s]), _FLOAT, "VEC4", name=f"{seg_names[s]}_rotation")
         for acc, what in ((ta, "translation"), (ra, "rotation")):
             anim.samplers.append(g.AnimationSampler(input=time_acc, output=acc, interpolation="LINEAR"))
             anim.channels.append(g.AnimationChannel(sampler=len(anim.samplers) - 1,
                                                     target=g.AnimationChannelTarget(node=1 + s, path=what)))
+    return anim, time_acc
 
+
+def _add_morph_targets(w: _Writer, where: str, prim, mesh, anim, time_acc, v, joints4, weights4, T, fr,
+                       surfaces, max_morph_values: int, notes: list[str]) -> int:
+    """Per-frame ``surfaces`` (F, V, 3) as morph targets switched on frame by frame, when
+    ``F × V ≤ max_morph_values`` (else a note); returns the number of targets written."""
+    g = w.g
+    nF, S = len(T), len(T[0])
+    sf = np.asarray(surfaces, dtype=np.float64)
+    if sf.shape != (nF, len(v), 3):
+        raise HullcapError(f"{where}: surfaces of shape {sf.shape}, expected ({nF}, {len(v)}, 3)")
+    if nF * len(v) > max_morph_values:
+        notes.append(f"per-frame surfaces not written: {nF} frames x {len(v)} vertices exceeds "
+                     f"max_morph_values={max_morph_values} (morph targets would take "
+                     f"{nF * len(v) * 12 / 2**20:.0f} MB)")
+        return 0
+    disp = _morph_displacements(v.astype(np.float32), joints4, weights4, T, sf)
+    prim.targets = [g.Attributes(POSITION=w.accessor(disp[k], _FLOAT, "VEC3", target=_ARRAY_BUFFER,
+                                                     bounds=True, name=f"surface_{k}"))
+                    for k in range(nF)]
+    mesh.weights = [0.0] * nF
+    mesh.extras = {"targetNames": [f"frame_{int(x)}" for x in fr]}
+    wa = w.accessor(np.eye(nF), _FLOAT, "SCALAR", name="surface_weights")
+    anim.samplers.append(g.AnimationSampler(input=time_acc, output=wa, interpolation="LINEAR"))
+    anim.channels.append(g.AnimationChannel(sampler=len(anim.samplers) - 1,
+                                            target=g.AnimationChannelTarget(node=S + 1, path="weights")))
+    return nF
+
+
+def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_labels: np.ndarray,
+                        rest_points: np.ndarray, transforms: np.ndarray, weights: np.ndarray | None = None,
+                        fps: float = 30.0, surfaces: np.ndarray | None = None, *, frames=None,
+                        max_morph_values: int = DEFAULT_MAX_MORPH_VALUES, spec: dict | None = None,
+                        name: str = "hullcap") -> dict:
+    """Write a skinned, animated GLB (see the module docstring for the layout and conventions).
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.glb`` file (written atomically).
+    vertices : ndarray
+        (V, 3) rest template, metres, hullcap world (z up).
+    faces : ndarray
+        (T, 3) vertex indices, counter-clockwise from outside.
+    vertex_labels : ndarray
+        (V,) segment per vertex (0…14).
+    rest_points : ndarray
+        (20, 3) the skeleton's named points or (15, 3) its joint centres, rest configuration.
+    transforms : ndarray
+        (N, 15, 4, 4) rigid segment transforms per frame, rest world → posed world
+        (``Skeleton.fk(chi)[0]``).
+    weights : ndarray, optional
+        (V, 15) skin weights (None: rigid by label), reduced to the 4 largest per vertex.
+    fps : float
+        Frames per second.
+    surfaces : ndarray, optional
+        (N, V, 3) per-frame meshes of the same topology (metres), written as morph targets when
+        ``N × V ≤ max_morph_values``.
+    frames : array_like, optional
+        (N,) take frame numbers (key times are ``(frame − frame₀) / fps``; None: 0 … N−1).
+    spec : dict, optional
+        Skeleton spec (None: packaged).
+
+    Returns
+    -------
+    dict
+        ``path``, ``bytes``, ``frames``, ``joints``, ``vertices``, ``morph_targets`` (count
+        written), ``max_top4_error_m`` / ``mean_top4_error_m`` (largest / mean vertex distance
+        over frames between LBS with the full weights and with the written top-4 weights; 0 when
+        no vertex has more than 4) and ``notes``.
+
+    References
+    ----------
+    The skinning is the paper's LBS (eq. 10), ``Σ_j w_vj T_j v``.
+    """
+    from ..skeleton_spec import load_spec
+
+    path = Path(path)
+    spec = load_spec() if spec is None else spec
+    seg_names = [s["name"] for s in spec["segments"]]
+    S = len(seg_names)
+    sidx = {n: i for i, n in enumerate(seg_names)}
+    parents = np.array([-1 if s.get("parent") is None else sidx[s["parent"]] for s in spec["segments"]])
+    where = str(path)
+    v, f, lab, T, fr = _checked_inputs(where, vertices, faces, vertex_labels, transforms, fps, frames, S)
+    nF = len(T)
+    times = (fr - fr[0]) / float(fps)
+    centres = _joint_centres(rest_points, spec)
+    notes: list[str] = []
+    joints4, weights4, top4_err, top4_mean = _top4_skin(where, v, lab, weights, T, S, notes)
+
+    w = _Writer()
+    g = w.g
+    gl = w.gltf
+    prim, mesh = _add_skinned_mesh(w, v, f, lab, joints4, weights4, centres, parents, seg_names, name)
+    anim, time_acc = _add_joint_animation(w, T, centres, parents, seg_names, times)
     n_targets = 0
     if surfaces is not None:
-        sf = np.asarray(surfaces, dtype=np.float64)
-        if sf.shape != (nF, len(v), 3):
-            raise HullcapError(f"{where}: surfaces of shape {sf.shape}, expected ({nF}, {len(v)}, 3)")
-        if nF * len(v) > max_morph_values:
-            notes.append(f"per-frame surfaces not written: {nF} frames x {len(v)} vertices exceeds "
-                         f"max_morph_values={max_morph_values} (morph targets would take "
-                         f"{nF * len(v) * 12 / 2**20:.0f} MB)")
-        else:
-            disp = _morph_displacements(v32, joints4, weights4, T, sf)
-            prim.targets = [g.Attributes(POSITION=w.accessor(disp[k], _FLOAT, "VEC3", target=_ARRAY_BUFFER,
-                                                             bounds=True, name=f"surface_{k}"))
-                            for k in range(nF)]
-            mesh.weights = [0.0] * nF
-            mesh.extras = {"targetNames": [f"frame_{int(x)}" for x in fr]}
-            wa = w.accessor(np.eye(nF), _FLOAT, "SCALAR", name="surface_weights")
-            anim.samplers.append(g.AnimationSampler(input=time_acc, output=wa, interpolation="LINEAR"))
-            anim.channels.append(g.AnimationChannel(sampler=len(anim.samplers) - 1,
-                                                    target=g.AnimationChannelTarget(node=S + 1, path="weights")))
-            n_targets = nF
+        n_targets = _add_morph_targets(w, where, prim, mesh, anim, time_acc, v, joints4, weights4, T, fr,
+                                       surfaces, max_morph_values, notes)
     gl.animations = [anim]
 
     from .. import __version__
@@ -430,20 +491,20 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
     out: the GLB path (default ``run_dir/animation.glb``). Returns the info of
     :func:`write_animation_glb`.
     """
+    from ..runfolder import RunFolder
     from ..skeleton import Skeleton
-    from ..template import Template
 
-    run = Path(run_dir)
-    tpl = Template.load(run / "template")
-    pp = run / "poses.npz"
+    rf = RunFolder(run_dir)
+    tpl = rf.template()
+    pp = rf.poses_path()
     if not pp.is_file():
         raise HullcapError(f"{pp}: missing (run hullcap track first)")
-    z = load_npz(pp, "poses file", ["chi"], optional=["frames"], numeric=["chi", "frames"])
+    z = rf.poses()
     chi = z["chi"].astype(np.float64)
     frames = z["frames"].astype(np.int64) if "frames" in z else np.arange(len(chi))
-    if fps is None and (run / "run.json").is_file():
+    if fps is None and rf.record_path.is_file():
         # run.json's own "fps" is the tracking speed; the animation runs at the take's rate
-        rj = read_json(run / "run.json", "run.json")
+        rj = rf.record()
         tj = Path(str(rj.get("take", ""))) / "take.json"
         if rj.get("take") and tj.is_file():
             fps = read_json(tj, "take.json").get("fps")
@@ -456,11 +517,10 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
     T = np.asarray(T).reshape(len(chi), len(sk.segment_names), 4, 4)
     surfaces = None
     W = None
-    sp = run / "surfaces" / "surfaces.npz"
+    sp = rf.surfaces_path
     notes = []
     if sp.is_file():
-        z = load_npz(sp, "surfaces file", ["vertices"], optional=["frames", "weights"],
-                     numeric=["vertices", "frames", "weights"])
+        z = rf.surfaces()
         sfr = z["frames"].astype(np.int64) if "frames" in z else None
         if "weights" in z and isinstance(weights, str) and weights == "auto":
             W = z["weights"].astype(np.float64)
@@ -481,7 +541,7 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
             raise HullcapError(f"weights={weights!r}: expected 'auto', 'rigid' or an array")
     else:
         W = np.asarray(weights, dtype=np.float64)
-    info = write_animation_glb(run / "animation.glb" if out is None else out, tpl.vertices, tpl.faces,
+    info = write_animation_glb(rf.glb_path if out is None else out, tpl.vertices, tpl.faces,
                                tpl.vertex_labels, tpl.points, T, W, fps, surfaces, frames=frames,
                                max_morph_values=max_morph_values)
     info["notes"] = notes + info["notes"]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HullcapError
-from ..io_utils import atomic_path, load_npz, read_json
+from ..io_utils import atomic_path
 
 __all__ = [
     "per_frame_columns",
@@ -165,31 +165,23 @@ def write_run_tables(run_dir) -> list[Path]:
     ``metrics.csv`` from ``metrics.json`` and the per-segment distances of ``tracking.npz``.
     A file whose sources are missing is not written. Returns the paths written.
     """
+    from ..runfolder import RunFolder
+
     run = Path(run_dir)
     if not run.is_dir():
         raise HullcapError(f"{run}: run folder does not exist")
-    frames = None
-    for src in ("poses.npz", "tracking.npz"):
-        p = run / src
-        if frames is None and p.is_file():
-            z = load_npz(p, f"{p.stem} file", [], optional=["frames"], numeric=["frames"])
-            if "frames" in z:
-                frames = z["frames"].astype(np.int64).ravel()
+    rf = RunFolder(run)
+    frames = rf.frames()
     written = []
-    if (run / "joints.npz").is_file():
-        from ..metrics import load_points
-
-        names, pos = load_points(run / "joints.npz")
+    if rf.has_joints():
+        names, pos = rf.points()
         fr = frames if frames is not None and len(frames) == len(pos) else None
-        written.append(write_joints_csv(run / "joints.csv", names, pos, fr))
-    metrics: dict = {}
-    if (run / "metrics.json").is_file():
-        metrics = dict(read_json(run / "metrics.json", "metrics.json"))
-    if (run / "tracking.npz").is_file():
+        written.append(write_joints_csv(rf.joints_csv_path, names, pos, fr))
+    metrics = rf.metrics()
+    if rf.has_tracking():
         from ..skeleton_spec import segment_names
 
-        z = load_npz(run / "tracking.npz", "tracking file", [], optional=["segment_distance", "D"],
-                     numeric=["segment_distance", "D"])
+        z = rf.tracking(optional=["segment_distance", "D"], numeric=["segment_distance", "D"])
         if "segment_distance" in z:
             sd = z["segment_distance"]
             segs = segment_names()
@@ -200,6 +192,6 @@ def write_run_tables(run_dir) -> list[Path]:
     if metrics:
         if frames is not None:
             metrics["frames"] = [int(f) for f in frames]
-        write_metrics_csv(run / "metrics.csv", metrics)
-        written.append(run / "metrics.csv")
+        write_metrics_csv(rf.metrics_csv_path, metrics)
+        written.append(rf.metrics_csv_path)
     return written

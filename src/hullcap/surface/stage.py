@@ -12,7 +12,6 @@ Each finished frame is kept in ``surfaces/frames/<frame>.npz``, so a re-run resu
 
 from __future__ import annotations
 
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import HullcapError
-from ..io_utils import atomic_path, load_npz, read_json, save_npz, write_json
+from ..io_utils import load_npz
 
 
 @dataclass
@@ -63,10 +62,8 @@ class FrameSurface:
     template: :class:`hullcap.template.Template`; options: :class:`SurfaceOptions`.
 
     The refined pose replaces the tracked one only where the template skinned by it matches the
-    silhouettes no worse than skinned by the tracked pose. Why: unconditionally, refinement
-    took the 09_11 run from 26.9 to 27.2 mm (seed 0): it helped where tracking was off (frames
-    1-21, by up to 10 mm) and hurt where it was already good (frames 23-41, by up to 9 mm); over
-    21 frames the change in joint error and the change in skinned mismatch correlate at 0.76.
+    silhouettes no worse than skinned by the tracked pose: unconditional refinement hurt the
+    frames tracking already had right (docs/design-notes/outputs.md).
     """
 
     def __init__(self, template, options: SurfaceOptions | None = None):
@@ -138,47 +135,31 @@ def _frame_workers(n_todo: int) -> int:
     return min(2, threads, n_todo) if layer in ("omp", "tbb") else 1
 
 
-def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | None = None,
-                progress: bool = False) -> dict:
-    """Run the surface stage on a tracked run folder; returns the surface metrics (also written
-    to ``run_dir/surface_metrics.json``)."""
-    from ..mesh.surface import save_mesh
+def _open_tracked_run(rf, take):
+    """(take, template) of a tracked run folder ``rf`` (:class:`hullcap.runfolder.RunFolder`);
+    ``take`` None: the one its ``run.json`` names."""
     from ..take import open_take
-    from ..template import Template
-    from .deform import silhouette_mismatch, surface_distance
 
-    opt = options or SurfaceOptions()
-    run = Path(run_dir)
-    if not (run / "poses.npz").is_file() or not (run / "template").is_dir():
+    run = rf.root
+    if not rf.is_tracked():
         raise HullcapError(f"{run}: not a tracked run (needs poses.npz and template/; run hullcap track first)")
-    record = read_json(run / "run.json", "run.json") if (run / "run.json").is_file() else {}
+    record = rf.record()
     if take is None:
         if not record.get("take"):
             raise HullcapError(f"{run}/run.json does not say which take was tracked")
         take = record["take"]
     if not hasattr(take, "cameras"):
         take = open_take(take)
-    tpl = Template.load(run / "template")
-    # poses.npz straight from the tracker (no "stage" mark) is the tracking-only motion: keep it
-    from_tracker = "stage" not in load_npz(run / "poses.npz", "poses file", ["chi"], optional=["stage"])
-    if from_tracker or not (run / "poses_tracking.npz").is_file():
-        for name in ("poses", "joints"):
-            with atomic_path(run / f"{name}_tracking.npz") as tmp:
-                shutil.copyfile(run / f"{name}.npz", tmp)
-    z = load_npz(run / "poses_tracking.npz", "poses file", ["chi", "frames", "dof_names"], optional=(),
-                 numeric=["chi", "frames"])
-    chi_track, frames = z["chi"].astype(np.float64), [int(f) for f in z["frames"].ravel()]
-    dof_names = [str(n) for n in z["dof_names"].ravel()]
-    step = FrameSurface(tpl, opt)
-    sk, faces, labels, W = step.sk, step.faces, step.labels, step.W
-    gt = None
-    if take.has_groundtruth and (take.groundtruth_dir / "meshes.npz").is_file():
-        gt = load_npz(take.groundtruth_dir / "meshes.npz", "ground-truth meshes file", ["vertices", "faces"],
-                      optional=(), numeric=["vertices", "faces"])
-    frame_dir = run / "surfaces" / "frames"
-    frame_dir.mkdir(parents=True, exist_ok=True)
-    timing = {"skin": 0.0, "render+match+solve": 0.0, "refine": 0.0, "metrics": 0.0}
-    todo = [i for i, f in enumerate(frames) if not (frame_dir / f"{f:06d}.npz").is_file()]
+    return take, rf.template()
+
+
+def _surface_frame_step(rf, step: FrameSurface, take, frames: list[int], chi_track: np.ndarray, gt):
+    """``one_frame(i)``: compute frame ``frames[i]``'s surface from its tracked pose, save it
+    (:meth:`hullcap.runfolder.RunFolder.write_surface_frame`) and return its stage seconds."""
+    from .deform import silhouette_mismatch, surface_distance
+
+    faces = step.faces
+
     def one_frame(i: int) -> dict:
         """Compute and save frame i; returns its stage seconds."""
         f = frames[i]
@@ -195,10 +176,17 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
             gv, gf = gt["vertices"][gi].astype(np.float64), gt["faces"]
             rec["error_to_gt"] = np.array([surface_distance(v_def, gv, gf).mean(),
                                            surface_distance(gv, v_def, faces).mean()])
-        save_npz(frame_dir / f"{f:06d}.npz", **rec)
+        rf.write_surface_frame(f, **rec)
         t4 = time.perf_counter()
         return {**out["seconds"], "metrics": t4 - t3}
 
+    return one_frame
+
+
+def _run_frames(one_frame, todo: list[int], progress: bool) -> tuple[dict, float, int]:
+    """Run ``one_frame`` on the frame indices ``todo``: ``(seconds per stage summed over them,
+    wall seconds, frames run side by side)``."""
+    timing = {"skin": 0.0, "render+match+solve": 0.0, "refine": 0.0, "metrics": 0.0}
     bar = None
     if progress and todo:
         from rich.progress import Progress
@@ -231,29 +219,12 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
     finally:
         if bar is not None:
             bar.stop()
+    return timing, timing_wall, workers
 
-    # gather the per-frame results into the run's outputs
-    recs = [load_npz(frame_dir / f"{f:06d}.npz", "surface frame file", ["vertices", "chi", "mismatch",
-                                                                       "mismatch_skinned"]) for f in frames]
-    verts = np.stack([r["vertices"] for r in recs])
-    chi_ref = np.stack([r["chi"] for r in recs])
-    mism = np.stack([r["mismatch"] for r in recs])
-    mism_skin = np.stack([r["mismatch_skinned"] for r in recs])
-    save_npz(run / "surfaces" / "surfaces.npz", vertices=verts, faces=faces.astype(np.int32),
-             frames=np.array(frames), labels=labels.astype(np.int16), weights=W.astype(np.float32))
-    if opt.ply:
-        for f, v in zip(frames, verts):
-            p = run / "surfaces" / f"{f:06d}.ply"
-            if not p.is_file():
-                save_mesh(p, v.astype(np.float64), faces)
-    if opt.refine:
-        points = sk.fk(chi_ref)[1]
-        save_npz(run / "poses.npz", chi=chi_ref, dof_names=np.array(dof_names), frames=np.array(frames),
-                 stage=np.array("surface"))
-        save_npz(run / "joints.npz", names=np.array(sk.point_names), positions=points)
-        from ..export_bvh import export_bvh
 
-        export_bvh(run / "motion.bvh", sk, chi_ref, fps=float(take.fps))
+def _surface_metrics(take, frames: list[int], recs: list[dict], mism: np.ndarray, mism_skin: np.ndarray) -> dict:
+    """The stage's measures: silhouette mismatch (deformed and skinned) per frame and camera, the
+    refined frames and, against a synthetic take's meshes, the surface error in mm both ways."""
     with np.errstate(invalid="ignore"):
         per_frame = np.nanmean(mism, axis=1)
         per_frame_skin = np.nanmean(mism_skin, axis=1)
@@ -270,8 +241,70 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
         metrics["surface_error_mm"] = float(err[:, 0].mean())
         metrics["surface_error_reverse_mm"] = float(err[:, 1].mean())
         metrics["per_frame_surface_error_mm"] = [float(x) for x in err[:, 0]]
+    return metrics
+
+
+def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | None = None,
+                progress: bool = False) -> dict:
+    """Run the surface stage on a tracked run folder.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        A run folder the tracker wrote (``template/``, ``poses.npz``); the stage keeps the
+        tracker's motion as the ``"tracking"`` kind and writes ``surfaces/``, the refined motion
+        over the ``"final"`` kind and ``surface_metrics.json`` (:class:`hullcap.runfolder.RunFolder`).
+    take : Take or str or Path, optional
+        The tracked take (default: the one ``run.json`` names).
+    options : SurfaceOptions, optional
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    dict
+        The surface metrics (also written to ``run_dir/surface_metrics.json``): silhouette
+        mismatch per frame and camera, ``surface_error_mm`` against true meshes, ``surface_seconds``.
+
+    References
+    ----------
+    LBS (eq. 10), silhouette deformation (eq. 11), per-segment refinement (eq. 12).
+    """
+    from ..runfolder import RunFolder
+
+    opt = options or SurfaceOptions()
+    rf = RunFolder(run_dir)
+    take, tpl = _open_tracked_run(rf, take)
+    # poses.npz straight from the tracker (no "stage" mark) is the tracking-only motion: keep it
+    rf.keep_tracking_motion()
+    z = rf.poses("tracking", ["chi", "frames", "dof_names"], optional=())
+    chi_track, frames = z["chi"].astype(np.float64), [int(f) for f in z["frames"].ravel()]
+    dof_names = [str(n) for n in z["dof_names"].ravel()]
+    step = FrameSurface(tpl, opt)
+    sk, faces, labels, W = step.sk, step.faces, step.labels, step.W
+    gt = None
+    if take.has_groundtruth and (take.groundtruth_dir / "meshes.npz").is_file():
+        gt = load_npz(take.groundtruth_dir / "meshes.npz", "ground-truth meshes file", ["vertices", "faces"],
+                      optional=(), numeric=["vertices", "faces"])
+    rf.surface_frames_dir.mkdir(parents=True, exist_ok=True)
+    todo = [i for i, f in enumerate(frames) if not rf.surface_frame_path(f).is_file()]
+    one_frame = _surface_frame_step(rf, step, take, frames, chi_track, gt)
+    timing, timing_wall, workers = _run_frames(one_frame, todo, progress)
+
+    # gather the per-frame results into the run's outputs
+    recs = [rf.surface_frame(f) for f in frames]
+    verts = np.stack([r["vertices"] for r in recs])
+    chi_ref = np.stack([r["chi"] for r in recs])
+    mism = np.stack([r["mismatch"] for r in recs])
+    mism_skin = np.stack([r["mismatch_skinned"] for r in recs])
+    rf.write_surfaces(verts, faces, frames, labels, W)
+    if opt.ply:
+        rf.write_surface_plys(frames, verts, faces)
+    if opt.refine:
+        rf.write_refined_motion(sk, chi_ref, dof_names, frames, float(take.fps))
+    metrics = _surface_metrics(take, frames, recs, mism, mism_skin)
     # per stage: summed over the frames computed now (with two frames at a time, more than the
     # wall time, which is "wall"); "workers": frames computed side by side
     metrics["surface_seconds"] = {**timing, "wall": timing_wall, "workers": workers}
-    write_json(run / "surface_metrics.json", metrics)
+    rf.write_surface_metrics(metrics)
     return metrics
