@@ -1,0 +1,58 @@
+"""Calibration readers and writers, and world-frame conversion.
+
+Every reader returns ``list[Camera]`` in hullcap's convention (see :mod:`hullcap.cameras` and
+``docs/cameras.md``): metres, right-handed world with z up, ``x_cam = R @ X + t``. Readers that
+meet a file in another frame or unit convert it with :func:`transform_world` (a similarity: rotation,
+uniform scale, translation), never with a reflection.
+
+Formats (``docs/cameras.md`` has an example of each):
+
+- hullcap ``cameras.json`` (:func:`read_cameras_json` / :func:`write_cameras_json`), exact round trip;
+- INRIA-style 3×4 projection matrices, ``<camera>12 numbers</camera>`` (:func:`read_projection_xml`,
+  :func:`read_projection_folder`), decomposed by :func:`decompose_projection`;
+- OpenCV FileStorage XML/YAML with ``CameraMatrix``, ``DistortionCoeffs``, ``Rotation``,
+  ``Translation`` (:func:`read_opencv_storage`; the Utrecht studio layout: :func:`read_utrecht_folder`);
+- EasyMocap ``intri.yml`` + ``extri.yml`` (:func:`read_easymocap` / :func:`write_easymocap`);
+- Pose2Sim / anipose ``Calib.toml`` (:func:`read_calib_toml` / :func:`write_calib_toml`).
+
+:func:`load_cameras` picks the reader from the path. Every input problem raises
+:class:`~hullcap.errors.CalibrationError` naming the file (and the camera where there is one).
+Image sizes are ``(width, height)`` in pixels throughout.
+
+One module per format family: :mod:`.hullcap_json`, :mod:`.pmatrix`, :mod:`.opencv`,
+:mod:`.easymocap`, :mod:`.toml`; world frames in :mod:`.world`, the shared checks in :mod:`.checks`,
+format detection and :func:`load_cameras` in :mod:`.detect`.
+"""
+
+from .world import Z_DOWN_TO_Z_UP, Y_UP_TO_Z_UP, decompose_projection, similarity_transform, transform_world
+from .pmatrix import read_projection_xml, read_projection_folder
+from .opencv import read_opencv_storage, read_utrecht_folder
+from .easymocap import read_easymocap, write_easymocap
+from .toml import read_calib_toml, write_calib_toml
+from .hullcap_json import FORMAT_NAME, FORMAT_VERSION, read_cameras_json, write_cameras_json
+from .detect import detect_format, load_cameras
+from .checks import MAX_CALIBRATION_BYTES, MAX_NODE_ITEMS
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "Z_DOWN_TO_Z_UP",
+    "Y_UP_TO_Z_UP",
+    "decompose_projection",
+    "similarity_transform",
+    "transform_world",
+    "read_projection_xml",
+    "read_projection_folder",
+    "read_opencv_storage",
+    "read_utrecht_folder",
+    "read_easymocap",
+    "write_easymocap",
+    "read_calib_toml",
+    "write_calib_toml",
+    "read_cameras_json",
+    "write_cameras_json",
+    "detect_format",
+    "load_cameras",
+    "MAX_CALIBRATION_BYTES",
+    "MAX_NODE_ITEMS",
+]

@@ -1,0 +1,95 @@
+"""Format detection and :func:`load_cameras`, which picks the reader from the path.
+"""
+
+from __future__ import annotations
+
+import inspect
+import re
+from pathlib import Path
+
+from ..cameras import Camera
+from ..errors import CalibrationError
+from .checks import existing_path, image_size_param, read_head
+from .easymocap import read_easymocap
+from .hullcap_json import read_cameras_json
+from .opencv import read_opencv_storage, read_utrecht_folder
+from .pmatrix import read_projection_folder, read_projection_xml
+from .toml import read_calib_toml
+
+
+def _resolve(path) -> tuple[str, Path]:
+    """(format, the file or folder its reader takes) for ``path``."""
+    p = existing_path(path)
+    if p.is_dir():
+        if (p / "cameras.json").is_file():
+            return "cameras-json", p / "cameras.json"
+        if (p / "intri.yml").is_file() and (p / "extri.yml").is_file():
+            return "easymocap", p
+        if any(p.glob("cam*/config.xml")):
+            return "utrecht-folder", p
+        tomls = sorted(p.glob("*.toml"))
+        if len(tomls) == 1:
+            return "calib-toml", tomls[0]
+        xmls = sorted(p.glob("*.xml"))
+        if xmls and all("<camera" in h and "<opencv_storage" not in h for h in map(read_head, xmls)):
+            return "projection-folder", p
+        if (p / "calibration").is_dir():
+            return _resolve(p / "calibration")
+        raise CalibrationError(f"{p}: no calibration layout recognised in this folder "
+                               "(cameras.json, intri.yml+extri.yml, camN/config.xml, one *.toml, *.xml P matrices)")
+    sfx = p.suffix.lower()
+    if sfx == ".json":
+        return "cameras-json", p
+    if sfx == ".toml":
+        return "calib-toml", p
+    if sfx in (".xml", ".yml", ".yaml"):
+        head = read_head(p)
+        if p.name in ("intri.yml", "extri.yml") or re.search(r"^names\s*:|<names>", head, re.M):
+            return "easymocap", p
+        if "<opencv_storage" in head or head.lstrip().startswith("%YAML"):
+            return "opencv", p
+        if "<camera" in head:
+            return "projection-xml", p
+    raise CalibrationError(f"{p}: unknown calibration format (by extension and content)")
+
+
+def detect_format(path) -> str:
+    """Which reader fits ``path``: one of ``"cameras-json"``, ``"projection-xml"``,
+    ``"projection-folder"``, ``"opencv"``, ``"utrecht-folder"``, ``"easymocap"``, ``"calib-toml"``.
+
+    Folders: ``cameras.json`` inside, ``intri.yml`` + ``extri.yml``, ``camN/config.xml``, a single
+    ``*.toml``, ``*.xml`` files holding ``<camera>`` P matrices, or a ``calibration/`` sub-folder
+    holding one of these. Files: by extension, then by content for XML/YAML.
+    """
+    return _resolve(path)[0]
+
+
+_READERS = {
+    "cameras-json": read_cameras_json,
+    "projection-xml": read_projection_xml,
+    "projection-folder": read_projection_folder,
+    "opencv": read_opencv_storage,
+    "utrecht-folder": read_utrecht_folder,
+    "easymocap": read_easymocap,
+    "calib-toml": read_calib_toml,
+}
+
+
+def load_cameras(path, **kw) -> list[Camera]:
+    """Read cameras from any supported file or folder, picking the reader by :func:`detect_format`.
+
+    Keyword arguments go to that reader (e.g. ``image_size=(w, h)``, ``unit_scale``,
+    ``world_flip``, ``world``); ones set to None are dropped, and one the reader does not take
+    raises :class:`CalibrationError`. For a single projection XML ``image_size`` is accepted in
+    place of ``width``/``height``.
+    """
+    fmt, p = _resolve(path)
+    kw = {k: v for k, v in kw.items() if v is not None}
+    if fmt == "projection-xml" and "image_size" in kw:
+        kw["width"], kw["height"] = image_size_param(p, kw.pop("image_size"))
+    reader = _READERS[fmt]
+    params = inspect.signature(reader).parameters
+    bad = sorted(k for k in kw if k not in params or k == "path")
+    if bad:
+        raise CalibrationError(f"{p}: option(s) {', '.join(bad)} do not apply to the {fmt} format")
+    return reader(p, **kw)
