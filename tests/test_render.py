@@ -10,6 +10,7 @@ from pykdtree.kdtree import KDTree
 from scipy import ndimage
 
 from hullcap import render
+from hullcap.render import api, raster, reference
 from hullcap.cameras import Camera
 from hullcap.errors import HullcapError
 from hullcap.render import (
@@ -184,7 +185,7 @@ def test_numba_kernels_equal_numpy_reference(case):
     pts = np.einsum("nk,nkd->nd", bary[seen].astype(np.float64), V[F[tri[seen]]])
     assert (cam.to_camera(pts)[:, 2] > near * (1 - 1e-6)).all()
     np.testing.assert_allclose(cam.to_camera(pts)[:, 2], depth[seen], rtol=2e-5)
-    extras = render._prepare(V, F, [cam], near)["extras"]
+    extras = api._prepare(V, F, [cam], near)["extras"]
     if name in ("sliced", "ground", "ground-guard"):
         assert len(extras[5]) > 0, "clipped triangles are drawn"
     if name == "ground-guard":
@@ -199,20 +200,20 @@ def test_bands_and_thread_counts_do_not_change_the_result(monkeypatch):
     cam = ring(1, size=240, f=260.0)[0]
     ref = render_silhouette(V, F, cam)
     rtri, rdepth = render_ids(V, F, cam)
-    p = render._prepare(V, F, [cam], 0.01)
+    p = api._prepare(V, F, [cam], 0.01)
     eX, eY, ebb, eIZ, _, _, eoff = p["extras"]
     for nb in (2, 3, 7):  # interleaved 8-row bands, as the parallel path uses
         out = np.zeros(cam.width * cam.height, dtype=bool)
-        render._raster_mask_kernel(p["faces"], p["P"], eX, eY, ebb, eoff, p["sizes"], p["offs"], nb, False, out)
+        raster.raster_mask_kernel(p["faces"], p["P"], eX, eY, ebb, eoff, p["sizes"], p["offs"], nb, False, out)
         np.testing.assert_array_equal(out.reshape(ref.shape), ref)
         tri = np.full(out.size, -1, np.int32)
         zb = np.full(out.size, np.nan, np.float32)  # read only where a triangle was already drawn
-        render._raster_depth_kernel(p["faces"], p["P"], eX, eY, ebb, eIZ, eoff, p["sizes"], p["offs"], nb, zb, tri)
+        raster.raster_depth_kernel(p["faces"], p["P"], eX, eY, ebb, eIZ, eoff, p["sizes"], p["offs"], nb, zb, tri)
         np.testing.assert_array_equal(tri.reshape(ref.shape), rtri)
     # force the multi-threaded path for these small jobs
-    monkeypatch.setattr(render, "_RASTER_PER_THREAD", 1)
-    monkeypatch.setattr(render, "_PROJECT_PER_THREAD", 1)
-    monkeypatch.setattr(render, "_FINISH_PER_THREAD", 1)
+    monkeypatch.setattr(api, "_RASTER_PER_THREAD", 1)
+    monkeypatch.setattr(api, "_PROJECT_PER_THREAD", 1)
+    monkeypatch.setattr(api, "_FINISH_PER_THREAD", 1)
     np.testing.assert_array_equal(render_silhouette(V, F, cam), ref)
     tri, depth = render_ids(V, F, cam)
     np.testing.assert_array_equal(tri, rtri)
@@ -239,8 +240,8 @@ def test_pixel_aligned_tiling_covers_each_pixel_exactly_once():
     expected[4:44, 8:56] = True  # left/top edges in, right/bottom out
     np.testing.assert_array_equal(render_silhouette(V, F, cam), expected)
     count = np.zeros((48, 64), int)
-    for X, Y, _, _, _ in render._reference_triangles(V, F, cam):
-        jj, ii, _ = render._reference_coverage(X, Y, 48, 64)
+    for X, Y, _, _, _ in reference._reference_triangles(V, F, cam):
+        jj, ii, _ = reference._reference_coverage(X, Y, 48, 64)
         np.add.at(count, (jj, ii), 1)
     np.testing.assert_array_equal(count, expected.astype(int))
 
@@ -269,8 +270,8 @@ def test_closed_convex_mesh_has_no_pinholes_and_no_double_cover():
     facing = np.sign((raw[:, 1, 0] - raw[:, 0, 0]) * (raw[:, 2, 1] - raw[:, 0, 1])
                      - (raw[:, 1, 1] - raw[:, 0, 1]) * (raw[:, 2, 0] - raw[:, 0, 0]))
     counts = {1: np.zeros(mask.shape, int), -1: np.zeros(mask.shape, int)}
-    for X, Y, _, _, fi in render._reference_triangles(V, F, cam):
-        jj, ii, _ = render._reference_coverage(X, Y, 1000, 1000)
+    for X, Y, _, _, fi in reference._reference_triangles(V, F, cam):
+        jj, ii, _ = reference._reference_coverage(X, Y, 1000, 1000)
         np.add.at(counts[int(facing[fi])], (jj, ii), 1)
     np.testing.assert_array_equal(counts[1], mask.astype(int))
     np.testing.assert_array_equal(counts[-1], mask.astype(int))
