@@ -41,7 +41,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .bvh import Motion, _nearest_euler, up_rotation, write_bvh
+from .bvh import Motion, nearest_euler as _nearest_euler, up_rotation, write_bvh
 from .errors import HullcapError
 
 __all__ = ["BVH_ROTATION_ORDER", "ROOT_ROTATION_ORDER", "export_bvh", "skeleton_motion"]
