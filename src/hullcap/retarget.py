@@ -346,6 +346,89 @@ def _subtree(parents: np.ndarray, j: int) -> list[int]:
     return out
 
 
+def _alignment_policy(rig, alignment) -> dict[str, str]:
+    """Per rig bone "direction", "parent" or "world": :func:`default_alignment` with ``alignment``'s entries."""
+    policy = default_alignment(rig)
+    for name, mode in dict(alignment or {}).items():
+        if name not in policy:
+            raise MotionError(f"alignment names bone {name!r}, which the rig does not have")
+        if mode not in ("direction", "parent", "world"):
+            raise MotionError(f"alignment of {name!r} is {mode!r}; expected direction, parent or world")
+        policy[name] = mode
+    return policy
+
+
+def _rest_alignment(rig, policy, targets, p0, e0) -> tuple[np.ndarray, np.ndarray]:
+    """Rest alignment rotations (J, 3, 3) of the rig's bones onto the clip's, and which are aligned (J,)."""
+    J = len(rig.names)
+    parents = np.asarray(rig.parents, dtype=np.int64)
+    heads = np.asarray(rig.heads, dtype=np.float64)
+    tails = np.asarray(rig.tails, dtype=np.float64)
+    A = np.broadcast_to(np.eye(3), (J, 3, 3)).copy()
+    aligned = np.zeros(J, dtype=bool)
+    for b in range(J):
+        mode = policy[rig.names[b]]
+        if mode == "direction" and b in targets:
+            j, (kind, i) = targets[b]
+            clip_dir = (p0[i] if kind == "joint" else e0[i]) - p0[j]
+            rig_dir = tails[b] - heads[b]
+            A[b] = _shortest_rotation(rig_dir / np.linalg.norm(rig_dir), clip_dir / np.linalg.norm(clip_dir))
+            aligned[b] = True
+        elif mode in ("direction", "parent") and parents[b] >= 0:
+            A[b] = A[parents[b]]
+            aligned[b] = aligned[parents[b]]
+    return A, aligned
+
+
+def _bone_rotations(D, A, src, parents, F) -> np.ndarray:
+    """World rotations (F, J, 3, 3) relative to the rig's rest, parents first (the Rig guarantees the order)."""
+    J = len(parents)
+    Q = np.empty((F, J, 3, 3))
+    for b in range(J):
+        if src[b] >= 0:
+            Q[:, b] = D[:, src[b]] @ A[b]
+        elif parents[b] >= 0:
+            Q[:, b] = Q[:, parents[b]]
+        else:  # pragma: no cover - resolve_name_map requires a mapped root
+            Q[:, b] = np.eye(3)
+    return Q
+
+
+def _chain_heads(Q, heads, parents) -> np.ndarray:
+    """Skinning transforms (F, J, 4, 4): the heads chained with the root at its rest position."""
+    F, J = Q.shape[:2]
+    S = np.zeros((F, J, 4, 4))
+    S[..., 3, 3] = 1.0
+    S[..., :3, :3] = Q
+    for b in range(J):
+        p = parents[b]
+        head = heads[b] if p < 0 else np.einsum("fab,b->fa", S[:, p, :3, :3], heads[b]) + S[:, p, :3, 3]
+        S[:, b, :3, 3] = head - np.einsum("fab,b->fa", Q[:, b], heads[b])
+    return S
+
+
+def _hip_root_shift(motion, rig, src, res, p0, e0) -> tuple[np.ndarray, float]:
+    """Root shift (F, 3) metres and scale k without mapped legs: the clip root scaled by the ratio of rest hip heights."""
+    parents = np.asarray(rig.parents, dtype=np.int64)
+    heads = np.asarray(rig.heads, dtype=np.float64)
+    tails = np.asarray(rig.tails, dtype=np.float64)
+    F = motion.n_frames
+    r = int(np.flatnonzero(parents < 0)[0])
+    root_c = src[r]
+    clip_pts = np.concatenate([p0, e0[np.all(np.isfinite(e0), axis=1)]])
+    h_clip = float(p0[root_c, 2] - clip_pts[:, 2].min())
+    h_rig = float(heads[r, 2] - min(heads[:, 2].min(), tails[:, 2].min()))
+    if not (h_clip > 0 and h_rig > 0):
+        raise MotionError(f"{motion.source}: cannot measure the hip height of the clip or rig rest pose")
+    k = h_rig / h_clip
+    P = res.positions[:, root_c]
+    target = np.empty((F, 3))
+    target[:, :2] = heads[r, :2] + k * (P[:, :2] - P[0, :2])
+    target[:, 2] = heads[r, 2] + k * (P[:, 2] - h_clip)
+    shift = target - heads[r]
+    return shift, k
+
+
 def retarget(
     motion: Motion,
     rig,
@@ -378,7 +461,6 @@ def retarget(
     J = len(rig.names)
     parents = np.asarray(rig.parents, dtype=np.int64)
     heads = np.asarray(rig.heads, dtype=np.float64)
-    tails = np.asarray(rig.tails, dtype=np.float64)
     src = np.full(J, -1, dtype=np.int64)
     for k_, v in nmap.items():
         src[rig.names.index(v)] = motion.names.index(k_)
@@ -390,65 +472,18 @@ def retarget(
     e0 = rest.end_sites[0]
     D = Rg @ np.swapaxes(rest.frames[0, :, :3, :3], -1, -2)[None]
 
-    policy = default_alignment(rig)
-    for name, mode in dict(alignment or {}).items():
-        if name not in policy:
-            raise MotionError(f"alignment names bone {name!r}, which the rig does not have")
-        if mode not in ("direction", "parent", "world"):
-            raise MotionError(f"alignment of {name!r} is {mode!r}; expected direction, parent or world")
-        policy[name] = mode
+    policy = _alignment_policy(rig, alignment)
     targets = bone_targets(motion, rig, nmap)
-    A = np.broadcast_to(np.eye(3), (J, 3, 3)).copy()
-    aligned = np.zeros(J, dtype=bool)
-    for b in range(J):
-        mode = policy[rig.names[b]]
-        if mode == "direction" and b in targets:
-            j, (kind, i) = targets[b]
-            clip_dir = (p0[i] if kind == "joint" else e0[i]) - p0[j]
-            rig_dir = tails[b] - heads[b]
-            A[b] = _shortest_rotation(rig_dir / np.linalg.norm(rig_dir), clip_dir / np.linalg.norm(clip_dir))
-            aligned[b] = True
-        elif mode in ("direction", "parent") and parents[b] >= 0:
-            A[b] = A[parents[b]]
-            aligned[b] = aligned[parents[b]]
-
-    # world rotations relative to the rig's rest, parents first (the Rig guarantees the order)
+    A, aligned = _rest_alignment(rig, policy, targets, p0, e0)
     F = motion.n_frames
-    Q = np.empty((F, J, 3, 3))
-    for b in range(J):
-        if src[b] >= 0:
-            Q[:, b] = D[:, src[b]] @ A[b]
-        elif parents[b] >= 0:
-            Q[:, b] = Q[:, parents[b]]
-        else:  # pragma: no cover - resolve_name_map requires a mapped root
-            Q[:, b] = np.eye(3)
-
-    # chain the heads with the root at its rest position, then translate every bone
-    S = np.zeros((F, J, 4, 4))
-    S[..., 3, 3] = 1.0
-    S[..., :3, :3] = Q
-    for b in range(J):
-        p = parents[b]
-        head = heads[b] if p < 0 else np.einsum("fab,b->fa", S[:, p, :3, :3], heads[b]) + S[:, p, :3, 3]
-        S[:, b, :3, 3] = head - np.einsum("fab,b->fa", Q[:, b], heads[b])
+    Q = _bone_rotations(D, A, src, parents, F)
+    S = _chain_heads(Q, heads, parents)
 
     legs = _leg_chains(rig, nmap)
     if len(legs) == 2:
         shift, k = _leg_root_shift(motion, rig, legs, targets, S, res, p0, e0)
     else:
-        r = int(np.flatnonzero(parents < 0)[0])
-        root_c = src[r]
-        clip_pts = np.concatenate([p0, e0[np.all(np.isfinite(e0), axis=1)]])
-        h_clip = float(p0[root_c, 2] - clip_pts[:, 2].min())
-        h_rig = float(heads[r, 2] - min(heads[:, 2].min(), tails[:, 2].min()))
-        if not (h_clip > 0 and h_rig > 0):
-            raise MotionError(f"{motion.source}: cannot measure the hip height of the clip or rig rest pose")
-        k = h_rig / h_clip
-        P = res.positions[:, root_c]
-        target = np.empty((F, 3))
-        target[:, :2] = heads[r, :2] + k * (P[:, :2] - P[0, :2])
-        target[:, 2] = heads[r, 2] + k * (P[:, 2] - h_clip)
-        shift = target - heads[r]
+        shift, k = _hip_root_shift(motion, rig, src, res, p0, e0)
     S[..., :3, 3] += shift[:, None, :]
 
     frames = S @ rig.rest_frames()[None]
