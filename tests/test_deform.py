@@ -32,7 +32,8 @@ from hullcap.surface import (
     surface_distance,
     vertex_normals,
 )
-from hullcap.surface.deform import _bilinear_nb, _bilinear_np, _closest_on_triangles, _search_kernel, _search_np
+from hullcap.surface.deform import _closest_on_triangles
+from hullcap.surface.rims import _bilinear_nb, _search_kernel, bilinear_reference, search_reference
 
 FRAMES = (0, 5, 10, 14)
 
@@ -187,14 +188,14 @@ def test_numba_kernels_match_numpy_reference(walk):
     n2 = np.stack([np.cos(ang), np.sin(ang)], 1)
     found, off = np.empty(500, bool), np.empty(500)
     _search_kernel(uv, n2, fld.sdf, float(fld.x0), float(fld.y0), 7.3, 0.5, 0.3, found, off)
-    f_np, o_np = _search_np(uv, n2, fld.sdf, fld.x0, fld.y0, 7.3, 0.5, 0.3)
+    f_np, o_np = search_reference(uv, n2, fld.sdf, fld.x0, fld.y0, 7.3, 0.5, 0.3)
     np.testing.assert_array_equal(found, f_np)
     assert 20 < found.sum() < 480
     np.testing.assert_allclose(off, o_np, atol=1e-9)
     x = rng.uniform(-2, fld.sdf.shape[1] + 2, 50)
     y = rng.uniform(-2, fld.sdf.shape[0] + 2, 50)
     np.testing.assert_allclose([_bilinear_nb(fld.sdf, xi, yi) for xi, yi in zip(x, y)],
-                               _bilinear_np(fld.sdf, x, y), atol=1e-12)
+                               bilinear_reference(fld.sdf, x, y), atol=1e-12)
 
 
 # ------------------------------------------------------------------------------ spheres

@@ -3,6 +3,8 @@
 - :mod:`.weights`: skin weights by bone heat restricted by the segmentation (eq. 9);
 - :mod:`.deform`: LBS by the tracked pose (eq. 10) and the silhouette-constrained Laplacian
   deformation (eq. 11), the silhouette mismatch metric and point-to-surface distances;
+- :mod:`.rims`: the rim correspondences that constrain eq. 11 (contour vertices paired with the
+  observed silhouette contours);
 - :mod:`.reference`: per-segment rigid refinement (eq. 12, Kabsch + optional ICP) and the
   reference surface handed to the next frame.
 
@@ -17,19 +19,9 @@ Typical use for a take (template ``v, f`` with labels ``lab`` and skeleton ``sk`
         T_ref, v_ref = refine_pose(v, v_def, lab, W, T_init=T)
 """
 
-from .deform import (
-    ContourField,
-    DeformInfo,
-    Rims,
-    SilhouetteDeformer,
-    deform_to_silhouettes,
-    pose_template,
-    rim_correspondences,
-    rims_all,
-    silhouette_mismatch,
-    surface_distance,
-    vertex_normals,
-)
+from .deform import (DeformInfo, SilhouetteDeformer, deform_to_silhouettes, pose_template, silhouette_mismatch,
+                     surface_distance)
+from .rims import ContourField, Rims, rim_correspondences, rims_all, vertex_normals
 from .reference import icp_segments, kabsch, refine_pose, segment_transforms
 from .weights import bone_distances, skeleton_bones, skin_weights, weight_difference
 

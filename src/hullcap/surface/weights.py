@@ -17,10 +17,8 @@ of heat diffusion over the surface with every vertex heated by its bone::
 - ``H_jj = c / d(j)²`` with ``d(j)`` the distance from vertex ``j`` to the bone of its segment
   (``c = 1``, Baran & Popović's value with this normalization of ``Δ``, Meyer et al.'s): heat is
   strong close to a bone and weak far from it, so the transition between two segments spreads
-  over about the limb radius. Measured on the MakeHuman body against its own rig weights
-  (tests/test_surface_weights.py): mean per-vertex L1 difference 0.117 at c = 1, 0.069 at c = 2
-  (MakeHuman's weights are sharper than bone heat); LBS by the rig's per-segment motion lands
-  3.7 mm (c = 1) / 2.2 mm (c = 4) from the rig's own skinning, 1.9 mm with its weights.
+  over about the limb radius (the comparison with MakeHuman's own weights:
+  docs/design-notes/surface.md).
 - ``p^i_j = 1`` where vertex ``j`` belongs to segment ``i``: the segmentation replaces Pinocchio's
   "nearest visible bone" (``restrict=True``, the paper's variant). With ``restrict=False`` it is
   plain Pinocchio without the visibility test: ``p`` and ``d`` come from the nearest bone.
