@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import HullcapError
-from .mesh.segment import BOUNDARY_ADJUST, SegmentGeometry
+from .mesh.planes import BOUNDARY_ADJUST, SegmentGeometry
 from .skeleton_spec import load_spec
 
 __all__ = ["label_accuracy", "label_voxels", "repair_extremities"]

@@ -1,16 +1,14 @@
 """Template mesh: surfaces from voxel occupancy, repair and checks, IO, 15-part segmentation."""
 
+from .planes import BOUNDARY_ADJUST, SegmentGeometry
 from .segment import (
-    BOUNDARY_ADJUST,
-    SegmentGeometry,
     segment_by_bones,
     segment_by_planes,
     segment_geometry,
     segment_template,
 )
+from .smooth import decimate, taubin_smooth
 from .surface import (
-    decimate,
-    edge_graph,
     face_areas,
     is_closed_manifold,
     largest_component,
@@ -20,10 +18,10 @@ from .surface import (
     mesh_volume,
     repair_mesh,
     save_mesh,
-    taubin_smooth,
     vertex_areas,
     voxelize_mesh,
 )
+from .topology import edge_graph
 
 __all__ = [
     "BOUNDARY_ADJUST",

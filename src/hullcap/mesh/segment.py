@@ -13,52 +13,32 @@ plane* of a segment passes through its proximal joint; the *near side* is the bo
 left-to-right axis comes from the limb roots only (shoulders, hips): in a walk the knees and
 ankles of the two legs are far apart front to back and would tilt it.
 
-Three methods, measured on templates built from visual hulls (1 cm voxels, 15k vertices) of
-the first frame of 87 synthetic takes (``benchmarks/bench_segmentation.py``): 7 CMU clips at
-frames 1, 60-200 and 280-1500, 6 Neo clips, 7 body shapes, the 8-camera ring and, for 8 takes,
-4-camera rigs. Score: the surface area whose label is the rig's part label of the nearest
-ground-truth body vertex.
+Three methods (their scores against the rig's part labels, and the measurements behind each
+choice: docs/design-notes/mesh.md, ``benchmarks/bench_segmentation.py``):
 
 :func:`segment_by_bones` (the template stage's default) labels every vertex with the segment of
 lowest cost ``(d_s + w * v_s) / r_s``: ``d_s`` the distance to the segment's bone, ``v_s`` how
 far the vertex lies on the wrong side of the segment's cutting planes (its own, and its
-children's), ``r_s`` the segment's radius estimated from the mesh. 8-camera takes: mean 0.94
-(0.89-0.96; 2 of 79 below 0.90, both one breakdance pose with the hands clasped before the
-face); 4-camera takes 0.91 (0.84-0.95); the MakeHuman body itself 0.95. Its parameters were
-chosen on 61 of the 8-camera takes; the other 18 (new poses and shapes) score 0.934. Choices,
-each measured on those 61 (mean; the final 0.941):
+children's), ``r_s`` the segment's radius estimated from the mesh. Choices:
 
 - *radius-normalized distance*: a hull merges an arm hanging against the flank or a hand on the
   thigh into one surface, where geodesics shortcut through the contact and a plain nearest bone
-  hands the flank to the forearm (whose bone is nearer than the spine); in units of each
-  segment's own radius the flank is nearer the torso. Ratio rather than the capsule distance
-  ``d - r``: 0.936 against 0.931 (at an earlier stage of the design). The radius is the 25th
-  percentile of the bone distance of the mid-bone vertices (bone parameter 0.2-0.8) that the
-  hard slabs give the segment: low enough to ignore the hull's phantom volume and contacts
-  (10th: 0.938, 50th: 0.939 with a worst take of 0.890).
-- *soft slabs* (``slab_weight`` w = 5): the rig's part boundaries are not quite the planes
-  (hard slabs 0.939, w = 1: 0.906, w = 30: 0.940; hard and w = 30 lose 0.3-0.7 % on the other
-  takes). The root (lower torso) has no plane of its own: buttocks and crotch lie below the
-  pelvis point.
+  hands the flank to the forearm; in units of each segment's own radius the flank is nearer the
+  torso. The radius is the 25th percentile of the bone distance of the mid-bone vertices (bone
+  parameter 0.2-0.8) that the hard slabs give the segment: low enough to ignore the hull's
+  phantom volume and contacts.
+- *soft slabs* (``slab_weight`` w = 5): the rig's part boundaries are not quite the planes. The
+  root (lower torso) has no plane of its own: buttocks and crotch lie below the pelvis point.
 - *pelvic girdle*: the lower torso's distance is to the pelvis bone or to the segments from the
-  pelvis to the hip joints: the hip flanks beside the joints belong to it (+0.35 % at the design
-  stage; the same for the shoulder girdle lost 0.3 %).
+  pelvis to the hip joints: the hip flanks beside the joints belong to it.
 - *no mid-sagittal test*: with :meth:`SegmentGeometry.wrong_half` a thigh crossing the midline
-  (crossed legs in a dance, 55_01) lost half of itself to the other thigh (+0.5 % without, at
-  the design stage).
-- *boundary adjustments* (:data:`BOUNDARY_ADJUST`; ``adjust=None``: 0.930): the rig's thigh
-  boundary lies 2 cm below the hip joint, the knee's 2 cm below it and tilted 15 degrees about
-  the hinge, the ankle's 2 cm above it and tilted 25 degrees, consistently over takes and
-  shapes (interquartile ranges under 1 cm and 5 degrees). The elbow, wrist, shoulder and neck
-  show no consistent offset or tilt.
-- *clean-up*: a stray piece of a label smaller than ``keep_fraction`` (0.1) of its largest
-  piece goes to the neighbouring label of lowest total cost. One piece per label costs 2.6 % on
-  the 4-camera takes, where legs merged in the hull split a shank's label into two real pieces.
-- measured and left out: smoothing the costs or a majority vote over the 1-ring (no gain: the
-  errors sit on boundaries, not in speckle), a geodesic term from each segment's confident core
-  (no gain), a surface-normal term (+0.1 %), an elliptic torso section (+0.05 %).
-- joint errors: with the automatic skeleton fit (:mod:`hullcap.autofit`, 3-11 cm mean point
-  error on the 21 first frames) 0.87 on average (planes 0.81, geodesic 0.66).
+  (crossed legs in a dance) lost half of itself to the other thigh.
+- *boundary adjustments* (:data:`BOUNDARY_ADJUST`): the rig's thigh, knee and ankle boundaries
+  sit at consistent offsets and tilts from the joints over takes and shapes; the elbow, wrist,
+  shoulder and neck show none.
+- *clean-up*: a stray piece of a label smaller than ``keep_fraction`` of its largest piece goes
+  to the neighbouring label of lowest total cost (one piece per label would drop real pieces
+  where legs merged in the hull split a shank's label in two).
 
 :func:`segment_template` follows the paper (as docs/PAPER-NOTES read it):
 
@@ -73,12 +53,10 @@ each measured on those 61 (mean; the final 0.941):
 4. the trunk: the head is a leaf (step 2 from the head top with the neck plane); what is left
    is split by the waist plane into upper and lower torso.
 
-It scores 0.946 on the MakeHuman body but only 0.82 on average (0.47-0.95) on the hull
-templates: where an upper arm or a thigh touches the body in the hull, the geodesics shortcut
-through the contact, the band collapses (k close to 0) and the trunk takes the limb.
-
-Where the paper is vague or, measured against the MakeHuman rig's own labels, wrong, this
-implementation chooses:
+On hull templates it is weak: where an upper arm or a thigh touches the body in the hull, the
+geodesics shortcut through the contact, the band collapses (k close to 0) and the trunk takes
+the limb. Where the paper is vague or, measured against the MakeHuman rig's own labels, wrong,
+this implementation chooses:
 
 - *plane orientation* (``plane_blend``, default 0.5): the normal is the mean of the bone
   direction and the incoming direction (parent joint -> this joint), i.e. about the bisector
@@ -92,22 +70,16 @@ implementation chooses:
   keeps a plane that cuts the surface twice from leaking. ``grow=1`` is the paper's rule.
 - *limb roots* (upper arms, thighs): the far side also includes the other body half (beyond
   the mid-sagittal plane through the pelvis) along the upper half of the bone, so a thigh's
-  band cannot run across the crotch into the other thigh when the legs are close together
-  (knees and feet reach the midline in a walk; the upper-half limit with the limb-root side
-  axis took the hull templates from 0.79 to 0.82).
+  band cannot run across the crotch into the other thigh when the legs are close together.
 - *clean-up*: each label keeps only its largest connected piece; stray pieces and vertices no
   step labelled take the label of the nearest labelled vertex along mesh edges (multi-source
   Dijkstra), which keeps every segment connected;
 - *empty segments* (k = 0, e.g. a joint point outside the surface): the segment takes the
   vertices that :func:`segment_by_planes` gives it, so every segment is non-empty.
 
-Measured on the MakeHuman body voxelized at 1 cm (tests/test_segment.py), surface area with the
-rig's label: about 0.945 with the defaults, 0.89 with the paper's literal rule
-(``plane_blend=0, grow=1``).
-
 :func:`segment_by_planes` is the plain baseline: each vertex goes to the nearest bone among the
 segments whose slab (between its cutting plane and its children's; the root has no plane of
-its own) contains it. 0.946 on the body, 0.88 on the hull templates.
+its own) contains it.
 """
 
 from __future__ import annotations
@@ -118,189 +90,16 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 
 from ..errors import HullcapError
 from ..skeleton_spec import load_spec
-from .surface import edge_graph
+from .planes import BOUNDARY_ADJUST, SegmentGeometry
+from .topology import edge_graph
 
 __all__ = [
-    "BOUNDARY_ADJUST",
     "bone_costs",
-    "SegmentGeometry",
     "segment_by_bones",
     "segment_by_planes",
     "segment_geometry",
     "segment_template",
 ]
-
-#: Where the rig's part boundaries lie relative to the cutting planes, by segment-name suffix:
-#: ``(offset, tilt)``, the plane moved along its normal (towards the segment) by ``offset``
-#: times the segment's bone length and turned by ``tilt`` degrees about the joint's hinge axis
-#: (:meth:`SegmentGeometry.hinge_axis`). Measured on hull templates of synthetic takes (module
-#: docstring): thigh 2.1 cm below the hip joint (bone 42 cm), the knee boundary 2.2 cm below the
-#: knee, the ankle boundary 2 cm above the ankle (foot bone 19 cm).
-BOUNDARY_ADJUST: dict[str, tuple[float, float]] = {
-    "thigh": (0.05, 0.0),
-    "shank": (0.055, -15.0),
-    "foot": (-0.10, -25.0),
-}
-
-
-class SegmentGeometry:
-    """Bones and cutting planes of the 15 segments for one set of skeleton points.
-
-    Attributes (S = number of segments): ``names`` list[str]; ``parent`` (S,) int (-1 root);
-    ``children`` list of lists; ``proximal`` (S, 3) joint positions m; ``distal`` (S, 3);
-    ``normal`` (S, 3) unit cutting-plane normals (pointing to the near side); ``lateral``
-    (S,) int: -1/+1 for the left/right members of mirrored pairs, 0 otherwise; ``side_axis``
-    (3,) unit vector from the left to the right half; ``mid_point`` (3,) a point on the
-    mid-sagittal plane; ``leaf_end`` (S, 3) end points of leaves (NaN elsewhere).
-    """
-
-    def __init__(self, spec: dict, points: np.ndarray, plane_blend: float = 0.5):
-        segs = spec["segments"]
-        names = [s["name"] for s in segs]
-        pnames = list(spec["points"])
-        pts = np.asarray(points, dtype=np.float64)
-        if pts.shape != (len(pnames), 3):
-            raise HullcapError(f"skeleton points must have shape ({len(pnames)}, 3), "
-                               f"got {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            raise HullcapError("skeleton points contain non-finite values")
-        P = {n: pts[i] for i, n in enumerate(pnames)}
-        idx = {n: i for i, n in enumerate(names)}
-        S = len(segs)
-        self.names = names
-        self.parent = np.array([idx[s["parent"]] if s["parent"] else -1 for s in segs])
-        self.children = [[j for j in range(S) if self.parent[j] == i] for i in range(S)]
-        self.lateral = np.zeros(S, dtype=np.int64)
-        for i, n in enumerate(names):
-            if n.startswith("left_") and "right_" + n[5:] in idx:
-                self.lateral[i] = -1
-            elif n.startswith("right_") and "left_" + n[6:] in idx:
-                self.lateral[i] = 1
-        self.proximal = np.array([P[s["joint"]] for s in segs])
-        self.leaf_end = np.full((S, 3), np.nan)
-        distal = np.zeros((S, 3))
-        for i, s in enumerate(segs):
-            ch = self.children[i]
-            if "end" in s:
-                distal[i] = P[s["end"]]
-                self.leaf_end[i] = P[s["end"]]
-            elif len(ch) == 1:
-                distal[i] = self.proximal[ch[0]]
-            elif ch:
-                central = [c for c in ch if self.lateral[c] == 0]
-                pick = central if central else ch
-                far = max(pick, key=lambda c: np.linalg.norm(self.proximal[c] - self.proximal[i]))
-                distal[i] = self.proximal[far]
-            else:
-                raise HullcapError(f"segment {s['name']!r} has neither children nor an end point")
-        self.distal = distal
-        bone = distal - self.proximal
-        blen = np.linalg.norm(bone, axis=1)
-        if np.any(blen < 1e-6):
-            bad = [names[i] for i in np.flatnonzero(blen < 1e-6)]
-            raise HullcapError(f"zero-length bones for segments {bad}")
-        self.bone_length = blen
-        axis = bone / blen[:, None]
-
-        # Left-to-right axis from the mirrored limb roots (shoulders, hips): the joints further
-        # down the limbs (knees, ankles in a walk) point anywhere.
-        side = np.zeros(3)
-        for i in np.flatnonzero(self.lateral == 1):
-            p = self.parent[i]
-            if p >= 0 and self.lateral[p] == 0:
-                j = idx["left_" + names[i][6:]]
-                side += self.proximal[i] - self.proximal[j]
-        if np.linalg.norm(side) < 1e-9:
-            side = np.array([1.0, 0.0, 0.0])
-        self.side_axis = side / np.linalg.norm(side)
-        root = int(np.flatnonzero(self.parent < 0)[0])
-        self.root = root
-        self.mid_point = self.proximal[root].copy()
-
-        # Cutting planes: normal between the incoming direction (parent joint -> this joint)
-        # and the bone, weighted by plane_blend (0: along the bone, 1: along the incoming).
-        normal = axis.copy()
-        for i in range(S):
-            p = self.parent[i]
-            if plane_blend > 0 and p >= 0:
-                inc = self.proximal[i] - self.proximal[p]
-                if np.linalg.norm(inc) > 1e-9:
-                    n = (1.0 - plane_blend) * axis[i] + plane_blend * inc / np.linalg.norm(inc)
-                    if np.linalg.norm(n) > 1e-9:
-                        normal[i] = n / np.linalg.norm(n)
-        self.normal = normal
-        self.axis = axis
-
-    def near_side(self, vertices: np.ndarray, s: int) -> np.ndarray:
-        """(V,) signed distance (m) of each vertex to segment ``s``'s plane; >= 0 near side."""
-        return (vertices - self.proximal[s]) @ self.normal[s]
-
-    def wrong_half(self, vertices: np.ndarray, s: int) -> np.ndarray:
-        """(V,) bool: vertex lies in the other body half than limb-root segment ``s``.
-
-        Only limb roots (a lateral segment with a central parent: upper arms, thighs) use the
-        mid-sagittal plane, and only along the upper half of their bone, where a geodesic band
-        leaks across the crotch or the armpit: knees and feet come to the midline in a walk and
-        cross it in a dance, and a hand may well cross it.
-        """
-        p = self.parent[s]
-        if self.lateral[s] == 0 or p < 0 or self.lateral[p] != 0:
-            return np.zeros(len(vertices), dtype=bool)
-        ab = self.distal[s] - self.proximal[s]
-        upper = (vertices - self.proximal[s]) @ ab < 0.5 * (ab @ ab)
-        return upper & (((vertices - self.mid_point) @ self.side_axis) * self.lateral[s] < 0)
-
-    def hinge_axis(self, s: int) -> np.ndarray:
-        """(3,) unit axis of the joint at segment ``s``'s proximal end, signed along the side axis.
-
-        The normal of the plane of the parent's and this segment's bones (a knee's or an
-        ankle's flexion axis); the side axis where the two bones are within about 12 degrees of
-        parallel (a straight knee) or for the root.
-        """
-        p = self.parent[s]
-        if p < 0:
-            return self.side_axis.copy()
-        h = np.cross(self.axis[p], self.axis[s])
-        n = np.linalg.norm(h)
-        if n < 0.2:
-            return self.side_axis.copy()
-        h = h / n
-        return -h if h @ self.side_axis < 0 else h
-
-    def cutting_planes(self, adjust: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Points ``(S, 3)`` m and unit normals ``(S, 3)`` of the cutting planes.
-
-        Without ``adjust`` the planes through the proximal joints with :attr:`normal`; with it
-        (segment-name suffix -> ``(offset, tilt_deg)``, e.g. :data:`BOUNDARY_ADJUST`) each
-        matching plane is turned by ``tilt_deg`` about :meth:`hinge_axis` and moved along its
-        new normal by ``offset`` times the bone length.
-        """
-        pts = self.proximal.copy()
-        nrm = self.normal.copy()
-        for s, name in enumerate(self.names):
-            for suffix, (offset, tilt) in (adjust or {}).items():
-                if not name.endswith(suffix):
-                    continue
-                if tilt:
-                    nrm[s] = _rotate(nrm[s], self.hinge_axis(s), np.radians(tilt))
-                pts[s] = self.proximal[s] + offset * self.bone_length[s] * nrm[s]
-        return pts, nrm
-
-    def bone_distance(self, vertices: np.ndarray) -> np.ndarray:
-        """(V, S) Euclidean distance (m) from each vertex to each bone segment."""
-        a, b = self.proximal, self.distal
-        ab = b - a
-        t = np.einsum("vsk,sk->vs", vertices[:, None, :] - a[None], ab) / np.sum(ab * ab, 1)
-        t = np.clip(t, 0.0, 1.0)
-        closest = a[None] + t[..., None] * ab[None]
-        return np.linalg.norm(vertices[:, None, :] - closest, axis=2)
-
-
-def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
-    """``v (3,)`` turned by ``angle`` radians about the unit ``axis`` (Rodrigues)."""
-    a = axis / np.linalg.norm(axis)
-    return (v * np.cos(angle) + np.cross(a, v) * np.sin(angle)
-            + a * (a @ v) * (1.0 - np.cos(angle)))
 
 
 def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -557,6 +356,80 @@ def _clean_labels(graph: sp.csr_matrix, lab: np.ndarray, S: int, rounds: int = 4
     return _fill_from_labelled(graph, lab)
 
 
+def _processing_order(geo: SegmentGeometry) -> tuple[list[int], list[int]]:
+    """(trunk, order): leaves, then each parent once all its children are done, except the
+    trunk (central segments with several children), which the waist plane splits at the end."""
+    S = len(geo.names)
+    trunk = [s for s in range(S) if geo.lateral[s] == 0 and len(geo.children[s]) > 1]
+    order: list[int] = []
+    pending = [s for s in range(S) if s not in trunk]
+    while pending:
+        ready = [s for s in pending
+                 if all(c in order or c in trunk for c in geo.children[s])]
+        if not ready:
+            raise HullcapError("skeleton spec has a cycle or an unreachable segment")
+        order += ready
+        pending = [s for s in pending if s not in ready]
+    return trunk, order
+
+
+def _label_segment(s, geo, v, graph, solver, lab, kvals, rings, grow) -> None:
+    """Steps 2-3 for segment ``s``, in place: the geodesic band ``d < k`` from its sources (the
+    leaf end, or its children's boundary rings) gets label ``s``; ``kvals`` gets its ``k`` and
+    ``rings`` its boundary ring (the sources of its parent)."""
+    free = lab < 0
+    side = geo.near_side(v, s)
+    if geo.children[s]:
+        src = np.concatenate([rings.get(c, np.zeros(0, np.int64)) for c in geo.children[s]])
+        src = np.unique(src[free[src]])
+    else:
+        end = geo.leaf_end[s]
+        cand = np.flatnonzero(free & (side >= 0))
+        if len(cand) == 0:
+            cand = np.flatnonzero(free)
+        src = cand[[int(np.argmin(np.linalg.norm(v[cand] - end, axis=1)))]]
+    if len(src) == 0:
+        kvals[geo.names[s]] = 0.0
+        return
+    d = solver.compute_distance_multisource(src.tolist()) if len(src) > 1 \
+        else solver.compute_distance(int(src[0]))
+    d = np.asarray(d, dtype=np.float64)
+    notme = free & ((side < 0) | geo.wrong_half(v, s))
+    notme[src] = False
+    k = float(d[notme].min()) if notme.any() else np.inf
+    kvals[geo.names[s]] = k
+    cand = free & (d < k)
+    cand[src] = True
+    # Only the part connected to the sources belongs to this segment.
+    _, comp = _components_within(graph, cand)
+    keep = np.isin(comp, np.unique(comp[src]))
+    keep &= cand
+    if grow > 1.0 and np.isfinite(k):
+        # Let the boundary settle on the cutting plane: extend over free near-side vertices
+        # connected to the band, up to grow * k from the sources.
+        ext = keep | (free & (side >= 0) & ~geo.wrong_half(v, s) & (d < grow * k))
+        _, comp = _components_within(graph, ext)
+        keep = ext & np.isin(comp, np.unique(comp[src]))
+    lab[keep] = s
+    # Boundary ring: free vertices adjacent to the new segment.
+    nb = graph[np.flatnonzero(keep)].indices
+    ring = np.unique(nb)
+    rings[s] = ring[lab[ring] < 0]
+
+
+def _split_trunk(geo, v, lab, trunk) -> None:
+    """Step 4, in place: what is left is split by the cutting planes of the trunk segments
+    (children first); the root takes the rest."""
+    free = lab < 0
+    trunk_order = sorted(trunk, key=lambda s: -_depth(geo.parent, s))
+    for s in trunk_order:
+        if s == geo.root:
+            lab[free & (lab < 0)] = s
+        else:
+            sel = free & (lab < 0) & (geo.near_side(v, s) >= 0)
+            lab[sel] = s
+
+
 def segment_template(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
                      spec: dict | None = None, *, plane_blend: float = 0.5,
                      grow: float = 1.5, solver=None, return_info: bool = False):
@@ -583,68 +456,10 @@ def segment_template(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray
     rings: dict[int, np.ndarray] = {}
     fallback: list[str] = []
 
-    # Processing order: leaves, then each parent once all its children are done, except the
-    # trunk (central segments with several children), which the waist plane splits at the end.
-    trunk = [s for s in range(S) if geo.lateral[s] == 0 and len(geo.children[s]) > 1]
-    order: list[int] = []
-    pending = [s for s in range(S) if s not in trunk]
-    while pending:
-        ready = [s for s in pending
-                 if all(c in order or c in trunk for c in geo.children[s])]
-        if not ready:
-            raise HullcapError("skeleton spec has a cycle or an unreachable segment")
-        order += ready
-        pending = [s for s in pending if s not in ready]
-
+    trunk, order = _processing_order(geo)
     for s in order:
-        free = lab < 0
-        side = geo.near_side(v, s)
-        if geo.children[s]:
-            src = np.concatenate([rings.get(c, np.zeros(0, np.int64)) for c in geo.children[s]])
-            src = np.unique(src[free[src]])
-        else:
-            end = geo.leaf_end[s]
-            cand = np.flatnonzero(free & (side >= 0))
-            if len(cand) == 0:
-                cand = np.flatnonzero(free)
-            src = cand[[int(np.argmin(np.linalg.norm(v[cand] - end, axis=1)))]]
-        if len(src) == 0:
-            kvals[geo.names[s]] = 0.0
-            continue
-        d = solver.compute_distance_multisource(src.tolist()) if len(src) > 1 \
-            else solver.compute_distance(int(src[0]))
-        d = np.asarray(d, dtype=np.float64)
-        notme = free & ((side < 0) | geo.wrong_half(v, s))
-        notme[src] = False
-        k = float(d[notme].min()) if notme.any() else np.inf
-        kvals[geo.names[s]] = k
-        cand = free & (d < k)
-        cand[src] = True
-        # Only the part connected to the sources belongs to this segment.
-        _, comp = _components_within(graph, cand)
-        keep = np.isin(comp, np.unique(comp[src]))
-        keep &= cand
-        if grow > 1.0 and np.isfinite(k):
-            # Let the boundary settle on the cutting plane: extend over free near-side vertices
-            # connected to the band, up to grow * k from the sources.
-            ext = keep | (free & (side >= 0) & ~geo.wrong_half(v, s) & (d < grow * k))
-            _, comp = _components_within(graph, ext)
-            keep = ext & np.isin(comp, np.unique(comp[src]))
-        lab[keep] = s
-        # Boundary ring: free vertices adjacent to the new segment.
-        nb = graph[np.flatnonzero(keep)].indices
-        ring = np.unique(nb)
-        rings[s] = ring[lab[ring] < 0]
-
-    # Trunk: split what is left by the cutting planes of the trunk segments (children first).
-    free = lab < 0
-    trunk_order = sorted(trunk, key=lambda s: -_depth(geo.parent, s))
-    for s in trunk_order:
-        if s == geo.root:
-            lab[free & (lab < 0)] = s
-        else:
-            sel = free & (lab < 0) & (geo.near_side(v, s) >= 0)
-            lab[sel] = s
+        _label_segment(s, geo, v, graph, solver, lab, kvals, rings, grow)
+    _split_trunk(geo, v, lab, trunk)
     lab = _clean_labels(graph, lab, S)
 
     # Every segment non-empty: borrow the baseline's region for the missing ones.

@@ -10,6 +10,8 @@ signed volume). A voxel grid is ``occ (X, Y, Z) bool`` with the centre of voxel 
 exactly two faces which traverse it in opposite directions (consistent orientation), the faces
 around every vertex form a single fan (no pinched vertices), all faces form one connected
 component, and (when vertices are given) the signed volume is positive (outward orientation).
+
+Connectivity helpers are in :mod:`.topology`, smoothing and decimation in :mod:`.smooth`.
 """
 
 from __future__ import annotations
@@ -24,12 +26,12 @@ from scipy.sparse.csgraph import connected_components
 
 from ..errors import HullcapError
 from ..io_utils import atomic_path
+from .smooth import decimate, taubin_smooth
+from .topology import corner_fans, edge_keys, face_components, half_edges
 
 __all__ = [
     "mesh_from_occupancy",
     "voxelize_mesh",
-    "taubin_smooth",
-    "decimate",
     "repair_mesh",
     "largest_component",
     "manifold_report",
@@ -37,10 +39,10 @@ __all__ = [
     "mesh_volume",
     "face_areas",
     "vertex_areas",
-    "edge_graph",
     "load_mesh",
     "save_mesh",
 ]
+
 
 # Faces whose area is below this fraction of the mean squared edge length count as degenerate.
 _DEGENERATE_REL_AREA = 1e-8
@@ -75,55 +77,6 @@ def mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6.0)
 
 
-def edge_graph(vertices: np.ndarray, faces: np.ndarray, weighted: bool = True) -> sp.csr_matrix:
-    """Symmetric ``(V, V)`` sparse adjacency of mesh edges, weights = edge lengths in m (or 1)."""
-    f = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    n = len(vertices)
-    if weighted:
-        w = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
-        # csgraph treats explicit zeros as missing edges: keep coincident vertices connected.
-        w = np.maximum(w, 1e-12)
-    else:
-        w = np.ones(len(e))
-    g = sp.coo_matrix((np.concatenate([w, w]), (np.concatenate([e[:, 0], e[:, 1]]),
-                                                 np.concatenate([e[:, 1], e[:, 0]]))), shape=(n, n))
-    return g.tocsr()
-
-
-def _half_edges(faces: np.ndarray):
-    """Directed half-edges ``(3F, 2)`` (a -> b in face order), their face and corner index."""
-    f = np.asarray(faces, dtype=np.int64)
-    he = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    face = np.tile(np.arange(len(f)), 3)
-    corner = np.repeat(np.arange(3), len(f))  # corner of the half-edge's origin vertex
-    return he, face, corner
-
-
-def _edge_keys(pairs: np.ndarray, n: int) -> np.ndarray:
-    lo = np.minimum(pairs[:, 0], pairs[:, 1])
-    hi = np.maximum(pairs[:, 0], pairs[:, 1])
-    return lo * np.int64(n) + hi
-
-
-def _face_components(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
-    """Connected components of faces through shared edges: (count, label per face)."""
-    he, face, _ = _half_edges(faces)
-    key = _edge_keys(he, max(n_vertices, 1))
-    order = np.argsort(key, kind="stable")
-    ks, fs = key[order], face[order]
-    same = ks[1:] == ks[:-1]
-    a, b = fs[:-1][same], fs[1:][same]
-    nf = len(faces)
-    g = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(nf, nf))
-    return connected_components(g, directed=False)
-
-
-# --------------------------------------------------------------------------------------------
-# manifold checks
-# --------------------------------------------------------------------------------------------
-
 def manifold_report(faces: np.ndarray, vertices: np.ndarray | None = None) -> dict:
     """Counts of every way ``faces`` fails to be a closed, oriented, connected 2-manifold.
 
@@ -155,8 +108,8 @@ def manifold_report(faces: np.ndarray, vertices: np.ndarray | None = None) -> di
     _, cnt = np.unique(fs, axis=0, return_counts=True)
     rep["duplicate_faces"] = int(np.sum(cnt[cnt > 1]))
 
-    he, face, corner = _half_edges(f)
-    key = _edge_keys(he, n)
+    he, face, corner = half_edges(f)
+    key = edge_keys(he, n)
     uk, inv, ecount = np.unique(key, return_inverse=True, return_counts=True)
     rep["boundary_edges"] = int(np.sum(ecount == 1))
     rep["nonmanifold_edges"] = int(np.sum(ecount > 2))
@@ -167,7 +120,7 @@ def manifold_report(faces: np.ndarray, vertices: np.ndarray | None = None) -> di
     rep["misoriented_edges"] = int(np.sum(two & (nfwd != 1)))
 
     rep["pinched_vertices"] = _count_pinched(f, n)
-    ncomp, _ = _face_components(f, n)
+    ncomp, _ = face_components(f, n)
     rep["components"] = int(ncomp)
     used = np.unique(f)
     rep["euler"] = int(len(used) - len(uk) + len(f))
@@ -176,43 +129,8 @@ def manifold_report(faces: np.ndarray, vertices: np.ndarray | None = None) -> di
     return rep
 
 
-def _corner_fans(faces: np.ndarray, n: int) -> tuple[int, np.ndarray]:
-    """Group the corners ``(face, k)`` into fans: corners of the same vertex linked across edges.
-
-    Two corners of vertex ``a`` are linked when their faces share an edge incident to ``a`` that
-    has exactly two faces. Returns (number of fans, fan label per corner as index ``k*F + face``).
-    """
-    f = np.asarray(faces, dtype=np.int64)
-    nf = len(f)
-    # Each undirected edge (a, b) of face fi contributes corner(fi, a) and corner(fi, b).
-    links_a, links_b, keys = [], [], []
-    for k0, k1 in ((0, 1), (1, 2), (2, 0)):
-        a, b = f[:, k0], f[:, k1]
-        keys.append(_edge_keys(np.stack([a, b], 1), n))
-        links_a.append(k0 * nf + np.arange(nf))
-        links_b.append(k1 * nf + np.arange(nf))
-    key = np.concatenate(keys)
-    ca = np.concatenate(links_a)  # corner of the edge's first vertex in face order
-    cb = np.concatenate(links_b)
-    va = f.T.ravel()[ca]
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    uk, start, cnt = np.unique(ks, return_index=True, return_counts=True)
-    pair = start[cnt == 2]
-    i0, i1 = order[pair], order[pair + 1]
-    # For the edge shared by half-edges i0 and i1, link the corners of equal vertices.
-    ca0, cb0, ca1, cb1 = ca[i0], cb[i0], ca[i1], cb[i1]
-    va0, va1 = va[i0], va[i1]
-    same = va0 == va1  # both half-edges start at the same vertex (misoriented pair)
-    src = np.concatenate([ca0, cb0])
-    dst = np.concatenate([np.where(same, ca1, cb1), np.where(same, cb1, ca1)])
-    nc = 3 * nf
-    g = sp.coo_matrix((np.ones(len(src)), (src, dst)), shape=(nc, nc))
-    return connected_components(g, directed=False)
-
-
 def _count_pinched(faces: np.ndarray, n: int) -> int:
-    nfan, lab = _corner_fans(faces, n)
+    nfan, lab = corner_fans(faces, n)
     corner_vertex = np.asarray(faces, dtype=np.int64).T.ravel()
     # number of distinct fans per vertex
     pairs = np.unique(np.stack([corner_vertex, lab], 1), axis=0)
@@ -254,7 +172,7 @@ def largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarr
     f = np.asarray(faces, dtype=np.int64)
     if len(f) == 0:
         return v[:0], f.astype(np.int32)
-    ncomp, lab = _face_components(f, len(v))
+    ncomp, lab = face_components(f, len(v))
     if ncomp > 1:
         area = np.bincount(lab, weights=face_areas(v, f), minlength=ncomp)
         f = f[lab == int(np.argmax(area))]
@@ -302,8 +220,8 @@ def _drop_bad_faces(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     _, inv, cnt = np.unique(np.sort(f, axis=1), axis=0, return_inverse=True, return_counts=True)
     f = f[cnt[inv.ravel()] == 1]
     # Edges with three or more faces cannot be fixed locally: remove their faces, fill later.
-    he, face, _ = _half_edges(f)
-    key = _edge_keys(he, len(v))
+    he, face, _ = half_edges(f)
+    key = edge_keys(he, len(v))
     uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     badf = np.unique(face[cnt[inv] > 2])
     if len(badf):
@@ -315,7 +233,7 @@ def _drop_bad_faces(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def _split_pinched(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Give each fan of a pinched vertex its own copy of the vertex."""
-    nfan, lab = _corner_fans(f, len(v))
+    nfan, lab = corner_fans(f, len(v))
     corner_vertex = f.T.ravel()
     pos = np.zeros((nfan, 3))
     pos[lab] = v[corner_vertex]
@@ -332,8 +250,8 @@ def _orient_consistently(f: np.ndarray, n: int) -> np.ndarray:
     component of faces, the faces whose ``-`` node joins the first face's ``+`` node are flipped.
     """
     nf = len(f)
-    he, face, _ = _half_edges(f)
-    key = _edge_keys(he, n)
+    he, face, _ = half_edges(f)
+    key = edge_keys(he, n)
     order = np.argsort(key, kind="stable")
     ks = key[order]
     uk, start, cnt = np.unique(ks, return_index=True, return_counts=True)
@@ -346,7 +264,7 @@ def _orient_consistently(f: np.ndarray, n: int) -> np.ndarray:
     g = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(2 * nf, 2 * nf))
     _, lab = connected_components(g, directed=False)
     # For each face component, the reference orientation is the one of its lowest face index.
-    _, fl = _face_components(f, n)
+    _, fl = face_components(f, n)
     ref_face = np.full(fl.max() + 1, nf, dtype=np.int64)
     np.minimum.at(ref_face, fl, np.arange(nf))
     ref_lab = lab[ref_face[fl]]
@@ -358,9 +276,9 @@ def _orient_consistently(f: np.ndarray, n: int) -> np.ndarray:
 
 def _boundary_loops(f: np.ndarray) -> list[list[int]]:
     """Loops of boundary half-edges (on a pinch-free, consistently oriented mesh)."""
-    he, _, _ = _half_edges(f)
+    he, _, _ = half_edges(f)
     n = int(f.max()) + 1
-    fwd = _edge_keys(he, n)
+    fwd = edge_keys(he, n)
     uk, cnt = np.unique(fwd, return_counts=True)
     single = np.isin(fwd, uk[cnt == 1])
     bhe = he[single]
@@ -438,64 +356,6 @@ def repair_mesh(vertices: np.ndarray, faces: np.ndarray, *, max_rounds: int = 6
         f = f.astype(np.int64)
     raise HullcapError("mesh repair failed: the surface could not be made a closed manifold")
 
-
-# --------------------------------------------------------------------------------------------
-# smoothing and decimation
-# --------------------------------------------------------------------------------------------
-
-def _umbrella_operator(n: int, faces: np.ndarray) -> sp.csr_matrix:
-    """Row-normalized adjacency ``W`` (mean of the one-ring): uniform Laplacian is ``W - I``."""
-    f = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    a = sp.coo_matrix((np.ones(2 * len(e)), (np.concatenate([e[:, 0], e[:, 1]]),
-                                              np.concatenate([e[:, 1], e[:, 0]]))),
-                      shape=(n, n)).tocsr()
-    deg = np.asarray(a.sum(axis=1)).ravel()
-    deg[deg == 0] = 1.0
-    return sp.diags(1.0 / deg) @ a
-
-
-def taubin_smooth(vertices: np.ndarray, faces: np.ndarray, iterations: int = 10,
-                  lam: float = 0.5, mu: float = -0.53) -> np.ndarray:
-    """Taubin λ|μ smoothing with the uniform Laplacian; returns new ``(V, 3)`` vertices.
-
-    Each iteration is a shrinking step ``v += λ (W v - v)`` followed by an inflating step
-    ``v += μ (W v - v)`` (μ < -λ), a low-pass filter that removes the voxel staircase while
-    leaving the enclosed volume nearly unchanged.
-    """
-    v = np.array(vertices, dtype=np.float64, copy=True)
-    if iterations <= 0:
-        return v
-    w = _umbrella_operator(len(v), faces)
-    for _ in range(int(iterations)):
-        v += lam * (w @ v - v)
-        v += mu * (w @ v - v)
-    return v
-
-
-def decimate(vertices: np.ndarray, faces: np.ndarray, target_vertices: int, *, agg: float = 7.0
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric edge-collapse decimation (fast_simplification) to about ``target_vertices``.
-
-    The count is steered through the face count (a closed genus-g mesh has F = 2V - 4 + 4g
-    faces). Returns ``(vertices, faces)`` as given by the decimator (not yet repaired).
-    """
-    import fast_simplification
-
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int32)
-    if target_vertices >= len(v):
-        return v.copy(), f.copy()
-    euler_offset = len(f) - 2 * len(v)  # F - 2V is invariant under edge collapse on a manifold
-    target_faces = max(4, int(2 * target_vertices + euler_offset))
-    vo, fo = fast_simplification.simplify(v, f, target_count=target_faces, agg=agg)
-    return np.asarray(vo, dtype=np.float64), np.asarray(fo, dtype=np.int64)
-
-
-# --------------------------------------------------------------------------------------------
-# occupancy <-> surface
-# --------------------------------------------------------------------------------------------
 
 def mesh_from_occupancy(occ: np.ndarray, origin, voxel_size: float, *,
                         target_vertices: int | None = 15000, smooth_iterations: int = 10,
