@@ -112,7 +112,7 @@ def test_coarse_volume_majority_rule():
 
 def test_find_extremities_of_a_star():
     """A block with five arms: the five arm ends are the tips; a 4 cm bump is not."""
-    from hullcap.autofit import _graph
+    from hullcap.autofit.hull import voxel_graph as _graph
 
     vs = 0.02
     occ = np.zeros((60, 60, 60), bool)
@@ -147,14 +147,14 @@ def test_fit_rejects_bad_input(traffic):
 
 
 def test_normal_equations_kernel_matches_numpy():
-    from hullcap.autofit import _normal_equations, _normal_equations_numpy
+    from hullcap.autofit.refine import normal_equations, normal_equations_reference
 
     rng = np.random.default_rng(3)
     J = rng.normal(size=(500, 43))
     J[rng.random(J.shape) < 0.6] = 0.0  # the fit's Jacobians are mostly zeros
     r = rng.normal(size=500)
-    A, g = _normal_equations(J, r)
-    A0, g0 = _normal_equations_numpy(J, r)
+    A, g = normal_equations(J, r)
+    A0, g0 = normal_equations_reference(J, r)
     np.testing.assert_allclose(A, A0, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(g, g0, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(A, A.T)
