@@ -49,6 +49,7 @@ __all__ = [
     "classify",
     "classify_numpy",
     "clean_mask",
+    "fill_small_holes",
     "subtract",
 ]
 
@@ -461,11 +462,26 @@ def clean_mask(mask: np.ndarray, params: BgSubParams | None = None) -> np.ndarra
     keep = np.concatenate([[False], areas >= keep_min])
     out = keep[lab]
     if params.max_hole_fraction > 0 and out.any():
-        out = _fill_small_holes(out, params.max_hole_fraction * areas.max())
+        out = fill_small_holes(out, params.max_hole_fraction * areas.max())
     return out
 
 
-def _fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
+def fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
+    """The mask with its enclosed holes of at most ``max_area`` pixels filled.
+
+    A hole is a 4-connected component of background that does not touch the image border.
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+    max_area : float
+        Largest hole filled, in pixels.
+
+    Returns
+    -------
+    (H, W) bool
+        ``mask`` itself when it has no background component.
+    """
     import cv2
 
     inv = np.ascontiguousarray(~mask, dtype=np.uint8)
