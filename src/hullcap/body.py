@@ -28,7 +28,6 @@ opposite-side skin weights are removed.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
@@ -350,15 +349,3 @@ def load_body(*, gender: float = 0.5, muscle: float = 0.5, weight: float = 0.5, 
         shape=shape,
     )
 
-
-def asset_info() -> dict:
-    """Small facts about the packaged asset (counts, target names, macro.json), for reports."""
-    a = _asset()
-    return {
-        "n_body_vertices": int(a["n_body"]),
-        "n_faces": int(len(a["faces"])),
-        "bones": [str(n) for n in a["bone_names"]],
-        "cubes": [str(n) for n in a["cube_names"]],
-        "targets": list(a["_names"]),
-        "macro": json.loads(str(a["macro_json"])),
-    }

@@ -325,9 +325,19 @@ def open_take(path: str | Path, *, check_files: bool = True) -> Take:
 
     Raises TakeError naming the problem: no take.json, a camera without masks, a camera in one
     file but not the other, a frame missing for a camera, a mask of the wrong size.
-    """
-    from .calibration import read_cameras_json
 
+    Parameters
+    ----------
+    path : str or Path
+        The take folder.
+    check_files : bool
+        Also check the masks folder: every frame's mask present and of its camera's size.
+
+    Returns
+    -------
+    Take
+        Its cameras in take.json's order, frames, fps and take.json's contents.
+    """
     root = Path(path)
     if not root.exists():
         raise TakeError(f"{root}: take folder does not exist")
@@ -337,6 +347,20 @@ def open_take(path: str | Path, *, check_files: bool = True) -> Take:
     if not meta_path.is_file():
         raise TakeError(f"{meta_path}: missing (not a hullcap take; see docs/take-format.md)")
     meta = read_json(meta_path, "take.json", error=TakeError)
+    frames, fps, names = _check_meta(meta_path, meta)
+    cameras = _take_cameras(root, names)
+    missing = meta.get("missing") or {}
+    if not isinstance(missing, dict) or any(k not in names for k in missing):
+        raise TakeError(f"{meta_path}: 'missing' must map camera names of the take to frame lists")
+    missing = {k: _frame_list(meta_path, f"missing/{k}", v) for k, v in missing.items()}
+    meta = {**meta, "missing": missing}
+    if check_files:
+        _check_mask_files(root / "masks", cameras, names, frames, missing)
+    return Take(root=root, cameras=cameras, frames=frames, fps=fps, meta=meta)
+
+
+def _check_meta(meta_path: Path, meta) -> tuple[list[int], float, list[str]]:
+    """take.json's format, version, frames, fps and camera names checked: (frames, fps, names)."""
     if not isinstance(meta, dict) or meta.get("format") != TAKE_FORMAT:
         raise TakeError(f"{meta_path}: 'format' is not {TAKE_FORMAT!r}")
     ver = meta.get("version")
@@ -367,6 +391,13 @@ def open_take(path: str | Path, *, check_files: bool = True) -> Take:
     bad = [n for n in names if n in (".", "..") or "/" in n or "\\" in n]
     if bad:
         raise TakeError(f"{meta_path}: camera name {bad[0]!r} cannot be a folder name under masks/")
+    return frames, fps, names
+
+
+def _take_cameras(root: Path, names: list[str]) -> list[Camera]:
+    """cameras.json's cameras in take.json's order; TakeError when the two name different cameras."""
+    from .calibration import read_cameras_json
+
     cameras = read_cameras_json(root / "cameras.json")
     cam_names = [c.name for c in cameras]
     if sorted(cam_names) != sorted(names):
@@ -379,52 +410,50 @@ def open_take(path: str | Path, *, check_files: bool = True) -> Take:
             f"{root}: camera count mismatch: take.json lists {len(names)} cameras, cameras.json has "
             f"{len(cam_names)} ({detail})"
         )
-    cameras = [cameras[cam_names.index(n)] for n in names]
-    missing = meta.get("missing") or {}
-    if not isinstance(missing, dict) or any(k not in names for k in missing):
-        raise TakeError(f"{meta_path}: 'missing' must map camera names of the take to frame lists")
-    missing = {k: _frame_list(meta_path, f"missing/{k}", v) for k, v in missing.items()}
-    meta = {**meta, "missing": missing}
-    if check_files:
-        masks_dir = root / "masks"
-        if not masks_dir.is_dir():
-            raise TakeError(f"{masks_dir}: the take has no masks folder")
-        # a masks folder of a camera the calibration does not know: the calibration is probably
-        # that of another setup (or lost a camera), and carving without that view would hide it
-        extra = sorted(p.name for p in masks_dir.iterdir() if p.is_dir() and not p.name.startswith(".")
-                       and p.name not in names)
-        if extra:
-            raise TakeError(f"{masks_dir / extra[0]}: masks of camera {extra[0]!r}, which is not in cameras.json "
-                            f"({len(extra)} such folder(s): {', '.join(extra[:5])}; the take's {len(names)} "
-                            f"cameras: {', '.join(names)})")
-        for cam in cameras:
-            skip = set(missing.get(cam.name, ()))
-            d = masks_dir / cam.name
-            if not d.is_dir():
-                raise TakeError(f"{d}: camera {cam.name!r} has no masks folder")
-            present = {p.name for p in d.iterdir()}
-            for f in frames:
-                fname = f"{f:06d}.png"
-                if fname not in present and f not in skip:
-                    raise TakeError(f"{d / fname}: frame {f} is missing for camera {cam.name!r} (list it under "
-                                    f"'missing' in take.json if that camera has no image there)")
-            # Header-only size check of every mask: cheap, and catches a wrong file before hours of work.
-            for f in frames:
-                if f in skip:
-                    continue
-                p = d / f"{f:06d}.png"
-                size, complete = _png_check(p)
-                if size is None:
-                    raise TakeError(f"{p}: not a readable PNG (corrupt or truncated?)")
-                if not complete:
-                    raise TakeError(f"{p}: truncated PNG (camera {cam.name!r}, frame {f}: the file ends before "
-                                    "its IEND chunk; an interrupted copy or write?)")
-                if size != (cam.width, cam.height):
-                    raise TakeError(
-                        f"{p}: mask is {size[0]}x{size[1]} but camera {cam.name!r} is {cam.width}x{cam.height} "
-                        f"(frame {f}; width x height)"
-                    )
-    return Take(root=root, cameras=cameras, frames=frames, fps=fps, meta=meta)
+    return [cameras[cam_names.index(n)] for n in names]
+
+
+def _check_mask_files(masks_dir: Path, cameras: list[Camera], names: list[str], frames: list[int],
+                      missing: dict[str, list[int]]) -> None:
+    """Every camera's masks folder, each frame's mask present (unless listed missing), a complete
+    PNG of its camera's size; no masks folder of a camera the take does not have."""
+    if not masks_dir.is_dir():
+        raise TakeError(f"{masks_dir}: the take has no masks folder")
+    # a masks folder of a camera the calibration does not know: the calibration is probably
+    # that of another setup (or lost a camera), and carving without that view would hide it
+    extra = sorted(p.name for p in masks_dir.iterdir() if p.is_dir() and not p.name.startswith(".")
+                   and p.name not in names)
+    if extra:
+        raise TakeError(f"{masks_dir / extra[0]}: masks of camera {extra[0]!r}, which is not in cameras.json "
+                        f"({len(extra)} such folder(s): {', '.join(extra[:5])}; the take's {len(names)} "
+                        f"cameras: {', '.join(names)})")
+    for cam in cameras:
+        skip = set(missing.get(cam.name, ()))
+        d = masks_dir / cam.name
+        if not d.is_dir():
+            raise TakeError(f"{d}: camera {cam.name!r} has no masks folder")
+        present = {p.name for p in d.iterdir()}
+        for f in frames:
+            fname = f"{f:06d}.png"
+            if fname not in present and f not in skip:
+                raise TakeError(f"{d / fname}: frame {f} is missing for camera {cam.name!r} (list it under "
+                                f"'missing' in take.json if that camera has no image there)")
+        # Header-only size check of every mask: cheap, and catches a wrong file before hours of work.
+        for f in frames:
+            if f in skip:
+                continue
+            p = d / f"{f:06d}.png"
+            size, complete = _png_check(p)
+            if size is None:
+                raise TakeError(f"{p}: not a readable PNG (corrupt or truncated?)")
+            if not complete:
+                raise TakeError(f"{p}: truncated PNG (camera {cam.name!r}, frame {f}: the file ends before "
+                                "its IEND chunk; an interrupted copy or write?)")
+            if size != (cam.width, cam.height):
+                raise TakeError(
+                    f"{p}: mask is {size[0]}x{size[1]} but camera {cam.name!r} is {cam.width}x{cam.height} "
+                    f"(frame {f}; width x height)"
+                )
 
 
 def parse_frames(spec: str | None, available: list[int] | None = None) -> slice | list[int]:

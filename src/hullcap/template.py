@@ -117,9 +117,6 @@ class Template:
 
         return Skeleton.from_points(self.points)
 
-    def joints_dict(self) -> dict[str, np.ndarray]:
-        return {n: p.copy() for n, p in zip(self.point_names, self.points)}
-
     # ------------------------------------------------------------------ IO
     def save(self, directory: str | Path) -> Path:
         """Write ``template.npz`` and ``template.ply`` into ``directory`` (each atomically)."""
