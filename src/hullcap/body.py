@@ -348,4 +348,3 @@ def load_body(*, gender: float = 0.5, muscle: float = 0.5, weight: float = 0.5, 
         point_rest=np.asarray(pr, dtype=np.float64),
         shape=shape,
     )
-

@@ -6,9 +6,8 @@ parabolas, in integers: :func:`_envelope_int`). The feature transform's
 kernel is serial and releases the GIL: the tracker builds its 15 segment grids per frame with
 it inside one parallel region, a balanced bin of segments per thread
 (:func:`hullcap.track.likelihood._solid_pack_kernel`), rather than one parallel region per
-volume, which waits for every core at each of its barriers (measured: 70 ms per frame alone,
-570 ms with two other processes running, for the 15 grids). :func:`distance_transform` (no
-feature indices) is parallel over the lines of each pass.
+volume, which waits for every core at each of its barriers (measured: docs/design-notes/template.md).
+:func:`distance_transform` (no feature indices) is parallel over the lines of each pass.
 Distances are in voxels (multiply by the voxel size for metres). The results equal
 ``scipy.ndimage.distance_transform_edt(~occ, return_indices=True)`` (distances exactly; where two
 voxels are equally near, the index may be either), at a fraction of its cost on the volumes of
@@ -39,9 +38,8 @@ def _envelope_int(f, n, v, zn, zd, out_d, out_a):
     no parabola). v (n,), zn, zd (n + 1,) int64 scratch: each breakpoint is kept as the exact
     fraction ``zn[k] / zd[k]`` (``zd`` 0: ±∞) and compared by cross-multiplication (numerators
     below 2^35, denominators below 2^18 for lines of up to :data:`FEATURE_MAX_AXIS` nodes).
-    No division in the loop: with the z pass as two scans, the feature transform of a walk
-    frame's 15 segment solids (358 k nodes) took 10-15 ms on one thread against 12-20 with the
-    float envelope's divisions, the same keys."""
+    No division in the loop: faster than the float envelope's divisions, with the same keys
+    (docs/design-notes/template.md)."""
     k = -1
     for q in range(n):
         fq = f[q]

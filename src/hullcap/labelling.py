@@ -43,8 +43,8 @@ __all__ = ["label_accuracy", "label_voxels", "repair_extremities"]
 
 def label_order(labels: np.ndarray) -> np.ndarray:
     """(N,) int64 indices that sort ``labels`` (N,) ints ≥ 0 by label, stably (ties keep their
-    input order). numpy sorts 16-bit ints by radix: 0.4 against 2.3 ms for 69 k int64 labels, the
-    same order; the tracker sorts every frame's hull by label several times."""
+    input order). numpy sorts 16-bit ints by radix, faster than int64 for the same order
+    (docs/design-notes/template.md); the tracker sorts every frame's hull by label several times."""
     labels = np.asarray(labels).reshape(-1)
     small = len(labels) == 0 or (labels.min() >= 0 and labels.max() < 2**15)
     return np.argsort(labels.astype(np.int16) if small else labels, kind="stable").astype(np.int64, copy=False)

@@ -253,8 +253,8 @@ def _octree_pick(by_label, bounds, order, st, cn, kk, nk, phase, out):
 
 def _argsort_codes(codes: np.ndarray) -> np.ndarray:
     """Stable argsort of non-negative int64 codes by LSD radix passes of 16 bits (numpy sorts
-    16-bit keys by radix): the per-segment Morton orders of a frame's hull 1.5 -> 0.7 ms against
-    numpy's int64 stable sort, the same order (with numba's mergesort it was 7.8 ms)."""
+    16-bit keys by radix): the same order as numpy's int64 stable sort, faster
+    (docs/design-notes/template.md)."""
     order = np.argsort((codes & 0xFFFF).astype(np.uint16), kind="stable")
     top = int(codes.max(initial=0))
     shift = 16

@@ -46,9 +46,9 @@ def read_mask(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
 def write_mask(path: Path, mask: np.ndarray) -> None:
     """Write a bool mask as a 1-bit PNG (read back as 0/255 by every PNG reader), atomically.
 
-    1-bit, because the tracker reads every camera's mask of every frame: on a 1000 × 1000
-    studio mask it decodes in 1.3 ms against 3.8 ms for OpenCV's default 8-bit PNG (whose
-    run-length deflate stream inflates byte by byte), and the file is half the size.
+    1-bit, because the tracker reads every camera's mask of every frame: it decodes several
+    times faster than OpenCV's default 8-bit PNG (whose run-length deflate stream inflates byte
+    by byte), and the file is half the size (docs/design-notes/import.md).
     """
     import cv2
 
