@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from hullcap.distance import (_NONE, _envelope_int, _feature_words, capped_distance, distance_transform,
+from hullcap.distance import (_NONE, _envelope_int, feature_words, capped_distance, distance_transform,
                               feature_transform)
 from hullcap.errors import HullcapError
 
@@ -23,7 +23,7 @@ def test_matches_scipy(shape, density, seed):
     grid = np.indices(shape).transpose(1, 2, 3, 0)
     np.testing.assert_allclose(np.linalg.norm(ft - grid, axis=-1), d_ref, atol=1e-9)
     # the packed keys the likelihood's solid grids use hold the same voxels
-    w = _feature_words(occ).reshape(shape)
+    w = feature_words(occ).reshape(shape)
     m = np.uint64(0x1FFFFF)
     np.testing.assert_array_equal(np.stack([w & m, (w >> np.uint64(21)) & m, w >> np.uint64(42)], axis=-1), ft)
 

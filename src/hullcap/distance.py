@@ -21,7 +21,7 @@ from numba import njit, prange
 
 from .errors import HullcapError
 
-__all__ = ["capped_distance", "distance_transform", "feature_transform"]
+__all__ = ["capped_distance", "distance_transform", "feature_transform", "feature_words"]
 
 _NONE = np.int64(1) << np.int64(60)  # "no occupied node on this line" in the integer passes
 
@@ -163,9 +163,20 @@ def _feature_kernel(occ):
 
 
 @njit(nogil=True, cache=True)
-def _feature_words(occ):
+def feature_words(occ):
     """:func:`_feature_core`'s nearest nodes as packed uint64 keys (one comparison tells two
-    apart: the likelihood's solid grids compare each node's with its neighbours')."""
+    apart: the likelihood's solid grids compare each node's with its neighbours').
+
+    Parameters
+    ----------
+    occ : (nx, ny, nz) bool
+        The occupied nodes.
+
+    Returns
+    -------
+    (nx * ny * nz,) uint64
+        Per node (flat, C order), the key of its nearest occupied node.
+    """
     return _feature_core(occ, True)[1]
 
 

@@ -65,7 +65,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import cKDTree
 
-from ..distance import _feature_words
+from ..distance import feature_words as _feature_words
 from ..errors import HullcapError
 from ..labelling import label_runs
 from ..volume import _bounds
