@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..distance import _feature_words
+from ..distance import feature_words
 from .records import LATTICE_WORDS, fine_word, lattice_word, node_record_scale
 
 __all__ = ["balanced_bins", "solid_from_points", "solid_pack_kernel", "solid_records"]
@@ -44,7 +44,7 @@ def _key_xyz(w):
 @njit(nogil=True, cache=True)
 def solid_records(occ, fw, k, rec):
     """Candidate records (fine or lattice, by ``rec``'s width) of a dense set on the node lattice
-    from its feature transform as keys ``fw`` (flat, :func:`hullcap.distance._feature_words`): an
+    from its feature transform as keys ``fw`` (flat, :func:`hullcap.distance.feature_words`): an
     occupied node holds itself (the exact answer for every query in its cell); any other node
     the ``k`` nearest (to it) distinct nearest-occupied-nodes of itself and its 6 face
     neighbours (−x, +x, −y, +y, −z, +z, in that order; where the nearest point changes inside a
@@ -126,7 +126,7 @@ def solid_from_points(P, lo, h, nx, ny, nz, k, rec):
         j = int(np.rint((P[q, 1] - lo[1]) / h))
         l = int(np.rint((P[q, 2] - lo[2]) / h))
         occ[i, j, l] = True
-    solid_records(occ, _feature_words(occ), k, rec)
+    solid_records(occ, feature_words(occ), k, rec)
 
 
 @njit(parallel=True, cache=True)
