@@ -1,4 +1,4 @@
-"""Speed of articulated tracking (hullcap.track.pipeline) and where the time goes.
+"""Speed of articulated tracking (hullcap.track.run) and where the time goes.
 
 Renders (once, cached under ``--cache``) a synthetic ring8 take of the CMU walk 07_01, builds the
 template from its first frame with the ground-truth joints, then tracks ``--frames`` frames at
@@ -37,7 +37,9 @@ def main() -> None:
     from hullcap.metrics import evaluate_run
     from hullcap.synth import synthesize
     from hullcap.track.apf import APFConfig
-    from hullcap.track.pipeline import STAGES, TrackOptions, track_take
+    from hullcap.track.options import TrackOptions
+    from hullcap.track.run import track_take
+    from hullcap.track.tracker import STAGES
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=20)

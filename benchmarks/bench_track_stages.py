@@ -43,7 +43,7 @@ def main() -> None:
     from hullcap.synth import synthesize
     from hullcap.take import open_take
     from hullcap.template import build_template
-    from hullcap.track.pipeline import Tracker
+    from hullcap.track.tracker import Tracker
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=5)

@@ -20,9 +20,12 @@ from bvh import Bvh
 
 import hullcap
 from hullcap.demo import demo_clip_path
+from hullcap.pipeline import write_motion_bvh
 from hullcap.synth import synthesize
+from hullcap.take import open_take
 from hullcap.track.apf import APFConfig
-from hullcap.track.pipeline import TrackOptions, track_take
+from hullcap.track.options import TrackOptions
+from hullcap.track.run import track_take
 
 FPS = 30
 N_FRAMES = 5
@@ -121,6 +124,7 @@ def tracked(tmp_path_factory):
     # a rough, fast tracking (one pass, one ICP round): the test is about the file, not accuracy
     track_take(take, root / "run", init_joints="truth", config=APFConfig(n_layers=3, n_particles=30),
                options=TrackOptions(relabel=False, icp_rounds=1), progress=False)
+    write_motion_bvh(root / "run", open_take(take).fps)  # as hullcap track and hullcap run's exports do
     return take, root / "run"
 
 

@@ -13,7 +13,7 @@ from hullcap.synth import synthesize
 from hullcap.take import open_take
 from hullcap.template import build_template
 from hullcap.track.confidence import LOST_BELOW, confidence
-from hullcap.track.pipeline import Tracker
+from hullcap.track.tracker import Tracker
 
 
 @pytest.fixture(scope="module")

@@ -39,7 +39,7 @@ from hullcap.errors import HullcapError
 from hullcap.surface.stage import SurfaceOptions
 from hullcap.synth import synthesize
 from hullcap.track.apf import APFConfig
-from hullcap.track.pipeline import TrackOptions
+from hullcap.track.options import TrackOptions
 
 PROPS = settings(max_examples=150, deadline=None, derandomize=True, database=None,
                  suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
@@ -292,7 +292,7 @@ def test_run_take_checks_library_dicts_and_arguments_first(take, tmp_path):
     """A dict from a library caller, and the seed/method/init_joints arguments, are checked before
     the take is tracked: a wrong [surface] value no longer waits for the end of tracking."""
     from hullcap.pipeline import run_take
-    from hullcap.track.pipeline import track_take
+    from hullcap.track.run import track_take
 
     out = tmp_path / "run"
     cases = [({"config": {"surface": {"iterations": -1}}}, r"config: \[surface\] iterations = -1"),

@@ -26,7 +26,9 @@ from hullcap.errors import HullcapWarning
 from hullcap.folders import LOCK_NAME, FolderLock, staged_take
 from hullcap.synth import synthesize
 from hullcap.take import open_take
-from hullcap.track.pipeline import TrackOptions, Tracker, track_take
+from hullcap.track.options import TrackOptions
+from hullcap.track.run import track_take
+from hullcap.track.tracker import Tracker
 
 from test_bad_input import _dancer_capture, assert_error, digest, run_cli
 

@@ -12,8 +12,9 @@ from hullcap.synth import synthesize
 from hullcap.take import open_take
 from hullcap.template import build_template
 from hullcap.track.confidence import confidence
-from hullcap.track.pipeline import Tracker, TrackOptions
+from hullcap.track.options import TrackOptions
 from hullcap.track.recover import _Scorer, limb_scores_numpy
+from hullcap.track.tracker import Tracker
 
 
 @pytest.fixture(scope="module")

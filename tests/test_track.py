@@ -1,4 +1,4 @@
-"""Articulated tracking end to end (hullcap.track.pipeline) on a short synthetic walk, and its
+"""Articulated tracking end to end (hullcap.track.run) on a short synthetic walk, and its
 pieces: grid labelling, ICP refinement, resume, reproducibility, outputs, ``hullcap track``.
 
 The take: CMU 07_01 (walk) on the ring8 rig, 1 cm voxels, clean masks, 8 frames at 30 fps; the
@@ -18,10 +18,13 @@ from hullcap.bvh import fk, read_bvh
 from hullcap.cli import main
 from hullcap.errors import HullcapError
 from hullcap.metrics import evaluate_run
+from hullcap.pipeline import surface_refiner, write_motion_bvh
 from hullcap.synth import synthesize
 from hullcap.take import open_take
 from hullcap.template import build_template
 from hullcap.track.apf import APFConfig
+from hullcap.track.backward import low_confidence_stretches, track_backward
+from hullcap.track.confidence import confidence
 from hullcap.track.icp import (
     SegmentICP,
     grid_nearest,
@@ -31,15 +34,10 @@ from hullcap.track.icp import (
     refine_pose,
     segment_twist_jacobian,
 )
-from hullcap.track.confidence import confidence
-from hullcap.track.pipeline import (
-    STAGES,
-    Tracker,
-    TrackOptions,
-    low_confidence_stretches,
-    track_backward,
-    track_take,
-)
+from hullcap.track.labels import label_reference
+from hullcap.track.options import TrackOptions
+from hullcap.track.run import track_take
+from hullcap.track.tracker import STAGES, Tracker
 
 N_FRAMES = 8
 CFG = APFConfig(n_layers=5, n_particles=40)
@@ -61,6 +59,7 @@ def run_a(scene):
     root, tk, tpl = scene
     res = track_take(tk, root / "a", method="apf-lm", config=CFG, options=OPTS, seed=3, template=tpl,
                      progress=False)
+    write_motion_bvh(root / "a", tk.fps)  # as hullcap track and hullcap run's exports do
     return res, evaluate_run(root / "a", tk.root)
 
 
@@ -193,7 +192,7 @@ def test_grid_labeller_is_nearest_posed_voxel(scene):
     assert (lab[near] == tr.labels[ik][near]).mean() > 0.999
     err = np.abs(d[near] - dk[near])
     assert (err < 1e-9).mean() > 0.995 and err.max() < 0.01
-    lab2, d2 = tr.labeller.label_numpy(c[::7], T)
+    lab2, d2 = label_reference(tr.labeller, c[::7], T)
     assert np.array_equal(lab2, lab[::7]) and np.allclose(d2, d[::7], atol=1e-9)
 
 
@@ -282,7 +281,7 @@ def test_surface_feedback_loop(scene, run_a):
     frames = f"{tk.frames[0]}:{tk.frames[5]}"
     opts = TrackOptions(relabel_layers=2, feedback=True)
     res = track_take(tk, root / "fb", frames=frames, config=CFG, options=opts, seed=3, template=tpl,
-                     progress=False)
+                     refine=surface_refiner(root / "fb"), progress=False)
     m = evaluate_run(root / "fb", tk.root)
     plain = evaluate_run(root / "a", tk.root)
     # measured (seed 3, 5 frames): 9.3 mm with feedback, 10.9 over the plain run's first 5 frames
@@ -383,7 +382,7 @@ def test_backward_pass_mends_a_lost_frame_from_the_frames_after_it(scene, run_a)
     """Frame 5 with its right arm swung 70° forward (as a forward pass that lost the arm leaves
     it: low confidence) is tracked again backwards from the good frames after it and replaced;
     frames before the stretch are not touched, and the kept pose is near the truth again."""
-    from hullcap.track.pipeline import _frame_hull
+    from hullcap.track.run import frame_hull
 
     root, tk, tpl = scene
     res, _ = run_a
@@ -394,7 +393,7 @@ def test_backward_pass_mends_a_lost_frame_from_the_frames_after_it(scene, run_a)
     chi = res.chi.copy()
     k = 5
     chi[k, sk.dof_names.index("right_shoulder_rx")] += np.deg2rad(70)
-    hull = _frame_hull(tk, tk.frames[k], 0.01, None, 1.0)
+    hull = frame_hull(tk, tk.frames[k], 0.01, None, 1.0)
     outside[k], unexplained[k] = tr.agreement(hull, chi[k])
     tr.set_target(hull, tr.label(hull.centers, chi[k]), np.random.default_rng(0))
     D[k] = tr.evaluate(chi[k])[0]
@@ -408,7 +407,7 @@ def test_backward_pass_mends_a_lost_frame_from_the_frames_after_it(scene, run_a)
 
     assert err(chi[k], k) > 0.2
     asked = []
-    out = track_backward(tr, lambda i: asked.append(i) or _frame_hull(tk, tk.frames[i], 0.01, None, 1.0),
+    out = track_backward(tr, lambda i: asked.append(i) or frame_hull(tk, tk.frames[i], 0.01, None, 1.0),
                          tk.frames, chi, D, outside, unexplained, seed=3, below=0.6, lead=1)
     assert out["stretches"] == [(k, k)]
     # from frame k + 1 + lead back to k: frame k + 1 again, then k
@@ -425,10 +424,10 @@ def test_backward_pass_in_a_run_resumes_and_reports(scene, tmp_path, monkeypatch
     3, run.json says which were replaced, the outputs carry them, a re-run computes nothing and
     gives the same poses, and the checkpoint keeps the forward poses (a longer re-run continues
     from those, as an uninterrupted run would)."""
-    import hullcap.track.pipeline as pipeline
+    import hullcap.track.backward as backward
 
     root, tk, tpl = scene
-    monkeypatch.setattr(pipeline, "low_confidence_stretches", lambda conf, below: [(1, 2)])
+    monkeypatch.setattr(backward, "low_confidence_stretches", lambda conf, below: [(1, 2)])
     opts = TrackOptions(relabel_layers=2, backward_lead=0)
     frames = f"{tk.frames[0]}:{tk.frames[4]}"
     r1 = track_take(tk, tmp_path / "b", frames=frames, config=CFG, options=opts, seed=3, template=tpl,

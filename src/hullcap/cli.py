@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "import": ("hullcap.importers", "import a real capture (INRIA-style P matrices + silhouettes, or videos + background) as a take"),
     "carve": ("hullcap.carve", "visual hulls of a take's frames"),
     "template": ("hullcap.template", "build the segmented template from a take's first frame"),
-    "track": ("hullcap.track.pipeline", "track the skeleton through a take"),
+    "track": ("hullcap.track.cli", "track the skeleton through a take"),
     "eval": ("hullcap.metrics", "compare a run against ground truth"),
     "run": ("hullcap.pipeline", "carve, template, track, surface and metrics end to end"),
     "batch": ("hullcap.batch", "process many takes on a dask cluster (local by default)"),

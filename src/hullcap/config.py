@@ -2,7 +2,7 @@
 
 Sections: ``[run]`` (method, seed, voxel size, initial joints, which stages), ``[search]`` (the
 annealed particle filter, :class:`hullcap.track.apf.APFConfig`), ``[tracking]`` (per-frame
-choices, :class:`hullcap.track.pipeline.TrackOptions`), ``[surface]``
+choices, :class:`hullcap.track.options.TrackOptions`), ``[surface]``
 (:class:`hullcap.surface.stage.SurfaceOptions`). Each parameter is documented on its dataclass.
 
 Every tree that enters (a TOML file, a library caller's dict, the command line's overrides) is
@@ -30,7 +30,7 @@ from .errors import HullcapError
 from .rules import JOINTS, SEED, TOLERANCE_PX, VOXEL_SIZE, Invalid, Rule, between, choice, key_name, numbers_list, show
 from .surface.stage import SurfaceOptions
 from .track.apf import _METHODS, _OUTPUTS, APFConfig
-from .track.pipeline import TrackOptions
+from .track.options import TrackOptions
 
 #: config sections -> the dataclass that holds their parameters
 SECTIONS = {"search": APFConfig, "tracking": TrackOptions, "surface": SurfaceOptions}

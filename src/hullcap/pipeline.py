@@ -19,7 +19,7 @@ from . import rules
 from .config import config_tree, load_config, run_settings
 from .surface.stage import SurfaceOptions
 from .track.apf import APFConfig
-from .track.pipeline import TrackOptions
+from .track.options import TrackOptions
 
 
 def run_take(take, out, *, frames: str | None = None, config: dict | None = None, seed: int | None = None,
@@ -57,14 +57,14 @@ def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOp
     from .metrics import evaluate_run
     from .report import write_report
     from .surface.stage import surface_run
-    from .track.pipeline import track_take
+    from .track.run import track_take
 
     r = cfg["run"]
     t0 = time.perf_counter()
     init = None if isinstance(init, str) and init == "auto" else init
     track_take(take_obj, out, frames=frames, method=r["method"], init_joints=init, config=search, options=topt,
                seed=r["seed"], voxel_size=r["voxel_size"], tolerance_px=r["tolerance_px"], hulls=hulls,
-               progress=progress)
+               refine=surface_refiner(out) if topt.feedback else None, progress=progress)
     stages = {"track": time.perf_counter() - t0}
     if r["surface"]:
         t1 = time.perf_counter()
@@ -75,6 +75,7 @@ def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOp
     stages["metrics"] = time.perf_counter() - t1
     if r["exports"]:
         t1 = time.perf_counter()
+        write_motion_bvh(out, take_obj.fps)
         write_run_tables(out)
         write_run_glb(out, fps=take_obj.fps)
         stages["exports"] = time.perf_counter() - t1
@@ -86,6 +87,66 @@ def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOp
     if progress:
         _print_summary(out, metrics, stages)
     return metrics
+
+
+def surface_refiner(run_dir):
+    """The feedback step of :func:`hullcap.track.run.track_take` (``TrackOptions.feedback``).
+
+    Parameters
+    ----------
+    run_dir : path
+        The run folder: the template that ``track_take`` saves in ``run_dir/template`` before its
+        first tracked frame is loaded at the first call.
+
+    Returns
+    -------
+    callable
+        ``refine(chi (42,), cameras, masks) -> chi (42,)``: the pose refined by the surface stage
+        (:class:`hullcap.surface.stage.FrameSurface`: skinning, silhouette deformation, per-segment
+        refinement and the skeleton fitted to it).
+
+    References
+    ----------
+    Paper section 6 (eqs. 10-12), whose refined pose starts the next frame.
+    """
+    from .template import Template
+
+    step = []
+
+    def refine(chi, cameras, masks):
+        if not step:
+            from .surface.stage import FrameSurface
+
+            step.append(FrameSurface(Template.load(Path(run_dir) / "template")))
+        return step[0](chi, cameras, masks)["chi"]
+
+    return refine
+
+
+def write_motion_bvh(run_dir, fps: float) -> Path:
+    """Write ``run_dir/motion.bvh``: the run's poses (``poses.npz``: the tracker's, or the
+    surface stage's refined ones) as BVH of its template's skeleton.
+
+    Parameters
+    ----------
+    run_dir : path
+        A tracked run folder (``poses.npz``, ``template/``).
+    fps : float
+        The take's frames per second.
+
+    Returns
+    -------
+    Path
+        The file (:func:`hullcap.export_bvh.export_bvh`, written atomically).
+    """
+    from .export_bvh import export_bvh
+    from .io_utils import load_npz
+    from .template import Template
+
+    run = Path(run_dir)
+    chi = load_npz(run / "poses.npz", "poses file", ["chi"], optional=())["chi"]
+    export_bvh(run / "motion.bvh", Template.load(run / "template").skeleton(), chi, fps)
+    return run / "motion.bvh"
 
 
 def _record_stages(out: Path, stages: dict, cfg: dict) -> None:

@@ -1,0 +1,431 @@
+"""One frame of articulated tracking (paper sections 2.2-5): :class:`Tracker`.
+
+The tracker holds the take's state (skeleton, likelihood, self-intersection test, ICP, labeller),
+built from the segmented template whose rest configuration is the template frame's pose
+(``chi = 0``, :meth:`Tracker.first`). :meth:`Tracker.step` tracks a frame ``t`` from its visual
+hull and the poses of ``t−1`` and ``t−2``, as its passes in the paper's order:
+
+1. **label pose** (:meth:`Tracker._choose_label_pose`): the pose that labels the hull,
+   ``label_pose="best"``: whichever of ``χ_{t−1}``, the damped constant-velocity prediction and
+   the undamped one the hull fits best by a label-free chamfer distance (:meth:`Tracker.hull_fit`);
+2. **a labelled pass** (:meth:`Tracker._labelled_pass`): **label** the hull's voxels by the
+   template posed there (each takes the label of the nearest moved template voxel, section 2.2,
+   :class:`~hullcap.track.labels.GridLabeller`; ``labels_from="vertices"``: the nearest mesh
+   vertex; optionally the extremity repair), **sample** them (octree sample, section 3),
+   **target** the likelihood (eqs. 5-7), **search** by the annealed particle filter with local
+   memorization from the damped constant-velocity prediction, rejecting self-intersecting
+   particles (sections 4.2 and 5, :mod:`hullcap.track.apf`), then **icp**: ICP of each
+   segment's template voxels against its labelled voxels and a joint fit
+   (:mod:`hullcap.track.icp`), kept when ``D`` improves, and (``untwist``) each elbow's twist
+   about its upper arm moved to the shoulder;
+3. **relabel** (:meth:`Tracker._relabel_pass`): a second labelled pass with labels from this
+   frame's own estimate, a shorter annealing with less diffusion, kept when its ``D`` is lower
+   than the first estimate's under the same labels;
+4. **confidence** (:meth:`Tracker.agreement`, :mod:`hullcap.track.confidence`): the pose
+   against the hull without labels;
+5. **recover** (:meth:`Tracker._recover_pass`): a limb far outside the hull, or much of the
+   hull unexplained: that limb's DOFs searched against the hull alone
+   (:mod:`hullcap.track.recover`), polished by a labelled pass, kept when the confidence rises;
+6. **rescue** (:meth:`Tracker._rescue_pass`): when ``D`` jumps over ``rescue_jump`` × the
+   recent median, a second label hypothesis labelled by ``χ_{t−1}``, kept when its ``D`` under
+   its own labels is lower and the hull agrees no worse.
+
+:meth:`Tracker.feed_back` is the paper's loop (section 6): the surface stage's refined pose
+replaces the tracked one where the hull agrees no worse. Every pass draws from the frame's
+generator in this order, so a frame is reproducible from its seed. Why each pass (measured):
+docs/design-notes/track.md.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .apf import APFConfig, annealed_search, predict_constant_velocity
+from .confidence import confidence
+from .labels import GridLabeller
+from .options import TrackOptions
+
+__all__ = ["STAGES", "FrameResult", "Tracker", "diffusion_scaled"]
+
+#: The timed stages of a frame, in order.
+STAGES = ("carve", "label", "sample", "target", "search", "icp")
+
+
+@dataclass
+class FrameResult:
+    """One tracked frame.
+
+    Attributes
+    ----------
+    chi : ndarray, shape (42,)
+        The pose.
+    points : ndarray, shape (20, 3)
+        Its named points, metres.
+    D : float
+        Its distance to the frame's labelled hull (eq. 7), metres.
+    Dst : ndarray, shape (15,)
+        Its per-segment distances (eq. 5), metres.
+    seconds : dict
+        ``{stage: s}`` over :data:`STAGES`.
+    info : dict
+        Search, ICP and pass diagnostics; ``outside`` (15,) and ``unexplained`` its agreement
+        with the hull (:mod:`hullcap.track.confidence`).
+    """
+
+    chi: np.ndarray
+    points: np.ndarray
+    D: float
+    Dst: np.ndarray
+    seconds: dict
+    info: dict = field(default_factory=dict)
+
+
+def diffusion_scaled(cfg: APFConfig, factor: float, **changes) -> APFConfig:
+    """``cfg`` with its layer-0 diffusion (translation, root rotation, joints) times ``factor``
+    (and ``changes`` applied)."""
+    return replace(cfg, std_translation=cfg.std_translation * factor,
+                   std_root_rotation=cfg.std_root_rotation * factor, std_joint=cfg.std_joint * factor,
+                   **changes)
+
+
+class _Frame:
+    """The work on one frame: its hull and generator, the estimate so far (``chi``, ``D``,
+    ``Dst``, ``outside``, ``unexplained``), the diagnostics ``info`` and the per-stage clock."""
+
+    def __init__(self, hull, rng: np.random.Generator):
+        self.hull, self.rng = hull, rng
+        self.info: dict = {}
+        self.seconds = dict.fromkeys(STAGES, 0.0)
+        self._last = time.perf_counter()
+        self.chi = self.D = self.Dst = self.outside = self.unexplained = None
+
+    def lap(self, stage: str) -> None:
+        """Add the time since the last lap to ``stage``."""
+        now = time.perf_counter()
+        self.seconds[stage] += now - self._last
+        self._last = now
+
+    def estimate(self, chi, D, Dst) -> None:
+        self.chi, self.D, self.Dst = chi, D, Dst
+
+
+class Tracker:
+    """The per-take tracking state, built from a :class:`hullcap.template.Template`;
+    :meth:`step` tracks one frame.
+
+    Parameters
+    ----------
+    template : hullcap.template.Template
+        The segmented template of the first tracked frame.
+    config : APFConfig, optional
+        The search settings (default :class:`~hullcap.track.apf.APFConfig`).
+    options : TrackOptions, optional
+        The per-frame choices (default :class:`~hullcap.track.options.TrackOptions`).
+    seed : int
+        The run's seed (the collision sample's generator is seeded by ``(seed, 0)``).
+    """
+
+    def __init__(self, template, config: APFConfig | None = None, options: TrackOptions | None = None,
+                 seed: int = 0):
+        from ..sampling import octree_sample
+        from .collision import SelfIntersection
+        from .icp import SegmentICP
+        from .likelihood import Likelihood
+
+        self.template = template
+        self.config = APFConfig() if config is None else config
+        self.options = TrackOptions() if options is None else options
+        self.options.validate()
+        self.sk = template.skeleton()
+        self.config.validate(self.sk.n_dofs)
+        self.n_segments = len(self.sk.segment_names)
+        centres, labels = template.voxel_centers, template.voxel_labels
+        self.centres, self.labels = centres, labels
+        # the template's properties compute their arrays on each access
+        self.sample = (template.sample_centers, template.sample_labels)
+        self.likelihood = Likelihood(*self.sample,
+                                     tpl_dense=(centres, labels))
+        rng = np.random.default_rng([int(seed) % 2**32, 0])
+        pick = octree_sample(template.voxel_ijk, labels, rng, rate=self.options.collision_rate,
+                             n_segments=self.n_segments)
+        self.collision = SelfIntersection(self.sk, centres[pick], labels[pick])
+        self.icp = SegmentICP(centres, labels, n_segments=self.n_segments)
+        self.labeller = GridLabeller(self.likelihood.template_grids, centres, labels)
+        self.expected_counts = np.bincount(labels, minlength=self.n_segments)
+        self.recovery = None
+        if self.options.recover:
+            from .recover import LimbRecovery, RecoveryOptions
+
+            ropt = RecoveryOptions(trigger_outside=self.options.recover_outside,
+                                   trigger_unexplained=self.options.recover_unexplained,
+                                   skip_below=self.options.recover_skip_below)
+            self.recovery = LimbRecovery(template, self.sk, self.labeller, self.collision, ropt, seed=seed)
+
+    # -- labelling
+    def label(self, centres: np.ndarray, chi: np.ndarray) -> np.ndarray:
+        """Labels (N,) of hull voxel centres (N, 3) by the template posed at ``chi`` (42,)."""
+        from scipy.spatial import cKDTree
+
+        from ..labelling import repair_extremities
+
+        T, P = self.sk.fk(chi)
+        if self.options.labels_from == "voxels":
+            lab = self.labeller.label(centres, T)[0]
+        else:
+            src, src_lab = self.template.vertices, self.template.vertex_labels
+            posed = np.einsum("nij,nj->ni", T[src_lab, :3, :3], src) + T[src_lab, :3, 3]
+            # scipy's single-threaded tree: pykdtree's OpenMP pool stalls right after numba's
+            # parallel kernels on a small machine (docs/design-notes/track.md)
+            lab = src_lab[cKDTree(posed).query(centres, k=1)[1]]
+        if self.options.repair:
+            lab = repair_extremities(centres, lab, P, spec=self.sk.spec, expected_counts=self.expected_counts)
+        return np.asarray(lab, dtype=np.int64)
+
+    def set_target(self, hull, labels: np.ndarray, rng: np.random.Generator) -> None:
+        from ..sampling import octree_sample
+
+        pick = octree_sample(hull.ijk, labels, rng, rate=self.options.sample_rate, n_segments=self.n_segments)
+        centres = hull.centers
+        self.likelihood.set_target(centres[pick], labels[pick], (centres, labels))
+
+    def evaluate(self, chi: np.ndarray) -> tuple[float, np.ndarray]:
+        """``(D, Dst (15,))`` of pose ``chi`` against the current target, metres."""
+        D, Dst = self.likelihood(self.sk.fk(chi)[0][None])
+        return float(D[0]), Dst[0]
+
+    def agreement(self, hull, chi: np.ndarray, n_hull: int = 6000) -> tuple[np.ndarray, float]:
+        """Label-free agreement of pose ``chi`` (42,) with the hull
+        (:mod:`hullcap.track.confidence`): ``(outside (S,), unexplained)``, the fraction of each
+        segment's template sample more than 2 cm outside the hull and of (up to ``n_hull``)
+        hull voxels more than 4 cm from every posed template voxel."""
+        from ..distance import capped_distance
+        from .confidence import OUTSIDE_M, UNEXPLAINED_M
+
+        ijk = hull.ijk
+        occ, lo = hull.occupancy_box()
+        vs = hull.grid.voxel_size
+        T = self.sk.fk(chi)[0]
+        tp, tl = self.sample
+        posed = np.einsum("nij,nj->ni", T[tl, :3, :3], tp) + T[tl, :3, 3]
+        idx = np.floor((posed - hull.grid.origin) / vs).astype(np.int64) - lo
+        r = int(np.ceil(OUTSIDE_M / vs)) + 1
+        out_pt = capped_distance(occ, idx, r) * vs > OUTSIDE_M + 1e-9
+        S = self.n_segments
+        n = np.bincount(tl, minlength=S)
+        outside = np.bincount(tl, weights=out_pt, minlength=S) / np.maximum(n, 1)
+        step = max(1, len(ijk) // n_hull)
+        far = self.labeller.label(hull.centers[::step], T)[1] > UNEXPLAINED_M
+        return outside, float(far.mean())
+
+    def hull_fit(self, hull, chis: np.ndarray, cap: float = 0.05, n_hull: int = 3000) -> np.ndarray:
+        """Label-free distance (K,) metres between the template posed by each pose ``chis`` (K, 42)
+        and the hull: the mean over (up to ``n_hull``) hull voxels of the distance to the nearest
+        posed template voxel, plus the mean over the template sample of the posed points'
+        distance outside the hull, each distance capped at ``cap`` (a chamfer distance)."""
+        from ..distance import capped_distance
+
+        ijk = hull.ijk
+        occ, lo = hull.occupancy_box()
+        vs = hull.grid.voxel_size
+        r = int(np.ceil(cap / vs))
+        step = max(1, len(ijk) // n_hull)
+        hp = hull.centers[::step]
+        tp, tl = self.sample
+        out = np.empty(len(chis))
+        for k, chi in enumerate(np.atleast_2d(chis)):
+            T = self.sk.fk(chi)[0]
+            cov = np.minimum(self.labeller.label(hp, T)[1], cap).mean()
+            posed = np.einsum("nij,nj->ni", T[tl, :3, :3], tp) + T[tl, :3, 3]
+            idx = np.floor((posed - hull.grid.origin) / vs).astype(np.int64) - lo
+            d = np.minimum(capped_distance(occ, idx, r) * vs, cap)
+            out[k] = cov + d.mean()
+        return out
+
+    def first(self, hull, rng: np.random.Generator) -> FrameResult:
+        """The template frame: ``chi = 0`` by construction; its D against the frame's target."""
+        t0 = time.perf_counter()
+        chi = np.zeros(self.sk.n_dofs)
+        lab = self.label(hull.centers, chi)
+        t1 = time.perf_counter()
+        self.set_target(hull, lab, rng)
+        t2 = time.perf_counter()
+        D, Dst = self.evaluate(chi)
+        sec = {"carve": 0.0, "label": t1 - t0, "sample": 0.0, "target": t2 - t1, "search": 0.0, "icp": 0.0}
+        outside, unexplained = self.agreement(hull, chi)
+        return FrameResult(chi, self.sk.points(chi), D, Dst, sec,
+                           {"template_frame": True, "outside": outside, "unexplained": unexplained})
+
+
+    def step(self, hull, chi_prev: np.ndarray, chi_prev2: np.ndarray, rng: np.random.Generator,
+             D_recent=None) -> FrameResult:
+        """Track one frame from its hull and the two previous poses, pass by pass (module docstring).
+
+        Parameters
+        ----------
+        hull : hullcap.carve.Hull
+            The frame's visual hull.
+        chi_prev, chi_prev2 : ndarray, shape (42,)
+            The poses of t−1 and t−2.
+        rng : numpy.random.Generator
+            The frame's generator (every random step of every pass).
+        D_recent : array_like, optional
+            The tracked frames' ``D`` so far (metres, oldest first), for the rescue's jump test
+            (None: no rescue).
+
+        Returns
+        -------
+        FrameResult
+            ``seconds["carve"]`` is left 0 (the caller carves).
+
+        References
+        ----------
+        Paper sections 2.2 (labels), 3 (sampling), 4.2 (self-intersection), 5 (APF with local
+        memorization; eqs. 5-7 the distance).
+        """
+        o = self.options
+        fr = _Frame(hull, rng)
+        pred = predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.prediction_damping)
+        label_at = self._choose_label_pose(fr, chi_prev, chi_prev2, pred)
+        fr.estimate(*self._labelled_pass(fr, label_at, chi_prev, pred, self.config, ""))
+        # the relabel pass and the polish of a recovered pose: shorter, half the diffusion
+        cfg2 = diffusion_scaled(self.config, o.relabel_std, n_layers=o.relabel_layers)
+        if o.relabel:
+            self._relabel_pass(fr, cfg2)
+        fr.outside, fr.unexplained = self.agreement(hull, fr.chi)
+        fr.lap("icp")
+        if self.recovery is not None and self.recovery.triggered(fr.outside, fr.unexplained):
+            self._recover_pass(fr, cfg2)
+        if (o.rescue_jump > 0 and D_recent is not None and len(D_recent) >= 3
+                and fr.D > o.rescue_jump * float(np.median(D_recent[-o.rescue_window:]))):
+            self._rescue_pass(fr, chi_prev, cfg2)
+        fr.info["outside"], fr.info["unexplained"] = fr.outside, fr.unexplained
+        return FrameResult(fr.chi, self.sk.points(fr.chi), float(fr.D), np.asarray(fr.Dst, dtype=np.float64),
+                           fr.seconds, fr.info)
+
+    def _choose_label_pose(self, fr: _Frame, chi_prev, chi_prev2, pred) -> np.ndarray:
+        """The pose (42,) that labels the hull (``options.label_pose``; "best": the candidate the
+        hull itself supports best, ``info["label_candidate"]`` its index)."""
+        o = self.options
+        if o.label_pose == "previous":
+            return chi_prev
+        if o.label_pose == "prediction":
+            return predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.label_damping)
+        # the candidate that the hull itself supports best (label-free score): a wrong
+        # velocity extrapolates the last frame's error, no velocity lags behind the motion
+        cands = np.array([chi_prev, pred, predict_constant_velocity(chi_prev, chi_prev2, self.sk, 1.0)])
+        scores = self.hull_fit(fr.hull, cands)
+        fr.info["label_candidate"] = int(np.argmin(scores))
+        return cands[int(np.argmin(scores))]
+
+    def _labelled_pass(self, fr: _Frame, label_pose, start, prediction, config: APFConfig, tag: str):
+        """Label, sample, target, search and refine once: ``(chi (42,), D, Dst (15,))`` from the
+        hull labelled at ``label_pose``, the search started at ``start`` around ``prediction``
+        with ``config``; ``tag`` names the pass in ``info``."""
+        from ..sampling import octree_sample
+        from .icp import refine_pose
+
+        o, hull, info = self.options, fr.hull, fr.info
+        centres = hull.centers
+        lab = self.label(centres, label_pose)
+        fr.lap("label")
+        pick = octree_sample(hull.ijk, lab, fr.rng, rate=o.sample_rate, n_segments=self.n_segments)
+        fr.lap("sample")
+        self.likelihood.set_target(centres[pick], lab[pick], (centres, lab))
+        fr.lap("target")
+        res = annealed_search(start, self.sk, self.likelihood, config, fr.rng, chi_pred=prediction,
+                              collision=self.collision)
+        fr.lap("search")
+        chi, D, Dst = res.chi, float(res.D), np.asarray(res.Dst)
+        info[f"D_search{tag}"] = D
+        info[f"rejected{tag}"] = int(res.n_rejected)
+        if o.icp != "none":
+            chi, D, Dst, ri = refine_pose(self.sk, chi, self.icp, self.likelihood, centres, lab,
+                                          method=o.icp, D0=D, rounds=o.icp_rounds)
+            info[f"icp_accepted{tag}"] = bool(ri["accepted"])
+        if o.untwist:
+            chi_u = self.sk.untwist(chi)
+            if not np.array_equal(chi_u, chi):
+                chi = chi_u
+                D, Dst = self.evaluate(chi)
+        fr.lap("icp")
+        return chi, D, Dst
+
+    def _relabel_pass(self, fr: _Frame, cfg2: APFConfig) -> None:
+        """A second pass labelled by this frame's own estimate, kept when its ``D`` is no higher
+        than the first estimate's under the new labels (``info["relabel_kept"]``)."""
+        # labels from this frame's own estimate: the first pass's labels lag behind the motion
+        # by the prediction's error, and the pose found for them inherits part of it
+        chi1 = fr.chi
+        chi2, D2, Dst2 = self._labelled_pass(fr, chi1, chi1, chi1, cfg2, "_relabel")
+        D1, Dst1 = self.evaluate(chi1)  # the first pose against the new labels
+        fr.lap("icp")
+        if D2 <= D1:
+            fr.estimate(chi2, D2, Dst2)
+        else:
+            fr.estimate(chi1, D1, Dst1)
+        fr.info["relabel_kept"] = bool(D2 <= D1)
+
+    def _recover_pass(self, fr: _Frame, cfg2: APFConfig) -> None:
+        """A limb away from its data: searched against the hull alone, the recovered pose
+        polished by a pass labelled by it; kept only when the hull agrees better
+        (``info["recover"]``, ``info["recovered"]``)."""
+        hull, info = fr.hull, fr.info
+        chi_r, rinfo = self.recovery.recover(hull, fr.chi, fr.outside, fr.unexplained, fr.rng)
+        info["recover"] = rinfo
+        if any(v[2] for v in rinfo.values()):
+            chi3, D3, Dst3 = self._labelled_pass(fr, chi_r, chi_r, chi_r, cfg2, "_recover")
+            conf0 = confidence(fr.outside, fr.unexplained)[0]
+            best = None
+            for cand in (chi3, chi_r):
+                oc, uc = self.agreement(hull, cand)
+                cc = confidence(oc, uc)[0]
+                if cc > conf0 + 1e-9 and (best is None or cc > best[0]):
+                    best = (cc, cand, oc, uc)
+            if best is not None:
+                _, chi, fr.outside, fr.unexplained = best
+                if chi is chi3:
+                    fr.estimate(chi, D3, Dst3)
+                else:
+                    fr.estimate(chi, *self.evaluate(chi))
+            info["recovered"] = best is not None
+        fr.lap("search")
+
+    def _rescue_pass(self, fr: _Frame, chi_prev, cfg2: APFConfig) -> None:
+        """``D`` jumped: a second label hypothesis, the hull labelled by ``chi_prev``, a full
+        search from it with ``rescue_std`` × the diffusion and a relabel pass from its estimate;
+        kept when its ``D`` is lower and the hull agrees no worse (``info["rescue"]``,
+        ``info["rescued"]``)."""
+        cfg3 = diffusion_scaled(self.config, self.options.rescue_std)
+        chi_a, _, _ = self._labelled_pass(fr, chi_prev, chi_prev, chi_prev, cfg3, "_rescue")
+        chi_b, D_b, Dst_b = self._labelled_pass(fr, chi_a, chi_a, chi_a, cfg2, "_rescue2")
+        fr.info["rescue"] = [float(fr.D), float(D_b)]
+        if D_b < fr.D:
+            # and the hull agrees no worse: under its own labels a lost arm can hide in the
+            # torso's voxels and still score well
+            o_b, u_b = self.agreement(fr.hull, chi_b)
+            if confidence(o_b[None], [u_b])[0] >= confidence(fr.outside[None], [fr.unexplained])[0] - 1e-9:
+                fr.estimate(chi_b, D_b, Dst_b)
+                fr.outside, fr.unexplained = o_b, u_b
+                fr.info["rescued"] = True
+        fr.lap("search")
+
+    def feed_back(self, r: FrameResult, hull, chi_refined: np.ndarray) -> FrameResult:
+        """Frame result ``r`` with the surface stage's refined pose (42,) in place of its own
+        when the hull agrees with that pose no worse (confidence, :mod:`.confidence`) and D
+        against the frame's labels grows by no more than 10 %; ``info["feedback"]`` says
+        which was kept."""
+        o, u = self.agreement(hull, chi_refined)
+        c_new = confidence(o[None], [u])[0]
+        c_old = confidence(np.asarray(r.info["outside"])[None], [r.info["unexplained"]])[0]
+        D, Dst = self.evaluate(chi_refined)
+        keep = bool(c_new >= c_old - 1e-9 and D <= 1.1 * r.D)
+        r.info["feedback"] = keep
+        if not keep:
+            return r
+        info = {**r.info, "outside": o, "unexplained": u}
+        return FrameResult(np.asarray(chi_refined, dtype=np.float64), self.sk.points(chi_refined), float(D),
+                           np.asarray(Dst, dtype=np.float64), r.seconds, info)
+
