@@ -18,11 +18,11 @@ from hullcap.track.apf import (
     APFConfig,
     SegmentMemory,
     annealed_search,
+    beta_reference,
     effective_fraction,
     place_segment,
     predict_constant_velocity,
     solve_beta,
-    solve_beta_numpy,
     systematic_resample,
 )
 from hullcap.track.collision import SelfIntersection
@@ -275,8 +275,8 @@ def test_solve_beta_kernel_matches_numpy():
         D = 0.01 + scale * rng.gamma(2.0, size=130)
         D[:7] = np.inf
         for alpha in (0.1, 0.5, 0.9):
-            assert solve_beta(D, alpha) == pytest.approx(solve_beta_numpy(D, alpha), rel=1e-9)
-    assert solve_beta(np.full(10, 0.2), 0.5) == 0.0 == solve_beta_numpy(np.full(10, 0.2), 0.5)
+            assert solve_beta(D, alpha) == pytest.approx(beta_reference(D, alpha), rel=1e-9)
+    assert solve_beta(np.full(10, 0.2), 0.5) == 0.0 == beta_reference(np.full(10, 0.2), 0.5)
 
 
 def test_solve_beta_hits_the_survival_rate():

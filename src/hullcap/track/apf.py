@@ -17,12 +17,10 @@ pose ``chi`` for one frame:
    defaults to ``√survival``: Deutscher's covariance ``P_m = α P_{m−1}``), then clipped.
 3. The output is the final layer's weighted mean (the default, evaluated once more so that
    ``D`` and ``Dst`` describe it), the best particle seen (lowest ``D`` over all layers), or
-   whichever of the two has the lower ``D`` (``output``: "mean", "best", "better"). Measured on
-   the MakeHuman body with realistic inter-frame changes (``benchmarks/bench_apf.py``, 10
-   trials, M = 10, N = 100), apf-lm's mean pose was 1.92 cm from the true joints (2.47 cm over
-   all 20 named points) against 1.97 cm (2.53 cm) for the best particle, and it won in 9 of 12
-   trials of an earlier run: near the optimum the likelihood is flat along a few DOFs (head
-   and hand twists), and averaging over the final layer beats its luckiest sample there.
+   whichever of the two has the lower ``D`` (``output``: "mean", "best", "better"). The mean is
+   the default: near the optimum the likelihood is flat along a few DOFs (head and hand
+   twists), and averaging over the final layer beats its luckiest sample there (measured:
+   docs/design-notes/track.md).
 
 Local memorization (``method="apf-lm"``, the default): across layers, per segment ``s``, the
 particle with the lowest ``Dst_s`` seen so far is remembered (with its posed joints). After each
@@ -39,8 +37,7 @@ the last layer's are evaluated after it, where they can still be the best partic
   particle, and the pose fitted to those points by ``skeleton.fit_points(..., robust=False)``
   starting from the best particle so far. Without the markers a segment's twist about its bone
   (a forearm's, a hand's) moves none of the points, and the fit left it wherever the start had
-  it: on the 07_01 walk the tracked forearm twists jumped by 100-230° between frames, and the
-  constant-velocity prediction extrapolated the jumps (see :mod:`hullcap.track.pipeline`).
+  it, for the constant-velocity prediction to extrapolate (docs/design-notes/track.md).
 
 The budget stays that of plain APF: with ``K`` combination particles, ``N − K`` particles are
 diffused per layer, so both methods evaluate ``M · N`` poses (plus one for a "better"/"mean"
@@ -48,9 +45,10 @@ output). Resampling draws from the whole layer, combinations included, so a comb
 fits well seeds the next layer; one that fits badly gets no weight, which is the same as
 having replaced the layer's worst particle. Evaluating the combinations with the next layer
 rather than with their own halves the likelihood calls per search (the small two-particle
-batches were mostly overhead); on the synthetic floor takes (ring8, ground-truth init, seeds
-0-2) it also tracked better: the 07_01 walk 21.4 mm against 24.4, the 09_11 run 21.3 against
-22.1 (a scratch script calling :func:`hullcap.track.pipeline.track_take`).
+batches were mostly overhead), and it tracked better (docs/design-notes/track.md).
+
+:func:`annealed_search` reads as its steps: :func:`_start_pose`, :func:`_anneal` (the layers)
+and :func:`_output`, over one :class:`_Search` (evaluations and the best particle).
 """
 
 from __future__ import annotations
@@ -62,7 +60,7 @@ from numba import njit
 
 from ..errors import HullcapError
 
-__all__ = ["APFConfig", "SearchResult", "SegmentMemory", "annealed_search", "effective_fraction",
+__all__ = ["APFConfig", "SearchResult", "SegmentMemory", "annealed_search", "beta_reference", "effective_fraction",
            "place_segment", "predict_constant_velocity", "solve_beta", "systematic_resample"]
 
 _METHODS = ("apf", "apf-lm")
@@ -199,7 +197,7 @@ def effective_fraction(D: np.ndarray, beta: float) -> float:
 
 @njit(cache=True)
 def _beta_kernel(d, target, iterations):
-    """:func:`solve_beta_numpy`'s bisection on d ≥ 0 (min 0, spread > 0) in one compiled loop."""
+    """:func:`beta_reference`'s bisection on d ≥ 0 (min 0, spread > 0) in one compiled loop."""
     n = len(d)
     mean = d.mean()
     spread = np.sqrt(((d - mean) ** 2).mean())
@@ -232,8 +230,8 @@ def solve_beta(D: np.ndarray, survival: float, *, iterations: int = 60) -> float
     """The β ≥ 0 whose weights ``exp(−β D)`` keep an effective fraction ``survival`` of the
     finite ``D`` (N,) (metres): bisection on log β (the fraction falls monotonically with β,
     from 1 at β = 0 to 1/n as β → ∞). Returns 0 when all D are equal (every β gives 1).
-    Compiled (:func:`solve_beta_numpy` is the plain twin): 0.06 ms against 0.43 ms a call,
-    ~11 ms a frame over the two passes' 30 layers."""
+    Compiled (:func:`_beta_kernel`; :func:`beta_reference` is the plain twin: timings in
+    docs/design-notes/track.md)."""
     d = np.asarray(D, dtype=np.float64)
     d = d[np.isfinite(d)]
     if len(d) < 2:
@@ -244,8 +242,8 @@ def solve_beta(D: np.ndarray, survival: float, *, iterations: int = 60) -> float
     return float(_beta_kernel(np.ascontiguousarray(d), max(float(survival), 1.0 / len(d) + 1e-12), int(iterations)))
 
 
-def solve_beta_numpy(D: np.ndarray, survival: float, *, iterations: int = 60) -> float:
-    """Plain numpy :func:`solve_beta` (the reference it is tested against)."""
+def beta_reference(D: np.ndarray, survival: float, *, iterations: int = 60) -> float:
+    """Plain numpy :func:`solve_beta` (the reference :func:`_beta_kernel` is tested against)."""
     d = np.asarray(D, dtype=np.float64)
     d = d[np.isfinite(d)]
     if len(d) < 2:
@@ -386,22 +384,50 @@ def annealed_search(chi_prev, skeleton, likelihood, config: APFConfig | None = N
                     collision=None) -> SearchResult:
     """One frame's pose search by annealed particle filtering (with local memorization).
 
-    chi_prev: (42,) the previous frame's pose; skeleton: :class:`hullcap.skeleton.Skeleton`;
-    likelihood: a callable ``T (N, 15, 4, 4) -> (D (N,), Dst (N, 15))`` in metres, e.g. a
-    :class:`hullcap.track.likelihood.Likelihood` after ``set_target``; config: settings
-    (default :class:`APFConfig`); rng: the generator (None: ``default_rng(config.seed)``);
-    chi_pred: (42,) the prediction to search around (e.g. ``chi_prev + (chi_prev − chi_prev2)``,
-    clipped here), default chi_prev; collision: a :class:`hullcap.track.collision.SelfIntersection`
-    to reject self-intersecting particles (None: no test).
-
     When every particle of a layer intersects (a target that itself self-touches, a template
     whose cylinders are too fat) the test is suspended for that layer rather than leaving no
-    particle (counted in ``n_collision_suspended``). Returns a :class:`SearchResult`.
+    particle (counted in ``n_collision_suspended``).
+
+    Parameters
+    ----------
+    chi_prev : ndarray, shape (42,)
+        The previous frame's pose.
+    skeleton : hullcap.skeleton.Skeleton
+        The skeleton.
+    likelihood : callable
+        ``T (N, 15, 4, 4) -> (D (N,), Dst (N, 15))`` in metres, e.g. a
+        :class:`hullcap.track.likelihood.Likelihood` after ``set_target``.
+    config : APFConfig, optional
+        The settings (default :class:`APFConfig`).
+    rng : numpy.random.Generator, optional
+        The generator (None: ``default_rng(config.seed)``).
+    chi_pred : ndarray, shape (42,), optional
+        The prediction to search around (e.g. ``chi_prev + (chi_prev − chi_prev2)``, clipped
+        here), default chi_prev.
+    collision : hullcap.track.collision.SelfIntersection, optional
+        Rejects self-intersecting particles (None: no test).
+
+    Returns
+    -------
+    SearchResult
+
+    References
+    ----------
+    Paper section 5 (APF with local memorization), eq. 4 (self-intersection), eqs. 5-7 (D).
     """
     cfg = APFConfig() if config is None else config
     cfg.validate(skeleton.n_dofs)
     if rng is None:
         rng = np.random.default_rng(cfg.seed)
+    pred = _start_pose(chi_prev, chi_pred, skeleton)
+    search = _Search(skeleton, likelihood, cfg, collision, pred)
+    layers = _anneal(search, pred, rng)
+    return _output(search, layers)
+
+
+def _start_pose(chi_prev, chi_pred, skeleton) -> np.ndarray:
+    """The prediction (42,) the search starts around (``chi_pred``, else ``chi_prev``), checked
+    and clipped to the limits."""
     n_dofs = skeleton.n_dofs
     chi_prev = np.asarray(chi_prev, dtype=np.float64)
     if chi_prev.shape != (n_dofs,) or not np.all(np.isfinite(chi_prev)):
@@ -409,38 +435,51 @@ def annealed_search(chi_prev, skeleton, likelihood, config: APFConfig | None = N
     pred = chi_prev if chi_pred is None else np.asarray(chi_pred, dtype=np.float64)
     if pred.shape != (n_dofs,) or not np.all(np.isfinite(pred)):
         raise HullcapError(f"APF: chi_pred must be a finite ({n_dofs},) vector, got shape {pred.shape}")
-    pred = skeleton.clip(pred)
+    return skeleton.clip(pred)
 
-    S = len(skeleton.segment_names)
+
+class _Search:
+    """One search's evaluations (counts of evaluated, rejected particles and suspended layers)
+    and the best particle seen (``best``: ``D``, ``chi``, ``Dst``)."""
+
+    def __init__(self, skeleton, likelihood, cfg: APFConfig, collision, pred: np.ndarray):
+        self.skeleton, self.likelihood, self.cfg, self.collision = skeleton, likelihood, cfg, collision
+        self.stats = {"evals": 0, "rejected": 0, "suspended": 0}
+        self.best = {"D": np.inf, "chi": pred.copy(), "Dst": np.full(len(skeleton.segment_names), np.inf)}
+
+    def evaluate(self, X):
+        """``(D (N,), Dst (N, S), points (N, 20, 3), ok (N,))`` of particles X (N, 42); ``ok``:
+        finite and not self-intersecting."""
+        T, P = self.skeleton.fk(X)
+        D, Dst = self.likelihood(T)
+        D = np.array(D, dtype=np.float64)
+        Dst = np.array(Dst, dtype=np.float64)
+        self.stats["evals"] += len(X)
+        ok = np.isfinite(D)
+        if self.collision is not None and np.isfinite(self.cfg.collision_threshold):
+            w, _ = self.collision.scores(T)
+            ok &= ~(w > self.cfg.collision_threshold)
+        return D, Dst, P, ok
+
+    def track_best(self, X, D, Dst, ok) -> None:
+        best = self.best
+        if ok.any():
+            i = int(np.argmin(np.where(ok, D, np.inf)))
+            if D[i] < best["D"]:
+                best.update(D=float(D[i]), chi=X[i].copy(), Dst=Dst[i].copy())
+
+
+def _anneal(search: _Search, pred: np.ndarray, rng: np.random.Generator) -> dict:
+    """The layers: evaluate, remember (apf-lm), weight by ``β_m``, resample and diffuse; the
+    final layer's particles ``X``, ``Dv``, weights ``w`` and the per-layer records."""
+    skeleton, cfg, stats = search.skeleton, search.cfg, search.stats
+    n_dofs = skeleton.n_dofs
     lm = cfg.method == "apf-lm"
     K = cfg.n_combinations if lm else 0
     n_diff = cfg.n_particles - K
     std0 = cfg.dof_std(skeleton)
     shrink = cfg.layer_shrink
-    periodic = np.asarray(skeleton.periodic, dtype=bool)
     memory = SegmentMemory(skeleton) if lm else None
-
-    stats = {"evals": 0, "rejected": 0, "suspended": 0}
-
-    def evaluate(X):
-        T, P = skeleton.fk(X)
-        D, Dst = likelihood(T)
-        D = np.array(D, dtype=np.float64)
-        Dst = np.array(Dst, dtype=np.float64)
-        stats["evals"] += len(X)
-        ok = np.isfinite(D)
-        if collision is not None and np.isfinite(cfg.collision_threshold):
-            w, _ = collision.scores(T)
-            ok &= ~(w > cfg.collision_threshold)
-        return D, Dst, P, ok
-
-    best = {"D": np.inf, "chi": pred.copy(), "Dst": np.full(S, np.inf)}
-
-    def track_best(X, D, Dst, ok):
-        if ok.any():
-            i = int(np.argmin(np.where(ok, D, np.inf)))
-            if D[i] < best["D"]:
-                best.update(D=float(D[i]), chi=X[i].copy(), Dst=Dst[i].copy())
 
     X = pred + std0 * rng.standard_normal((n_diff, n_dofs))
     if cfg.keep_prediction:
@@ -455,18 +494,18 @@ def annealed_search(chi_prev, skeleton, likelihood, config: APFConfig | None = N
     pending = np.zeros((0, n_dofs))
     for m in range(M):
         Xb = np.concatenate([X, pending]) if len(pending) else X
-        D, Dst, P, ok = evaluate(Xb)
+        D, Dst, P, ok = search.evaluate(Xb)
         n_rej = int((~ok & np.isfinite(D)).sum())
         suspended = not ok.any()
         if suspended:
             stats["suspended"] += 1
             ok = np.isfinite(D)
-        track_best(Xb, D, Dst, ok)
+        search.track_best(Xb, D, Dst, ok)
         if lm:
             memory.update(Xb, Dst, P, ok)
             if len(pending):
                 comb_D[m - 1] = np.where(ok[len(X):], D[len(X):], np.inf)
-            pending = _combinations(memory, best["chi"], K, cfg.fit_iterations)
+            pending = _combinations(memory, search.best["chi"], K, cfg.fit_iterations)
         X = Xb
         stats["rejected"] += n_rej
         if not ok.any():
@@ -484,18 +523,27 @@ def annealed_search(chi_prev, skeleton, likelihood, config: APFConfig | None = N
         std = std0 * shrink ** (m + 1)
         X = skeleton.clip(X[idx] + std * rng.standard_normal((n_diff, n_dofs)))
     if lm and len(pending):
-        Dc, Dstc, _, okc = evaluate(pending)
+        Dc, Dstc, _, okc = search.evaluate(pending)
         if not okc.any() and stats["suspended"]:
             okc = np.isfinite(Dc)
         stats["rejected"] += int((~okc & np.isfinite(Dc)).sum())
-        track_best(pending, Dc, Dstc, okc)
+        search.track_best(pending, Dc, Dstc, okc)
         comb_D[M - 1] = np.where(okc, Dc, np.inf)
+    return {"X": X, "Dv": Dv, "w": w, "betas": betas, "survival": surv, "layer_best": layer_best,
+            "comb_D": comb_D}
 
+
+def _output(search: _Search, layers: dict) -> SearchResult:
+    """The search's answer: the final layer's weighted mean (evaluated once more) or the best
+    particle (``cfg.output``), with every record of the layers."""
+    skeleton, cfg, best, stats = search.skeleton, search.cfg, search.best, search.stats
+    X, w = layers["X"], layers["w"]
+    periodic = np.asarray(skeleton.periodic, dtype=bool)
     ref = best["chi"]
     chi_mean = skeleton.clip(np.einsum("n,nk->k", w, _wrap_towards(X, ref, periodic)))
     D_mean, Dst_mean = np.nan, None
     if cfg.output in ("mean", "better"):
-        Dm, Dstm, _, okm = evaluate(chi_mean[None])
+        Dm, Dstm, _, okm = search.evaluate(chi_mean[None])
         D_mean = float(Dm[0]) if okm[0] else np.inf
         Dst_mean = Dstm[0]
     # a mean that self-intersects (or falls off the likelihood) is never the answer
@@ -506,8 +554,8 @@ def annealed_search(chi_prev, skeleton, likelihood, config: APFConfig | None = N
         Dst=Dst_mean if use_mean else best["Dst"],
         output="mean" if use_mean else "best",
         chi_best=best["chi"].copy(), D_best=best["D"], chi_mean=chi_mean, D_mean=D_mean,
-        particles=X, particle_D=Dv, weights=w, betas=betas, survival=surv,
-        layer_best_D=layer_best, combination_D=comb_D, n_evaluations=stats["evals"],
+        particles=X, particle_D=layers["Dv"], weights=w, betas=layers["betas"], survival=layers["survival"],
+        layer_best_D=layers["layer_best"], combination_D=layers["comb_D"], n_evaluations=stats["evals"],
         n_rejected=stats["rejected"], n_collision_suspended=stats["suspended"],
         config=replace(cfg))
 
