@@ -13,7 +13,7 @@ from hullcap.errors import HullcapError
 from hullcap.mesh.surface import voxelize_mesh
 from hullcap.sampling import octree_sample
 from hullcap.skeleton import Skeleton
-from hullcap.track.collision import SelfIntersection, collision_scores_numpy
+from hullcap.track.collision import SelfIntersection, scores_reference
 
 VOXEL = 0.012
 THRESHOLD = 0.2  # the tracker's default (APFConfig.collision_threshold)
@@ -99,7 +99,7 @@ def test_kernel_matches_numpy(scene):
     chi = np.concatenate([chi, sk.clip(rand)])
     T = sk.fk(chi)[0]
     w, worst = model.scores(T)
-    w_ref, worst_ref = collision_scores_numpy(model, T)
+    w_ref, worst_ref = scores_reference(model, T)
     np.testing.assert_allclose(w, w_ref, rtol=0, atol=1e-12)
     hit = w_ref > 0
     np.testing.assert_array_equal(worst[hit], worst_ref[hit])

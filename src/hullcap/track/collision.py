@@ -20,7 +20,7 @@ A particle's score (eq. 4)::
 i.e. how much of segment ``i``'s own core is filled by other body parts, for the worst segment
 (the paper writes ``min_i``; the text means the worst). Adjacent means parent and child: they
 overlap at their joint by construction. Normalization differs from the paper's ``1/N`` over the
-whole model on purpose: a forearm is about 2 % of the body, so a whole-model fraction cannot tell
+whole model on purpose: a forearm is a small part of the body, so a whole-model fraction cannot tell
 a forearm buried in the torso from noise, while a per-cylinder fraction reads the same for every
 segment. A particle is rejected when ``w`` exceeds a threshold (0.2 by default in the tracker).
 
@@ -28,13 +28,10 @@ Points: any labelled rest-pose set works; the detector counts points, so it want
 per limb at least for a meaningful fraction (e.g. a 5–10 % octree sample of the template voxels,
 denser than the likelihood's 2 %). The hot path is a numba kernel, parallel over particles, with
 a bounding-sphere test per (cylinder, segment) pair and then per 10 cm chunk of the segment's
-points (the same scores, ~Nx fewer point tests); :func:`collision_scores_numpy` is its plain numpy
+points (the same scores, far fewer point tests); :func:`scores_reference` is its plain numpy
 twin. The chunk size trades chunk tests (every chunk of a segment whose sphere reaches the
-cylinder, and the torso's reaches most) against point tests: 100 particles around tracked poses
-(25 % template sample, 17 800 points) scored in 0.34 / 0.59 / 0.14 ms with 10 cm chunks against
-1.2-1.9 / 1.1-1.2 / 0.23-0.28 ms with 5 cm ones (the 07_01 walk, 09_11 run, 55_01 dance; 8-11
-cm about the same; on the walk, in a run beside a busy process, 20 cm took 2.8x and 1 m 6.7x the
-time of 10 cm).
+cylinder, and the torso's reaches most) against point tests (timings per chunk size:
+docs/design-notes/track.md).
 """
 
 from __future__ import annotations
@@ -44,7 +41,7 @@ from numba import njit, prange
 
 from ..errors import HullcapError
 
-__all__ = ["SelfIntersection", "collision_scores_numpy"]
+__all__ = ["SelfIntersection", "scores_reference"]
 
 
 class SelfIntersection:
@@ -174,11 +171,11 @@ class SelfIntersection:
         return w, worst
 
     def reference(self, T) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`collision_scores_numpy` on this detector (the kernel's twin)."""
-        return collision_scores_numpy(self, T)
+        """:func:`scores_reference` on this detector (the kernel's twin)."""
+        return scores_reference(self, T)
 
 
-def collision_scores_numpy(model: SelfIntersection, T) -> tuple[np.ndarray, np.ndarray]:
+def scores_reference(model: SelfIntersection, T) -> tuple[np.ndarray, np.ndarray]:
     """Plain numpy eq. 4 (no sphere culling): ``(w (N,), worst (N,))`` as :meth:`SelfIntersection.scores`."""
     T = np.asarray(T, dtype=np.float64)
     if T.ndim == 3:

@@ -13,11 +13,9 @@ posed segment are body parts the model lost):
 
 ``confidence = 1 − max(max_s outside[s], unexplained / UNEXPLAINED_SCALE)``, clipped to [0, 1],
 and a frame is ``lost`` when its confidence is below ``LOST_BELOW`` (0.6): a segment with 40 % of
-itself out of the hull, or 4 % of the hull unexplained. Why these numbers (synthetic takes,
-ring8, 1 cm, clean masks, measured in tests/test_confidence.py and on the walk and run floors):
-at the true pose ``outside`` stays below 0.1 per segment (the hull's phantom volume only adds
-voxels, it never removes body) and ``unexplained`` below 0.02 (hull phantom lobes between limbs);
-a forearm swung 45° off its data puts 50-90 % of itself outside.
+itself out of the hull, or 4 % of the hull unexplained. The hull's phantom volume only adds
+voxels, it never removes body, so the true pose stays well inside these bounds and a limb swung
+off its data far outside them (the measured figures: docs/design-notes/track.md).
 """
 
 from __future__ import annotations
