@@ -25,28 +25,35 @@ def _tracking_arrays(sk: Skeleton, n: int = 4, seed: int = 0) -> dict:
             "unexplained": rng.random(n), "severed": np.array([False, True, False, False][:n])}
 
 
-def test_tracking_writers_match_the_tracker(sk, tmp_path):
-    """RunFolder.write_tracking_outputs writes what track.pipeline._write_outputs writes, bit for bit."""
+def test_tracking_writer_writes_the_documented_arrays(sk, tmp_path):
+    """RunFolder.write_tracking_outputs (what the tracker writes at each checkpoint): the motion,
+    the per-frame tracking arrays and run.json, as docs/outputs.md lists them."""
+    import json
+
     from hullcap.track.confidence import confidence, is_lost
-    from hullcap.track.pipeline import STAGES, _write_outputs
+    from hullcap.track.tracker import STAGES
 
     a = _tracking_arrays(sk)
     run = {"complete": True, "frames": {"count": 4, "selected": 4}}
-    (tmp_path / "tracker").mkdir()
-    (tmp_path / "rf").mkdir()
-    _write_outputs(tmp_path / "tracker", sk, a["frames"], a["chi"], a["D"], a["Dst"], a["seconds"], a["outside"],
-                   a["unexplained"], a["severed"], run, 30.0)
     conf = confidence(a["outside"], a["unexplained"])
-    RunFolder(tmp_path / "rf").write_tracking_outputs(
+    RunFolder(tmp_path).write_tracking_outputs(
         sk, a["frames"], a["chi"], a["D"], a["Dst"], a["seconds"], STAGES, a["outside"], a["unexplained"], conf,
-        is_lost(conf), a["severed"], run, 30.0)
-    for name in ("joints.npz", "poses.npz", "tracking.npz"):
-        with np.load(tmp_path / "tracker" / name) as za, np.load(tmp_path / "rf" / name) as zb:
-            assert za.files == zb.files, name
-            for k in za.files:
-                assert za[k].dtype == zb[k].dtype and np.array_equal(za[k], zb[k]), (name, k)
-    for name in ("motion.bvh", "run.json"):
-        assert (tmp_path / "tracker" / name).read_bytes() == (tmp_path / "rf" / name).read_bytes()
+        is_lost(conf), a["severed"], run)
+    with np.load(tmp_path / "poses.npz") as z:
+        assert sorted(z.files) == ["chi", "dof_names", "frames"]
+        np.testing.assert_array_equal(z["chi"], a["chi"])
+        assert list(z["dof_names"]) == list(sk.dof_names) and list(z["frames"]) == a["frames"]
+    with np.load(tmp_path / "joints.npz") as z:
+        np.testing.assert_array_equal(z["positions"], sk.points(a["chi"]))
+        assert list(z["names"]) == list(sk.point_names)
+    with np.load(tmp_path / "tracking.npz") as z:
+        for key, want in (("D", a["D"]), ("segment_distance", a["Dst"]), ("seconds", a["seconds"]),
+                          ("outside", a["outside"]), ("unexplained", a["unexplained"]), ("confidence", conf),
+                          ("lost", is_lost(conf)), ("severed_fallback", a["severed"])):
+            np.testing.assert_array_equal(z[key], want, err_msg=key)
+        assert list(z["stages"]) == list(STAGES) and list(z["segment_names"]) == list(sk.segment_names)
+    assert json.loads((tmp_path / "run.json").read_text()) == run
+    assert not (tmp_path / "motion.bvh").exists()  # an export, written once tracking is done
 
 
 def test_motion_kinds_and_readers(sk, tmp_path):

@@ -5,7 +5,7 @@ writes). Layout (see docs/outputs.md)::
 
     OUT/
       run.json                   the run record (tracker; the pipeline adds its stage times)
-      checkpoint.npz             the tracker's resume state (its own format, hullcap.track.pipeline)
+      checkpoint.npz             the tracker's resume state (its own format, hullcap.track.run)
       template/                  template.npz, template.ply (hullcap.template.Template)
       joints.npz                 names (20,), positions (frames, 20, 3) m [, frames]
       poses.npz                  chi (frames, 42), dof_names (42,), frames (frames,) [, stage]
@@ -332,14 +332,14 @@ class RunFolder:
         write_json(self.record_path, record)
 
     def write_tracking_outputs(self, skeleton, frames, chi, D, segment_distance, seconds, stages, outside,
-                               unexplained, confidence, lost, severed, record: dict, fps: float) -> None:
+                               unexplained, confidence, lost, severed, record: dict) -> None:
         """Everything the tracker writes at a checkpoint and at its end, in its order:
         ``joints.npz``, ``poses.npz`` (:meth:`write_motion`), ``tracking.npz``
-        (:meth:`write_tracking`), ``motion.bvh`` and ``run.json``."""
+        (:meth:`write_tracking`) and ``run.json``. ``motion.bvh`` is an export
+        (:meth:`write_bvh`), written once tracking is done."""
         self.write_motion(skeleton, chi, frames)
         self.write_tracking(skeleton, frames, segment_distance, D, seconds, stages, outside, unexplained,
                             confidence, lost, severed)
-        self.write_bvh(skeleton, chi, fps)
         self.write_record(record)
 
     def keep_tracking_motion(self) -> None:

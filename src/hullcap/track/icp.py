@@ -18,7 +18,7 @@ the frame's target voxels of the same label (iterative closest points). Two vari
   normal equations are assembled per segment in twist coordinates (a 6 × 6 block) and chained to
   the DOFs by the segment's twist Jacobian ``B_s`` (6 × 42, from a batched finite difference of
   ``skeleton.fk``): ``H = Σ_s B_sᵀ H_s B_s``. It converges in a few pairings where the joint fit
-  of the segment variant needs several rounds (measured: see :mod:`hullcap.track.pipeline`).
+  of the segment variant needs several rounds (measured: docs/design-notes/track.md).
 
 Pairs: both ways, as in symmetric ICP. Each template query point (posed) is paired with its
 nearest target point of the same label, and each target query point with its nearest posed
@@ -49,10 +49,9 @@ from numba import njit, prange
 from ..errors import HullcapError
 from ..labelling import label_runs
 from ..rigid import kabsch, rigid_inverse
-from ..spatial.lookup import grid_nearest, grid_nearest_reference, nearest_of, nodes_of
+from ..spatial.lookup import grid_nearest, nearest_of, nodes_of
 from ..spatial.records import inverse_scales
 
-grid_nearest_numpy = grid_nearest_reference  # transitional: removed at merge (issue 22)
 
 __all__ = [
     "METHODS",

@@ -47,10 +47,9 @@ from scipy.spatial import cKDTree
 from ..errors import HullcapError
 from ..labelling import label_runs
 from ..spatial.grid import DEFAULT_MARGIN, DEFAULT_SPACING, GridPack, off_lattice
-from ..spatial.records import LATTICE_WORDS, MASK10, MASK16, SHIFT10, SHIFT16, SHIFT20, candidate, inverse_scales
+from ..spatial.records import LATTICE_WORDS, MASK10, MASK16, SHIFT10, SHIFT16, SHIFT20
 from ..spatial.records import node_record_scale
 
-_candidate, _inv_scales = candidate, inverse_scales  # transitional: removed at merge (issue 22)
 
 __all__ = ["C1", "C2", "DENSE_MARGIN", "N_SEGMENTS", "Likelihood", "reference_distances", "weights"]
 

@@ -21,7 +21,7 @@ frame's unexplained fraction is above ``trigger_unexplained``; its DOFs alone ar
 annealed particle filter (:func:`hullcap.track.apf.annealed_search`, plain APF, the other DOFs
 held) on the score, with the self-intersection test; the result is kept when it lowers the
 score to at most ``accept_ratio`` of the current pose's. The tracker then polishes a recovered
-pose with a labelled pass (:meth:`hullcap.track.pipeline.Tracker.step`).
+pose with a labelled pass (:meth:`hullcap.track.tracker.Tracker.step`).
 
 The triggers and ``skip_below`` were chosen on synthetic takes (MPJPE and speed with and
 without recovery: docs/design-notes/geometry.md). At the true pose the score's terms are a few
@@ -189,7 +189,7 @@ class _Scorer:
 
 class LimbRecovery:
     """Per-take recovery state built from a :class:`hullcap.template.Template` and the tracker's
-    skeleton ``sk``, labeller (:class:`hullcap.track.pipeline.GridLabeller`) and
+    skeleton ``sk``, labeller (:class:`hullcap.track.labels.GridLabeller`) and
     self-intersection test; :meth:`recover` runs on one frame."""
 
     def __init__(self, template, sk, labeller, collision=None, options: RecoveryOptions | None = None,
