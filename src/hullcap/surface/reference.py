@@ -90,6 +90,8 @@ def icp_segments(T_init: np.ndarray, sample: np.ndarray, sample_labels: np.ndarr
     A segment with fewer than ``min_points`` points or pairs keeps its current transform.
     Returns T (S, 4, 4) (and ``info`` dict with per-segment ``iterations``, ``rms_before``,
     ``rms_after`` (m, over the kept pairs) with ``return_info``).
+    Posing is written out as ``p @ Rᵀ + t`` (matmul), not :func:`hullcap.rigid.pose_points`
+    (einsum): the two round differently.
     """
     from pykdtree.kdtree import KDTree
 

@@ -38,6 +38,8 @@ def _joint_points_from_segments(sk, T: np.ndarray) -> np.ndarray:
 
     A joint is shared by its segment and the parent: both place it, and the two agree only when
     T comes from forward kinematics; the mean of the two is the least-squares compromise.
+    Posing is written out as ``R @ p + t`` (matmul), not :func:`hullcap.rigid.pose_points`
+    (einsum): the two round differently.
     """
     rest = sk.rest_points
     Rt = lambda s, p: T[s, :3, :3] @ p + T[s, :3, 3]  # noqa: E731

@@ -334,7 +334,9 @@ class SegmentICP:
 
     def register_articulated(self, skeleton, chi0: np.ndarray, likelihood, tgt_points, tgt_labels) -> ICPResult:
         """ICP over the pose: ``iterations`` pairings from ``chi0`` (42,), each followed by one
-        bounded Levenberg–Marquardt step on all DOFs (see the module docstring)."""
+        bounded Levenberg–Marquardt step on all DOFs (see the module docstring).
+        Posing is written out as ``src @ Rᵀ + t`` (matmul), not :func:`hullcap.rigid.pose_points`
+        (einsum): the two round differently."""
         chi = skeleton.clip(np.asarray(chi0, dtype=np.float64))
         S = self.n_segments
         tq = self.target_queries(tgt_points, tgt_labels)
@@ -410,7 +412,8 @@ def joint_targets(skeleton, T: np.ndarray, segments=None, markers: bool = False)
     by its own transform, and with ``markers`` its marker (:meth:`hullcap.skeleton.Skeleton.markers`:
     the segment's twist about its bone, which none of its joints shows). Returns
     ``(targets (P, 3), point_idx (P,))`` for ``skeleton.fit_points`` (markers: its quick path);
-    a joint appears once per segment that touches it."""
+    a joint appears once per segment that touches it. Posing is written out as ``p @ Rᵀ + t``
+    (matmul), not :func:`hullcap.rigid.pose_points` (einsum): the two round differently."""
     wanted = set(range(len(skeleton.segment_names)) if segments is None else segments)
     X, idx = [], []
     rest = skeleton.rest_points

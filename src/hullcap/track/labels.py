@@ -11,6 +11,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import HullcapError
+from ..rigid import rigid_inverse
 from ..spatial.lookup import grid_nearest_reference
 from ..spatial.records import candidate, inverse_scales
 
@@ -149,10 +150,9 @@ class GridLabeller:
 
     @staticmethod
     def inverse(T: np.ndarray) -> np.ndarray:
-        """The inverses (S, 3, 4) of rigid transforms T (S, 4, 4) (posed → rest)."""
-        R = T[:, :3, :3]
-        Rt = np.swapaxes(R, 1, 2)
-        return np.ascontiguousarray(np.concatenate([Rt, -np.einsum("sij,sj->si", Rt, T[:, :3, 3])[:, :, None]], axis=2))
+        """The inverses (S, 3, 4) of rigid transforms T (S, 4, 4) (posed → rest): the top rows of
+        :func:`hullcap.rigid.rigid_inverse`, C-contiguous for the kernel."""
+        return np.ascontiguousarray(rigid_inverse(T)[:, :3, :])
 
     def label(self, points: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Label world points by the nearest posed template voxel.

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..rigid import pose_points
 from .apf import APFConfig, annealed_search, predict_constant_velocity
 from .confidence import confidence
 from .labels import GridLabeller
@@ -176,7 +177,7 @@ class Tracker:
             lab = self.labeller.label(centres, T)[0]
         else:
             src, src_lab = self.template.vertices, self.template.vertex_labels
-            posed = np.einsum("nij,nj->ni", T[src_lab, :3, :3], src) + T[src_lab, :3, 3]
+            posed = pose_points(T, src_lab, src)
             # scipy's single-threaded tree: pykdtree's OpenMP pool stalls right after numba's
             # parallel kernels on a small machine (docs/design-notes/track.md)
             lab = src_lab[cKDTree(posed).query(centres, k=1)[1]]
@@ -209,7 +210,7 @@ class Tracker:
         vs = hull.grid.voxel_size
         T = self.sk.fk(chi)[0]
         tp, tl = self.sample
-        posed = np.einsum("nij,nj->ni", T[tl, :3, :3], tp) + T[tl, :3, 3]
+        posed = pose_points(T, tl, tp)
         idx = np.floor((posed - hull.grid.origin) / vs).astype(np.int64) - lo
         r = int(np.ceil(OUTSIDE_M / vs)) + 1
         out_pt = capped_distance(occ, idx, r) * vs > OUTSIDE_M + 1e-9
@@ -238,7 +239,7 @@ class Tracker:
         for k, chi in enumerate(np.atleast_2d(chis)):
             T = self.sk.fk(chi)[0]
             cov = np.minimum(self.labeller.label(hp, T)[1], cap).mean()
-            posed = np.einsum("nij,nj->ni", T[tl, :3, :3], tp) + T[tl, :3, 3]
+            posed = pose_points(T, tl, tp)
             idx = np.floor((posed - hull.grid.origin) / vs).astype(np.int64) - lo
             d = np.minimum(capped_distance(occ, idx, r) * vs, cap)
             out[k] = cov + d.mean()
