@@ -5,7 +5,7 @@ octree samples: ~1,380 template and ~1,380 target points), posed by a known arti
 Prints JSON lines:
 
 - ``{"kind": "accuracy", "spacing": …}``: per grid spacing, the mean absolute error of D (mm)
-  against :func:`reference_distances` at the true pose and for particle sets around it (joint
+  against :func:`distances_reference` at the true pose and for particle sets around it (joint
   angles perturbed by 1°, 3°, 10°, 30° rms), Spearman's rank correlation of D, grid memory and
   target build time. The default spacing is chosen from this table.
 - ``{"kind": "speed", …}``: likelihood evaluations per second (one evaluation = one particle
@@ -36,7 +36,7 @@ import numba
 import numpy as np
 from scipy.stats import spearmanr
 
-from hullcap.track.likelihood import DEFAULT_MARGIN, DEFAULT_SPACING, Likelihood, reference_distances
+from hullcap.track.likelihood import DEFAULT_MARGIN, DEFAULT_SPACING, Likelihood, distances_reference
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     sets = {"truth": case["T"]}
     for deg, m in [(1, 0.003), (3, 0.01), (10, 0.03), (30, 0.10)]:
         sets[f"{deg}deg"] = fx.particles(case, 100, deg, m, rng)
-    refs = {k: reference_distances(T, *tpl, *tgt)[0] for k, T in sets.items()}
+    refs = {k: distances_reference(T, *tpl, *tgt)[0] for k, T in sets.items()}
 
     # ---- accuracy against the exact reference, per grid spacing
     spacings = [0.015, 0.02, 0.03] if args.quick else [0.01, 0.015, 0.02, 0.025, 0.03]
@@ -123,7 +123,7 @@ def main(argv=None) -> int:
                  machine_cpu_shares=cpu_shares(t0, cpu_ticks()))
     numba.set_num_threads(1)
     T = sets["3deg"]
-    wall, _ = best_time(lambda: reference_distances(T, *tpl, *tgt), 2, 1)
+    wall, _ = best_time(lambda: distances_reference(T, *tpl, *tgt), 2, 1)
     emit(kind="speed", impl="reference (k-d trees)", particles="3deg", batch=len(T), threads=1,
          evals_per_s=round(len(T) / wall), us_per_eval=round(wall / len(T) * 1e6, 1))
 

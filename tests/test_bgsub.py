@@ -12,7 +12,7 @@ from hullcap.bgsub import (
     BgSubParams,
     background_model,
     classify,
-    classify_numpy,
+    classify_reference,
     clean_mask,
     distortions,
     estimate_noise,
@@ -126,7 +126,7 @@ def test_kernel_matches_numpy_reference():
         region = rng.random((60, 80)) < 0.7 if k % 2 else None
         for tau in (0.0, 9.5, 15.0, 40.0):
             a = classify(img, plate, tau, p, region)
-            b = classify_numpy(img, plate, tau, p, region)
+            b = classify_reference(img, plate, tau, p, region)
             assert np.array_equal(a, b), (k, tau)
 
 

@@ -12,7 +12,7 @@ from scipy.stats import spearmanr
 from hullcap.errors import HullcapError
 from hullcap.sampling import octree_sample
 from hullcap.spatial import KnnGrid
-from hullcap.track.likelihood import C1, Likelihood, reference_distances, weights
+from hullcap.track.likelihood import C1, Likelihood, distances_reference, weights
 
 # --------------------------------------------------------------------------- a capsule body
 
@@ -149,16 +149,16 @@ def test_reference_minimum_at_truth(case):
     """D at the true transforms is the sample noise (~1–2 cm: two independent 2 % samples) and grows
     monotonically as the particles move away; with dense sets the noise drops to a few mm."""
     rng = np.random.default_rng(1)
-    D0, Dst0 = reference_distances(case["T"], *case["tpl"], *case["tgt"])
+    D0, Dst0 = distances_reference(case["T"], *case["tpl"], *case["tgt"])
     assert 0.005 < D0[0] < 0.025
     assert np.all(Dst0 < 0.05)
     means = [D0[0]]
     for deg, m in [(3, 0.01), (8, 0.03), (20, 0.08)]:
-        D, _ = reference_distances(particles(case, 40, deg, m, rng), *case["tpl"], *case["tgt"])
+        D, _ = distances_reference(particles(case, 40, deg, m, rng), *case["tpl"], *case["tgt"])
         means.append(D.mean())
         assert D.min() > D0[0] - 0.002
     assert np.all(np.diff(means) > 0.003), means
-    Dd, _ = reference_distances(case["T"], *case["tpl"], *case["tgt"], tpl_dense=case["tpl_dense"],
+    Dd, _ = distances_reference(case["T"], *case["tpl"], *case["tgt"], tpl_dense=case["tpl_dense"],
                                 tgt_dense=case["tgt_dense"])
     assert Dd[0] < 0.006 and Dd[0] < 0.5 * D0[0]
 
@@ -168,7 +168,7 @@ def test_reference_matches_cdist(case):
     from scipy.spatial.distance import cdist
     rng = np.random.default_rng(2)
     T = particles(case, 3, 10, 0.03, rng)
-    D, Dst = reference_distances(T, *case["tpl"], *case["tgt"])
+    D, Dst = distances_reference(T, *case["tpl"], *case["tgt"])
     (p1, l1), (p2, l2) = case["tpl"], case["tgt"]
     for n in range(3):
         for s in range(15):
@@ -201,7 +201,7 @@ def test_kernel_matches_numpy_twin(case, lik):
     """The numba kernel does what its float64 numpy twin does (float32 rounding apart)."""
     T = np.concatenate([particles(case, 20, d, m, np.random.default_rng(9)) for d, m in [(2, 0.01), (40, 0.3)]])
     D, Dst = lik(T)
-    Dt, Dstt = lik.numpy_twin(T)
+    Dt, Dstt = lik.dst_reference(T)
     assert np.abs(Dst - Dstt).max() < 2e-6
     assert np.abs(D - Dt).max() < 1e-6
 
@@ -250,7 +250,7 @@ def test_empty_segments_give_c1(case):
     L.set_target(p2, l2)
     _, Dst = L(T)
     assert np.all(Dst[:, 11] == C1)
-    _, Dstr = reference_distances(T, p1[keep1], l1[keep1], p2, l2)
+    _, Dstr = distances_reference(T, p1[keep1], l1[keep1], p2, l2)
     assert np.all(Dstr[:, 11] == C1)
 
 
@@ -399,4 +399,4 @@ def test_lattice_and_fine_packs_give_the_same_distances(case):
     T = np.concatenate([case["T"], particles(case, 40, 10, 0.03, np.random.default_rng(2))])
     (Da, Sa), (Db, Sb) = L[0](T), L[1](T)
     assert np.abs(Sa - Sb).max() < 1e-7 and np.abs(Da - Db).max() < 1e-8
-    np.testing.assert_allclose(L[0].numpy_twin(T)[0], L[1].numpy_twin(T)[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(L[0].dst_reference(T)[0], L[1].dst_reference(T)[0], rtol=0, atol=1e-12)

@@ -1,7 +1,7 @@
 import numpy as np
 from pykdtree.kdtree import KDTree
 
-from hullcap.sampling import _allocate, _argsort_codes, octree_leaves, octree_sample
+from hullcap.sampling import allocate_reference, _argsort_codes, octree_leaves, octree_sample
 
 
 def _body_like_voxels():
@@ -61,18 +61,18 @@ def test_leaves_are_full_cells():
 
 def test_allocate_exact_total():
     c = np.array([5, 1, 0, 30, 2])
-    share = _allocate(c, 7)
+    share = allocate_reference(c, 7)
     assert share.sum() == 7 and np.all(share <= c)
 
 
 def test_leaf_kernel_matches_numpy_reference():
-    from hullcap.sampling import _leaves, _leaves_sorted, _levels, _morton
+    from hullcap.sampling import _leaves, leaves_reference, _levels, _morton
 
     ijk, _ = _body_like_voxels()
     code = _morton(ijk)
     code = code[np.argsort(code, kind="stable")]
     for fill in (0.5, 0.75, 1.0):
-        np.testing.assert_array_equal(_leaves(code, _levels(ijk), fill), _leaves_sorted(code, _levels(ijk), fill))
+        np.testing.assert_array_equal(_leaves(code, _levels(ijk), fill), leaves_reference(code, _levels(ijk), fill))
 
 
 def test_morton_runs_match_numpy_reference():
@@ -97,7 +97,7 @@ def test_morton_runs_match_numpy_reference():
 def test_sampler_kernels_match_numpy_reference():
     """The numba sampler picks exactly the reference's voxels for the same generator state:
     random labelled sets, with and without ``n_segments``, and the body-like set."""
-    from hullcap.sampling import _allocate, _allocate_kernel, octree_sample_reference
+    from hullcap.sampling import allocate_reference, _allocate_kernel, octree_sample_reference
 
     rng = np.random.default_rng(11)
     cases = [_body_like_voxels()]
@@ -114,7 +114,7 @@ def test_sampler_kernels_match_numpy_reference():
         total = int(rng.integers(0, c.sum() + 1))
         got = np.empty(len(c), np.int64)
         _allocate_kernel(c.astype(np.int64), total, got)
-        np.testing.assert_array_equal(got, _allocate(c, total))
+        np.testing.assert_array_equal(got, allocate_reference(c, total))
 
 
 def test_radix_argsort_of_codes_is_numpys_stable_argsort():

@@ -47,7 +47,7 @@ __all__ = [
     "floor_shadow_region",
     "distortions",
     "classify",
-    "classify_numpy",
+    "classify_reference",
     "clean_mask",
     "fill_small_holes",
     "subtract",
@@ -366,7 +366,7 @@ def distortions(image: np.ndarray, plate: np.ndarray) -> tuple[np.ndarray, np.nd
     return D, alpha, C, np.sqrt(ee)
 
 
-def classify_numpy(image: np.ndarray, plate: np.ndarray, threshold: float, params: BgSubParams,
+def classify_reference(image: np.ndarray, plate: np.ndarray, threshold: float, params: BgSubParams,
                    shadow_region: np.ndarray | None = None) -> np.ndarray:
     """Reference of :func:`classify` in plain numpy (same decisions)."""
     D, alpha, C, normE = distortions(image, plate)
@@ -417,7 +417,7 @@ def classify(image: np.ndarray, plate: np.ndarray, threshold: float, params: BgS
 
     image, plate: (H, W, 3) uint8; threshold: ``τ_D`` in grey levels; shadow_region: bool (H, W),
     where a darker pixel may be explained as a shadow (None: everywhere; see
-    :func:`floor_shadow_region`). Numba kernel; :func:`classify_numpy` is its reference.
+    :func:`floor_shadow_region`). Numba kernel; :func:`classify_reference` is its reference.
     """
     out = np.empty(image.shape[:2], np.bool_)
     if shadow_region is None:

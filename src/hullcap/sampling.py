@@ -68,7 +68,7 @@ def _morton_runs(ijk, idx, bounds, code, levels):
             code[q] = np.int64(c)
 
 
-def _leaves_sorted(code: np.ndarray, levels: int, fill: float) -> np.ndarray:
+def leaves_reference(code: np.ndarray, levels: int, fill: float) -> np.ndarray:
     """Leaf id (N,) of voxels sorted by Morton code ``code`` (N,): the cells of level L are the
     runs of equal ``code >> 3L``, and a cell inside a leaf of a coarser level is wholly inside it,
     so each level only looks at the first voxel of each run. Leaves are numbered coarse to fine.
@@ -97,7 +97,7 @@ def _leaves_sorted(code: np.ndarray, levels: int, fill: float) -> np.ndarray:
 
 @njit(cache=True)
 def _leaves_kernel(code, levels, fill, leaf):
-    """:func:`_leaves_sorted` in one scan of the sorted codes per level (numba)."""
+    """:func:`leaves_reference` in one scan of the sorted codes per level (numba)."""
     n = len(code)
     for q in range(n):
         leaf[q] = -1
@@ -146,8 +146,9 @@ def octree_leaves(ijk: np.ndarray, fill: float = 0.75) -> np.ndarray:
     return leaf
 
 
-def _allocate(counts: np.ndarray, total: int) -> np.ndarray:
-    """Integer shares of ``total`` proportional to ``counts`` (largest remainder), each ≤ its count."""
+def allocate_reference(counts: np.ndarray, total: int) -> np.ndarray:
+    """Integer shares of ``total`` proportional to ``counts`` (largest remainder), each ≤ its count.
+    Plain numpy: the reference of the numba :func:`_allocate_kernel` the sampler uses."""
     counts = np.asarray(counts, np.int64)
     if total <= 0 or counts.sum() == 0:
         return np.zeros_like(counts)
@@ -164,7 +165,7 @@ def _allocate(counts: np.ndarray, total: int) -> np.ndarray:
 
 @njit(cache=True)
 def _allocate_kernel(counts, total, share):
-    """:func:`_allocate` (numba; the same integers)."""
+    """:func:`allocate_reference` (numba; the same integers)."""
     n = len(counts)
     csum = 0
     for i in range(n):
@@ -321,10 +322,10 @@ def octree_sample_reference(ijk: np.ndarray, labels: np.ndarray | None, rng: np.
         sub = ijk[idx]
         code = _morton(sub)
         order = np.argsort(code, kind="stable")
-        leaf_sorted = _leaves_sorted(code[order], _levels(sub), fill)
+        leaf_sorted = leaves_reference(code[order], _levels(sub), fill)
         starts = np.flatnonzero(np.r_[True, leaf_sorted[1:] != leaf_sorted[:-1]])
         counts = np.diff(np.r_[starts, len(idx)])
-        share = _allocate(counts, want)
+        share = allocate_reference(counts, want)
         has = share > 0
         st, c, k = starts[has], counts[has], share[has]
         reps = np.repeat(np.arange(len(k)), k)

@@ -13,6 +13,6 @@
 - :mod:`.cli`: ``hullcap track``.
 """
 
-from .likelihood import C1, C2, Likelihood, reference_distances, weights
+from .likelihood import C1, C2, Likelihood, distances_reference, weights
 
-__all__ = ["C1", "C2", "Likelihood", "reference_distances", "weights"]
+__all__ = ["C1", "C2", "Likelihood", "distances_reference", "weights"]

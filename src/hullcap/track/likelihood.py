@@ -21,7 +21,7 @@ per evaluation and the per-frame build of the dense target grids.
 
 Two implementations:
 
-- :func:`reference_distances`: exact nearest-neighbour queries (k-d trees); the ground truth.
+- :func:`distances_reference`: exact nearest-neighbour queries (k-d trees); the ground truth.
 - :class:`Likelihood`: the fast path. Each segment moves rigidly, so both searches are lookups in
   grids computed once: the target segment's grid in world coordinates (per frame,
   :meth:`Likelihood.set_target`) answers ``min_j`` for the posed template points, and the template
@@ -51,7 +51,7 @@ from ..spatial.records import LATTICE_WORDS, MASK10, MASK16, SHIFT10, SHIFT16, S
 from ..spatial.records import node_record_scale
 
 
-__all__ = ["C1", "C2", "DENSE_MARGIN", "N_SEGMENTS", "Likelihood", "reference_distances", "weights"]
+__all__ = ["C1", "C2", "DENSE_MARGIN", "N_SEGMENTS", "Likelihood", "distances_reference", "weights"]
 
 
 #: Punishment (metres) of a segment with no target voxels (paper: 30 cm).
@@ -135,7 +135,7 @@ def _check_transforms(T, n_segments: int) -> np.ndarray:
 
 # --------------------------------------------------------------------------- reference
 
-def reference_distances(T, tpl_points, tpl_labels, tgt_points, tgt_labels, c1: float = C1, c2: float = C2,
+def distances_reference(T, tpl_points, tpl_labels, tgt_points, tgt_labels, c1: float = C1, c2: float = C2,
                         *, tpl_dense=None, tgt_dense=None, n_segments: int = N_SEGMENTS
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Brute-force eqs. 5–7 with exact nearest-neighbour queries (k-d trees): the ground truth.
@@ -472,8 +472,9 @@ class Likelihood:
                     max(1, min(len(T), numba.get_num_threads())), out)
         return out.mean(axis=1), out
 
-    def numpy_twin(self, T) -> tuple[np.ndarray, np.ndarray]:
-        """The kernel's arithmetic in plain float64 numpy (:meth:`KnnGrid.query`), for tests."""
+    def dst_reference(self, T) -> tuple[np.ndarray, np.ndarray]:
+        """The numba kernel's arithmetic (the same grid lookups, :meth:`KnnGrid.query`) in plain
+        float64 numpy, for tests; :meth:`reference` is the exact (k-d tree) answer instead."""
         self._need_target()
         T = _check_transforms(T, self.n_segments)
         N, S = len(T), self.n_segments
@@ -492,9 +493,9 @@ class Likelihood:
         return Dst.mean(axis=1), Dst
 
     def reference(self, T) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`reference_distances` on this object's template and target (same options)."""
+        """:func:`distances_reference` on this object's template and target (same options)."""
         self._need_target()
-        return reference_distances(T, self.tpl_points, self.tpl_labels, self.tgt_points, self.tgt_labels,
+        return distances_reference(T, self.tpl_points, self.tpl_labels, self.tgt_points, self.tgt_labels,
                                    self.c1, self.c2, tpl_dense=self.tpl_dense, tgt_dense=self.tgt_dense,
                                    n_segments=self.n_segments)
 
