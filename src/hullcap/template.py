@@ -10,11 +10,8 @@
    automatic fit of the default skeleton (``"auto"``, :mod:`hullcap.autofit`);
 4. the 15-part segmentation of the mesh (:mod:`hullcap.mesh.segment`). ``segmentation="auto"``
    (the default) is :func:`hullcap.mesh.segment.segment_by_bones` (radius-normalized bone
-   distance with soft cutting planes). Measured on the first frames of 87 synthetic takes (CMU
-   and Neo clips, 7 body shapes, 8- and 4-camera rigs; ground-truth joints; area agreeing with
-   the rig's labels, ``benchmarks/bench_segmentation.py``): bones 0.937 on average (0.84-0.96;
-   8-camera takes 0.89-0.96), planes 0.88, the paper's geodesic method 0.82 (its bands die where
-   an arm or a thigh touches the body in the hull);
+   distance with soft cutting planes), the most accurate of the three methods against the rig's
+   labels (``benchmarks/bench_segmentation.py``; figures: docs/design-notes/template.md);
 5. the labelled hull voxels: nearest template vertex (:func:`hullcap.labelling.label_voxels`),
    then the extremity repair (:func:`hullcap.labelling.repair_extremities`);
 6. the octree sample of about 2 % of the voxels, every segment non-empty
@@ -259,16 +256,10 @@ def limb_voxels_by_bones(centers: np.ndarray, labels: np.ndarray, points: np.nda
     the labels and how many moved.
 
     Why: where an arm rests against the body at the template frame the hull fuses them, and
-    the nearest surface vertex of a voxel inside the chest can be the arm's: on the synthetic
-    09_11 run the right forearm's voxels were 72 % its own (against the mesh's ground-truth
-    labels) and the left forearm's 63 %; the bone costs give 88 % and 81 %. With the take's own
-    template posed at the true pose, the right arm of that run was 37-40 % outside the hull (the
-    chest voxels it carried), which misled both the likelihood and the loss check; tracking the
-    run with limb recovery (:mod:`hullcap.track.recover`, triggers 0.25 / 0.03) gave 29.8, 29.7,
-    51.9 mm (seeds 0-2)
-    with the nearest-vertex labels and 29.0, 33.8, 35.8 mm with these.
-    Trunk voxels are left alone: the bone cost is worse than the nearest vertex at the
-    shoulders and hips (measured precision 0.90 against 0.89).
+    the nearest surface vertex of a voxel inside the chest can be the arm's, which misleads the
+    likelihood and the loss check (figures: docs/design-notes/template.md).
+    Trunk voxels are left alone: the bone cost is no better than the nearest vertex at the
+    shoulders and hips.
     """
     from .mesh.segment import bone_costs
     from .skeleton_spec import segment_names
@@ -294,10 +285,7 @@ def _warn_lopsided(counts: np.ndarray, where: str, tolerance_px: float) -> None:
     """Warn (:class:`~hullcap.errors.HullcapWarning`) when a left or right segment holds far fewer
     voxels than its mirror image: the template frame's hull lost part of that limb (holes or
     erosion in a mask, a calibration error) or, with few cameras, the mirror took in phantom
-    volume (the 07_01 walk on ring4: a right hand of 704 voxels against 2503), and every tracked
-    frame would inherit it. Measured:
-    a 09_11 take with eroded, holed masks built a left foot of 7 voxels against a right foot of
-    336, and tracked to 89 mm (116 mm without limb recovery) instead of about 25."""
+    volume, and every tracked frame would inherit it (cases: docs/design-notes/template.md)."""
     import warnings
 
     from .errors import HullcapWarning
