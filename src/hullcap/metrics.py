@@ -131,6 +131,12 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
     dict
         What docs/outputs.md lists for ``metrics.json`` (MPJPE in mm, per-segment distance in
         cm, confidence, ``complete``); also written to ``out/metrics.json`` (atomically).
+
+    References
+    ----------
+    Paper section 7: the distance between the posed template and the target (Fig. 6; eqs. 5
+    and 7 of :mod:`hullcap.track.likelihood`) and the silhouette matching error (Fig. 7,
+    :func:`hullcap.surface.deform.silhouette_mismatch`).
     """
     from .runfolder import RunFolder, warn_if_incomplete
     from .take import open_take

@@ -24,13 +24,41 @@ from .track.options import TrackOptions
 
 def run_take(take, out, *, frames: str | None = None, config: dict | None = None, seed: int | None = None,
              method: str | None = None, init_joints=None, hulls=None, progress: bool = True) -> dict:
-    """Run every stage on ``take`` into ``out``; returns the metrics (as ``hullcap eval`` computes them).
+    """Run every stage on ``take`` into ``out`` (``hullcap run``): track, surface, metrics,
+    exports, report.
 
-    config: {section: {key: value}} over :func:`hullcap.config.default_config` (missing keys keep
-    their defaults); seed, method, init_joints override its [run]. Every value is checked before
-    any work starts (:func:`hullcap.config.config_tree`), so a wrong [surface] value is an error
-    up front, not after tracking. hulls: optional folder of pre-carved frames
-    (:func:`hullcap.carve.carve_take`), used where present.
+    Every value is checked before any work starts (:func:`hullcap.config.config_tree`), so a
+    wrong [surface] value is an error up front, not after tracking.
+
+    Parameters
+    ----------
+    take : hullcap.take.Take or str or Path
+        The take (or its folder, :func:`hullcap.take.open_take`).
+    out : str or Path
+        The run folder (:class:`hullcap.runfolder.RunFolder`), locked while the run lasts.
+    frames : str, optional
+        ``"A:B"`` take frame numbers, B excluded (default all); the first is the template frame.
+    config : dict, optional
+        ``{section: {key: value}}`` over :func:`hullcap.config.default_config` (missing keys keep
+        their defaults).
+    seed, method, init_joints : optional
+        Override the config's [run] values (see :func:`hullcap.track.run.track_take`).
+    hulls : str or Path, optional
+        A folder of pre-carved frames (:func:`hullcap.carve.carve_take`), used where present.
+    progress : bool
+        Progress bars and the closing summary.
+
+    Returns
+    -------
+    dict
+        The metrics, as ``hullcap eval`` computes them (:func:`hullcap.metrics.evaluate_run`).
+
+    References
+    ----------
+    The stages, each naming its paper equations: :func:`hullcap.track.run.track_take`
+    (sections 2-5: template, labels, sampling, eqs. 1-8), with the feedback step
+    :func:`surface_refiner` (section 6); :func:`hullcap.surface.stage.surface_run` (section 6,
+    eqs. 9-12); :func:`hullcap.metrics.evaluate_run` (section 7).
     """
     from .folders import FolderLock, check_output_folder
     from .take import open_take

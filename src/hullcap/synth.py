@@ -223,49 +223,23 @@ def outside_views(cameras: list[Camera], vertices: np.ndarray, stride: int = 7) 
     return out
 
 
-def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None, int | None] = (1, None),
-               fps: float | None = 30.0, rig: str = "ring8", shape: dict | None = None, noise: Noise | None = None,
-               seed: int = 0, images: bool = False, name_map: dict | None = None,
-               overwrite: bool = False, progress: bool = False) -> SynthResult:
-    """Render a synthetic take into ``out`` (see docs/take-format.md). Returns what was written.
+def _take_cameras(rig: str, points: np.ndarray, verts: np.ndarray) -> list[Camera]:
+    """The take's exact cameras: a built-in rig (:data:`RIGS`) around the clip's capture area,
+    or the calibration file ``rig``."""
+    from .calibration import load_cameras
 
-    ``rig`` is a built-in rig name (:data:`RIGS`) or a calibration file loaded with
-    :func:`hullcap.calibration.load_cameras` (used as is). A take already in ``out`` is replaced
-    only with ``overwrite``, and only once the new one is complete
-    (:func:`hullcap.folders.staged_take`).
-    """
-    from .calibration import load_cameras, write_cameras_json
-    from .io_utils import save_npz, write_json
-    from .render import render_silhouettes
-    from .take import mask_path, write_joints_json, write_mask, write_take_meta
+    if rig not in RIGS:
+        return load_cameras(rig)
+    root_xy = points[:, 0, :2]
+    center = 0.5 * (root_xy.min(0) + root_xy.max(0))
+    # the capture area holds every vertex of every frame, with a margin
+    reach = np.linalg.norm(verts[:, ::5, :2] - center, axis=2).max()
+    top = verts[..., 2].max()
+    return make_rig(rig, center, area_radius=max(1.5, reach + 0.15), area_height=max(2.2, top + 0.15))
 
-    from .folders import check_take_destination, staged_take
 
-    t0 = time.perf_counter()
-    inputs = [motion] + ([] if rig in RIGS else [rig])
-    out = check_take_destination(out, overwrite=overwrite, inputs=inputs)
-    noise = noise or Noise()
-    rng = np.random.default_rng(seed)
-    body, verts, points, src = pose_clip(motion, frames, fps, shape, name_map)
-    n_frames = verts.shape[0]
-
-    if rig in RIGS:
-        root_xy = points[:, 0, :2]
-        center = 0.5 * (root_xy.min(0) + root_xy.max(0))
-        # the capture area holds every vertex of every frame, with a margin
-        reach = np.linalg.norm(verts[:, ::5, :2] - center, axis=2).max()
-        top = verts[..., 2].max()
-        cameras = make_rig(rig, center, area_radius=max(1.5, reach + 0.15), area_height=max(2.2, top + 0.15))
-    else:
-        cameras = load_cameras(rig)
-    outside = outside_views(cameras, verts)
-    if outside:
-        msg = "; ".join(f"{c}: {len(fs)} frames (first {fs[0]})" for c, fs in outside.items())
-        raise TakeError(f"{motion}: the subject leaves the views of the rig: {msg}")
-
-    written_cams = cameras
-    if noise.calib_deg or noise.calib_mm:
-        written_cams = [perturb_camera(c, noise.calib_deg, noise.calib_mm, rng) for c in cameras]
+def _missing_frames(noise: Noise, cameras: list[Camera], n_frames: int, rng: np.random.Generator) -> dict[str, list[int]]:
+    """``{camera: frames}`` whose masks ``noise.missing_camera`` loses (drawn from ``rng``)."""
     missing: dict[str, list[int]] = {}
     if noise.missing_camera:
         names = [c.name for c in cameras]
@@ -276,6 +250,94 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
             raise HullcapError(f"--noise missing={noise.missing_camera}: no such camera ({', '.join(names)})")
         k = max(1, int(round(noise.missing_fraction * n_frames)))
         missing[cam] = sorted(int(f) for f in rng.choice(n_frames, size=min(k, n_frames), replace=False))
+    return missing
+
+
+def _write_groundtruth(gt: Path, body, verts: np.ndarray, points: np.ndarray, true_cameras, info: dict) -> None:
+    """A synthetic take's ``groundtruth/``: joints, frame-0 joints file, meshes, the exact cameras
+    when the written ones are perturbed (``true_cameras``, else None) and ``info.json``."""
+    from .calibration import write_cameras_json
+    from .io_utils import save_npz, write_json
+    from .skeleton_spec import point_names
+    from .take import write_joints_json
+
+    names = point_names()
+    save_npz(gt / "joints.npz", names=np.array(names), positions=points.astype(np.float64))
+    write_joints_json(gt / "init_joints.json", names, points[0], frame=0)
+    save_npz(gt / "meshes.npz", vertices=verts.astype(np.float32), faces=body.faces.astype(np.int32),
+             labels=body.labels.astype(np.int16), segment_names=np.array(body.segment_names))
+    if true_cameras is not None:
+        write_cameras_json(gt / "cameras_true.json", true_cameras)
+    write_json(gt / "info.json", info)
+
+
+def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None, int | None] = (1, None),
+               fps: float | None = 30.0, rig: str = "ring8", shape: dict | None = None, noise: Noise | None = None,
+               seed: int = 0, images: bool = False, name_map: dict | None = None,
+               overwrite: bool = False, progress: bool = False) -> SynthResult:
+    """Render a synthetic take into ``out`` (see docs/take-format.md).
+
+    A take already in ``out`` is replaced only with ``overwrite``, and only once the new one is
+    complete (:func:`hullcap.folders.staged_take`).
+
+    Parameters
+    ----------
+    motion : str or Path
+        A BVH clip.
+    out : str or Path
+        The take folder to write.
+    frames : (int or None, int or None)
+        Clip frames ``(START, STOP)`` at the clip's rate, STOP excluded (None: open end).
+    fps : float, optional
+        The take's frame rate, frames per second; the clip is resampled to it.
+    rig : str
+        A built-in rig name (:data:`RIGS`) or a calibration file loaded with
+        :func:`hullcap.calibration.load_cameras` (used as is).
+    shape : dict, optional
+        Body sliders (:func:`parse_shape`).
+    noise : Noise, optional
+        The degradations of masks and cameras (None: clean masks, exact cameras).
+    seed : int
+        The noise's randomness.
+    images : bool
+        Not used: only the masks are rendered.
+    name_map : dict, optional
+        Clip joint -> body bone names, or a built-in map's name (None: the best-matching built-in
+        map; :func:`hullcap.retarget.resolve_name_map`).
+    overwrite : bool
+        Replace a take already in ``out``.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    SynthResult
+        The folder, frame count, cameras (the exact ones), seconds, and per camera the frames
+        where the body leaves its view.
+    """
+    from .calibration import write_cameras_json
+    from .render import render_silhouettes
+    from .folders import check_take_destination, staged_take
+    from .take import mask_path, write_mask, write_take_meta
+
+    t0 = time.perf_counter()
+    inputs = [motion] + ([] if rig in RIGS else [rig])
+    out = check_take_destination(out, overwrite=overwrite, inputs=inputs)
+    noise = noise or Noise()
+    rng = np.random.default_rng(seed)
+    body, verts, points, src = pose_clip(motion, frames, fps, shape, name_map)
+    n_frames = verts.shape[0]
+
+    cameras = _take_cameras(rig, points, verts)
+    outside = outside_views(cameras, verts)
+    if outside:
+        msg = "; ".join(f"{c}: {len(fs)} frames (first {fs[0]})" for c, fs in outside.items())
+        raise TakeError(f"{motion}: the subject leaves the views of the rig: {msg}")
+
+    written_cams = cameras
+    if noise.calib_deg or noise.calib_mm:
+        written_cams = [perturb_camera(c, noise.calib_deg, noise.calib_mm, rng) for c in cameras]
+    missing = _missing_frames(noise, cameras, n_frames, rng)
 
     seeds = rng.integers(0, 2**31, size=(n_frames, len(cameras)))
 
@@ -301,18 +363,9 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
                 pass
 
         write_cameras_json(stage / "cameras.json", written_cams)
-        gt = stage / "groundtruth"
-        from .skeleton_spec import point_names
-
-        names = point_names()
-        save_npz(gt / "joints.npz", names=np.array(names), positions=points.astype(np.float64))
-        write_joints_json(gt / "init_joints.json", names, points[0], frame=0)
-        save_npz(gt / "meshes.npz", vertices=verts.astype(np.float32), faces=body.faces.astype(np.int32),
-                 labels=body.labels.astype(np.int16), segment_names=np.array(body.segment_names))
-        if written_cams is not cameras:
-            write_cameras_json(gt / "cameras_true.json", cameras)
-        write_json(gt / "info.json", {"motion": str(motion), "source_frames": [float(s) for s in src],
-                                      "shape": shape or {}, "noise": noise.as_dict(), "seed": seed})
+        _write_groundtruth(stage / "groundtruth", body, verts, points, cameras if written_cams is not cameras else None,
+                           {"motion": str(motion), "source_frames": [float(s) for s in src],
+                            "shape": shape or {}, "noise": noise.as_dict(), "seed": seed})
         write_take_meta(stage, fps=float(fps or 1.0 / 1.0), frames=frame_ids, cameras=written_cams,
                         missing=missing, source={"kind": "synthetic", "motion": Path(motion).name, "rig": rig},
                         groundtruth=True)

@@ -304,7 +304,7 @@ def _warn_lopsided(counts: np.ndarray, where: str, tolerance_px: float) -> None:
                           f"or {names[hi]} took in volume that too few cameras could not carve away (a limb "
                           f"against the body with 4 cameras); tracking that limb will suffer. Check that "
                           f"frame's masks, raise the tolerance (--tolerance-px) or start at another frame "
-                          f"(--frames)", HullcapWarning, stacklevel=3)
+                          f"(--frames)", HullcapWarning, stacklevel=4)
 
 
 def _cropped_occupancy(hull) -> tuple[np.ndarray, np.ndarray]:
@@ -313,29 +313,109 @@ def _cropped_occupancy(hull) -> tuple[np.ndarray, np.ndarray]:
     return occ, hull.grid.origin + lo * hull.grid.voxel_size
 
 
+def _template_mesh(hull, mesh, target_vertices: int) -> tuple[np.ndarray, np.ndarray, str]:
+    """``(vertices (V, 3) m, faces (F, 3), source)``: the user's closed ``mesh`` (repaired when it
+    is not a closed manifold), or marching cubes of ``hull`` decimated to ``target_vertices``."""
+    from .mesh.surface import is_closed_manifold, load_mesh, mesh_from_occupancy, repair_mesh
+
+    if mesh is not None:
+        v, f = load_mesh(mesh)
+        if not is_closed_manifold(f, v):
+            v, f = repair_mesh(v, f)
+            if not is_closed_manifold(f, v):
+                raise HullcapError(f"{mesh}: the template mesh is not a closed manifold and could not be repaired")
+        return v, f, str(mesh)
+    occ, origin = _cropped_occupancy(hull)
+    v, f = mesh_from_occupancy(occ, origin, hull.grid.voxel_size, target_vertices=target_vertices)
+    return v, f, "hull"
+
+
+def _hull_labels(centers: np.ndarray, v: np.ndarray, vlab: np.ndarray, points: np.ndarray, seg_info: dict,
+                 repair: bool) -> tuple[np.ndarray, int, int]:
+    """``(labels (N,), limb voxels moved, voxels the repair changed)`` of hull voxel ``centers``
+    (N, 3): the nearest template vertex, limbs by their bones (:func:`limb_voxels_by_bones`, when
+    the segmentation gave radii), then the extremity repair."""
+    from .labelling import label_voxels, repair_extremities
+
+    lab = label_voxels(centers, v, vlab)
+    n_limb_moved = 0
+    if "radius" in seg_info:
+        lab, n_limb_moved = limb_voxels_by_bones(centers, lab, points, seg_info["radius"])
+    changed = 0
+    if repair:
+        rep_lab = repair_extremities(centers, lab, points)
+        changed = int(np.count_nonzero(rep_lab != lab))
+        lab = rep_lab
+    return lab, n_limb_moved, changed
+
+
+def _check_segment_counts(counts: np.ndarray, where: str, tolerance_px: float) -> None:
+    """HullcapError when a segment has no voxel (``counts`` (15,)); a warning when lopsided."""
+    from .skeleton_spec import segment_names
+
+    if np.any(counts == 0):
+        empty = [segment_names()[s] for s in np.flatnonzero(counts == 0)]
+        tol = tolerance_px
+        raise HullcapError(f"{where}: no hull voxel took the labels {empty}; check the joints "
+                           f"against the hull, and if a thin part (a hand, a foot) is missing from the hull "
+                           f"itself, the calibration may be off by more than the carving tolerance ({tol} px): "
+                           f"raise it (run.tolerance_px in the config, --tolerance-px for hullcap track)")
+    _warn_lopsided(counts, where, tolerance_px)
+
+
 def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, max_misses: int = 0,
                    joints=None, mesh=None, target_vertices: int = 15000, seed: int = 0,
                    segmentation: str = "auto", repair: bool = True, sample_rate: float = 0.02,
                    carve_options: Mapping | None = None) -> Template:
-    """Build the segmented template of ``take`` (a :class:`hullcap.take.Take` or its folder).
+    """Build the segmented template of ``take`` (the steps of the module docstring).
 
-    frame: take frame number (default the first); voxel_size m and max_misses: the carve's;
-    joints: None / "auto", "groundtruth", a joints JSON path, a mapping or a (20, 3) array (see
-    :func:`resolve_joints`); mesh: a user's closed PLY/OBJ template (metres, the take's world
-    frame) instead of the hull's; target_vertices: the hull mesh's size after decimation;
-    seed: the auto-fit and the sample's randomness; segmentation: see :func:`segment_mesh`;
-    repair: apply :func:`hullcap.labelling.repair_extremities` to the voxel labels;
-    carve_options: more :class:`hullcap.carve.CarveOptions` fields (e.g. ``{"tolerance_px": 1.0}``)
-    over the template's strict centre rule (``tolerance_px`` 0).
+    Parameters
+    ----------
+    take : hullcap.take.Take or str or Path
+        The take (or its folder).
+    frame : int, optional
+        Take frame number (default the first).
+    voxel_size : float
+        The carve's voxel edge, metres.
+    max_misses : int
+        Silhouettes a voxel may miss (the carve's).
+    joints : None, str, Path, mapping or ndarray
+        None / ``"auto"``, ``"groundtruth"``, a joints JSON path, a mapping name -> (3,) or a
+        (20, 3) array, metres (see :func:`resolve_joints`).
+    mesh : str or Path, optional
+        A user's closed PLY/OBJ template (metres, the take's world frame) instead of the hull's.
+    target_vertices : int
+        The hull mesh's size after decimation.
+    seed : int
+        The auto-fit's and the sample's randomness.
+    segmentation : str
+        See :func:`segment_mesh`.
+    repair : bool
+        Apply :func:`hullcap.labelling.repair_extremities` to the voxel labels.
+    sample_rate : float
+        Fraction of the voxels in the octree sample (:func:`hullcap.sampling.octree_sample`).
+    carve_options : mapping, optional
+        More :class:`hullcap.carve.CarveOptions` fields (e.g. ``{"tolerance_px": 1.0}``) over
+        the template's strict centre rule (``tolerance_px`` 0).
+
+    Returns
+    -------
+    Template
+        Mesh (V vertices, F faces), labels, the 20 named points (20, 3) m, the N labelled hull
+        voxels and the M-index sample; ``info`` the provenance, counts and seconds per step.
+
+    Raises
+    ------
+    HullcapError
+        A frame outside the take, a template mesh that is not a closed manifold, or a segment
+        that no hull voxel takes.
+
+    References
+    ----------
+    Paper section 2 (segmented template mesh, volumetric model, voxel labels by the nearest
+    vertex) and section 3 (the octree sample, about 2 % of the voxels).
     """
     from .carve import CarveOptions, carve_frame
-    from .labelling import label_voxels, repair_extremities
-    from .mesh.surface import (
-        is_closed_manifold,
-        load_mesh,
-        mesh_from_occupancy,
-        repair_mesh,
-    )
     from .sampling import octree_sample
     from .skeleton_spec import segment_names
     from .take import Take, open_take
@@ -354,40 +434,14 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     # the joints first: given ones are checked against the hull, and a bad file fails before meshing
     points, joints_source = resolve_joints(joints, tk, frame, hull, seed=seed)
     t_joints = time.perf_counter()
-    if mesh is not None:
-        v, f = load_mesh(mesh)
-        if not is_closed_manifold(f, v):
-            v, f = repair_mesh(v, f)
-            if not is_closed_manifold(f, v):
-                raise HullcapError(f"{mesh}: the template mesh is not a closed manifold and could not be repaired")
-        mesh_source = str(mesh)
-    else:
-        occ, origin = _cropped_occupancy(hull)
-        v, f = mesh_from_occupancy(occ, origin, hull.grid.voxel_size, target_vertices=target_vertices)
-        mesh_source = "hull"
+    v, f, mesh_source = _template_mesh(hull, mesh, target_vertices)
     t_mesh = time.perf_counter()
     vlab, seg_info = segment_mesh(v, f, points, method=segmentation)
     t_seg = time.perf_counter()
-    centers = hull.centers
-    lab = label_voxels(centers, v, vlab)
-    n_limb_moved = 0
-    if "radius" in seg_info:
-        lab, n_limb_moved = limb_voxels_by_bones(centers, lab, points, seg_info["radius"])
-    changed = 0
-    if repair:
-        rep_lab = repair_extremities(centers, lab, points)
-        changed = int(np.count_nonzero(rep_lab != lab))
-        lab = rep_lab
+    lab, n_limb_moved, changed = _hull_labels(hull.centers, v, vlab, points, seg_info, repair)
     S = len(segment_names())
     counts = np.bincount(lab, minlength=S)
-    if np.any(counts == 0):
-        empty = [segment_names()[s] for s in np.flatnonzero(counts == 0)]
-        tol = options.tolerance_px
-        raise HullcapError(f"{tk.root} frame {frame}: no hull voxel took the labels {empty}; check the joints "
-                           f"against the hull, and if a thin part (a hand, a foot) is missing from the hull "
-                           f"itself, the calibration may be off by more than the carving tolerance ({tol} px): "
-                           f"raise it (run.tolerance_px in the config, --tolerance-px for hullcap track)")
-    _warn_lopsided(counts, f"{tk.root} frame {frame}", options.tolerance_px)
+    _check_segment_counts(counts, f"{tk.root} frame {frame}", options.tolerance_px)
     rng = np.random.default_rng(seed)
     sample = octree_sample(hull.ijk, lab, rng, rate=sample_rate, n_segments=S)
     t_end = time.perf_counter()

@@ -78,10 +78,24 @@ _READERS = {
 def load_cameras(path, **kw) -> list[Camera]:
     """Read cameras from any supported file or folder, picking the reader by :func:`detect_format`.
 
-    Keyword arguments go to that reader (e.g. ``image_size=(w, h)``, ``unit_scale``,
-    ``world_flip``, ``world``); ones set to None are dropped, and one the reader does not take
-    raises :class:`CalibrationError`. For a single projection XML ``image_size`` is accepted in
-    place of ``width``/``height``.
+    Parameters
+    ----------
+    path : str or Path
+        A calibration file or folder of any supported format.
+    **kw
+        Go to that reader (e.g. ``image_size=(w, h)`` pixels, ``unit_scale``, ``world_flip``,
+        ``world``); ones set to None are dropped. For a single projection XML ``image_size`` is
+        accepted in place of ``width``/``height``.
+
+    Returns
+    -------
+    list of Camera
+        The cameras (world frame in metres, z up).
+
+    Raises
+    ------
+    CalibrationError
+        An unknown format, or a keyword the reader does not take.
     """
     fmt, p = _resolve(path)
     kw = {k: v for k, v in kw.items() if v is not None}

@@ -182,6 +182,10 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
         When the subject is cut by the image border of some camera or the hull reaches the edge
         of the carving volume (the hull is then cut there too), and for cameras whose silhouette
         the hull mostly leaves uncovered.
+
+    References
+    ----------
+    The volumetric model of the paper's Section 2, by :func:`carve`.
     """
     where = f"{take.root}: frame {frame}"
     try:

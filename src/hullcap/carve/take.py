@@ -37,6 +37,10 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
     -------
     list of Path
         The files of all selected frames.
+
+    References
+    ----------
+    The volumetric models of the paper's Section 2, one per frame.
     """
     from ..folders import check_output_folder
     from ..take import open_take, parse_frames

@@ -483,13 +483,34 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
     """``animation.glb`` of a run folder: the template, the tracked poses, and the surfaces.
 
     Reads ``template/template.npz`` (mesh, labels, the 20 rest points), ``poses.npz`` (``chi``,
-    ``frames``), ``surfaces/surfaces.npz`` when present (used when its frames are the poses'),
-    fps: the animation rate (None: the ``fps`` of the take recorded in ``run.json``, else 30;
-    ``run.json``'s own ``fps`` is the tracking speed, not this). weights: ``"auto"`` (a
-    ``weights`` array in surfaces.npz if any, else the paper's bone-heat weights of
-    :func:`hullcap.surface.weights.skin_weights`), ``"rigid"`` (by label) or a (V, 15) array.
-    out: the GLB path (default ``run_dir/animation.glb``). Returns the info of
-    :func:`write_animation_glb`.
+    ``frames``) and ``surfaces/surfaces.npz`` when present (used when its frames are the poses').
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        The run folder.
+    out : str or Path, optional
+        The GLB path (default ``run_dir/animation.glb``).
+    weights : str or ndarray
+        ``"auto"`` (a ``weights`` array in surfaces.npz if any, else the paper's bone-heat
+        weights of :func:`hullcap.surface.weights.skin_weights`), ``"rigid"`` (by label) or a
+        (V, 15) array.
+    fps : float, optional
+        The animation rate, frames per second (None: the ``fps`` of the take recorded in
+        ``run.json``, else 30; ``run.json``'s own ``fps`` is the tracking speed, not this).
+    max_morph_values : int
+        The surfaces are written as morph targets only when frames × vertices is at most this
+        (see the module docstring).
+
+    Returns
+    -------
+    dict
+        The info of :func:`write_animation_glb`.
+
+    References
+    ----------
+    The skin is eq. 9's weights (:func:`hullcap.surface.weights.skin_weights`) under eq. 10's
+    blending (LBS, :func:`hullcap.surface.deform.pose_template`), as glTF skinning does it.
     """
     from ..runfolder import RunFolder
     from ..skeleton import Skeleton

@@ -163,7 +163,22 @@ def write_run_tables(run_dir) -> list[Path]:
 
     ``joints.csv`` from ``joints.npz`` (frame numbers from ``poses.npz`` / ``tracking.npz``);
     ``metrics.csv`` from ``metrics.json`` and the per-segment distances of ``tracking.npz``.
-    A file whose sources are missing is not written. Returns the paths written.
+    A file whose sources are missing is not written.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        The run folder.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+
+    Raises
+    ------
+    HullcapError
+        ``run_dir`` is not a folder.
     """
     from ..runfolder import RunFolder
 

@@ -37,11 +37,25 @@ def detect_layout(src: str | Path, *, video_name: str = "video.avi") -> str:
 
 def import_take(src: str | Path, out: str | Path, *, frames: FrameSel = None, layout: str | None = None,
                 **kw) -> Path:
-    """Import a capture folder ``src`` into the take folder ``out`` and return ``out``.
+    """Import a capture folder ``src`` into the take folder ``out``.
 
-    layout: ``"dancer"`` or ``"video"`` (None: :func:`detect_layout`); frames: ``"A:B[:S]"``, a
-    slice or a list of frame numbers (None: all); other keywords go to :func:`import_dancer` or
-    :func:`import_video`. The result opens with :func:`hullcap.take.open_take`.
+    Parameters
+    ----------
+    src : str or Path
+        The capture folder.
+    out : str or Path
+        The take folder to write (docs/take-format.md).
+    frames : str, slice or list of int, optional
+        ``"A:B[:S]"``, a slice or a list of frame numbers (None: all).
+    layout : str, optional
+        ``"dancer"`` or ``"video"`` (None: :func:`detect_layout`).
+    **kw
+        Go to :func:`import_dancer` or :func:`import_video`.
+
+    Returns
+    -------
+    Path
+        ``out``, which opens with :func:`hullcap.take.open_take`.
     """
     if layout is None:
         layout = detect_layout(src, video_name=kw.get("video_name", "video.avi"))

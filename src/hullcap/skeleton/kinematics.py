@@ -30,6 +30,10 @@ class KinematicsMixin:
         chi: (N, 42) or (42,). Returns ``T`` (N, 15, 4, 4) segment transforms (rest world →
         posed world) and ``points`` (N, 20, 3) posed named points (without the N axis for a
         single pose).
+
+        References
+        ----------
+        Paper section 4.1, eqs. 1-3 (the state χ, joint rotations, segment transforms).
         """
         chi, single = self._as_batch(chi)
         N = chi.shape[0]

@@ -64,8 +64,26 @@ __all__ = [
 
 
 def pose_template(vertices: np.ndarray, W, T: np.ndarray) -> np.ndarray:
-    """Eq. 10: LBS of the template ``vertices (V, 3)`` by weights ``W (V, 15)`` and segment
-    transforms ``T (15, 4, 4)`` (or ``(F, 15, 4, 4)``, giving ``(F, V, 3)``), metres."""
+    """Linear blend skinning of the template: ``v*_j = Σ_i w_j^i T_i v_j``.
+
+    Parameters
+    ----------
+    vertices : (V, 3) ndarray
+        The template at rest, metres.
+    W : (V, 15) ndarray or sparse matrix
+        Skin weights (:func:`hullcap.surface.weights.skin_weights`), rows summing to 1.
+    T : (15, 4, 4) or (F, 15, 4, 4) ndarray
+        Segment transforms (rest world → posed world, :meth:`hullcap.skeleton.Skeleton.fk`).
+
+    Returns
+    -------
+    (V, 3) or (F, V, 3) ndarray
+        The skinned vertices, metres.
+
+    References
+    ----------
+    Paper section 6.1, eq. 10.
+    """
     return lbs(vertices, W, T)
 
 
@@ -99,14 +117,28 @@ class DeformInfo:
 
 
 class SilhouetteDeformer:
-    """Eq. 11 for one template topology, reused frame after frame.
+    """Eq. 11 for one template topology, reused frame after frame (:meth:`deform`).
 
-    vertices (V, 3), faces (F, 3): the template at rest (its cotan Laplacian, rows normalized,
-    is the operator ``L``); alpha: weight of a silhouette constraint row against a Laplacian row
-    (see the module docstring); iterations: render → match → solve rounds per frame;
-    max_distance_px, step_px, min_slope: the rim search (:func:`rim_correspondences`);
-    closed: the mesh is closed and outward (the silhouettes render front faces only);
-    kernel: ``"numba"`` or ``"numpy"`` rim search.
+    Parameters
+    ----------
+    vertices : (V, 3) ndarray
+        The template at rest, metres (its cotan Laplacian, rows normalized, is the operator ``L``).
+    faces : (F, 3) int ndarray
+    alpha : float
+        Eq. 11's α: weight of a silhouette constraint row against a Laplacian row (see the
+        module docstring; the paper's 0.01).
+    iterations : int
+        Render → match → solve rounds per frame (the paper's 8).
+    max_distance_px, step_px, min_slope : float
+        The rim search (:func:`rim_correspondences`), pixels and unitless.
+    closed : bool
+        The mesh is closed and outward (the silhouettes render front faces only).
+    kernel : str
+        ``"numba"`` or ``"numpy"`` rim search.
+
+    References
+    ----------
+    Paper section 6.2, eq. 11 (rims after the paper's [1] Vlasic et al. and [2] Gall et al.).
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, alpha: float = 0.01,
@@ -201,11 +233,29 @@ class SilhouetteDeformer:
 
     def deform(self, vertices: np.ndarray, cameras: Sequence[Camera], masks: Sequence,
                *, iterations: int | None = None) -> tuple[np.ndarray, DeformInfo]:
-        """Deform the skinned mesh ``vertices (V, 3)`` towards the silhouettes.
+        """Deform the skinned mesh towards the silhouettes (eq. 11, ``iterations`` rounds).
 
-        cameras: C cameras; masks: C observed masks (H, W) bool (None: camera unused) or
-        prepared :class:`ContourField` objects. Returns the deformed vertices (V, 3) m and a
-        :class:`DeformInfo`.
+        Parameters
+        ----------
+        vertices : (V, 3) ndarray
+            The skinned mesh (eq. 10), metres: ``V_s``, whose Laplacian coordinates are ``δ``.
+        cameras : sequence of Camera
+            C cameras.
+        masks : sequence
+            C observed masks (H, W) bool (None: camera unused) or prepared
+            :class:`ContourField` objects.
+        iterations : int, optional
+            Overrides the deformer's.
+
+        Returns
+        -------
+        vertices : (V, 3) ndarray
+            The deformed vertices, metres.
+        info : DeformInfo
+
+        References
+        ----------
+        Paper section 6.2, eq. 11.
         """
         vs = np.asarray(vertices, dtype=np.float64)
         if vs.shape != (self.n, 3):
@@ -243,13 +293,33 @@ def deform_to_silhouettes(vertices: np.ndarray, faces: np.ndarray, cameras: Sequ
                           masks: Sequence, *, alpha: float = 0.01, iterations: int = 8,
                           deformer: SilhouetteDeformer | None = None, return_info: bool = False,
                           **kw):
-    """Eq. 11: deform a skinned mesh (V, 3) m to match observed silhouettes.
+    """Deform a skinned mesh to match observed silhouettes.
 
-    faces (F, 3); cameras: C cameras; masks: C masks (H, W) bool (None: unused camera).
-    alpha, iterations and ``kw`` (see :class:`SilhouetteDeformer`) configure a deformer built on
-    these vertices; pass ``deformer`` (built once on the template) to reuse its Laplacian and
-    ordering frame after frame (then its alpha and settings apply; ``iterations`` still does).
-    Returns the deformed vertices (V, 3) (and a :class:`DeformInfo` with ``return_info``).
+    Parameters
+    ----------
+    vertices : (V, 3) ndarray
+        The skinned mesh, metres.
+    faces : (F, 3) int ndarray
+    cameras : sequence of Camera
+        C cameras.
+    masks : sequence
+        C masks (H, W) bool (None: unused camera).
+    alpha, iterations, **kw
+        Configure a deformer built on these vertices (see :class:`SilhouetteDeformer`).
+    deformer : SilhouetteDeformer, optional
+        Built once on the template, to reuse its Laplacian and ordering frame after frame (then
+        its alpha and settings apply; ``iterations`` still does).
+    return_info : bool
+        Also return the :class:`DeformInfo`.
+
+    Returns
+    -------
+    (V, 3) ndarray
+        The deformed vertices, metres (and the :class:`DeformInfo` with ``return_info``).
+
+    References
+    ----------
+    Paper section 6.2, eq. 11.
     """
     if deformer is None:
         deformer = SilhouetteDeformer(vertices, faces, alpha=alpha, iterations=iterations, **kw)

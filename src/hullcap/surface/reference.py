@@ -48,11 +48,31 @@ def segment_transforms(template_vertices: np.ndarray, deformed_vertices: np.ndar
                        vertex_labels: np.ndarray, W: np.ndarray | None = None, *,
                        n_segments: int = 15, T_init: np.ndarray | None = None,
                        min_vertices: int = 6) -> np.ndarray:
-    """Eq. 12 per segment: ``T (S, 4, 4)`` mapping the rest template segment onto the deformed one.
+    """Eq. 12 per segment: the rigid transforms mapping the rest template segments onto the
+    deformed ones (weighted Kabsch).
 
-    template_vertices, deformed_vertices: (V, 3) m, same topology; vertex_labels: (V,) segment
-    of each vertex; W: (V, S) skin weights used as per-vertex weights (None: uniform);
-    T_init: (S, 4, 4) kept for segments with fewer than ``min_vertices`` vertices (None: identity).
+    Parameters
+    ----------
+    template_vertices, deformed_vertices : (V, 3) ndarray
+        ``G`` at rest and ``G*_t``, metres, same topology.
+    vertex_labels : (V,) int ndarray
+        Segment of each vertex.
+    W : (V, S) ndarray, optional
+        Skin weights used as per-vertex weights (None: uniform).
+    n_segments : int
+        S.
+    T_init : (S, 4, 4) ndarray, optional
+        Kept for segments with fewer than ``min_vertices`` vertices (None: identity).
+    min_vertices : int
+
+    Returns
+    -------
+    T : (S, 4, 4) ndarray
+        Rest → posed world.
+
+    References
+    ----------
+    Paper section 6.3, eq. 12.
     """
     A = np.asarray(template_vertices, dtype=np.float64)
     B = np.asarray(deformed_vertices, dtype=np.float64)
@@ -81,17 +101,38 @@ def icp_segments(T_init: np.ndarray, sample: np.ndarray, sample_labels: np.ndarr
                  min_points: int = 6, return_info: bool = False):
     """Per-segment point-to-point ICP of a labelled sample onto labelled target points.
 
-    T_init: (S, 4, 4) start (rest → posed); sample: (N, 3) m points of the template's volume
-    (rest) with sample_labels (N,); target: (M, 3) m points of the frame with target_labels (M,).
     Each segment's sample, moved by its transform, is paired with the nearest target point of
-    the same label (pykdtree); pairs further than ``max_distance`` m or beyond the ``trim``
+    the same label (pykdtree); pairs further than ``max_distance`` or beyond the ``trim``
     quantile of the distances are dropped; the transform is re-solved from the rest sample
-    (:func:`hullcap.rigid.kabsch`) until it moves no point by more than ``tol`` m or after ``iterations``.
-    A segment with fewer than ``min_points`` points or pairs keeps its current transform.
-    Returns T (S, 4, 4) (and ``info`` dict with per-segment ``iterations``, ``rms_before``,
-    ``rms_after`` (m, over the kept pairs) with ``return_info``).
-    Posing is written out as ``p @ Rᵀ + t`` (matmul), not :func:`hullcap.rigid.pose_points`
-    (einsum): the two round differently.
+    (:func:`hullcap.rigid.kabsch`) until it moves no point by more than ``tol`` or after
+    ``iterations``. A segment with fewer than ``min_points`` points or pairs keeps its current
+    transform. Posing is written out as ``p @ Rᵀ + t`` (matmul), not
+    :func:`hullcap.rigid.pose_points` (einsum): the two round differently.
+
+    Parameters
+    ----------
+    T_init : (S, 4, 4) ndarray
+        Start transforms (rest → posed).
+    sample, sample_labels : (N, 3) ndarray, (N,) int ndarray
+        Points of the template's volume (rest), metres, and their segments.
+    target, target_labels : (M, 3) ndarray, (M,) int ndarray
+        The frame's labelled points, metres.
+    iterations, min_points : int
+    max_distance, tol : float
+        Metres.
+    trim : float
+        Quantile in (0, 1].
+    return_info : bool
+
+    Returns
+    -------
+    T : (S, 4, 4) ndarray
+        (and with ``return_info`` a dict of per-segment ``iterations``, ``rms_before``,
+        ``rms_after``, metres over the kept pairs).
+
+    References
+    ----------
+    Paper section 6.3: the ICP started from eq. 12's transforms.
     """
     from pykdtree.kdtree import KDTree
 
@@ -145,13 +186,34 @@ def refine_pose(template_vertices: np.ndarray, deformed_vertices: np.ndarray,
                 return_info: bool = False):
     """Eq. 12 and the reference surface: refined segment transforms and the template skinned by them.
 
-    template_vertices (V, 3) m at rest; deformed_vertices (V, 3) m: the frame's deformed surface
-    (same topology); vertex_labels (V,); W (V, S) skin weights (Kabsch weights and LBS);
-    T_init: (S, 4, 4) the tracked transforms, kept for segments too small to fit.
-    With ``sample``/``sample_labels`` (the template's segmented volumetric sample, rest) and
-    ``target``/``target_labels`` (the frame's labelled hull sample) the Kabsch transforms are
-    refined by :func:`icp_segments`. Returns ``(T (S, 4, 4), reference_vertices (V, 3))`` (and
-    an info dict with ``return_info``: ``T_kabsch`` and, with ICP, its per-segment info).
+    Parameters
+    ----------
+    template_vertices : (V, 3) ndarray
+        The template at rest, metres.
+    deformed_vertices : (V, 3) ndarray
+        The frame's deformed surface (eq. 11, same topology), metres.
+    vertex_labels : (V,) int ndarray
+    W : (V, S) ndarray
+        Skin weights (the Kabsch weights and the LBS).
+    T_init : (S, 4, 4) ndarray, optional
+        The tracked transforms, kept for segments too small to fit.
+    sample, sample_labels : optional
+        The template's segmented volumetric sample (rest, metres) and its labels; with
+        ``target``/``target_labels`` (the frame's labelled hull sample) the Kabsch transforms are
+        refined by :func:`icp_segments` (``icp_iterations``, ``max_distance``, ``trim``).
+    return_info : bool
+
+    Returns
+    -------
+    T : (S, 4, 4) ndarray
+        The refined transforms.
+    reference_vertices : (V, 3) ndarray
+        ``G_t``: the template skinned by them (eq. 10), metres (and with ``return_info`` a
+        dict: ``T_kabsch`` and, with ICP, its per-segment info).
+
+    References
+    ----------
+    Paper section 6.3, eq. 12, then eq. 10.
     """
     Wa = np.asarray(W, dtype=np.float64)
     if Wa.ndim != 2:

@@ -61,11 +61,23 @@ class FrameSurface:
     and by the tracker's feedback loop (``TrackOptions.feedback``: the refined pose of frame t
     starts frame t + 1, the paper's loop).
 
-    template: :class:`hullcap.template.Template`; options: :class:`SurfaceOptions`.
+    Parameters
+    ----------
+    template : hullcap.template.Template
+    options : SurfaceOptions, optional
 
+    Notes
+    -----
     The refined pose replaces the tracked one only where the template skinned by it matches the
     silhouettes no worse than skinned by the tracked pose: unconditional refinement hurt the
     frames tracking already had right (docs/design-notes/outputs.md).
+
+    References
+    ----------
+    Paper section 6: :func:`hullcap.surface.weights.skin_weights` (eq. 9),
+    :func:`hullcap.surface.deform.pose_template` (eq. 10),
+    :class:`hullcap.surface.deform.SilhouetteDeformer` (eq. 11),
+    :func:`hullcap.surface.reference.refine_pose` (eq. 12).
     """
 
     def __init__(self, template, options: SurfaceOptions | None = None):
@@ -270,7 +282,8 @@ def surface_run(run_dir: str | Path, take=None, *, options: SurfaceOptions | Non
 
     References
     ----------
-    LBS (eq. 10), silhouette deformation (eq. 11), per-segment refinement (eq. 12).
+    Paper section 6, per frame by :class:`FrameSurface`: skin weights (eq. 9), LBS (eq. 10),
+    silhouette deformation (eq. 11), per-segment refinement (eq. 12).
     """
     from ..runfolder import RunFolder
 

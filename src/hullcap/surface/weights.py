@@ -60,9 +60,20 @@ def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
 
 
 def bone_distances(vertices: np.ndarray, bones: Sequence) -> np.ndarray:
-    """(V, S) distance (m) from each vertex to each segment's bone (min over its line segments).
+    """(V, S) distance (m) from each vertex to each segment's bone (min over its line segments):
+    eq. 9's ``d(j)``.
 
-    bones: per segment ``(proximal (3,), distal (3,) or (K, 3))``.
+    Parameters
+    ----------
+    vertices : (V, 3) ndarray
+        Metres.
+    bones : sequence
+        Per segment ``(proximal (3,), distal (3,) or (K, 3))``, metres.
+
+    Returns
+    -------
+    (V, S) ndarray
+        Metres.
     """
     v = np.asarray(vertices, dtype=np.float64)
     out = np.empty((len(v), len(bones)))
@@ -80,13 +91,33 @@ def skin_weights(vertices: np.ndarray, faces: np.ndarray, vertex_labels: np.ndar
                  prune: float = 1e-4, laplacian=None) -> np.ndarray:
     """Skin weights ``W (V, S)`` by eq. 9, one sparse factorization for all segments.
 
-    vertices: (V, 3) m; faces: (F, 3); vertex_labels: (V,) segment of each vertex (0..S-1);
-    bones: S entries ``(proximal (3,), distal (3,) or (K, 3))`` in the same frame as the
-    vertices (e.g. :func:`skeleton_bones`); restrict: use the segmentation for ``p`` and ``d``
-    (the paper) instead of the nearest bone; c: the heat constant of ``H = c / d²``;
-    prune: weights below this are set to 0 before the rows are normalized;
-    laplacian: optional precomputed ``(L, M)`` of robust-laplacian for these vertices/faces.
-    Returns float64 ``W`` with rows summing to 1 and ``W ≥ 0``.
+    Parameters
+    ----------
+    vertices : (V, 3) ndarray
+        Metres.
+    faces : (F, 3) int ndarray
+    vertex_labels : (V,) int ndarray
+        Segment of each vertex (0..S-1): eq. 9's ``p^i``.
+    bones : sequence
+        S entries ``(proximal (3,), distal (3,) or (K, 3))`` in the same frame as the vertices
+        (e.g. :func:`skeleton_bones`), metres.
+    restrict : bool
+        Use the segmentation for ``p`` and ``d`` (the paper) instead of the nearest bone.
+    c : float
+        The heat constant of ``H = c / d²``.
+    prune : float
+        Weights below this are set to 0 before the rows are normalized.
+    laplacian : tuple, optional
+        Precomputed ``(L, M)`` of robust-laplacian for these vertices/faces.
+
+    Returns
+    -------
+    W : (V, S) ndarray
+        float64, rows summing to 1, ``W ≥ 0``.
+
+    References
+    ----------
+    Paper section 6.1, eq. 9 (after Baran & Popović's bone heat, the paper's [10]).
     """
     import robust_laplacian
 

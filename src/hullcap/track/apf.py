@@ -413,7 +413,11 @@ def annealed_search(chi_prev, skeleton, likelihood, config: APFConfig | None = N
 
     References
     ----------
-    Paper section 5 (APF with local memorization), eq. 4 (self-intersection), eqs. 5-7 (D).
+    Paper section 5 (APF with local memorization); eqs. 1-3 (poses to segment transforms,
+    :meth:`hullcap.skeleton.Skeleton.fk`), eq. 4 (self-intersection,
+    :class:`hullcap.track.collision.SelfIntersection`), eqs. 5-7 (D,
+    :class:`hullcap.track.likelihood.Likelihood`), eq. 8 (the weights,
+    :func:`hullcap.track.likelihood.weights`).
     """
     cfg = APFConfig() if config is None else config
     cfg.validate(skeleton.n_dofs)

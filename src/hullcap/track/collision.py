@@ -47,12 +47,33 @@ __all__ = ["SelfIntersection", "scores_reference"]
 class SelfIntersection:
     """Per-segment cylinders and the eq. 4 score of batches of poses.
 
-    skeleton: a :class:`hullcap.skeleton.Skeleton`; points (M, 3) rest-pose template points
-    (metres) and labels (M,) their segments (0..S-1). Attributes (rest frame, metres): ``base``
-    (S, 3) a point on each axis, ``axis`` (S, 3) unit directions, ``t_lo``/``t_hi`` (S,) axial
-    extent from ``base``, ``radius`` (S,), ``capacity`` (S,) own points inside the cylinder at
-    rest, ``excluded`` (S, S) bool pairs that are never counted (self, parent, child).
-    ``chunk_size`` (metres): the cells the points are grouped in for culling (no effect on scores).
+    Parameters
+    ----------
+    skeleton : hullcap.skeleton.Skeleton
+        The skeleton (rest pose).
+    points, labels : (M, 3) ndarray, (M,) int ndarray
+        Rest-pose template points, metres, and their segments (0..S-1).
+    radius_quantile : float
+        The quantile of a segment's points' distance to its axis that is the cylinder's radius.
+    joint_margin : float
+        Metres beyond the proximal joint where a non-root cylinder starts.
+    chunk_size : float
+        Metres: the cells the points are grouped in for culling (no effect on scores).
+
+    Attributes
+    ----------
+    base, axis : (S, 3) ndarray
+        A point on each axis and its unit direction (rest frame, metres).
+    t_lo, t_hi, radius : (S,) ndarray
+        Axial extent from ``base`` and radius, metres.
+    capacity : (S,) ndarray
+        Own points inside the cylinder at rest.
+    excluded : (S, S) bool ndarray
+        Pairs that are never counted (self, parent, child).
+
+    References
+    ----------
+    Paper section 4.2, eq. 4 (the cylinders ``C_i``; see the module docstring for its reading).
     """
 
     def __init__(self, skeleton, points, labels, *, radius_quantile: float = 0.5,
@@ -150,10 +171,23 @@ class SelfIntersection:
         return (t >= self.t_lo[s]) & (t <= self.t_hi[s]) & (r2 <= self.radius[s] ** 2)
 
     def scores(self, T) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. 4 for segment transforms ``T`` (N, S, 4, 4) (rest → posed world, rigid).
+        """The self-intersection scores of N poses (numba kernel).
 
-        Returns ``(w (N,), worst (N,) int)``: the score (fraction, ≥ 0) and the segment whose
-        cylinder gives it (-1 when nothing intrudes anywhere).
+        Parameters
+        ----------
+        T : (N, S, 4, 4) ndarray
+            Segment transforms (rest → posed world, rigid).
+
+        Returns
+        -------
+        w : (N,) ndarray
+            The score (fraction, ≥ 0).
+        worst : (N,) int ndarray
+            The segment whose cylinder gives it (-1 when nothing intrudes anywhere).
+
+        References
+        ----------
+        Paper section 4.2, eq. 4.
         """
         T = np.ascontiguousarray(np.asarray(T, dtype=np.float64))
         if T.ndim == 3:
@@ -176,7 +210,12 @@ class SelfIntersection:
 
 
 def scores_reference(model: SelfIntersection, T) -> tuple[np.ndarray, np.ndarray]:
-    """Plain numpy eq. 4 (no sphere culling): ``(w (N,), worst (N,))`` as :meth:`SelfIntersection.scores`."""
+    """Plain numpy eq. 4 (no sphere culling): ``(w (N,), worst (N,))`` as :meth:`SelfIntersection.scores`.
+
+    References
+    ----------
+    Paper section 4.2, eq. 4.
+    """
     T = np.asarray(T, dtype=np.float64)
     if T.ndim == 3:
         T = T[None]

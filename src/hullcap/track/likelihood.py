@@ -379,20 +379,42 @@ def _by_segment(P: np.ndarray, L: np.ndarray, n_segments: int):
 class Likelihood:
     """Fast eqs. 5–7 for batches of particles against one frame's target.
 
-    Built once per take from the template sample in the rest pose: ``tpl_points`` (M1, 3) metres,
-    ``tpl_labels`` (M1,) in 0..S-1, and optionally ``tpl_dense = (points, labels)``, the dense
-    labelled template voxels for the ``min_i`` search. ``spacing`` (metres) is the node spacing of
-    the sample grids (see the module docstring) and ``template_margin`` / ``target_margin``
-    (metres) how far they reach beyond their segment's points; ``lattice_records``: the 16-byte
-    records where the grids allow them (False: the 32-byte fine ones, for comparisons: the same
-    D to float rounding). Grids of dense sets use
-    ``dense_spacing`` (default: the sets' own voxel lattice spacing when they lie on one, where the
-    lookups are exact; else ``spacing``) and ``dense_margin``. Then per frame :meth:`set_target`,
-    and ``likelihood(T)`` for any number of particles.
+    Built once per take from the template sample in the rest pose; then per frame
+    :meth:`set_target`, and ``likelihood(T)`` for any number of particles.
 
-    Attributes: ``n1`` (S,) template sample count per segment, ``n2`` (S,) the target's (after
-    :meth:`set_target`), ``template_grids`` / ``target_grids`` (lists of :class:`KnnGrid`, None
-    for segments that are never looked up).
+    Parameters
+    ----------
+    tpl_points, tpl_labels : (M1, 3) ndarray, (M1,) int ndarray
+        The rest-pose template sample, metres, and its segments in 0..S-1.
+    spacing : float
+        Node spacing of the sample grids, metres (see the module docstring).
+    template_margin, target_margin : float
+        How far the grids reach beyond their segment's points, metres.
+    tpl_dense : tuple, optional
+        ``(points (K, 3), labels (K,))``: the dense labelled template voxels for the ``min_i``
+        search.
+    dense_spacing, dense_margin : float
+        The grids of dense sets (default spacing: the sets' own voxel lattice spacing when they
+        lie on one, where the lookups are exact; else ``spacing``), metres.
+    c1, c2 : float
+        Eq. 6's constants (metres, unitless).
+    n_segments : int
+        S.
+    lattice_records : bool
+        The 16-byte records where the grids allow them (False: the 32-byte fine ones, for
+        comparisons: the same D to float rounding).
+
+    Attributes
+    ----------
+    n1, n2 : (S,) ndarray
+        Sample counts per segment of the template and (after :meth:`set_target`) the target.
+    template_grids, target_grids : list of KnnGrid
+        Per segment (None for segments that are never looked up).
+
+    References
+    ----------
+    Paper section 5, eqs. 5–7 (``D``; :func:`weights` is eq. 8); :func:`distances_reference`
+    is the exact version.
     """
 
     def __init__(self, tpl_points, tpl_labels, *, spacing: float = DEFAULT_SPACING,
@@ -441,11 +463,17 @@ class Likelihood:
         return _lattice_spacing(P)
 
     def set_target(self, tgt_points, tgt_labels, tgt_dense=None) -> None:
-        """Set the frame's labelled target sample ``tgt_points`` (M2, 3) metres, ``tgt_labels``
-        (M2,) and optionally its dense labelled voxels ``tgt_dense = (points, labels)``; builds the
-        per-segment target grids (the per-frame cost that the benchmark reports), in the
-        previous target's record memory when it is large enough (the previous target's grids are
-        then no longer valid)."""
+        """Set the frame's target: builds the per-segment target grids (the per-frame cost that
+        the benchmark reports), in the previous target's record memory when it is large enough
+        (the previous target's grids are then no longer valid).
+
+        Parameters
+        ----------
+        tgt_points, tgt_labels : (M2, 3) ndarray, (M2,) int ndarray
+            The frame's labelled target sample (``Vox_2`` of eqs. 5-6), metres.
+        tgt_dense : tuple, optional
+            ``(points (K, 3), labels (K,))``, the frame's dense labelled voxels.
+        """
         P, L = _check_labelled(tgt_points, tgt_labels, "target sample", self.n_segments)
         dense = _check_dense(tgt_dense, L, "dense target", self.n_segments)
         self.tgt_points, self.tgt_labels, self.tgt_dense = P, L, dense
@@ -461,7 +489,24 @@ class Likelihood:
             raise HullcapError("likelihood: set_target() must be called before evaluating particles")
 
     def __call__(self, T) -> tuple[np.ndarray, np.ndarray]:
-        """``(D (N,), Dst (N, S))`` metres for rigid segment transforms ``T`` (N, S, 4, 4)."""
+        """The distances of N particles.
+
+        Parameters
+        ----------
+        T : (N, S, 4, 4) ndarray
+            Rigid segment transforms (rest → posed world) of each particle.
+
+        Returns
+        -------
+        D : (N,) ndarray
+            Eq. 7, metres.
+        Dst : (N, S) ndarray
+            Eq. 5 per segment (with eq. 6's α), metres.
+
+        References
+        ----------
+        Paper section 5, eqs. 5–7.
+        """
         self._need_target()
         T = np.ascontiguousarray(_check_transforms(T, self.n_segments))
         out = np.empty((len(T), self.n_segments))

@@ -131,7 +131,9 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
 
     References
     ----------
-    Paper sections 4-5 (tracking), 6 (the feedback loop).
+    Paper sections 2-3 (the template, :func:`hullcap.template.build_template`), 4-5 (each
+    frame: :meth:`hullcap.track.tracker.Tracker.step`, eqs. 1-8), 6 (the feedback loop,
+    ``refine``).
     """
     from ..carve import DEFAULT_TOLERANCE_PX
     from ..folders import FolderLock, check_output_folder

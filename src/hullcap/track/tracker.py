@@ -193,7 +193,8 @@ class Tracker:
         self.likelihood.set_target(centres[pick], labels[pick], (centres, labels))
 
     def evaluate(self, chi: np.ndarray) -> tuple[float, np.ndarray]:
-        """``(D, Dst (15,))`` of pose ``chi`` against the current target, metres."""
+        """``(D, Dst (15,))`` of pose ``chi`` (42,) against the current target, metres (eqs. 7
+        and 5, :class:`~hullcap.track.likelihood.Likelihood`)."""
         D, Dst = self.likelihood(self.sk.fk(chi)[0][None])
         return float(D[0]), Dst[0]
 
@@ -283,8 +284,11 @@ class Tracker:
 
         References
         ----------
-        Paper sections 2.2 (labels), 3 (sampling), 4.2 (self-intersection), 5 (APF with local
-        memorization; eqs. 5-7 the distance).
+        Paper sections 2.2 (labels), 3 (sampling), 4.1 (eqs. 1-3, the poses'
+        :meth:`~hullcap.skeleton.Skeleton.fk`), 4.2 (eq. 4, self-intersection), 5 (APF with local
+        memorization, :func:`~hullcap.track.apf.annealed_search`; eqs. 5-7 the distance, eq. 8
+        the weights), each pass: :meth:`_choose_label_pose`, :meth:`_labelled_pass`,
+        :meth:`_relabel_pass`, :meth:`_recover_pass`, :meth:`_rescue_pass`.
         """
         o = self.options
         fr = _Frame(hull, rng)
@@ -307,8 +311,24 @@ class Tracker:
                            fr.seconds, fr.info)
 
     def _choose_label_pose(self, fr: _Frame, chi_prev, chi_prev2, pred) -> np.ndarray:
-        """The pose (42,) that labels the hull (``options.label_pose``; "best": the candidate the
-        hull itself supports best, ``info["label_candidate"]`` its index)."""
+        """The pose that labels the hull (``options.label_pose``).
+
+        Parameters
+        ----------
+        fr : _Frame
+            The frame's work (``info["label_candidate"]``: the index of the chosen candidate).
+        chi_prev, chi_prev2 : (42,) ndarray
+            The poses of t−1 and t−2.
+        pred : (42,) ndarray
+            The damped constant-velocity prediction.
+
+        Returns
+        -------
+        (42,) ndarray
+            ``"previous"``: ``chi_prev``; ``"prediction"``: the prediction damped by
+            ``label_damping``; ``"best"``: of ``chi_prev``, ``pred`` and the undamped prediction
+            the one with the lowest :meth:`hull_fit` (label-free).
+        """
         o = self.options
         if o.label_pose == "previous":
             return chi_prev
@@ -322,9 +342,34 @@ class Tracker:
         return cands[int(np.argmin(scores))]
 
     def _labelled_pass(self, fr: _Frame, label_pose, start, prediction, config: APFConfig, tag: str):
-        """Label, sample, target, search and refine once: ``(chi (42,), D, Dst (15,))`` from the
-        hull labelled at ``label_pose``, the search started at ``start`` around ``prediction``
-        with ``config``; ``tag`` names the pass in ``info``."""
+        """Label, sample, target, search and refine once.
+
+        Parameters
+        ----------
+        fr : _Frame
+            The frame's work (its hull, generator, ``info`` and clock).
+        label_pose : (42,) ndarray
+            The pose whose posed template labels the hull (section 2.2).
+        start, prediction : (42,) ndarray
+            The search's start and the pose it searches around.
+        config : APFConfig
+            The search settings.
+        tag : str
+            Names the pass in ``info`` (``D_search<tag>``, ``rejected<tag>``, ``icp_accepted<tag>``).
+
+        Returns
+        -------
+        chi : (42,) ndarray
+        D : float
+            Eq. 7 against this pass's labels, metres.
+        Dst : (15,) ndarray
+            Eq. 5 per segment, metres.
+
+        References
+        ----------
+        Paper sections 2.2 (labels), 3 (the octree sample), 5 (the search:
+        :func:`~hullcap.track.apf.annealed_search`, eqs. 4-8).
+        """
         from ..sampling import octree_sample
         from .icp import refine_pose
 
@@ -356,7 +401,15 @@ class Tracker:
 
     def _relabel_pass(self, fr: _Frame, cfg2: APFConfig) -> None:
         """A second pass labelled by this frame's own estimate, kept when its ``D`` is no higher
-        than the first estimate's under the new labels (``info["relabel_kept"]``)."""
+        than the first estimate's under the new labels (``info["relabel_kept"]``).
+
+        Parameters
+        ----------
+        fr : _Frame
+            The frame's work; its estimate is updated in place.
+        cfg2 : APFConfig
+            The shorter search with less diffusion.
+        """
         # labels from this frame's own estimate: the first pass's labels lag behind the motion
         # by the prediction's error, and the pose found for them inherits part of it
         chi1 = fr.chi
@@ -370,9 +423,18 @@ class Tracker:
         fr.info["relabel_kept"] = bool(D2 <= D1)
 
     def _recover_pass(self, fr: _Frame, cfg2: APFConfig) -> None:
-        """A limb away from its data: searched against the hull alone, the recovered pose
-        polished by a pass labelled by it; kept only when the hull agrees better
-        (``info["recover"]``, ``info["recovered"]``)."""
+        """A limb away from its data: searched against the hull alone
+        (:class:`~hullcap.track.recover.LimbRecovery`), the recovered pose polished by a pass
+        labelled by it; kept only when the hull agrees better (``info["recover"]``,
+        ``info["recovered"]``).
+
+        Parameters
+        ----------
+        fr : _Frame
+            The frame's work; its estimate and agreement are updated in place.
+        cfg2 : APFConfig
+            The polishing pass's search settings.
+        """
         hull, info = fr.hull, fr.info
         chi_r, rinfo = self.recovery.recover(hull, fr.chi, fr.outside, fr.unexplained, fr.rng)
         info["recover"] = rinfo
@@ -398,7 +460,17 @@ class Tracker:
         """``D`` jumped: a second label hypothesis, the hull labelled by ``chi_prev``, a full
         search from it with ``rescue_std`` × the diffusion and a relabel pass from its estimate;
         kept when its ``D`` is lower and the hull agrees no worse (``info["rescue"]``,
-        ``info["rescued"]``)."""
+        ``info["rescued"]``).
+
+        Parameters
+        ----------
+        fr : _Frame
+            The frame's work; its estimate and agreement are updated in place.
+        chi_prev : (42,) ndarray
+            The pose of t−1, which labels the hull here.
+        cfg2 : APFConfig
+            The relabel pass's search settings.
+        """
         cfg3 = diffusion_scaled(self.config, self.options.rescue_std)
         chi_a, _, _ = self._labelled_pass(fr, chi_prev, chi_prev, chi_prev, cfg3, "_rescue")
         chi_b, D_b, Dst_b = self._labelled_pass(fr, chi_a, chi_a, chi_a, cfg2, "_rescue2")
@@ -414,10 +486,27 @@ class Tracker:
         fr.lap("search")
 
     def feed_back(self, r: FrameResult, hull, chi_refined: np.ndarray) -> FrameResult:
-        """Frame result ``r`` with the surface stage's refined pose (42,) in place of its own
-        when the hull agrees with that pose no worse (confidence, :mod:`.confidence`) and D
-        against the frame's labels grows by no more than 10 %; ``info["feedback"]`` says
-        which was kept."""
+        """Frame result ``r`` with the surface stage's refined pose in place of its own when the
+        hull agrees with that pose no worse (confidence, :mod:`.confidence`) and D against the
+        frame's labels grows by no more than 10 %; ``info["feedback"]`` says which was kept.
+
+        Parameters
+        ----------
+        r : FrameResult
+            The tracked frame.
+        hull : hullcap.carve.Hull
+            Its visual hull.
+        chi_refined : (42,) ndarray
+            The surface stage's refined pose (:func:`hullcap.pipeline.surface_refiner`).
+
+        Returns
+        -------
+        FrameResult
+
+        References
+        ----------
+        Paper section 6.2: the refined pose starts the next frame (eqs. 10-12).
+        """
         o, u = self.agreement(hull, chi_refined)
         c_new = confidence(o[None], [u])[0]
         c_old = confidence(np.asarray(r.info["outside"])[None], [r.info["unexplained"]])[0]
