@@ -8,7 +8,7 @@ pixel centres at integer coordinates, masks are ``bool`` arrays of shape ``(heig
 import os as _os
 
 # hullcap's BLAS calls are small (3x3 to a few thousand x 43); on a busy few-core machine
-# OpenBLAS's thread pool makes them 10-25x slower (measured), and the hot loops are numba's.
+# OpenBLAS's thread pool makes them many times slower (benchmarks/RESULTS.md), and the hot loops are numba's.
 # Effective only when hullcap is imported before numpy; set the variable yourself to override.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
