@@ -29,7 +29,7 @@ from .carve import DEFAULT_TOLERANCE_PX
 from .errors import HullcapError
 from .rules import JOINTS, SEED, TOLERANCE_PX, VOXEL_SIZE, Invalid, Rule, between, choice, key_name, numbers_list, show
 from .surface.stage import SurfaceOptions
-from .track.apf import _METHODS, _OUTPUTS, APFConfig
+from .track.apf import METHODS, OUTPUTS, APFConfig
 from .track.options import TrackOptions
 
 #: config sections -> the dataclass that holds their parameters
@@ -43,7 +43,7 @@ RUN_OWNED = ("method", "seed")
 #: [0, 1]; lengths and scales are finite and positive; upper bounds sit far above any useful value.
 RANGES: dict[str, dict[str, Rule | dict]] = {
     "run": {
-        "method": choice(*_METHODS),
+        "method": choice(*METHODS),
         "seed": SEED,
         "voxel_size": VOXEL_SIZE,
         "tolerance_px": TOLERANCE_PX,
@@ -61,7 +61,7 @@ RANGES: dict[str, dict[str, Rule | dict]] = {
         "shrink": between(0.0, 1.0, lo_open=True),
         "n_combinations": between(0, 2),
         "fit_iterations": between(1, 10_000),
-        "output": choice(*_OUTPUTS),
+        "output": choice(*OUTPUTS),
         "collision_threshold": between(0.0, None, inf=True),  # a fraction; inf turns the test off
     },
     "tracking": {

@@ -241,7 +241,7 @@ def _sibling(out: Path, kind: str) -> Path:
 
 def _leftovers(out: Path, kind: str) -> list[Path]:
     """Hidden folders beside ``out`` of ``kind`` left by dead processes of this host."""
-    from .io_utils import _pid_alive
+    from .io_utils import pid_alive
 
     host = "".join(ch if ch.isalnum() or ch == "-" else "-" for ch in socket.gethostname())[:40] or "host"
     pre = f".{out.name}.{kind}-{host}-"
@@ -253,7 +253,7 @@ def _leftovers(out: Path, kind: str) -> list[Path]:
     for e in entries:
         if e.name.startswith(pre) and e.is_dir(follow_symlinks=False):
             pid = e.name[len(pre):].split("-", 1)[0]
-            if pid.isdigit() and not _pid_alive(int(pid)):
+            if pid.isdigit() and not pid_alive(int(pid)):
                 found.append(Path(e.path))
     return found
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from .errors import HullcapError
 
-__all__ = ["TEMP_NAME", "atomic_path", "is_temp_file", "json_default", "load_npz", "read_json", "save_npz",
+__all__ = ["TEMP_NAME", "atomic_path", "is_temp_file", "json_default", "load_npz", "pid_alive", "read_json", "save_npz",
            "sweep_stale_temps", "write_bytes", "write_json", "write_text"]
 
 #: The temporary files :func:`atomic_path` makes (match a file *name*, not a path).
@@ -63,7 +63,19 @@ def is_temp_file(path: str | os.PathLike) -> bool:
     return TEMP_NAME.match(Path(path).name) is not None
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this host may be running (True when it cannot tell).
+
+    Parameters
+    ----------
+    pid : int
+        A process id.
+
+    Returns
+    -------
+    bool
+        False only when no such process exists.
+    """
     if pid == os.getpid():
         return True
     try:
@@ -90,7 +102,7 @@ def sweep_stale_temps(folder: str | os.PathLike) -> list[Path]:
         if not e.name.startswith("."):
             continue
         m = TEMP_NAME.match(e.name)
-        if m is None or m["host"] != _HOST or _pid_alive(int(m["pid"])):
+        if m is None or m["host"] != _HOST or pid_alive(int(m["pid"])):
             continue
         try:
             os.unlink(e.path)

@@ -60,11 +60,13 @@ from numba import njit
 
 from ..errors import HullcapError
 
-__all__ = ["APFConfig", "SearchResult", "SegmentMemory", "annealed_search", "beta_reference", "effective_fraction",
+__all__ = ["APFConfig", "METHODS", "OUTPUTS", "SearchResult", "SegmentMemory", "annealed_search", "beta_reference", "effective_fraction",
            "place_segment", "predict_constant_velocity", "solve_beta", "systematic_resample"]
 
-_METHODS = ("apf", "apf-lm")
-_OUTPUTS = ("best", "mean", "better")
+#: the search methods: the plain annealed particle filter, and with local memorization
+METHODS = ("apf", "apf-lm")
+#: what a search returns: its best particle, the weighted mean, or the better of the two
+OUTPUTS = ("best", "mean", "better")
 
 
 @dataclass
@@ -105,10 +107,10 @@ class APFConfig:
         """Raise :class:`HullcapError` for settings that cannot run."""
         if self.n_layers < 1:
             raise HullcapError(f"APF: n_layers must be ≥ 1, got {self.n_layers}")
-        if self.method not in _METHODS:
-            raise HullcapError(f"APF: method {self.method!r} is not one of {_METHODS}")
-        if self.output not in _OUTPUTS:
-            raise HullcapError(f"APF: output {self.output!r} is not one of {_OUTPUTS}")
+        if self.method not in METHODS:
+            raise HullcapError(f"APF: method {self.method!r} is not one of {METHODS}")
+        if self.output not in OUTPUTS:
+            raise HullcapError(f"APF: output {self.output!r} is not one of {OUTPUTS}")
         if not 0.0 < self.survival < 1.0:
             raise HullcapError(f"APF: survival must be in (0, 1), got {self.survival}")
         if not 0 <= self.n_combinations <= 2:
