@@ -13,8 +13,9 @@ import pytest
 from scipy import ndimage
 
 from hullcap.carve import carve, silhouette_coverage
+from hullcap.cli import import_ as import_cli
 from hullcap.errors import CalibrationError, HullcapError, TakeError
-from hullcap.importers import cli_main, configure_parser, detect_layout, import_take
+from hullcap.importers import detect_layout, import_take
 from hullcap.take import open_take
 
 SILH = "silh_{cam}_00023_0000008550.pbm"
@@ -95,16 +96,16 @@ def test_dancer_raw_masks_are_the_silhouettes(dancer_src, tmp_path):
 
 def test_cli_imports_and_refuses_to_clobber(dancer_src, tmp_path, capsys):
     p = argparse.ArgumentParser()
-    configure_parser(p)
+    import_cli.configure(p)
     out = tmp_path / "cli"
     args = p.parse_args([str(dancer_src), "--out", str(out), "--no-images", "--frames", "8550:8551"])
-    assert cli_main(args) == 0
+    assert import_cli.main(args) == 0
     assert "8 cameras, 1 frames" in capsys.readouterr().out
     assert open_take(out).frames == [8550]
     with pytest.raises(TakeError, match="a take is already there; pass --overwrite"):
-        cli_main(args)
+        import_cli.main(args)
     args = p.parse_args([str(dancer_src), "--out", str(out), "--no-images", "--overwrite"])
-    assert cli_main(args) == 0
+    assert import_cli.main(args) == 0
     # a non-take folder is never overwritten
     other = tmp_path / "notes"
     other.mkdir()

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from pykdtree.kdtree import KDTree
 
+from hullcap.cli import template as template_cli
 from hullcap.errors import HullcapError
 from hullcap.labelling import label_accuracy, label_voxels
 from hullcap.mesh.surface import (
@@ -24,8 +25,6 @@ from hullcap.take import open_take, write_joints_json
 from hullcap.template import (
     Template,
     build_template,
-    cli_main,
-    configure_parser,
     limb_voxels_by_bones,
     segment_mesh,
 )
@@ -195,11 +194,11 @@ def test_segment_mesh_methods(tpl_gt):
 
 def test_cli(take, tmp_path, capsys):
     p = argparse.ArgumentParser()
-    configure_parser(p)
+    template_cli.configure(p)
     out = tmp_path / "cli"
     init = take.groundtruth_dir / "init_joints.json"
     args = p.parse_args([str(take.root), "--out", str(out), "--init-joints", str(init)])
-    assert cli_main(args) == 0
+    assert template_cli.main(args) == 0
     assert "wrote" in capsys.readouterr().out
     tpl = Template.load(out)
     assert tpl.info["joints"] == str(init)

@@ -14,10 +14,11 @@ import pytest
 
 pytest.importorskip("viser")
 
+from hullcap.cli import view as view_cli
 from hullcap.errors import HullcapError
 from hullcap.export.gltf import SEGMENT_COLORS
 from hullcap.skeleton_spec import load_spec
-from hullcap.viewer import configure_parser, open_viewer, serve_run, skeleton_edges
+from hullcap.viewer import open_viewer, serve_run, skeleton_edges
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 
@@ -143,7 +144,7 @@ def test_serve_run_and_errors(run_dir, tmp_path):
     with pytest.raises(HullcapError, match="joints.npz"):
         open_viewer(tmp_path / "empty")
     p = argparse.ArgumentParser()
-    configure_parser(p)
+    view_cli.configure(p)
     a = p.parse_args(["OUT", "--port", "9000", "--host", "0.0.0.0"])
     assert (a.out, a.port, a.host, a.take) == ("OUT", 9000, "0.0.0.0", None)
 

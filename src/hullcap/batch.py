@@ -31,7 +31,6 @@ a failed take, and overall frames per second and workers. See docs/batch.md.
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 import uuid
@@ -42,7 +41,7 @@ from .carve import DEFAULT_TOLERANCE_PX
 from .errors import HullcapError
 from .rules import NONNEG_INT, POSITIVE_FLOAT, POSITIVE_INT, Invalid
 
-__all__ = ["BATCH_FORMAT", "configure_parser", "cli_main", "local_cluster", "print_summary", "run_batch"]
+__all__ = ["BATCH_FORMAT", "local_cluster", "print_summary", "run_batch"]
 
 BATCH_FORMAT = "hullcap-batch"
 #: the layout of ``ROOT/<take>/``: the run folder itself (docs/outputs.md) plus the hulls
@@ -299,14 +298,15 @@ def _checked_settings(takes, out, config, seed, method, init_joints, chunk, retr
     and ``cfg`` the checked configuration as plain data."""
     import json
 
-    from .config import config_tree, run_settings
+    from .config import config_tree, load_config, run_settings, warn_unread
 
     chunk = _count("--chunk", chunk, POSITIVE_INT, optional=False)
     retries = _count("--retries", retries, NONNEG_INT, optional=False)
     _count("--workers", workers, POSITIVE_INT)
     _count("--numba-threads", numba_threads, POSITIVE_INT)
     _count("--timeout", timeout, POSITIVE_FLOAT)
-    checked = config_tree(config, "config")
+    checked = load_config(config) if isinstance(config, (str, Path)) else config_tree(config, "config")
+    warn_unread(checked, "batch", str(config) if isinstance(config, (str, Path)) else "config")
     run_settings(checked, "run_batch", seed=seed, method=method, init_joints=init_joints)
     takes = [str(t) for t in takes]
     if not takes:
@@ -325,8 +325,11 @@ def _submit(client, planned: list[dict], root: Path, cfg: dict, tph: dict, *, fr
             retries: int, numba_threads) -> tuple[dict, list, dict]:
     """Submit every take's carve tasks and its run task: ``(key -> (take, stage), futures,
     take -> its running record)``."""
-    voxel = float(cfg["run"]["voxel_size"])
-    tolerance = float(cfg["run"].get("tolerance_px", DEFAULT_TOLERANCE_PX))
+    from .config import carving
+
+    carve = carving(cfg)  # the run's carving: what run_take checks the pre-carved hulls against
+    voxel = float(carve["voxel_size"])
+    tolerance = float(carve["tolerance_px"])
     token = uuid.uuid4().hex[:8]  # keys unique per batch: a long-lived scheduler must not reuse results
     meta, futures, status = {}, [], {}
     for p in planned:
@@ -457,7 +460,7 @@ def _run_on_cluster(planned: list[dict], root: Path, cfg: dict, *, scheduler, wo
     return {"status": status, "where": where, "n_workers": n_workers, "wall": wall, "startup": startup}
 
 
-def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config: dict | None = None,
+def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config: dict | str | Path | None = None,
               seed: int | None = None, method: str | None = None, init_joints=None, frames: str | None = None,
               chunk: int = 8, retries: int = 2, numba_threads: int | None = None, timeout: float | None = None,
               progress: bool = True) -> dict:
@@ -474,6 +477,8 @@ def run_batch(takes, out, *, scheduler=None, workers: int | None = None, config:
         Take folders (their folder names must differ).
     out : str or Path
         ROOT: one run folder per take and ``batch.json``.
+    config : dict, str or Path, optional
+        The configuration tree, or a TOML file's path (:func:`hullcap.config.load_config`).
     scheduler : None, str or distributed.Client
         None (a :func:`local_cluster` of ``workers`` processes, default one per core), a
         scheduler address ``"tcp://host:port"`` or a client.
@@ -541,34 +546,3 @@ def print_summary(rec: dict) -> None:
     con.print(t)
     con.print(f"{rec['frames']} frames in {rec['wall_seconds']:.1f} s on {rec['workers']} workers: "
               f"{rec['fps']:.2f} frames/s overall; {rec['failed']} failed; record: {rec['out']}/batch.json")
-
-
-def configure_parser(p: argparse.ArgumentParser) -> None:
-    from .pipeline import add_run_options
-
-    p.add_argument("takes", nargs="+", metavar="TAKE", help="take folders (docs/take-format.md)")
-    p.add_argument("--out", required=True, help="ROOT: one run folder ROOT/<take>/ per take, ROOT/batch.json")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="a running dask scheduler (tcp://host:port); default: a local cluster")
-    p.add_argument("--workers", type=rules.positive_int, help="local cluster: worker processes (default: one per core)")
-    add_run_options(p)  # --config, --frames, --method, --init-joints, --seed, --no-progress: for every take
-    p.add_argument("--chunk", type=rules.positive_int, default=8, help="frames per carve task (default 8)")
-    p.add_argument("--retries", type=rules.nonneg_int, default=2, help="re-runs of a task that raised (default 2)")
-    p.add_argument("--numba-threads", type=rules.positive_int,
-                   help="numba threads per task (default: 1 on the local cluster; elsewhere the host's cores / "
-                        "dask threads on it)")
-    p.add_argument("--timeout", type=rules.positive_float,
-                   help="seconds without progress (no task finished, no output written), > 0, after which the "
-                        "batch gives up on the takes left (default: none)")
-
-
-def cli_main(args: argparse.Namespace) -> int:
-    from .config import load_config
-
-    rec = run_batch(args.takes, args.out, scheduler=args.scheduler, workers=args.workers,
-                    config=load_config(args.config), seed=args.seed, method=args.method,
-                    init_joints=args.init_joints, frames=args.frames, chunk=args.chunk, retries=args.retries,
-                    numba_threads=args.numba_threads, timeout=args.timeout, progress=not args.no_progress)
-    if args.no_progress:
-        print_summary(rec)
-    return 1 if rec["failed"] else 0

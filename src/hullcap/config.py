@@ -1,41 +1,64 @@
 """Run configuration: every parameter of ``hullcap run`` in one TOML file, and ``hullcap config``.
 
-Sections: ``[run]`` (method, seed, voxel size, initial joints, which stages), ``[search]`` (the
-annealed particle filter, :class:`hullcap.track.apf.APFConfig`), ``[tracking]`` (per-frame
-choices, :class:`hullcap.track.options.TrackOptions`), ``[surface]``
-(:class:`hullcap.surface.stage.SurfaceOptions`). Each parameter is documented on its dataclass.
+Sections: ``[run]`` (method, seed, initial joints, which stages), ``[carve]`` (the visual hulls,
+:class:`hullcap.carve.options.CarveOptions`), ``[template]`` (the segmented template,
+:func:`hullcap.template.build_template`), ``[search]`` (the annealed particle filter,
+:class:`hullcap.track.apf.APFConfig`), ``[tracking]`` (per-frame choices,
+:class:`hullcap.track.options.TrackOptions`), ``[surface]``
+(:class:`hullcap.surface.stage.SurfaceOptions`). Each parameter is documented on its dataclass
+or function. ``hullcap run`` and ``batch`` read the tree, and so do ``hullcap carve``,
+``template`` and ``track`` given ``--config`` (each the sections of its stages, see
+:func:`config_toml`); their command-line options override the file.
+
+The one precedence: ``voxel_size`` and ``tolerance_px`` belong to [carve]; [run] keeps them too
+(older files set them there), and [run]'s value wins over [carve]'s where it is not the default
+(:func:`carving`).
 
 Every tree that enters (a TOML file, a library caller's dict, the command line's overrides) is
 checked here before any work: unknown sections and keys, and each value's type (from the
-dataclass field's annotation, for [run] from its default) and range (:data:`RANGES`, rules of
-:mod:`hullcap.rules`). All violations of a tree are reported in one :class:`HullcapError` that
-names the file, the [section] and key, the value found and what is expected.
+dataclass field's annotation, for [run] and [template] from its default) and range
+(:data:`RANGES`, rules of :mod:`hullcap.rules`). All violations of a tree are reported in one
+:class:`HullcapError` that names the file, the [section] and key, the value found and what is
+expected.
 """
 
 from __future__ import annotations
 
-import argparse
 import difflib
+import inspect
 import math
 import tomllib
 import typing
+import warnings
 from dataclasses import asdict, fields
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 
-from .carve import DEFAULT_TOLERANCE_PX
-from .errors import HullcapError
+from .carve import DEFAULT_TOLERANCE_PX, CarveOptions
+from .errors import HullcapError, HullcapWarning
 from .rules import JOINTS, SEED, TOLERANCE_PX, VOXEL_SIZE, Invalid, Rule, between, choice, key_name, numbers_list, show
 from .surface.stage import SurfaceOptions
 from .track.apf import METHODS, OUTPUTS, APFConfig
 from .track.options import TrackOptions
 
-#: config sections -> the dataclass that holds their parameters
-SECTIONS = {"search": APFConfig, "tracking": TrackOptions, "surface": SurfaceOptions}
+#: config sections -> the dataclass that holds their parameters ([run] and [template] have none)
+SECTIONS = {"carve": CarveOptions, "search": APFConfig, "tracking": TrackOptions, "surface": SurfaceOptions}
 #: keys of a dataclass that the run sets for every section ([run]), not configurable per section
 RUN_OWNED = ("method", "seed")
+#: [carve] keys that [run] holds too: there they win over [carve]'s when not the default (:func:`carving`)
+CARVE_IN_RUN = ("voxel_size", "tolerance_px")
+#: [template]'s keys: the :func:`hullcap.template.build_template` arguments a user sets (their
+#: defaults are that function's)
+TEMPLATE_KEYS = ("segmentation", "target_vertices")
+#: the [carve] keys ``hullcap template`` does not read: its voxels, misses and the strict centre
+#: rule (tolerance 0) are its own arguments
+_TEMPLATE_OWN = ("voxel_size", "max_misses", "tolerance_px")
+#: what ``hullcap run``, ``batch`` and ``track`` read of the sections of the stages they run inside
+#: with their own settings: a value there that differs from the default is named in a warning
+#: (:func:`warn_unread`)
+INNER_READS = {"carve": CARVE_IN_RUN, "template": ()}
 
 #: The accepted range of every parameter that is not a boolean (its type comes from the dataclass
 #: field's annotation, for [run] from its default): a :class:`hullcap.rules.Rule` or the keywords
@@ -48,6 +71,21 @@ RANGES: dict[str, dict[str, Rule | dict]] = {
         "voxel_size": VOXEL_SIZE,
         "tolerance_px": TOLERANCE_PX,
         "init_joints": JOINTS,
+    },
+    "carve": {
+        "voxel_size": VOXEL_SIZE,
+        "max_misses": between(0, 1000),  # at most the cameras - 2 (checked against the rig when carving)
+        "unseen": choice("keep", "carve"),
+        "min_views": between(0, 1000),
+        "min_component_fraction": between(0.0, 1.0),
+        "min_component_voxels": between(0, 2**31),
+        "levels": between(0, 12),
+        "z_range": {"kind": "floats", "length": 2, "lo": -1000.0, "hi": 1000.0, "unit": "metres"},  # lo < hi below
+        "tolerance_px": TOLERANCE_PX,
+    },
+    "template": {
+        "segmentation": choice("auto", "bones", "geodesic", "planes"),
+        "target_vertices": between(100, 10_000_000),
     },
     "search": {
         "n_layers": between(1, 1000),
@@ -93,10 +131,26 @@ RANGES: dict[str, dict[str, Rule | dict]] = {
 
 
 def default_config() -> dict:
-    """Every parameter with its default, by section (what ``hullcap config --default`` prints)."""
+    """Every parameter with its default, by section (what ``hullcap config --default`` prints).
+
+    Returns
+    -------
+    dict
+        {section: {key: value}}: [run], [carve] (the take-level carving, whose tolerance is
+        :data:`~hullcap.carve.DEFAULT_TOLERANCE_PX`; ``levels`` None, automatic, is left out as
+        TOML has no null), [template], [search], [tracking], [surface].
+    """
+    from .template import build_template
+
     cfg = {"run": {"method": "apf-lm", "seed": 0, "voxel_size": 0.01, "tolerance_px": DEFAULT_TOLERANCE_PX, "init_joints": "auto",
                    "surface": True, "report": True, "exports": True}}
+    carve = asdict(CarveOptions(tolerance_px=DEFAULT_TOLERANCE_PX))
+    cfg["carve"] = {k: list(v) if isinstance(v, tuple) else v for k, v in carve.items() if v is not None}
+    params = inspect.signature(build_template).parameters
+    cfg["template"] = {k: params[k].default for k in TEMPLATE_KEYS}
     for name, cls in SECTIONS.items():
+        if name == "carve":
+            continue
         # method and seed are the run's ([run]), not repeated per section
         cfg[name] = {k: v for k, v in asdict(cls()).items()
                      if v is not None and not isinstance(v, (list, tuple)) and k not in RUN_OWNED}
@@ -111,7 +165,7 @@ def _kind(tp) -> tuple[str, bool]:
     args = typing.get_args(tp)
     optional = type(None) in args
     base = next((a for a in args if a is not type(None)), tp) if args else tp
-    kinds = {bool: "bool", int: "int", float: "float", str: "str", np.ndarray: "floats"}
+    kinds = {bool: "bool", int: "int", float: "float", str: "str", np.ndarray: "floats", tuple: "floats"}
     if base not in kinds:
         raise TypeError(f"config: no rule for a parameter of type {tp}")
     return kinds[base], optional
@@ -135,12 +189,16 @@ def _rule(section: str, key: str, tp) -> Rule:
 
 @cache
 def schema() -> dict[str, dict[str, Rule]]:
-    """{section: {key: Rule}} of every configurable parameter: the dataclass fields (less the
-    run-owned ``method`` and ``seed``) and [run]'s keys."""
-    out = {"run": {k: _rule("run", k, type(v)) for k, v in default_config()["run"].items()}}
-    for name, cls in SECTIONS.items():
-        hints = typing.get_type_hints(cls)
-        out[name] = {f.name: _rule(name, f.name, hints[f.name]) for f in fields(cls) if f.name not in RUN_OWNED}
+    """{section: {key: Rule}} of every configurable parameter, in :func:`default_config`'s order:
+    the dataclass fields (less the run-owned ``method`` and ``seed``), [run]'s and [template]'s keys."""
+    out = {}
+    for name, vals in default_config().items():
+        if name in SECTIONS:
+            hints = typing.get_type_hints(SECTIONS[name])
+            out[name] = {f.name: _rule(name, f.name, hints[f.name]) for f in fields(SECTIONS[name])
+                         if f.name not in RUN_OWNED}
+        else:
+            out[name] = {k: _rule(name, k, type(v)) for k, v in vals.items()}
     return out
 
 
@@ -195,16 +253,20 @@ def _cross_checks(cfg: dict) -> list[str]:
     """The checks across keys, on a merged tree whose every value passed its own rule; then the
     dataclasses' own ``validate()``, so that what passes here also passes where it is used."""
     r, s = cfg["run"], cfg["search"]
+    z = cfg.get("carve", {}).get("z_range", (0.0, 1.0))
+    if not z[0] < z[1]:
+        return [f"[carve] z_range = {show(z)}: expected two heights lo < hi (metres)"]
     k = s["n_combinations"] if r["method"] == "apf-lm" else 0
     if s["n_particles"] - k < 2:
         return [f"[search] n_particles = {s['n_particles']}: expected at least {2 + k} (2 diffused particles "
                 f"beside n_combinations = {k} of method {show(r['method'])})"]
     problems = []
-    made = {"search": lambda v: APFConfig(**v, method=r["method"], seed=r["seed"]).validate(),
+    made = {"carve": lambda v: CarveOptions(**_carve_fields(v)),
+            "search": lambda v: APFConfig(**v, method=r["method"], seed=r["seed"]).validate(),
             "tracking": lambda v: TrackOptions(**v).validate(), "surface": lambda v: SurfaceOptions(**v)}
     for sec, make in made.items():
         try:
-            make(cfg[sec])
+            make(cfg.get(sec, default_config()[sec]))
         except HullcapError as exc:
             problems.append(f"[{sec}]: {exc}")
     return problems
@@ -235,7 +297,8 @@ def run_settings(cfg: dict, source: str = "arguments", **given) -> dict:
     """``cfg["run"]`` (of a :func:`config_tree`) with the arguments ``given`` that are not None
     (``seed``, ``method``, ``init_joints``: what the command line overrides) applied, each checked
     by its [run] rule (an ``init_joints`` that is neither text nor a path, e.g. an array, is
-    passed on as is), and the checks across keys redone with them."""
+    passed on as is), and the checks across keys redone with them; its ``voxel_size`` and
+    ``tolerance_px`` are the run's carving (:func:`carving`)."""
     sch = schema()["run"]
     r = dict(cfg["run"])
     problems = []
@@ -253,6 +316,8 @@ def run_settings(cfg: dict, source: str = "arguments", **given) -> dict:
         problems = _cross_checks({**cfg, "run": r})
     if problems:
         raise HullcapError(f"{source}: " + "; ".join(problems))
+    c = carving({**cfg, "run": r})
+    r.update({k: c[k] for k in CARVE_IN_RUN})
     return r
 
 
@@ -280,21 +345,110 @@ def load_config(path: str | Path | None) -> dict:
 
 
 def config_toml(cfg: dict) -> str:
+    """``cfg`` as the TOML text ``hullcap config`` prints, under a comment that says which command
+    reads it and the one precedence."""
     import tomli_w
 
-    head = "# hullcap run configuration: every parameter with its default.\n# hullcap run TAKE --out OUT --config THIS_FILE\n\n"
+    head = ("# hullcap configuration: every parameter with its default; command-line options override it.\n"
+            "# hullcap run TAKE --out OUT --config THIS_FILE (and batch): [run], [search], [tracking], [surface]\n"
+            "# hullcap carve --config THIS_FILE: [carve]\n"
+            "# hullcap template --config THIS_FILE: [carve] (not tolerance_px: the strict centre rule),\n"
+            "#   [template], [run] seed\n"
+            "# hullcap track --config THIS_FILE: [search], [tracking], [run] method, seed, init_joints\n"
+            "# run, batch and track carve with [carve] voxel_size and tolerance_px; [run] voxel_size and\n"
+            "# tolerance_px (where older files set them) win over [carve]'s when not the default.\n"
+            "# run, batch and track warn of the [carve] and [template] values they do not use.\n\n")
     return head + tomli_w.dumps(cfg)
 
 
+def config_text(path: str | Path | None) -> str:
+    """What ``hullcap config`` prints: the defaults (``path`` None) or the file ``path`` checked
+    (:func:`load_config`) and merged with them, as TOML (:func:`config_toml`)."""
+    return config_toml(load_config(path))
 
-def configure_parser(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--default", action="store_true", help="print every parameter with its default (TOML)")
-    p.add_argument("file", nargs="?", help="a config file to check: every wrong section, key or value is reported "
-                                           "(exit 2); a valid one is printed merged with the defaults")
+
+# =========================================================================== the commands' settings
+
+def carving(cfg: dict) -> dict:
+    """The carving of a config tree: [carve], with [run]'s ``voxel_size`` and ``tolerance_px``
+    where they differ from the default (the one precedence: [run] held them first)."""
+    c = dict(cfg.get("carve", default_config()["carve"]))
+    default = default_config()["run"]
+    for k in CARVE_IN_RUN:
+        if k in cfg["run"] and cfg["run"][k] != default[k]:
+            c[k] = cfg["run"][k]
+    return c
 
 
-def cli_main(args: argparse.Namespace) -> int:
-    if not args.default and not args.file:
-        raise HullcapError("hullcap config: give --default or a config file to check")
-    print(config_toml(load_config(None if args.default else args.file)), end="")
-    return 0
+def _carve_fields(c: dict) -> dict:
+    """[carve] values as :class:`~hullcap.carve.options.CarveOptions` fields (``z_range`` a tuple)."""
+    return {k: tuple(v) if k == "z_range" else v for k, v in c.items()}
+
+
+def _source(config) -> str:
+    return str(config) if isinstance(config, (str, Path)) else "config"
+
+
+def command_tree(config) -> dict:
+    """A checked config tree from ``config``: None (the defaults), a TOML file's path
+    (:func:`load_config`) or a tree ({section: {key: value}}, :func:`config_tree`)."""
+    if config is None:
+        return default_config()
+    if isinstance(config, (str, Path)):
+        return load_config(config)
+    return config_tree(config, "config")
+
+
+def warn_unread(cfg: dict, command: str, source: str = "config") -> None:
+    """A :class:`~hullcap.errors.HullcapWarning` naming the [carve] and [template] values of
+    ``cfg`` that differ from the default and that ``hullcap command`` (run, batch or track) does
+    not use (:data:`INNER_READS`): its template and hulls are carved with its own settings."""
+    default = default_config()
+    unread = [f"[{sec}] {k}" for sec, keys in INNER_READS.items() for k, v in cfg.get(sec, {}).items()
+              if k not in keys and v != default[sec].get(k)]
+    if unread:
+        warnings.warn(f"{source}: hullcap {command} does not use {', '.join(unread)} (they are hullcap "
+                      "carve's and template's)", HullcapWarning, stacklevel=2)
+
+
+def carve_settings(config=None, **given) -> CarveOptions:
+    """The options of ``hullcap carve``: the carving of ``config`` (:func:`command_tree`,
+    :func:`carving`) with ``given`` (CarveOptions fields the command line gave) over it.
+
+    Returns
+    -------
+    hullcap.carve.options.CarveOptions
+    """
+    cfg = command_tree(config)
+    return CarveOptions(**_carve_fields({**carving(cfg), **given}))
+
+
+def template_settings(config=None, **given) -> dict:
+    """The keywords of :func:`hullcap.template.build_template` for ``hullcap template``: [carve]'s
+    voxels, misses and other settings (``carve_options``; the template keeps the strict centre
+    rule), [template], [run] seed, with ``given`` (the command line's, by keyword) over them."""
+    cfg = command_tree(config)
+    c = carving(cfg)
+    kw = {"voxel_size": c["voxel_size"], "max_misses": c["max_misses"], "seed": cfg["run"]["seed"], **cfg["template"],
+          "carve_options": _carve_fields({k: v for k, v in c.items() if k not in _TEMPLATE_OWN})}
+    return {**kw, **given}
+
+
+#: the command-line keywords of ``hullcap track`` that set a dataclass field, by section
+TRACK_GIVEN = {"search": ("n_particles", "n_layers"), "tracking": ("icp", "recover", "backward", "feedback")}
+
+
+def track_settings(config=None, **given) -> dict:
+    """The keywords of :func:`hullcap.track.run.track_take` for ``hullcap track``: [run] method,
+    seed and init_joints, the carving's voxel size and tolerance (:func:`carving`), [search] as
+    ``config`` (an :class:`~hullcap.track.apf.APFConfig`) and [tracking] as ``options``, with
+    ``given`` (the command line's: those keywords, and the fields of :data:`TRACK_GIVEN`) over them."""
+    cfg = command_tree(config)
+    warn_unread(cfg, "track", _source(config))
+    c = carving(cfg)
+    part = {sec: {k: given.pop(k) for k in keys if k in given} for sec, keys in TRACK_GIVEN.items()}
+    r = cfg["run"]
+    kw = {"method": r["method"], "seed": r["seed"], "init_joints": r["init_joints"], "voxel_size": c["voxel_size"],
+          "tolerance_px": c["tolerance_px"], **given}
+    return {**kw, "config": APFConfig(**{**cfg["search"], **part["search"]}),
+            "options": TrackOptions(**{**cfg["tracking"], **part["tracking"]})}

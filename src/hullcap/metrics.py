@@ -8,8 +8,6 @@ silhouette mismatch) is still reported.
 
 from __future__ import annotations
 
-import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -193,25 +191,3 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
     result.update(rf.surface_metrics())
     rf.write_metrics(result)
     return result
-
-
-def configure_parser(p: argparse.ArgumentParser) -> None:
-    p.add_argument("out", help="run folder (from hullcap track / hullcap run)")
-    p.add_argument("--truth", help="take with ground truth (default: the take recorded in run.json)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
-
-
-def cli_main(args: argparse.Namespace) -> int:
-    res = evaluate_run(args.out, args.truth)
-    if args.json:
-        print(json.dumps(res))
-        return 0
-    if not res["complete"]:
-        print(f"{'INCOMPLETE RUN':>22}: {'; '.join(res['incomplete'])}")
-    for key in ("frames", "mpjpe_mm", "ends_mm", "max_joint_error_mm", "segment_distance_cm",
-                "segment_rotation_error_deg", "segment_twist_error_deg", "silhouette_mismatch", "surface_error_mm"):
-        if key in res:
-            v = res[key]
-            print(f"{key:>22}: {v:.2f}" if isinstance(v, float) else f"{key:>22}: {v}")
-    print(f"{'metrics':>22}: {Path(args.out) / 'metrics.json'}")
-    return 0

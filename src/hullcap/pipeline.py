@@ -11,31 +11,32 @@ default); command-line options override it.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
-from . import rules
-from .config import config_tree, load_config, run_settings
+from .config import config_tree, load_config, run_settings, warn_unread
 from .surface.stage import SurfaceOptions
 from .track.apf import APFConfig
 from .track.options import TrackOptions
 
 
-def run_take(take, out, *, frames: str | None = None, config: dict | None = None, seed: int | None = None,
+def run_take(take, out, *, frames: str | None = None, config: dict | str | Path | None = None, seed: int | None = None,
              method: str | None = None, init_joints=None, hulls=None, progress: bool = True) -> dict:
     """Run every stage on ``take`` into ``out``; returns the metrics (as ``hullcap eval`` computes them).
 
     config: {section: {key: value}} over :func:`hullcap.config.default_config` (missing keys keep
-    their defaults); seed, method, init_joints override its [run]. Every value is checked before
-    any work starts (:func:`hullcap.config.config_tree`), so a wrong [surface] value is an error
-    up front, not after tracking. hulls: optional folder of pre-carved frames
+    their defaults), or a TOML file's path (:func:`hullcap.config.load_config`); seed, method,
+    init_joints override its [run]. Every value is checked before any work starts
+    (:func:`hullcap.config.config_tree`), so a wrong [surface] value is an error up front, not
+    after tracking; a value the run does not read is named in a warning. hulls: optional folder of pre-carved frames
     (:func:`hullcap.carve.carve_take`), used where present.
     """
     from .folders import FolderLock, check_output_folder
     from .take import open_take
 
-    cfg = config_tree(config, "config")
+    source = str(config) if isinstance(config, (str, Path)) else "config"
+    cfg = load_config(config) if isinstance(config, (str, Path)) else config_tree(config, "config")
+    warn_unread(cfg, "run", source)
     r = run_settings(cfg, "run_take", seed=seed, method=method, init_joints=init_joints)
     init = r["init_joints"]
     r["init_joints"] = init if isinstance(init, str) or init is None else (
@@ -123,6 +124,33 @@ def surface_refiner(run_dir):
     return refine
 
 
+def track_and_write_bvh(take, out, *, options: TrackOptions | None = None, **track):
+    """``hullcap track``: :func:`hullcap.track.run.track_take` (with the surface stage's feedback
+    step, :func:`surface_refiner`, when ``options.feedback``), then ``motion.bvh``
+    (:func:`write_motion_bvh`) from the tracked poses.
+
+    Parameters
+    ----------
+    take, out : path
+        The take folder and the run folder.
+    options : TrackOptions, optional
+        The per-frame choices.
+    **track
+        The other keywords of ``track_take`` (not ``refine``).
+
+    Returns
+    -------
+    hullcap.track.run.TrackResult
+    """
+    from .take import open_take
+    from .track.run import track_take
+
+    feedback = options is not None and options.feedback
+    res = track_take(take, out, options=options, refine=surface_refiner(out) if feedback else None, **track)
+    write_motion_bvh(res.out, open_take(take).fps)
+    return res
+
+
 def write_motion_bvh(run_dir, fps: float) -> Path:
     """Write ``run_dir/motion.bvh``: the run's poses (``poses.npz``: the tracker's, or the
     surface stage's refined ones) as BVH of its template's skeleton.
@@ -173,25 +201,3 @@ def _print_summary(out: Path, metrics: dict, stages: dict) -> None:
     for k, v in stages.items():
         t.add_row(f"time: {k}", f"{v:.1f} s")
     Console().print(t)
-
-
-def add_run_options(p: argparse.ArgumentParser) -> None:
-    """The options of a run that override its config (shared by ``hullcap run`` and ``hullcap batch``)."""
-    p.add_argument("--config", help="TOML config (hullcap config --default prints one)")
-    p.add_argument("--frames", help="START:STOP of the take's frames; the first is the template frame")
-    p.add_argument("--method", choices=["apf", "apf-lm"], help="search method (default apf-lm)")
-    p.add_argument("--init-joints", help="frame-0 joints JSON, 'truth' for a synthetic take's, or 'auto' (default)")
-    p.add_argument("--seed", type=rules.seed, help="every random step's seed, 0 <= seed < 2**32 (default: [run] seed)")
-    p.add_argument("--no-progress", action="store_true")
-
-
-def configure_parser(p: argparse.ArgumentParser) -> None:
-    p.add_argument("take", help="take folder (docs/take-format.md; real captures: hullcap import)")
-    p.add_argument("--out", required=True, help="run folder (docs/outputs.md)")
-    add_run_options(p)
-
-
-def cli_main(args: argparse.Namespace) -> int:
-    run_take(args.take, args.out, frames=args.frames, config=load_config(args.config), seed=args.seed,
-             method=args.method, init_joints=args.init_joints, progress=not args.no_progress)
-    return 0

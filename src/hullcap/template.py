@@ -27,7 +27,6 @@ reads it back.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from dataclasses import dataclass, field
@@ -36,11 +35,10 @@ from typing import Mapping
 
 import numpy as np
 
-from . import rules
 from .errors import HullcapError
 from .io_utils import load_npz
 
-__all__ = ["Template", "build_template", "cli_main", "configure_parser", "resolve_joints", "segment_mesh"]
+__all__ = ["Template", "build_template", "make_template", "resolve_joints", "segment_mesh"]
 
 TEMPLATE_FORMAT = "hullcap-template"
 TEMPLATE_VERSION = 1
@@ -418,36 +416,29 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
                     grid_origin=hull.grid.origin, frame=frame, info=info)
 
 
-# ============================================================================ CLI
+def make_template(take, out, *, joints=None, mesh=None, **build) -> Template:
+    """``hullcap template``: :func:`build_template` saved into the folder ``out``, which is
+    checked first (:func:`hullcap.folders.check_output_folder`: not the take, the joints file or
+    the mesh, nor a folder of other files).
 
-def configure_parser(p: argparse.ArgumentParser) -> None:
-    p.add_argument("take", help="take folder (docs/take-format.md)")
-    p.add_argument("--out", required=True, help="folder for template.npz and template.ply")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--init-joints", metavar="FILE",
-                   help="joints JSON of the template frame ({\"points\": {name: [x, y, z]}}), or 'groundtruth' "
-                        "for a synthetic take's own")
-    g.add_argument("--auto-init", action="store_true",
-                   help="fit the default skeleton to the hull automatically (the default)")
-    p.add_argument("--mesh", metavar="FILE", help="closed PLY/OBJ template mesh to use instead of the hull's")
-    p.add_argument("--voxel-size", type=rules.voxel_size, default=0.01, help="metres, 0.001 to 0.2 (default 0.01)")
-    p.add_argument("--max-misses", type=rules.nonneg_int, default=0, help="silhouettes a voxel may miss (default 0)")
-    p.add_argument("--frame", type=rules.nonneg_int, help="take frame number to build from (default the first)")
-    p.add_argument("--segmentation", choices=["auto", "bones", "geodesic", "planes"], default="auto",
-                   help="mesh segmentation (default auto: bones, the radius-normalized nearest bone)")
-    p.add_argument("--seed", type=rules.seed, default=0)
+    Parameters
+    ----------
+    take, out : path
+        The take folder and the template folder (``template.npz``, ``template.ply``).
+    joints, mesh
+        As :func:`build_template`'s (a joints path and the mesh are the folder check's inputs).
+    **build
+        The other keywords of :func:`build_template`.
 
-
-def cli_main(args: argparse.Namespace) -> int:
+    Returns
+    -------
+    Template
+        The template written.
+    """
     from .folders import check_output_folder
 
-    joints = "auto" if args.auto_init or not args.init_joints else args.init_joints
-    check_output_folder(args.out, inputs=[p for p in (args.take, args.init_joints, args.mesh) if p])
-    tpl = build_template(args.take, frame=args.frame, voxel_size=args.voxel_size, max_misses=args.max_misses,
-                         joints=joints, mesh=args.mesh, seed=args.seed, segmentation=args.segmentation)
-    tpl.save(args.out)
-    i = tpl.info
-    print(f"wrote {args.out}: {i['n_vertices']} vertices, {i['n_voxels']} voxels, sample {i['n_sample']} "
-          f"({100.0 * i['n_sample'] / max(i['n_voxels'], 1):.1f} %), joints {i['joints']}, "
-          f"segmentation {i['segmentation']['method']}, {i['seconds']['total']:.1f} s")
-    return 0
+    given = [p for p in (joints, mesh) if isinstance(p, (str, Path)) and str(p) != "auto"]
+    check_output_folder(out, inputs=[take, *given])
+    tpl = build_template(take, joints=joints, mesh=mesh, **build)
+    tpl.save(out)
+    return tpl

@@ -18,11 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import rules
 from .errors import HullcapError
 from .io_utils import load_npz
 
-__all__ = ["RunViewer", "cli_main", "configure_parser", "open_viewer", "serve_run", "skeleton_edges"]
+__all__ = ["RunViewer", "open_viewer", "serve_run", "serve_until_interrupted", "skeleton_edges"]
 
 #: tracked skeleton, ground-truth skeleton and ground-truth mesh colours (RGB 0..255)
 SKELETON_COLOR = (20, 20, 20)
@@ -380,18 +379,22 @@ def serve_run(run_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080,
     return viewer.server
 
 
-def configure_parser(p) -> None:
-    p.add_argument("out", metavar="OUT", help="run folder (written by hullcap run / track)")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; 0.0.0.0 for all)")
-    p.add_argument("--port", type=rules.port, default=8080, help="port (default 8080; the next free one if taken)")
-    p.add_argument("--take", default=None, help="take folder (default: the one named in OUT/run.json)")
+def serve_until_interrupted(run_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080, take=None,
+                            ready=None) -> None:
+    """``hullcap view``: serve ``run_dir`` (:func:`open_viewer`) until Ctrl-C, then close it.
 
-
-def cli_main(args) -> int:
-    viewer = open_viewer(args.out, host=args.host, port=args.port, take=args.take)
-    host = "localhost" if args.host in ("0.0.0.0", "127.0.0.1") else args.host
-    print(f"hullcap view: {args.out} ({len(viewer.frames)} frames) at http://{host}:{viewer.server.get_port()}/ "
-          "(Ctrl-C to stop)", flush=True)
+    Parameters
+    ----------
+    run_dir : path
+        The run folder.
+    host, port, take
+        As :func:`open_viewer`'s.
+    ready : callable, optional
+        Called with the :class:`RunViewer` once it serves (the command prints its address).
+    """
+    viewer = open_viewer(run_dir, host=host, port=port, take=take)
+    if ready is not None:
+        ready(viewer)
     try:
         while True:
             time.sleep(1.0)
@@ -399,4 +402,3 @@ def cli_main(args) -> int:
         pass
     finally:
         viewer.close()
-    return 0

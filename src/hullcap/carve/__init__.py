@@ -34,7 +34,7 @@ Where things are:
 - ``checks``: rig, ``max_misses``, memory, border and coverage checks;
 - ``reference``: the dense numpy twin of :func:`carve`;
 - ``frame``: :func:`carve`, :func:`carve_frame` and its policy (severed fallback, holes);
-- ``take``: :func:`carve_take`; ``cli``: ``hullcap carve``.
+- ``take``: :func:`carve_take` (``hullcap carve``, :mod:`hullcap.cli.carve`).
 """
 
 from .box import bounding_box_from_cameras, capture_box_from_cameras

@@ -27,10 +27,10 @@ the background), unless told not to, and record what they did in ``take.json`` (
 ``take.json`` is written last, so an interrupted import never looks like a complete take.
 
 Modules: :mod:`.dancer` and :mod:`.video` (one per layout), :mod:`.common` (frame selection,
-support check), :mod:`.layouts` (detection, :func:`import_take`, the command line).
+support check), :mod:`.layouts` (detection, :func:`import_take`, and :func:`import_capture`: ``hullcap import``).
 """
 
-from .layouts import LAYOUTS, cli_main, configure_parser, detect_layout, import_take
+from .layouts import LAYOUTS, ImportedTake, detect_layout, import_capture, import_take
 from .dancer import import_dancer
 from .video import import_video
 from .common import prune_unsupported
@@ -42,6 +42,6 @@ __all__ = [
     "import_dancer",
     "import_video",
     "prune_unsupported",
-    "configure_parser",
-    "cli_main",
+    "import_capture",
+    "ImportedTake",
 ]

@@ -1,11 +1,11 @@
-"""Layout detection, :func:`import_take` and the ``hullcap import`` command line.
+"""Layout detection, :func:`import_take`, and :func:`import_capture` (``hullcap import``).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
-from .. import rules
 from ..errors import HullcapError, TakeError
 from ..io_utils import read_json
 from .common import FrameSel
@@ -51,45 +51,52 @@ def import_take(src: str | Path, out: str | Path, *, frames: FrameSel = None, la
     return Path(fn(src, out, frames=frames, **kw))
 
 
-def configure_parser(p) -> None:
-    """Arguments of ``hullcap import``."""
-    p.add_argument("src", help="capture folder (dancer: silh_*.pbm + calibration/; video: camN/{config.xml,video.avi,background.avi})")
-    p.add_argument("--out", required=True, help="take folder to write")
-    p.add_argument("--frames", default=None, help="frames START:STOP[:STEP] (STOP excluded; numbers as in the "
-                                                  "capture: file names, or 0-based video frames)")
-    p.add_argument("--layout", choices=LAYOUTS, default=None, help="layout (default: detected)")
-    p.add_argument("--overwrite", action="store_true", help="replace a previous take in --out")
-    p.add_argument("--no-images", dest="images", action="store_false", help="do not copy/write colour images")
-    p.add_argument("--no-support-check", dest="support", action="store_false",
-                   help="keep mask components that no multi-view volume supports")
-    p.add_argument("--fps", type=rules.positive_float, default=None, help="frame rate (default: the videos'; 30 for silhouettes)")
-    p.add_argument("--sequence", default=None, help="dancer: the <seq> field to import when there are several")
-    p.add_argument("--fill-holes", type=rules.nonneg_int, default=0, metavar="PIXELS",
-                   help="dancer: fill enclosed silhouette holes up to this many pixels")
-    p.add_argument("--background-frames", type=rules.positive_int, default=31, help="video: frames in the median background plate")
-    p.add_argument("--threshold", type=rules.nonneg_float, default=None,
-                   help="video: fixed colour-difference threshold (grey levels) instead of the measured ones")
-    p.add_argument("--no-align", dest="align", action="store_false",
-                   help="video: do not re-align the background plate onto the take")
-    p.add_argument("--shadow-distance", type=rules.nonneg_float, default=None, metavar="METRES",
-                   help="video: explain darker pixels as shadows only where they see the floor within "
-                        "this distance of the camera (default: the room's size; 0: anywhere)")
+@dataclass(frozen=True)
+class ImportedTake:
+    """What :func:`import_capture` wrote: the take folder, its layout, its camera and frame counts."""
+
+    out: Path
+    layout: str
+    cameras: int
+    frames: int
 
 
-def cli_main(args) -> int:
-    """Run ``hullcap import``; prints a line per camera and a summary."""
-    src = Path(args.src)
-    layout = args.layout or detect_layout(src)
-    common = dict(frames=args.frames, images=args.images, support=args.support, fps=args.fps,
-                  overwrite=args.overwrite, log=print)
+def import_capture(src: str | Path, out: str | Path, *, layout: str | None = None, frames: FrameSel = None,
+                   images: bool = True, support: bool = True, fps: float | None = None, overwrite: bool = False,
+                   log=None, sequence: str | None = None, fill_holes: int = 0, background_frames: int = 31,
+                   threshold: float | None = None, align: bool = True,
+                   shadow_distance: float | None = None) -> ImportedTake:
+    """``hullcap import``: :func:`import_take` with every layout's options, each given to the
+    layout that takes it (the other layout's are not used).
+
+    Parameters
+    ----------
+    src, out : path
+        The capture folder and the take folder to write.
+    layout : {"dancer", "video"}, optional
+        None: :func:`detect_layout`.
+    frames, images, support, fps, overwrite, log
+        Both layouts' (:func:`~hullcap.importers.dancer.import_dancer`,
+        :func:`~hullcap.importers.video.import_video`).
+    sequence, fill_holes
+        The dancer layout's.
+    background_frames, threshold, align, shadow_distance
+        The video layout's (``background_frames`` >= 1).
+
+    Returns
+    -------
+    ImportedTake
+    """
+    src = Path(src)
+    layout = layout or detect_layout(src)
+    common = dict(frames=frames, images=images, support=support, fps=fps, overwrite=overwrite, log=log)
     if layout == "dancer":
-        kw = dict(sequence=args.sequence, fill_holes=args.fill_holes)
+        kw = dict(sequence=sequence, fill_holes=fill_holes)
     else:
-        if args.background_frames < 1:
-            raise HullcapError(f"--background-frames must be >= 1, got {args.background_frames}")
-        kw = dict(background_frames=args.background_frames, threshold=args.threshold, align=args.align,
-                  shadow_distance=args.shadow_distance)
-    out = import_take(src, args.out, layout=layout, **common, **kw)
-    meta = read_json(out / "take.json", "take.json", error=TakeError)
-    print(f"wrote {out} ({layout} layout): {len(meta['cameras'])} cameras, {len(meta['frames'])} frames")
-    return 0
+        if background_frames < 1:
+            raise HullcapError(f"--background-frames must be >= 1, got {background_frames}")
+        kw = dict(background_frames=background_frames, threshold=threshold, align=align,
+                  shadow_distance=shadow_distance)
+    path = import_take(src, out, layout=layout, **common, **kw)
+    meta = read_json(path / "take.json", "take.json", error=TakeError)
+    return ImportedTake(out=path, layout=layout, cameras=len(meta["cameras"]), frames=len(meta["frames"]))

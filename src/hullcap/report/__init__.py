@@ -25,7 +25,7 @@ missing is replaced by a note saying why:
 The estimated surface is ``surfaces/surfaces.npz`` when present, else the template posed by the
 tracked poses (``poses.npz``; LBS rigid by label), else none. The run folder is read through
 :class:`hullcap.runfolder.RunFolder` (:mod:`.rundata`); pictures are :mod:`.pictures`, figures
-:mod:`.plots`, the page :mod:`.html` and :mod:`.document`, the command :mod:`.cli`.
+:mod:`.plots`, the page :mod:`.html` and :mod:`.document` (``hullcap report``: :mod:`hullcap.cli.report`).
 """
 
 from .document import write_report

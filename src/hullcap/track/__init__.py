@@ -9,8 +9,8 @@
   against the hull alone; :mod:`.confidence`: the pose against the hull without labels;
 - :mod:`.tracker`: :class:`~.tracker.Tracker`, one frame as its passes;
 - :mod:`.backward`: the backward pass over low-confidence stretches;
-- :mod:`.run`: :func:`~.run.track_take`, a take with its checkpoint and run record;
-- :mod:`.cli`: ``hullcap track``.
+- :mod:`.run`: :func:`~.run.track_take`, a take with its checkpoint and run record (``hullcap
+  track``, :mod:`hullcap.cli.track`).
 """
 
 from .likelihood import C1, C2, Likelihood, reference_distances, weights
