@@ -9,7 +9,6 @@ the output folder unchanged (sha256 before and after).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -20,65 +19,31 @@ import pytest
 
 from hullcap.calibration import load_cameras
 from hullcap.carve import Hull, carve_frame
-from hullcap.cli import main
 from hullcap.demo import demo_clip_path
 from hullcap.errors import HullcapWarning
 from hullcap.render import render_silhouettes
-from hullcap.synth import make_rig, synthesize
+from hullcap.synth import make_rig
 from hullcap.take import mask_path, open_take, write_mask
 
-VOXEL = "0.02"  # metres: carving at 2 cm keeps each carve under 0.1 s; the checks do not depend on it
+from cli_helpers import VOXEL, assert_error, copy_of, digest, run_cli, small_take
 
 
 # ------------------------------------------------------------------------------------------ helpers
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
     """A valid 3-frame take and, in ``hulls/``, its frame 0 carved (what a user already has)."""
-    root = tmp_path_factory.mktemp("bad-input")
-    synthesize(demo_clip_path(), root / "take", frames=(0, 3), fps=30, rig="ring8", seed=0)
-    assert main(["carve", str(root / "take"), "--out", str(root / "hulls"), "--frames", "0:1",
-                 "--voxel-size", VOXEL]) == 0
-    return root
+    return small_take(tmp_path_factory.mktemp("bad-input"), "ring8")
 
 
 @pytest.fixture
 def take(base, tmp_path) -> Path:
-    """A private copy of the good take, to break."""
-    shutil.copytree(base / "take", tmp_path / "take")
-    return tmp_path / "take"
+    return copy_of(base / "take", tmp_path / "take")
 
 
 @pytest.fixture
 def out(base, tmp_path) -> Path:
     """An output folder that already holds a carved frame 0."""
-    shutil.copytree(base / "hulls", tmp_path / "out")
-    return tmp_path / "out"
-
-
-def digest(path: Path) -> dict[str, str]:
-    """sha256 of every file under ``path`` (or of the file itself), by relative name."""
-    path = Path(path)
-    if path.is_file():
-        return {".": hashlib.sha256(path.read_bytes()).hexdigest()}
-    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(path.rglob("*")) if p.is_file()}
-
-
-def run_cli(capsys, *argv) -> tuple[int, str]:
-    capsys.readouterr()
-    rc = main([str(a) for a in argv])
-    return rc, capsys.readouterr().err
-
-
-def assert_error(rc: int, err: str, command: str, *parts) -> str:
-    """Exit 2, exactly one error line for ``command`` holding every one of ``parts``, no traceback."""
-    assert rc == 2, (rc, err)
-    assert "Traceback" not in err, err
-    lines = [ln for ln in err.splitlines() if ln.startswith(f"hullcap {command}: error: ")]
-    assert len(lines) == 1, err
-    for part in parts:
-        assert str(part) in lines[0], f"{part!r} not in {lines[0]!r}"
-    return lines[0]
+    return copy_of(base / "hulls", tmp_path / "out")
 
 
 def carve_fails(capsys, take: Path, out: Path, *parts, frames: str = "0:2") -> str:

@@ -11,7 +11,6 @@ the INRIA and Utrecht captures, and the calibration samples that load.
 from __future__ import annotations
 
 import json
-import shutil
 import time
 import warnings
 from pathlib import Path
@@ -24,16 +23,14 @@ from hypothesis import strategies as st
 from hullcap.calibration import load_cameras
 from hullcap.cameras import Camera
 from hullcap.carve import carve, carve_frame
-from hullcap.cli import main
 from hullcap.demo import demo_clip_path
 from hullcap.errors import CalibrationError, HullcapError, HullcapWarning
 from hullcap.rigcheck import check_rig, rig_problems
 from hullcap.synth import make_rig, synthesize
 from hullcap.take import open_take
 
-from test_bad_input import assert_error, digest, run_cli
+from cli_helpers import VOXEL, assert_error, copy_of, digest, run_cli, small_take
 
-VOXEL = "0.02"
 #: No fault may take longer than this to be refused (the runaway it replaces took minutes).
 QUICK_S = 20.0
 
@@ -41,23 +38,17 @@ QUICK_S = 20.0
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
     """A valid 3-frame ring8 take and, in ``hulls/``, its frame 0 carved."""
-    root = tmp_path_factory.mktemp("camera-checks")
-    synthesize(demo_clip_path(), root / "take", frames=(0, 3), fps=30, rig="ring8", seed=0)
-    assert main(["carve", str(root / "take"), "--out", str(root / "hulls"), "--frames", "0:1",
-                 "--voxel-size", VOXEL]) == 0
-    return root
+    return small_take(tmp_path_factory.mktemp("camera-checks"), "ring8")
 
 
 @pytest.fixture
 def take(base, tmp_path) -> Path:
-    shutil.copytree(base / "take", tmp_path / "take")
-    return tmp_path / "take"
+    return copy_of(base / "take", tmp_path / "take")
 
 
 @pytest.fixture
 def out(base, tmp_path) -> Path:
-    shutil.copytree(base / "hulls", tmp_path / "out")
-    return tmp_path / "out"
+    return copy_of(base / "hulls", tmp_path / "out")
 
 
 def edit_cameras(take: Path, change) -> None:

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_bad_input import assert_error, digest, run_cli
+from cli_helpers import VOXEL, assert_error, digest, run_cli
 
 from hullcap.demo import demo_clip_path
 from hullcap.errors import HullcapError, TakeError
@@ -28,7 +28,6 @@ from hullcap.synth import synthesize
 from hullcap.take import read_joints_json
 from hullcap.template import Template
 
-VOXEL = "0.02"  # metres: the checks do not depend on it and a template builds in about a second
 
 
 def _swap_name(n: str) -> str:

@@ -15,14 +15,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from test_bad_input import VOXEL, assert_error, digest, run_cli
+from cli_helpers import VOXEL, assert_error, copy_of, digest, run_cli, small_take
 
 from hullcap.carve import Hull
-from hullcap.cli import main
-from hullcap.demo import demo_clip_path
 from hullcap.errors import TakeError
 from hullcap.maskio import EXPECTED, check_silhouettes, decode_mask
-from hullcap.synth import synthesize
 from hullcap.take import _png_check, mask_path, open_take, read_mask
 
 CAM = "cam03"
@@ -31,17 +28,12 @@ CAM = "cam03"
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
     """A valid 3-frame take and, in ``hulls/``, its frames 0 and 1 carved."""
-    root = tmp_path_factory.mktemp("mask-encodings")
-    synthesize(demo_clip_path(), root / "take", frames=(0, 3), fps=30, rig="ring8", seed=0)
-    assert main(["carve", str(root / "take"), "--out", str(root / "hulls"), "--frames", "0:2",
-                 "--voxel-size", VOXEL]) == 0
-    return root
+    return small_take(tmp_path_factory.mktemp("mask-encodings"), "ring8", carve="0:2")
 
 
 @pytest.fixture
 def take(base, tmp_path) -> Path:
-    shutil.copytree(base / "take", tmp_path / "take")
-    return tmp_path / "take"
+    return copy_of(base / "take", tmp_path / "take")
 
 
 def _pil(mode: str, **save):

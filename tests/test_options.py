@@ -10,7 +10,6 @@ accepted range. Valid configs and options read exactly as before.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import math
 from dataclasses import fields
 from pathlib import Path
@@ -41,39 +40,14 @@ from hullcap.synth import synthesize
 from hullcap.track.apf import APFConfig
 from hullcap.track.options import TrackOptions
 
+from cli_helpers import assert_error, digest, run_cli
+
 PROPS = settings(max_examples=150, deadline=None, derandomize=True, database=None,
                  suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                         HealthCheck.function_scoped_fixture])
 
 
 # ------------------------------------------------------------------------------------------ helpers
-def digest(path: Path) -> dict[str, str]:
-    """sha256 of every file under ``path``, by relative name."""
-    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(Path(path).rglob("*")) if p.is_file()}
-
-
-def run_cli(capsys, *argv) -> tuple[int, str]:
-    """``hullcap ARGV``: (exit status, stderr); an argparse error's SystemExit gives its status."""
-    capsys.readouterr()
-    try:
-        rc = main([str(a) for a in argv])
-    except SystemExit as exc:
-        rc = exc.code
-    return rc, capsys.readouterr().err
-
-
-def assert_error(rc: int, err: str, command: str, *parts) -> str:
-    """Exit 2, exactly one error line for ``command`` holding every one of ``parts``, no traceback."""
-    assert rc == 2, (rc, err)
-    assert "Traceback" not in err, err
-    lines = [ln for ln in err.splitlines() if ln.startswith(f"hullcap {command}: error: ")]
-    assert len(lines) == 1, err
-    for part in parts:
-        assert str(part) in lines[0], f"{part!r} not in {lines[0]!r}"
-    return lines[0]
-
-
 def config_fails(capsys, tmp_path, text: str, *parts) -> str:
     """``hullcap config FILE`` on a file of ``text`` fails naming the file and ``parts``."""
     p = tmp_path / "cfg.toml"

@@ -30,9 +30,9 @@ from hullcap.track.options import TrackOptions
 from hullcap.track.run import track_take
 from hullcap.track.tracker import Tracker
 
-from test_bad_input import _dancer_capture, assert_error, digest, run_cli
+from cli_helpers import VOXEL, assert_error, digest, run_cli
+from test_bad_input import _dancer_capture
 
-VOXEL = "0.02"
 FAST = ["--particles", "20", "--layers", "2", "--no-backward", "--no-recover", "--icp", "none",
         "--voxel-size", VOXEL, "--no-progress"]
 

@@ -282,7 +282,7 @@ def test_report_marks_lost_frames(run_folder, tmp_path):
     text, p = _parse(write_report(run2, take=take_dir, overlay_frames=1, mismatch_frames=2, tile_height=120,
                                   picture_height=150))
     f = [int(x) for x in t["frames"]]
-    assert f"3: {f[3]}–{f[4]}, {f[7]}" in text and f"tracking lost (red bands) in 3 frames" in text
+    assert f"3: {f[3]}–{f[4]}, {f[7]}" in text and "tracking lost (red bands) in 3 frames" in text
     # the bands: the per-segment plot gains reddish pixels
     def reddish(img):
         r, g, b = (img[..., i].astype(int) for i in range(3))
