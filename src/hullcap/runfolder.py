@@ -19,6 +19,7 @@ writes). Layout (see docs/outputs.md)::
       surface_metrics.json       the surface stage's measures
       metrics.json               what ``hullcap eval`` computed
       joints.csv, metrics.csv, animation.glb, report.html   exports
+      joints.trc, joints.c3d     marker trajectories (hullcap.export.markers)
 
 The motion comes in two kinds (:meth:`RunFolder.motion_files`): ``"final"`` (``poses.npz`` /
 ``joints.npz``: the refined motion where the surface stage ran, else the tracker's) and
@@ -55,6 +56,8 @@ METRICS = "metrics.json"
 JOINTS_CSV = "joints.csv"
 METRICS_CSV = "metrics.csv"
 GLB = "animation.glb"
+TRC = "joints.trc"
+C3D = "joints.c3d"
 REPORT = "report.html"
 
 #: The two kinds of motion a run folder holds: the final one and the tracker's own.
@@ -154,6 +157,14 @@ class RunFolder:
         return self.root / GLB
 
     @property
+    def trc_path(self) -> Path:
+        return self.root / TRC
+
+    @property
+    def c3d_path(self) -> Path:
+        return self.root / C3D
+
+    @property
     def report_path(self) -> Path:
         return self.root / REPORT
 
@@ -246,6 +257,25 @@ class RunFolder:
             ``outside`` (frames, 15), ``unexplained``, ``severed_fallback``, ``seconds``, …
         """
         return load_npz(self.tracking_path, "tracking file", [], optional=optional, numeric=list(numeric))
+
+    def take_fps(self) -> float | None:
+        """The frames per second of the run's take: ``take.json``'s ``fps`` of the take that
+        ``run.json`` names (``run.json``'s own ``fps`` is the tracking speed, not this); None
+        when the record, the take or its ``fps`` is not there. HullcapError when that ``fps`` is
+        not a positive number."""
+        rec = self.record()
+        take = rec.get("take") if isinstance(rec, dict) else None
+        if not isinstance(take, str) or not take:
+            return None
+        tj = Path(take) / "take.json"
+        if not tj.is_file():
+            return None
+        fps = read_json(tj, "take.json").get("fps")
+        if fps is None:
+            return None
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or not fps > 0:
+            raise HullcapError(f"{tj}: 'fps' must be a positive number, got {fps!r}")
+        return float(fps)
 
     def frames(self) -> np.ndarray | None:
         """(frames,) int64 take frame numbers of the run (``poses.npz``, else ``tracking.npz``);

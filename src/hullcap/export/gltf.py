@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HullcapError
-from ..io_utils import atomic_path, read_json
+from ..io_utils import atomic_path
 
 __all__ = [
     "DEFAULT_MAX_MORPH_VALUES",
@@ -523,15 +523,8 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
     z = rf.poses()
     chi = z["chi"].astype(np.float64)
     frames = z["frames"].astype(np.int64) if "frames" in z else np.arange(len(chi))
-    if fps is None and rf.record_path.is_file():
-        # run.json's own "fps" is the tracking speed; the animation runs at the take's rate
-        rj = rf.record()
-        tj = Path(str(rj.get("take", ""))) / "take.json"
-        if rj.get("take") and tj.is_file():
-            fps = read_json(tj, "take.json").get("fps")
-            if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0
-                                    or not np.isfinite(fps)):
-                raise HullcapError(f"{tj}: 'fps' must be a positive number, got {fps!r}")
+    if fps is None:
+        fps = rf.take_fps()
     fps = float(fps or 30.0)
     sk = Skeleton.from_points(tpl.points)
     T, _ = sk.fk(chi)
