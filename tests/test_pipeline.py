@@ -25,7 +25,8 @@ def test_every_stage_wrote_its_outputs(run):
     root, _ = run
     out = root / "run"
     for name in ("joints.npz", "poses.npz", "tracking.npz", "motion.bvh", "run.json", "metrics.json",
-                 "surface_metrics.json", "joints.csv", "metrics.csv", "animation.glb", "report.html",
+                 "surface_metrics.json", "joints.csv", "metrics.csv", "joints.trc", "joints.c3d", "animation.glb",
+                 "report.html",
                  "surfaces/surfaces.npz", "surfaces/000003.ply", "template/template.npz",
                  "joints_tracking.npz", "poses_tracking.npz"):
         assert (out / name).is_file(), name

@@ -82,6 +82,7 @@ def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOp
                 progress: bool) -> dict:
     """:func:`run_take`'s stages, once its folder is checked and locked."""
     from .export.gltf import write_run_glb
+    from .export.markers import write_run_markers
     from .export.tables import write_run_tables
     from .metrics import evaluate_run
     from .report import write_report
@@ -106,6 +107,7 @@ def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOp
         t1 = time.perf_counter()
         write_motion_bvh(out, take_obj.fps)
         write_run_tables(out)
+        write_run_markers(out, take_obj.fps)
         write_run_glb(out, fps=take_obj.fps)
         stages["exports"] = time.perf_counter() - t1
     if r["report"]:

@@ -1,10 +1,12 @@
-"""Exports of a run: spreadsheet tables (:mod:`.tables`) and the animated glTF (:mod:`.gltf`);
-:func:`export_run` (:mod:`.run`) writes both (``hullcap export``).
+"""Exports of a run: spreadsheet tables (:mod:`.tables`), the animated glTF (:mod:`.gltf`) and
+marker trajectories for biomechanics tools (:mod:`.markers`: TRC, C3D); :func:`export_run`
+(:mod:`.run`) writes them (``hullcap export``).
 
 The BVH writer is :mod:`hullcap.export_bvh`; the HTML report is :mod:`hullcap.report`.
 """
 
 from .gltf import SEGMENT_COLORS, top_weights, write_animation_glb, write_run_glb
+from .markers import write_c3d, write_run_markers, write_trc
 from .run import export_run
 from .tables import (
     read_csv_table,
@@ -19,8 +21,11 @@ __all__ = [
     "read_csv_table",
     "top_weights",
     "write_animation_glb",
+    "write_c3d",
     "write_joints_csv",
     "write_metrics_csv",
     "write_run_glb",
+    "write_run_markers",
     "write_run_tables",
+    "write_trc",
 ]
