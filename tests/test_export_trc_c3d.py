@@ -80,8 +80,9 @@ def read_c3d(path: Path) -> tuple[c3d.Reader, np.ndarray, np.ndarray]:
 
 
 def world_from_trc(p: np.ndarray) -> np.ndarray:
-    """Undo the TRC's axes: (X, Y, Z)_trc = (x, z, -y) of the z-up world, so (x, y, z) = (X, -Z, Y)."""
-    return np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
+    """Undo the TRC's axes: (X, Y, Z)_trc = (y, z, x) of the z-up world (Pose2Sim's zup2yup),
+    so (x, y, z) = (Z, X, Y)."""
+    return np.stack([p[..., 2], p[..., 0], p[..., 1]], axis=-1)
 
 
 # ============================================================================ the run's files

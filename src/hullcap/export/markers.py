@@ -4,8 +4,10 @@ The 20 named points of ``joints.npz`` become 20 markers, one sample per take fra
 take's rate (docs/outputs.md):
 
 - ``joints.trc``: OpenSim's / Pose2Sim's tab-separated marker file, metres, in OpenSim's lab
-  frame (Y up): ``(X, Y, Z)_trc = (x, z, -y)`` of hullcap's z-up world, a rotation about x that
-  keeps the frame right-handed and puts up on +Y (OpenSim expects gravity along -Y);
+  frame (Y up) as Pose2Sim writes it from a z-up calibration (its ``zup2yup``):
+  ``(X, Y, Z)_trc = (y, z, x)`` of hullcap's z-up world, a cyclic permutation that keeps the
+  frame right-handed and puts up on +Y (OpenSim expects gravity along -Y), so a hullcap TRC
+  and a Pose2Sim TRC of the same rig share their axes;
 - ``joints.c3d``: the binary C3D format through ``ezc3d`` (the maintained C3D library of
   biomechanics; C3D's parameter sections are error-prone to write by hand), millimetres
   (``POINT:UNITS`` "mm", C3D's usual unit) in hullcap's own z-up world, since C3D readers take
@@ -45,7 +47,7 @@ DEFAULT_FPS = 30.0
 MAX_GAP_FRAMES = 100_000
 
 #: (3, 3): ``p_trc = TRC_FROM_WORLD @ p_world``; OpenSim's Y-up frame from hullcap's z-up one
-TRC_FROM_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+TRC_FROM_WORLD = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
 
 def _checked_fps(fps, where: str) -> float:
