@@ -146,7 +146,7 @@ def evaluate_run(out: str | Path, truth: str | Path | None = None) -> dict:
     run = rf.record()
     explicit = truth is not None
     if truth is None and run.get("take"):
-        truth = run["take"]
+        truth = rf.find_take("no ground-truth metrics (MPJPE, segment rotations) are computed")
     status = warn_if_incomplete(out)
     result: dict = {"run": str(out), "complete": status["complete"]}
     if not status["complete"]:

@@ -203,6 +203,50 @@ class RunFolder:
         """The run record (``run.json``); ``{}`` when there is none. HullcapError when unreadable."""
         return read_json(self.record_path, RECORD) if self.record_path.is_file() else {}
 
+    def take_path(self) -> tuple[Path | None, str]:
+        """The take this run was made from, found wherever the record lets it be found.
+
+        ``run.json`` ``"take"`` is the path as the user typed it (maybe relative to the directory
+        ``hullcap run`` started in, which need not be the current one). Tried in order: the
+        recorded path if absolute; ``"take_abs"`` (the tracker's absolute path); ``params.take``
+        (older records hold the resolved path there); the recorded path against ``"made_in"``
+        (the directory the run was made from), against the directory implied by a relative
+        ``"out"``, then against the run folder's parent. The current directory is never used:
+        it says nothing about where the run was made.
+
+        Returns
+        -------
+        path : Path or None
+            The take folder (one holding ``take.json``), None when none of the candidates is.
+        reason : str
+            Empty when found; else why not, naming the recorded path and the places tried.
+        """
+        rec = self.record()
+        take = rec.get("take")
+        if take is None or take == "":
+            return None, f"{self.record_path} names no take"
+        if not isinstance(take, str):
+            raise HullcapError(f"{self.record_path}: 'take' must be the take folder's path, got {take!r}")
+        tried = []
+        for cand in _take_candidates(self.root, rec, Path(take)):
+            if cand in tried:
+                continue
+            tried.append(cand)
+            if (cand / "take.json").is_file():
+                return cand, ""
+        where = ", ".join(str(c) for c in tried)
+        return None, f"{self.record_path} records the take {take!r}, which is not there (looked in {where})"
+
+    def find_take(self, left_out: str) -> Path | None:
+        """:meth:`take_path`, with a :class:`~hullcap.errors.HullcapWarning` naming the recorded
+        path and saying what is ``left_out`` when the take is gone (a run without its take still
+        shows, but never silently without the parts that need it)."""
+        path, reason = self.take_path()
+        if path is None and self.record_path.is_file() and self.record().get("take"):
+            warnings.warn(f"{reason}: {left_out}; pass the take folder explicitly to include them",
+                          HullcapWarning, stacklevel=2)
+        return path
+
     def metrics(self) -> dict:
         """``metrics.json`` (``hullcap eval``); ``{}`` when there is none."""
         return dict(read_json(self.metrics_path, METRICS)) if self.metrics_path.is_file() else {}
@@ -386,6 +430,30 @@ class RunFolder:
 
     def write_metrics(self, metrics: dict) -> None:
         write_json(self.metrics_path, metrics)
+
+
+def _take_candidates(root: Path, rec: dict, take: Path):
+    """Absolute paths the recorded take ``take`` may be at (see :meth:`RunFolder.take_path`)."""
+    if take.is_absolute():
+        yield take
+    for key in ("take_abs",):
+        if isinstance(rec.get(key), str) and Path(rec[key]).is_absolute():
+            yield Path(rec[key])
+    params = rec.get("params")
+    if isinstance(params, dict) and isinstance(params.get("take"), str) and Path(params["take"]).is_absolute():
+        yield Path(params["take"])
+    if take.is_absolute():
+        return
+    made_in = rec.get("made_in")
+    if isinstance(made_in, str) and Path(made_in).is_absolute():
+        yield Path(made_in) / take
+    out = rec.get("out")
+    here = root.resolve()
+    if isinstance(out, str) and out and not Path(out).is_absolute():
+        n = len(Path(out).parts)
+        if n < len(here.parts) and here.parts[-n:] == Path(out).parts:
+            yield here.parents[n - 1] / take
+    yield here.parent / take
 
 
 def run_status(run_dir: str | Path) -> dict:

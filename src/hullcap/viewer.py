@@ -21,7 +21,7 @@ import numpy as np
 from .errors import HullcapError
 from .io_utils import load_npz
 
-__all__ = ["RunViewer", "open_viewer", "serve_run", "serve_until_interrupted", "skeleton_edges"]
+__all__ = ["RunViewer", "open_run_take", "open_viewer", "serve_run", "serve_until_interrupted", "skeleton_edges"]
 
 #: tracked skeleton, ground-truth skeleton and ground-truth mesh colours (RGB 0..255)
 SKELETON_COLOR = (20, 20, 20)
@@ -69,6 +69,24 @@ def _camera_pose(cam) -> tuple[np.ndarray, np.ndarray, float, float]:
     wxyz = vtf.SO3.from_matrix(cam.R.T).wxyz
     fov = 2.0 * np.arctan2(cam.height / 2.0, cam.K[1, 1])
     return np.asarray(wxyz), cam.center, float(fov), cam.width / cam.height
+
+
+def open_run_take(run_dir: str | Path, take=None):
+    """The take the viewer shows with run folder ``run_dir``: ``take`` (a
+    :class:`hullcap.take.Take` or folder), else the one its ``run.json`` records
+    (:meth:`hullcap.runfolder.RunFolder.find_take`: found wherever the run was made from; a
+    HullcapWarning saying what is left out when it is gone); None without one."""
+    from .runfolder import RunFolder
+    from .take import Take, open_take
+
+    if isinstance(take, Take):
+        return take
+    if take is None:
+        take = RunFolder(run_dir).find_take("the viewer shows the run without its cameras and ground truth, "
+                                            "at 25 frames/s")
+        if take is None:
+            return None
+    return open_take(take, check_files=False)
 
 
 class RunViewer:
@@ -146,23 +164,7 @@ class RunViewer:
             self.surface_labels = self.template.vertex_labels
 
     def _open_take(self, take):
-        from .take import Take, open_take
-
-        if isinstance(take, Take):
-            return take
-        if take is None:
-            from .runfolder import RunFolder
-
-            rf = RunFolder(self.run_dir)
-            rj = rf.record_path
-            if not rj.is_file():
-                return None
-            take = rf.record().get("take")
-            if take is not None and not isinstance(take, str):
-                raise HullcapError(f"{rj}: 'take' must be the take folder's path, got {take!r}")
-            if not take or not Path(take).is_dir():
-                return None  # a run moved off its take: show it without cameras
-        return open_take(take, check_files=False)
+        return open_run_take(self.run_dir, take)
 
     def _load_groundtruth(self) -> None:
         self.gt_joints = self.gt_mesh = None

@@ -525,9 +525,9 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
     frames = z["frames"].astype(np.int64) if "frames" in z else np.arange(len(chi))
     if fps is None and rf.record_path.is_file():
         # run.json's own "fps" is the tracking speed; the animation runs at the take's rate
-        rj = rf.record()
-        tj = Path(str(rj.get("take", ""))) / "take.json"
-        if rj.get("take") and tj.is_file():
+        take = rf.find_take("the animation runs at 30 frames/s, not the take's rate")
+        tj = take / "take.json" if take is not None else None
+        if tj is not None:
             fps = read_json(tj, "take.json").get("fps")
             if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0
                                     or not np.isfinite(fps)):

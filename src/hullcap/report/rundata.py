@@ -5,12 +5,13 @@ frames). Unreadable files are noted in :attr:`RunData.problems`, not raised.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import HullcapError
+from ..errors import HullcapError, HullcapWarning
 from ..runfolder import RunFolder
 
 
@@ -104,9 +105,15 @@ def open_report_take(take, run: RunData):
 
     if isinstance(take, Take):
         return take, ""
-    src = take if take is not None else run.run.get("take")
-    if not src:
-        return None, "no take given and run.json names none"
+    src = take
+    if src is None:
+        if not run.run.get("take"):
+            return None, "no take given and run.json names none"
+        src, reason = RunFolder(run.root).take_path()
+        if src is None:
+            left_out = "the report leaves out the cameras, the ground truth and the take's frame rate"
+            warnings.warn(f"{reason}: {left_out}; pass --take", HullcapWarning, stacklevel=2)
+            return None, f"{reason}: {left_out} (pass --take TAKE to include them)"
     try:
         return open_take(src, check_files=False), ""
     except HullcapError as exc:

@@ -161,7 +161,9 @@ def _open_tracked_run(rf, take):
     if take is None:
         if not record.get("take"):
             raise HullcapError(f"{run}/run.json does not say which take was tracked")
-        take = record["take"]
+        take, reason = rf.take_path()
+        if take is None:
+            raise HullcapError(f"{reason}; pass the take folder explicitly")
     if not hasattr(take, "cameras"):
         take = open_take(take)
     return take, rf.template()

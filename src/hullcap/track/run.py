@@ -289,6 +289,7 @@ class _TakeRun:
         tracked = float(sec[1:n_done].sum()) if n_done > 1 else 0.0
         fps = (n_done - 1) / tracked if tracked > 0 else 0.0
         return {"format": RUN_FORMAT, "command": "track", "take": str(tk.root), "out": str(self.out),
+                "take_abs": str(Path(tk.root).resolve()), "made_in": str(Path.cwd()),
                 "frames": {"first": sel[0], "last": sel[n_done - 1] if n_done else None, "count": n_done,
                            "selected": self.F},
                 "complete": False,  # set by the final record only (hullcap.runfolder.run_status)
