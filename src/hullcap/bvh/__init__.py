@@ -25,7 +25,7 @@ Modules: :mod:`.motion` (the container), :mod:`.parse` and :mod:`.write` (the te
 from .motion import CMU_UNIT, CHANNEL_NAMES, CANONICAL_CHANNELS, MAX_DEPTH, Motion
 from .parse import parse_bvh, read_bvh
 from .write import format_bvh, write_bvh
-from .kinematics import FKResult, channel_rotations, fk, guess_scale, rest_fk, rest_positions, up_rotation
+from .kinematics import FKResult, channel_rotations, fk, guess_scale, rest_fk, rest_positions, rest_values, up_rotation
 from .frames import nearest_euler, resample, select_frames
 
 __all__ = [
@@ -40,6 +40,7 @@ __all__ = [
     "fk",
     "rest_fk",
     "rest_positions",
+    "rest_values",
     "guess_scale",
     "up_rotation",
     "select_frames",

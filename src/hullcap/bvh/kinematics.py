@@ -58,15 +58,34 @@ def channel_rotations(motion: Motion, values: np.ndarray | None = None) -> np.nd
 
 
 def _local_translations(motion: Motion, values: np.ndarray) -> np.ndarray:
-    """(F, J, 3) local translations: offset plus position channels (file units)."""
+    """(F, J, 3) local translations (file units): offset plus position channels, or the channel
+    values in place of the offset on the joints whose channels replace it
+    (``motion.position_replaces``)."""
     F = values.shape[0]
     t = np.broadcast_to(motion.offsets, (F, motion.n_joints, 3)).copy()
     starts = motion.channel_starts
     for j, ch in enumerate(motion.channels):
         for k, name in enumerate(ch):
             if name.endswith("position"):
-                t[:, j, _AXIS[name[0]]] += values[:, starts[j] + k]
+                a = _AXIS[name[0]]
+                if motion.position_replaces[j]:
+                    t[:, j, a] = values[:, starts[j] + k]
+                else:
+                    t[:, j, a] += values[:, starts[j] + k]
     return t
+
+
+def rest_values(motion: Motion) -> np.ndarray:
+    """(1, C) channel values of the rest pose: zero rotations and displacements, and the OFFSET
+    in the position channels that replace it, so that the rest pose is the OFFSETs' skeleton
+    for every file (what :func:`rest_positions` and the unit guess measure)."""
+    vals = np.zeros((1, motion.n_channels))
+    starts = motion.channel_starts
+    for j in np.flatnonzero(motion.position_replaces):
+        for k, name in enumerate(motion.channels[j]):
+            if name.endswith("position"):
+                vals[0, starts[j] + k] = motion.offsets[j, _AXIS[name[0]]]
+    return vals
 
 
 def up_rotation(up: str = "y") -> np.ndarray:
@@ -175,5 +194,6 @@ def fk(
 
 
 def rest_fk(motion: Motion, *, scale: float | None = None, up: str = "y") -> FKResult:
-    """FK of the rest pose (all channels zero): one frame, shapes (1, J, 4, 4) and (1, J, 3)."""
-    return fk(motion, scale=scale, up=up, values=np.zeros((1, motion.n_channels)))
+    """FK of the rest pose (:func:`rest_values`: the OFFSETs' skeleton, no rotation): one frame,
+    shapes (1, J, 4, 4) and (1, J, 3)."""
+    return fk(motion, scale=scale, up=up, values=rest_values(motion))

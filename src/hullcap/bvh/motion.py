@@ -31,7 +31,9 @@ class Motion:
     parent in file units; channels: per joint a tuple of channel names in file order (any subset
     of :data:`CHANNEL_NAMES`); end_sites: per joint ``None`` or a (3,) end-site offset;
     frame_time: seconds per frame; values: (F, C) float64 raw channel values, C = total number
-    of channels, joints' channels concatenated in joint order.
+    of channels, joints' channels concatenated in joint order; position_replaces: (J,) bool,
+    the non-root joints whose position channels replace their OFFSET rather than add to it
+    (None: decided from the first frame, :func:`position_replaces`).
     """
 
     names: list[str]
@@ -42,6 +44,7 @@ class Motion:
     frame_time: float
     values: np.ndarray
     source: str = field(default="<motion>", compare=False)
+    position_replaces: np.ndarray | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         self.names = [str(n) for n in self.names]
@@ -84,6 +87,11 @@ class Motion:
             raise MotionError(f"{where}: frame time must be a positive number, got {self.frame_time}")
         if not np.all(np.isfinite(self.offsets)):
             raise MotionError(f"{where}: offsets must be finite")
+        if self.position_replaces is None:
+            self.position_replaces = position_replaces(self)
+        self.position_replaces = np.asarray(self.position_replaces, dtype=bool).reshape(-1)
+        if self.position_replaces.shape != (j,):
+            raise MotionError(f"{where}: position_replaces must have one flag per joint ({j})")
 
     # -- shape helpers -------------------------------------------------------------------------
     @property
@@ -136,6 +144,7 @@ class Motion:
             frame_time=self.frame_time if frame_time is None else frame_time,
             values=(self.values if values is None else values).copy(),
             source=self.source,
+            position_replaces=self.position_replaces.copy(),
         )
 
     def equals(self, other: "Motion") -> bool:
@@ -150,6 +159,35 @@ class Motion:
             if (a is None) != (b is None) or (a is not None and not np.array_equal(a, b)):
                 return False
         return self.frame_time == other.frame_time and np.array_equal(self.values, other.values)
+
+
+#: A non-root joint's first-frame position channels within this fraction of its OFFSET's length
+#: of the OFFSET replace it: exporters that give every joint position channels write the joint's
+#: translation there (the OFFSET again), where an additive channel holds a small displacement.
+REPLACE_TOLERANCE = 0.1
+
+
+def position_replaces(motion: Motion) -> np.ndarray:
+    """(J,) bool: the non-root joints whose position channels replace their OFFSET.
+
+    The rule: a joint with a parent, a non-zero OFFSET and position channels whose values in the
+    first frame lie within :data:`REPLACE_TOLERANCE` of the OFFSET (on the axes it has) uses the
+    channel values as its local translation; every other joint adds them to the OFFSET (the BVH
+    convention, and the root always). No frames: nothing replaces.
+    """
+    out = np.zeros(motion.n_joints, dtype=bool)
+    if motion.values.shape[0] == 0:
+        return out
+    starts = [0] + list(np.cumsum([len(c) for c in motion.channels])[:-1])
+    for j, ch in enumerate(motion.channels):
+        axes = [(k, "XYZ".index(c[0])) for k, c in enumerate(ch) if c.endswith("position")]
+        size = float(np.linalg.norm(motion.offsets[j]))
+        if motion.parents[j] < 0 or not axes or not size > 0:
+            continue
+        v0 = motion.values[0, [starts[j] + k for k, _ in axes]]
+        gap = float(np.linalg.norm(v0 - motion.offsets[j, [a for _, a in axes]]))
+        out[j] = gap <= REPLACE_TOLERANCE * size
+    return out
 
 
 def _canonical_channel(name: str, where: str) -> str:
