@@ -524,7 +524,7 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
     chi = z["chi"].astype(np.float64)
     frames = z["frames"].astype(np.int64) if "frames" in z else np.arange(len(chi))
     if fps is None:
-        fps = rf.take_fps()
+        fps = rf.take_fps("the animation runs at 30 frames/s, not the take's rate")
     fps = float(fps or 30.0)
     sk = Skeleton.from_points(tpl.points)
     T, _ = sk.fk(chi)
