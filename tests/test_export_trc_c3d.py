@@ -147,7 +147,9 @@ def test_bad_rates_are_refused(tmp_path, fps):
 def test_unknown_rate_is_the_default_with_a_warning(tracked, tmp_path):
     run = shutil.copytree(tracked, tmp_path / "run")
     rec = json.loads((run / "run.json").read_text())
-    rec["take"] = str(tmp_path / "gone")
+    # every record of the take points where there is none (RunFolder.take_path tries them all)
+    rec["take"] = rec["take_abs"] = rec["params"]["take"] = str(tmp_path / "gone")
+    rec.pop("made_in", None)
     (run / "run.json").write_text(json.dumps(rec))
     with pytest.warns(HullcapWarning, match="frame rate is unknown"):
         write_run_markers(run)
