@@ -117,6 +117,17 @@ def check_file(p: Path) -> None:
         assert text.endswith("\n") and len(header) > 1 and len(vals) >= 1, p
     elif ext == ".html":
         assert p.read_text(encoding="utf-8").endswith("</html>\n"), f"{p}: not a complete HTML file"
+    elif ext == ".trc":
+        lines = p.read_text(encoding="utf-8").splitlines()
+        n_frames = int(lines[2].split("\t")[2])  # the values line under DataRate ... NumFrames
+        assert lines[0].startswith("PathFileType") and len(lines) == 6 + n_frames, f"{p}: not a complete TRC"
+    elif ext == ".c3d":
+        import c3d
+
+        with open(p, "rb") as fh:
+            reader = c3d.Reader(fh)
+            n = sum(1 for _ in reader.read_frames())
+        assert n == reader.last_frame - reader.first_frame + 1 and n >= 1, f"{p}: not a complete C3D"
     else:
         raise AssertionError(f"{p}: an output this test does not know how to check")
 
@@ -200,7 +211,7 @@ def _check_write_log(reference) -> None:
     for name in ("run.json", "joints.npz", "poses.npz", "tracking.npz", "motion.bvh", "checkpoint.npz",
                  "surfaces/surfaces.npz", "surfaces/000004.ply", "surfaces/frames/000004.npz",
                  "template/template.npz", "template/template.ply", "metrics.json", "surface_metrics.json",
-                 "joints.csv", "metrics.csv", "animation.glb", "report.html"):
+                 "joints.csv", "metrics.csv", "animation.glb", "report.html", "joints.trc", "joints.c3d"):
         assert name in files["outputs"], name
 
 
