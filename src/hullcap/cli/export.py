@@ -33,7 +33,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", choices=("auto", "rigid"), default="auto",
                    help="skin weights of the glTF: the surface stage's / bone heat (auto) or rigid by segment")
     p.add_argument("--max-morph-values", type=rules.positive_int, default=None,
-                   help="write per-frame surfaces as morph targets only when frames x vertices is at most this")
+                   help="the most per-frame surface values (frames x vertices) one glTF file holds; a longer take is split into animation.glb, animation_part2.glb, ...")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -31,9 +31,13 @@ key k (linear blends in between). Morph targets act before skinning, so target k
 rest-space displacement ``A_k⁻¹ (s_k − b_k) − v`` with ``[A_k | b_k] = Σ_j w_vj T_j`` the
 vertex's blended skinning matrix: skinning then lands exactly on ``s_k``. Size limit: targets
 cost 12 bytes per vertex per frame (plus F² weight keys), and viewers slow down with hundreds
-of targets, so they are written only when ``F × V ≤ max_morph_values`` (default 2,000,000:
-about 24 MB, e.g. 150 frames of a 13k-vertex template); otherwise they are skipped and the
-returned info (and ``asset.extras``) says so.
+of targets, so one file holds them only when ``F × V ≤ max_morph_values``
+(:data:`DEFAULT_MAX_MORPH_VALUES`). :func:`write_animation_glb` given more skips them with a
+HullcapWarning and a note; :func:`write_run_glb` instead splits a longer take into consecutive
+parts of at most ``max_morph_values // V`` frames, each a self-contained file of its own
+(``animation.glb``, ``animation_part2.glb``, …; its frame range in ``asset.extras.hullcap.part``
+and the scene's name), so every frame keeps its surface. A take within the budget is one file,
+exactly as without parts.
 """
 
 from __future__ import annotations
@@ -42,7 +46,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import HullcapError
+import warnings
+
+from ..errors import HullcapError, HullcapWarning
 from ..io_utils import atomic_path
 
 __all__ = [
@@ -50,6 +56,7 @@ __all__ = [
     "SEGMENT_COLORS",
     "Y_UP_ROTATION",
     "rigid_weights",
+    "part_paths",
     "top_weights",
     "write_animation_glb",
     "write_run_glb",
@@ -371,9 +378,12 @@ def _add_morph_targets(w: _Writer, where: str, prim, mesh, anim, time_acc, v, jo
     if sf.shape != (nF, len(v), 3):
         raise HullcapError(f"{where}: surfaces of shape {sf.shape}, expected ({nF}, {len(v)}, 3)")
     if nF * len(v) > max_morph_values:
-        notes.append(f"per-frame surfaces not written: {nF} frames x {len(v)} vertices exceeds "
-                     f"max_morph_values={max_morph_values} (morph targets would take "
-                     f"{nF * len(v) * 12 / 2**20:.0f} MB)")
+        msg = (f"per-frame surfaces not written: {nF} frames x {len(v)} vertices exceeds "
+               f"max_morph_values={max_morph_values} (morph targets would take "
+               f"{nF * len(v) * 12 / 2**20:.0f} MB)")
+        notes.append(msg)
+        warnings.warn(f"{where}: {msg}; write_run_glb splits such a take into several files",
+                      HullcapWarning, stacklevel=3)
         return 0
     disp = _morph_displacements(v.astype(np.float32), joints4, weights4, T, sf)
     prim.targets = [g.Attributes(POSITION=w.accessor(disp[k], _FLOAT, "VEC3", target=_ARRAY_BUFFER,
@@ -392,7 +402,7 @@ def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_la
                         rest_points: np.ndarray, transforms: np.ndarray, weights: np.ndarray | None = None,
                         fps: float = 30.0, surfaces: np.ndarray | None = None, *, frames=None,
                         max_morph_values: int = DEFAULT_MAX_MORPH_VALUES, spec: dict | None = None,
-                        name: str = "hullcap") -> dict:
+                        name: str = "hullcap", part: dict | None = None) -> dict:
     """Write a skinned, animated GLB (see the module docstring for the layout and conventions).
 
     Parameters
@@ -421,6 +431,10 @@ def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_la
         (N,) take frame numbers (key times are ``(frame − frame₀) / fps``; None: 0 … N−1).
     spec : dict, optional
         Skeleton spec (None: packaged).
+    part : dict, optional
+        This file's place in a take split into parts (``index`` from 1, ``of``, ``frames``
+        [first, last], ``time_offset_s``): stored as ``asset.extras.hullcap.part`` and in the
+        scene's name (None: a whole take, nothing added).
 
     Returns
     -------
@@ -469,6 +483,10 @@ def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_la
                                   "(glTF y up): (x, y, z) -> (x, z, -y)",
         "fps": float(fps), "frames": [int(x) if float(x).is_integer() else float(x) for x in fr],
         "segments": seg_names, "morph_targets": n_targets, "notes": notes}}
+    if part is not None:
+        gl.asset.extras["hullcap"]["part"] = dict(part)
+        gl.scenes[0].name = (f"{name} frames {part['frames'][0]}-{part['frames'][1]} "
+                             f"(part {part['index']} of {part['of']})")
     gl.buffers = [g.Buffer(byteLength=len(w.blob))]
     gl.set_binary_blob(bytes(w.blob))
     with atomic_path(path) as tmp:
@@ -499,13 +517,17 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
         The animation rate, frames per second (None: the ``fps`` of the take recorded in
         ``run.json``, else 30; ``run.json``'s own ``fps`` is the tracking speed, not this).
     max_morph_values : int
-        The surfaces are written as morph targets only when frames × vertices is at most this
-        (see the module docstring).
+        The most morph values (frames × vertices) one file holds: a longer take with surfaces is
+        split into consecutive parts of ``max_morph_values // V`` frames (at least one), written
+        to ``out`` and :func:`part_paths` beside it, with a HullcapWarning (see the module
+        docstring). Stale parts of an earlier, longer export beside ``out`` are removed.
 
     Returns
     -------
     dict
-        The info of :func:`write_animation_glb`.
+        The info of :func:`write_animation_glb` for the first file, with ``morph_targets`` the
+        total over the files, ``paths`` every file written (in frame order) and ``parts`` each
+        file's own info.
 
     References
     ----------
@@ -555,8 +577,71 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
             raise HullcapError(f"weights={weights!r}: expected 'auto', 'rigid' or an array")
     else:
         W = np.asarray(weights, dtype=np.float64)
-    info = write_animation_glb(rf.glb_path if out is None else out, tpl.vertices, tpl.faces,
-                               tpl.vertex_labels, tpl.points, T, W, fps, surfaces, frames=frames,
-                               max_morph_values=max_morph_values)
+    info = _write_glb_parts(Path(rf.glb_path if out is None else out), tpl, T, W, fps, surfaces, frames,
+                            max_morph_values)
     info["notes"] = notes + info["notes"]
     return info
+
+
+def _write_glb_parts(out: Path, tpl, T: np.ndarray, W, fps: float, surfaces, frames: np.ndarray,
+                     max_morph_values: int) -> dict:
+    """``out`` and, when the surfaces exceed ``max_morph_values``, its parts (see
+    :func:`write_run_glb`); the info dict that function returns."""
+    chunks = _frame_chunks(len(frames), len(tpl.vertices), max_morph_values) if surfaces is not None \
+        else [slice(0, len(frames))]
+    paths = part_paths(out, len(chunks))
+    V = len(tpl.vertices)
+    if surfaces is not None and len(frames) * V > max_morph_values:
+        one = " (one frame alone exceeds it: each file holds one)" if V > max_morph_values else ""
+        warnings.warn(f"{out}: {len(frames)} frames x {V} vertices of surfaces exceed "
+                      f"max_morph_values={max_morph_values} for one file; written as {len(chunks)} glTF "
+                      f"files of at most {chunks[0].stop} frames each ({paths[0].name} ... "
+                      f"{paths[-1].name}){one}", HullcapWarning, stacklevel=2)
+    parts = []
+    for i, (sl, path) in enumerate(zip(chunks, paths)):
+        part = None if len(chunks) == 1 else {
+            "index": i + 1, "of": len(chunks), "frames": [int(frames[sl][0]), int(frames[sl][-1])],
+            "time_offset_s": float((frames[sl][0] - frames[0]) / fps), "files": [p.name for p in paths]}
+        parts.append(write_animation_glb(path, tpl.vertices, tpl.faces, tpl.vertex_labels, tpl.points,
+                                         T[sl], W, fps, None if surfaces is None else surfaces[sl],
+                                         frames=frames[sl], max_morph_values=max(max_morph_values, V), part=part))
+    _remove_stale_parts(out, len(chunks))
+    info = dict(parts[0])
+    info["notes"] = list(info["notes"])
+    if len(parts) > 1:
+        info.update(frames=len(frames), morph_targets=sum(p["morph_targets"] for p in parts),
+                    paths=[p["path"] for p in parts], parts=parts)
+        info["notes"].append(f"surfaces split into {len(parts)} files: " + ", ".join(p.name for p in paths))
+    else:
+        info.update(paths=[info["path"]], parts=[parts[0]])
+    return info
+
+
+def _frame_chunks(n_frames: int, n_vertices: int, max_morph_values: int) -> list[slice]:
+    """Consecutive frame slices of at most ``max_morph_values // n_vertices`` frames (at least
+    one frame each): the parts whose morph targets each fit one file's budget."""
+    if max_morph_values < 1:
+        raise HullcapError(f"max_morph_values={max_morph_values}: must be a positive number of values")
+    per = max(1, max_morph_values // max(1, n_vertices))
+    return [slice(a, min(a + per, n_frames)) for a in range(0, n_frames, per)] or [slice(0, 0)]
+
+
+def part_paths(out, n: int) -> list[Path]:
+    """The ``n`` files of a take split into parts: ``out`` itself first, then
+    ``<stem>_part2<suffix>`` … ``<stem>_part<n><suffix>`` beside it."""
+    out = Path(out)
+    return [out] + [out.with_name(f"{out.stem}_part{k}{out.suffix}") for k in range(2, n + 1)]
+
+
+def _remove_stale_parts(out: Path, n: int) -> None:
+    """Delete ``<stem>_part<k><suffix>`` beside ``out`` for k > n: parts an earlier export of a
+    longer take left, which would otherwise read as part of this one."""
+    import re
+
+    pat = re.compile(rf"{re.escape(out.stem)}_part(\d+){re.escape(out.suffix)}")
+    if not out.parent.is_dir():
+        return
+    for p in out.parent.iterdir():
+        mm = pat.fullmatch(p.name)
+        if mm and int(mm.group(1)) > n and p.is_file():
+            p.unlink()

@@ -56,7 +56,8 @@ def export_run(run_dir, *, tables: bool = True, glb: bool = True, trc: bool = Tr
             add(path)
     if glb:
         info = write_run_glb(run_dir, weights=weights, max_morph_values=max_morph_values or DEFAULT_MAX_MORPH_VALUES)
-        add(info["path"])
+        for path in info["paths"]:  # animation.glb, then its parts when the take was split
+            add(path)
         notes = list(info["notes"])
     return {"paths": paths, "notes": notes}
 
