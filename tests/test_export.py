@@ -25,7 +25,8 @@ from hullcap.export import (
     write_metrics_csv,
     write_run_tables,
 )
-from hullcap.export.gltf import top_weights, write_animation_glb, write_run_glb
+from hullcap.export.gltf import top_weights, write_animation_glb
+from hullcap.export.gltf_run import write_run_glb
 from hullcap.skeleton_spec import load_spec, point_names, segment_names
 
 REPO = Path(__file__).resolve().parents[1]

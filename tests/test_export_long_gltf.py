@@ -17,7 +17,8 @@ import pytest
 
 from cli_helpers import run_cli
 from hullcap.errors import HullcapWarning
-from hullcap.export.gltf import DEFAULT_MAX_MORPH_VALUES, write_animation_glb, write_run_glb
+from hullcap.export.gltf import DEFAULT_MAX_MORPH_VALUES, write_animation_glb
+from hullcap.export.gltf_run import write_run_glb
 from test_export import Glb, _run_validator, _to_hullcap
 
 FPS = 30.0

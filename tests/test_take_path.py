@@ -95,7 +95,7 @@ def test_take_gone_warns_naming_the_path(made, monkeypatch, tmp_path, capsys):
     path, reason = RunFolder(run).take_path()
     assert path is None and "'take'" in reason and str(root / "take") in reason
 
-    from hullcap.export.gltf import write_run_glb
+    from hullcap.export.gltf_run import write_run_glb
     from hullcap.metrics import evaluate_run
     from hullcap.report.rundata import load_run, open_report_take
     from hullcap.viewer import open_run_take

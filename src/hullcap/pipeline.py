@@ -81,7 +81,7 @@ def run_take(take, out, *, frames: str | None = None, config: dict | str | Path 
 def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOptions, init, *, frames, hulls,
                 progress: bool) -> dict:
     """:func:`run_take`'s stages, once its folder is checked and locked."""
-    from .export.gltf import write_run_glb
+    from .export.gltf_run import write_run_glb
     from .export.markers import write_run_markers
     from .export.tables import write_run_tables
     from .metrics import evaluate_run

@@ -5,7 +5,8 @@ marker trajectories for biomechanics tools (:mod:`.markers`: TRC, C3D); :func:`e
 The BVH writer is :mod:`hullcap.export_bvh`; the HTML report is :mod:`hullcap.report`.
 """
 
-from .gltf import SEGMENT_COLORS, top_weights, write_animation_glb, write_run_glb
+from .gltf import SEGMENT_COLORS, top_weights, write_animation_glb
+from .gltf_run import write_run_glb
 from .markers import write_c3d, write_run_markers, write_trc
 from .run import export_run
 from .tables import (

@@ -12,7 +12,7 @@ def export_run(run_dir, *, tables: bool = True, glb: bool = True, trc: bool = Tr
     """Write the exports of a run folder: ``joints.csv`` and ``metrics.csv``
     (:func:`~hullcap.export.tables.write_run_tables`), ``joints.trc`` and ``joints.c3d``
     (:func:`~hullcap.export.markers.write_run_markers`), then ``animation.glb``
-    (:func:`~hullcap.export.gltf.write_run_glb`). The marker files need ``joints.npz``: when
+    (:func:`~hullcap.export.gltf_run.write_run_glb`). The marker files need ``joints.npz``: when
     they are asked for and it is missing, nothing is written.
 
     Parameters
@@ -34,7 +34,8 @@ def export_run(run_dir, *, tables: bool = True, glb: bool = True, trc: bool = Tr
     dict
         ``paths``: the files written, in order; ``notes``: the glTF writer's notes.
     """
-    from .gltf import DEFAULT_MAX_MORPH_VALUES, write_run_glb
+    from .gltf import DEFAULT_MAX_MORPH_VALUES
+    from .gltf_run import write_run_glb
     from .markers import write_run_markers
     from .tables import write_run_tables
 
