@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from conftest import SHARED_DATA
 from test_fuzz import FUZZ, _json_values, _ops, _seed_files, _small_clip, _tiny_take, mutate, mutations, outcome
 
 from hullcap.bvh import MAX_DEPTH, format_bvh, parse_bvh, read_bvh
@@ -106,6 +107,7 @@ _DEEP = {  # format's file name -> text nested n levels deep in the field a read
     "intri.yml": lambda n: "%YAML:1.0\n---\nnames: " + "[" * n + '"a"' + "]" * n + "\n",
     "P.xml": lambda n: "<camera>" + "<a>" * n + "1 " * 12 + "</a>" * n + "</camera>\n",
     "cam.toml": lambda n: "a = " + "{b = " * n + "1" + "}" * n + "\n",
+    "Calib.qca.txt": lambda n: "<calibration><cameras>" + "<camera>" * n + "</camera>" * n + "</cameras></calibration>\n",
 }
 
 
@@ -125,10 +127,24 @@ def test_calibration_deep_nesting(name, tmp_path):
     check()
 
 
-@pytest.mark.parametrize("name", ["cameras.json", "Calib.toml", "cv.yml", "cv.xml", "P.xml"])
+QCA_SAMPLE = SHARED_DATA / "calibration-samples/pose2sim_session_2024/Calib.qca.txt"
+
+
+def _seed_qca(tmp_path: Path) -> bytes:
+    """A Qualisys export beside the other seeds (the shared sample; skipped where it is absent)."""
+    if not QCA_SAMPLE.is_file():
+        pytest.skip("calibration samples not present")
+    raw = QCA_SAMPLE.read_bytes()
+    (tmp_path / "Calib.qca.txt").write_bytes(raw)
+    return raw
+
+
+@pytest.mark.parametrize("name", ["cameras.json", "Calib.toml", "cv.yml", "cv.xml", "P.xml", "Calib.qca.txt"])
 def test_calibration_file_too_large(name, tmp_path):
     """A file over the size limit is refused before parsing (a sparse file: no disk is spent)."""
     _seed_files(tmp_path)
+    if name == "Calib.qca.txt":
+        _seed_qca(tmp_path)
     p = tmp_path / name
     with open(p, "r+b") as fh:
         fh.truncate(MAX_CALIBRATION_BYTES + 1)
@@ -140,7 +156,8 @@ def test_every_format_through_load_cameras_mutated(tmp_path):
     """The mutation fuzzer of test_fuzz, through format detection and load_cameras (a mutation
     may make a file look like another format)."""
     seeds = _seed_files(tmp_path)
-    names = ["cameras.json", "Calib.toml", "cv.xml", "cv.yml", "P.xml"]
+    seeds["Calib.qca.txt"] = _seed_qca(tmp_path)
+    names = ["cameras.json", "Calib.toml", "cv.xml", "cv.yml", "P.xml", "Calib.qca.txt"]
 
     @QUICK
     @given(name=st.sampled_from(names), ops=mutations)

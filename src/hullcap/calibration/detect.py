@@ -13,6 +13,7 @@ from .checks import existing_path, image_size_param, read_head
 from .easymocap import read_easymocap
 from .hullcap_json import read_cameras_json
 from .opencv import read_opencv_storage, read_utrecht_folder
+from .qualisys import is_qca, read_qualisys
 from .pmatrix import read_projection_folder, read_projection_xml
 from .toml import read_calib_toml
 
@@ -27,6 +28,9 @@ def _resolve(path) -> tuple[str, Path]:
             return "easymocap", p
         if any(p.glob("cam*/config.xml")):
             return "utrecht-folder", p
+        qcas = sorted(p.glob("*.qca.txt"))
+        if len(qcas) == 1:
+            return "qualisys", qcas[0]
         tomls = sorted(p.glob("*.toml"))
         if len(tomls) == 1:
             return "calib-toml", tomls[0]
@@ -36,12 +40,15 @@ def _resolve(path) -> tuple[str, Path]:
         if (p / "calibration").is_dir():
             return _resolve(p / "calibration")
         raise CalibrationError(f"{p}: no calibration layout recognised in this folder "
-                               "(cameras.json, intri.yml+extri.yml, camN/config.xml, one *.toml, *.xml P matrices)")
+                               "(cameras.json, intri.yml+extri.yml, camN/config.xml, one *.qca.txt, one *.toml, "
+                               "*.xml P matrices)")
     sfx = p.suffix.lower()
     if sfx == ".json":
         return "cameras-json", p
     if sfx == ".toml":
         return "calib-toml", p
+    if sfx in (".xml", ".txt") and is_qca(read_head(p)):
+        return "qualisys", p
     if sfx in (".xml", ".yml", ".yaml"):
         head = read_head(p)
         if p.name in ("intri.yml", "extri.yml") or re.search(r"^names\s*:|<names>", head, re.M):
@@ -55,11 +62,12 @@ def _resolve(path) -> tuple[str, Path]:
 
 def detect_format(path) -> str:
     """Which reader fits ``path``: one of ``"cameras-json"``, ``"projection-xml"``,
-    ``"projection-folder"``, ``"opencv"``, ``"utrecht-folder"``, ``"easymocap"``, ``"calib-toml"``.
+    ``"projection-folder"``, ``"opencv"``, ``"utrecht-folder"``, ``"easymocap"``, ``"calib-toml"``, ``"qualisys"``.
 
     Folders: ``cameras.json`` inside, ``intri.yml`` + ``extri.yml``, ``camN/config.xml``, a single
-    ``*.toml``, ``*.xml`` files holding ``<camera>`` P matrices, or a ``calibration/`` sub-folder
-    holding one of these. Files: by extension, then by content for XML/YAML.
+    ``*.qca.txt``, a single ``*.toml``, ``*.xml`` files holding ``<camera>`` P matrices, or a ``calibration/`` sub-folder
+    holding one of these. Files: by extension, then by content for XML/YAML
+    (``.txt``/``.xml`` holding ``<calibration><cameras>`` is a Qualisys export).
     """
     return _resolve(path)[0]
 
@@ -72,6 +80,7 @@ _READERS = {
     "utrecht-folder": read_utrecht_folder,
     "easymocap": read_easymocap,
     "calib-toml": read_calib_toml,
+    "qualisys": read_qualisys,
 }
 
 

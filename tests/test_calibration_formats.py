@@ -1,0 +1,108 @@
+"""Readers of other tools' calibration files, checked against the same rig in another format.
+
+Qualisys ``.qca.txt`` against Pose2Sim's own TOML conversion of it (the same numbers: tight
+tolerances) and against an independent calibration of the same rig in the same world frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hullcap.calibration import detect_format, load_cameras, read_calib_toml
+from hullcap.errors import CalibrationError
+from hullcap.rigcheck import rig_problems
+
+QCA_PAIRS = [("pose2sim_session_2024/Calib.qca.txt", "pose2sim_session_2024/Calib_qualisys.toml"),
+             ("pose2sim_batch_2024/Calib.qca.txt", "pose2sim_batch_2024/Calib.toml")]
+
+
+def _centre(c) -> np.ndarray:
+    return -c.R.T @ c.t
+
+
+def _angle_deg(Ra, Rb) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1) / 2, -1, 1))))
+
+
+@pytest.fixture
+def samples(shared_data):
+    return shared_data / "calibration-samples"
+
+
+@pytest.mark.parametrize("qca,toml", QCA_PAIRS)
+def test_qualisys_matches_pose2sim_conversion(samples, qca, toml):
+    """K, R, t and image size of every camera equal Pose2Sim's conversion (K exact to 1e-9 px,
+    R to 1e-12, t and centres to 1e-12 m: the same arithmetic in another order)."""
+    assert detect_format(samples / qca) == "qualisys"
+    ours, ref = load_cameras(samples / qca), read_calib_toml(samples / toml)
+    assert [c.name for c in ours] == [c.name for c in ref]
+    for a, b in zip(ours, ref):
+        assert (a.width, a.height) == (b.width, b.height) == (1088, 1920)
+        np.testing.assert_allclose(a.K, b.K, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(a.R, b.R, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(a.t, b.t, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(_centre(a), _centre(b), atol=1e-12, rtol=0)
+    assert not any(p.error for p in rig_problems(ours))
+
+
+def test_qualisys_folder_is_detected(samples):
+    assert detect_format(samples / "pose2sim_session_2024") in ("qualisys", "calib-toml")
+    assert detect_format(samples / "pose2sim_singleperson_2025" / "Calib.qca.txt") == "qualisys"
+
+
+def test_qualisys_agrees_with_an_independent_calibration(samples):
+    """The board + scene calibration of the same rig and world (README: 5-14 cm, 0.9-2.7 degrees
+    apart): the world axes, the mm->m scale and the camera axes all hold, not only Pose2Sim's copy."""
+    d = samples / "pose2sim_singleperson_2025"
+    ours, ref = load_cameras(d / "Calib.qca.txt"), read_calib_toml(d / "Calib_scene.toml")
+    assert len(ours) == len(ref) == 4
+    for a, b in zip(ours, ref):
+        assert np.linalg.norm(_centre(a) - _centre(b)) < 0.2
+        assert _angle_deg(a.R, b.R) < 4.0
+        assert (a.width, a.height) == (b.width, b.height)
+
+
+def _qca(tmp_path, camera: str):
+    p = tmp_path / "bad.qca.txt"
+    p.write_text(f"<?xml version='1.0'?>\n<calibration><cameras>{camera}</cameras></calibration>\n")
+    return p
+
+
+GOOD_CAM = ('<camera serial="c1" model="none"><fov_video left="0" right="639" top="0" bottom="479"/>'
+            '<transform x="0" y="-3000" z="1000" r11="1" r12="0" r13="0" r21="0" r22="0" r23="-1" '
+            'r31="0" r32="1" r33="0"/><intrinsic focalLengthU="32000" focalLengthV="32000" '
+            'centerPointU="20480" centerPointV="15360"/></camera>')
+
+
+def test_qualisys_synthetic_camera(tmp_path):
+    (c,) = load_cameras(_qca(tmp_path, GOOD_CAM))
+    assert (c.width, c.height) == (640, 480)
+    np.testing.assert_allclose(c.K, [[500, 0, 320], [0, 500, 240], [0, 0, 1]])
+    np.testing.assert_allclose(_centre(c), [0, -3, 1], atol=1e-12)
+
+
+@pytest.mark.parametrize("edit,words", [
+    (lambda s: s.replace(' r11="1"', ' r11="2"'), "not a rotation"),
+    (lambda s: s.replace(' x="0"', ' x="abc"'), "x> is not numeric"),
+    (lambda s: s.replace(' x="0"', ' x="nan"'), "non-finite"),
+    (lambda s: s.replace('<fov_video left="0" right="639" top="0" bottom="479"/>', ""), "missing <fov_video>"),
+    (lambda s: s.replace(' focalLengthU="32000"', ""), "lacks focalLengthU"),
+    (lambda s: s.replace('right="639"', 'right="-5"'), "not positive"),
+    (lambda s: s.replace('model="none"', 'model="Miqus M3"'), "no video cameras"),
+    (lambda s: s + s, "appears twice"),
+    (lambda s: s[:40], "malformed Qualisys XML"),
+])
+def test_qualisys_bad_files(tmp_path, edit, words):
+    p = _qca(tmp_path, edit(GOOD_CAM))
+    with pytest.raises(CalibrationError, match=words) as exc:
+        load_cameras(p)
+    assert str(p) in str(exc.value)
+
+
+def test_qualisys_entities_refused(tmp_path):
+    p = tmp_path / "x.qca.txt"
+    p.write_text('<?xml version="1.0"?><!DOCTYPE l [<!ENTITY a "aaaa">]><calibration><cameras>'
+                 '<camera>&a;</camera></cameras></calibration>')
+    with pytest.raises(CalibrationError, match="DOCTYPE"):
+        load_cameras(p)
