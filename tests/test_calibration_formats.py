@@ -11,7 +11,7 @@ import pytest
 
 from hullcap.calibration import detect_format, load_cameras, read_calib_toml
 from hullcap.errors import CalibrationError
-from hullcap.rigcheck import rig_problems
+from hullcap.rigcheck import rig_problems, rig_size
 
 QCA_PAIRS = [("pose2sim_session_2024/Calib.qca.txt", "pose2sim_session_2024/Calib_qualisys.toml"),
              ("pose2sim_batch_2024/Calib.qca.txt", "pose2sim_batch_2024/Calib.toml")]
@@ -106,3 +106,61 @@ def test_qualisys_entities_refused(tmp_path):
                  '<camera>&a;</camera></cameras></calibration>')
     with pytest.raises(CalibrationError, match="DOCTYPE"):
         load_cameras(p)
+
+
+# ------------------------------------------------------------------------- units (anipose / FreeMoCap mm)
+MM_TOMLS = ["aniposelib/calib_12cam-allen-mouse_calibration.toml", "aniposelib/calib_7cam-allen-mouse_calibration.toml",
+            "aniposelib/calib_motobs_7cam.toml", "freemocap/freemocap_test_data_camera_calibration.toml"]
+
+
+@pytest.mark.parametrize("name", MM_TOMLS)
+def test_millimetre_toml_refused_without_units(samples, name):
+    with pytest.raises(CalibrationError, match=r'millimetres.*units="mm".*--units mm') as exc:
+        load_cameras(samples / name)
+    assert str(samples / name) in str(exc.value)
+
+
+@pytest.mark.parametrize("name", MM_TOMLS)
+def test_millimetre_toml_with_units_mm(samples, name):
+    """units="mm": t / 1000, so the rig passes the rig check with centres metres apart."""
+    raw = load_cameras(samples / name, units="m")
+    cams = load_cameras(samples / name, units="mm")
+    assert not any(p.error for p in rig_problems(cams))
+    assert 0.3 < rig_size(cams) < 10
+    for a, b in zip(raw, cams):
+        np.testing.assert_allclose(b.t, a.t / 1000, rtol=1e-12)
+        np.testing.assert_allclose(b.R, a.R)
+        np.testing.assert_allclose(b.K, a.K)
+    cm = load_cameras(samples / name, units="cm")
+    np.testing.assert_allclose(cm[0].t, raw[0].t / 100, rtol=1e-12)
+
+
+def test_metre_toml_loads_without_units(samples):
+    cams = load_cameras(samples / "pose2sim_session_2024/Calib_qualisys.toml")
+    assert 0.3 < rig_size(cams) < 50
+
+
+def test_units_option_checked(samples, tmp_path):
+    with pytest.raises(CalibrationError, match="units='km' is not one of m, cm, mm"):
+        load_cameras(samples / MM_TOMLS[0], units="km")
+    with pytest.raises(CalibrationError, match="units do not apply to the qualisys format"):
+        load_cameras(samples / QCA_PAIRS[0][0], units="mm")
+
+
+def test_synth_rig_units_cli(samples, tmp_path, capsys):
+    """``hullcap synth --rig FILE``: a mm TOML is refused naming --units mm; the flag is accepted."""
+    from cli_helpers import assert_error, digest, run_cli
+    from hullcap.demo import demo_clip_path
+
+    rig = samples / MM_TOMLS[-1]
+    before = digest(rig)
+    rc, err = run_cli(capsys, "synth", "--motion", demo_clip_path(), "--frames", "0:2", "--rig", rig,
+                      "--out", tmp_path / "take")
+    assert_error(rc, err, "synth", str(rig), "millimetres", "--units mm")
+    assert not (tmp_path / "take").exists()
+    rc, err = run_cli(capsys, "synth", "--motion", demo_clip_path(), "--frames", "0:2", "--rig", rig,
+                      "--units", "mm", "--out", tmp_path / "take")
+    # the calibration is taken; FreeMoCap's world is camera 0's frame, so the walk leaves its views
+    assert "millimetres" not in err and "Traceback" not in err, err
+    assert rc == 0 or "leaves the views of the rig" in err, err
+    assert digest(rig) == before

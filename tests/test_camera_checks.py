@@ -243,7 +243,8 @@ def _loadable_samples(root: Path) -> dict[str, list[Camera]]:
     for p in sorted(root.glob("*/*")):
         if p.suffix in (".md", ".txt"):
             continue
-        for kw in ({}, {"image_size": (1920, 1080)}):  # EasyMocap files carry no image size
+        # EasyMocap files carry no image size; mm TOML rigs are refused unless their unit is given
+        for kw in ({}, {"image_size": (1920, 1080)}, {"units": "m"}):
             try:
                 out[str(p.relative_to(root))] = load_cameras(p, **kw)
                 break

@@ -240,6 +240,22 @@ def _unit_hint(size: float) -> str:
     return f"is the calibration in {unit}? divide every camera's t by {f}"
 
 
+def rig_size(cams: Sequence[Camera]) -> float:
+    """The median distance between the cameras' centres, in the cameras' unit (0 for one camera)."""
+    centres = np.stack([c.center for c in cams])
+    D = np.linalg.norm(centres[:, None] - centres[None], axis=2)
+    return float(np.median(D[np.triu_indices(len(cams), 1)])) if len(cams) > 1 else 0.0
+
+
+def unit_guess(cams: Sequence[Camera]) -> str | None:
+    """``"mm"`` or ``"cm"`` when the rig is too large to be in metres (the unit that brings it into
+    :data:`RIG_SIZE`), else None."""
+    size = rig_size(cams)
+    if size <= RIG_SIZE[1]:
+        return None
+    return "mm" if size / 1000 >= RIG_SIZE[0] else "cm"
+
+
 def _axes_point(cams: Sequence[Camera]) -> np.ndarray | None:
     """(3,) the point nearest all optical axes (least squares, reweighted against one wild axis),
     or None when the axes are (nearly) parallel."""

@@ -221,13 +221,13 @@ def outside_views(cameras: list[Camera], vertices: np.ndarray, stride: int = 7) 
     return out
 
 
-def _take_cameras(rig: str, points: np.ndarray, verts: np.ndarray) -> list[Camera]:
+def _take_cameras(rig: str, points: np.ndarray, verts: np.ndarray, units: str | None = None) -> list[Camera]:
     """The take's exact cameras: a built-in rig (:data:`RIGS`) around the clip's capture area,
-    or the calibration file ``rig``."""
+    or the calibration file ``rig`` (its translations in ``units``, see :func:`load_cameras`)."""
     from .calibration import load_cameras
 
     if rig not in RIGS:
-        return load_cameras(rig)
+        return load_cameras(rig, units=units)
     root_xy = points[:, 0, :2]
     center = 0.5 * (root_xy.min(0) + root_xy.max(0))
     # the capture area holds every vertex of every frame, with a margin
@@ -272,7 +272,7 @@ def _write_groundtruth(gt: Path, body, verts: np.ndarray, points: np.ndarray, tr
 def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None, int | None] = (1, None),
                fps: float | None = 30.0, rig: str = "ring8", shape: dict | None = None, noise: Noise | None = None,
                seed: int = 0, images: bool = False, name_map: dict | None = None,
-               overwrite: bool = False, progress: bool = False) -> SynthResult:
+               overwrite: bool = False, progress: bool = False, units: str | None = None) -> SynthResult:
     """Render a synthetic take into ``out`` (see docs/take-format.md).
 
     A take already in ``out`` is replaced only with ``overwrite``, and only once the new one is
@@ -306,6 +306,9 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
         Replace a take already in ``out``.
     progress : bool
         Show a progress bar.
+    units : {"m", "mm", "cm"}, optional
+        The unit of a calibration file's translations (``load_cameras(units=)``); None: the
+        format's own, and a TOML rig metres can not explain is refused with a units hint.
 
     Returns
     -------
@@ -326,7 +329,7 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
     body, verts, points, src = pose_clip(motion, frames, fps, shape, name_map)
     n_frames = verts.shape[0]
 
-    cameras = _take_cameras(rig, points, verts)
+    cameras = _take_cameras(rig, points, verts, units)
     outside = outside_views(cameras, verts)
     if outside:
         msg = "; ".join(f"{c}: {len(fs)} frames (first {fs[0]})" for c, fs in outside.items())

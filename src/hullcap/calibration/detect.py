@@ -84,13 +84,55 @@ _READERS = {
 }
 
 
-def load_cameras(path, **kw) -> list[Camera]:
+#: Metres per unit of the ``units`` option of :func:`load_cameras`.
+UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
+#: Formats whose unit the reader already sets through ``unit_scale`` (metres per file unit).
+_UNIT_SCALE_FORMATS = ("opencv", "utrecht-folder")
+#: Formats whose unit the format itself fixes (the reader converts).
+_FIXED_UNIT_FORMATS = {"qualisys": "millimetres, converted by the reader"}
+
+
+def _units_option(p, fmt: str, units, kw: dict) -> float | None:
+    """The metres per file unit that ``units`` asks for (None: not given), checked against the format."""
+    if units is None:
+        return None
+    if units not in UNITS:
+        raise CalibrationError(f"{p}: units={units!r} is not one of {', '.join(UNITS)}")
+    if fmt in _FIXED_UNIT_FORMATS:
+        raise CalibrationError(f"{p}: units do not apply to the {fmt} format (always {_FIXED_UNIT_FORMATS[fmt]})")
+    if fmt in _UNIT_SCALE_FORMATS:
+        if "unit_scale" in kw:
+            raise CalibrationError(f"{p}: give units or unit_scale, not both")
+        kw["unit_scale"] = UNITS[units]
+        return None
+    return UNITS[units]
+
+
+def _check_units(p, fmt: str, cams: list[Camera]) -> None:
+    """Refuse a TOML rig too large to be in metres (anipose and FreeMoCap write millimetres)."""
+    from ..rigcheck import RIG_SIZE, rig_size, unit_guess
+
+    guess = unit_guess(cams) if fmt == "calib-toml" else None
+    if guess:
+        unit = {"mm": "millimetres", "cm": "centimetres"}[guess]
+        raise CalibrationError(
+            f"{p}: the {len(cams)} cameras are {rig_size(cams):,.0f} m apart read as metres (the median distance "
+            f"between their centres; a capture rig spans {RIG_SIZE[0]:g}-{RIG_SIZE[1]:g} m): is the calibration in "
+            f"{unit}? (anipose and FreeMoCap write mm) load it with units=\"{guess}\" (hullcap synth: --units {guess})")
+
+
+def load_cameras(path, units: str | None = None, **kw) -> list[Camera]:
     """Read cameras from any supported file or folder, picking the reader by :func:`detect_format`.
 
     Parameters
     ----------
     path : str or Path
         A calibration file or folder of any supported format.
+    units : {"m", "mm", "cm"}, optional
+        The unit of the file's translations: the cameras' t is converted to metres (OpenCV
+        FileStorage: sets ``unit_scale``; Qualisys, always in mm: refused). None: the format's
+        own unit, and a Pose2Sim/anipose TOML whose rig is too large for metres is refused with
+        the unit to give.
     **kw
         Go to that reader (e.g. ``image_size=(w, h)`` pixels, ``unit_scale``, ``world_flip``,
         ``world``); ones set to None are dropped. For a single projection XML ``image_size`` is
@@ -104,10 +146,12 @@ def load_cameras(path, **kw) -> list[Camera]:
     Raises
     ------
     CalibrationError
-        An unknown format, or a keyword the reader does not take.
+        An unknown format, a keyword the reader does not take, or (``units`` None) a TOML rig
+        in millimetres or centimetres.
     """
     fmt, p = _resolve(path)
     kw = {k: v for k, v in kw.items() if v is not None}
+    scale = _units_option(p, fmt, units, kw)
     if fmt == "projection-xml" and "image_size" in kw:
         kw["width"], kw["height"] = image_size_param(p, kw.pop("image_size"))
     reader = _READERS[fmt]
@@ -115,4 +159,8 @@ def load_cameras(path, **kw) -> list[Camera]:
     bad = sorted(k for k in kw if k not in params or k == "path")
     if bad:
         raise CalibrationError(f"{p}: option(s) {', '.join(bad)} do not apply to the {fmt} format")
-    return reader(p, **kw)
+    cams = reader(p, **kw)
+    if scale is not None:
+        return [c.copy(t=c.t * scale) for c in cams]
+    _check_units(p, fmt, cams)
+    return cams

@@ -15,6 +15,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", default="1:", help="clip frames START:STOP at the clip's rate, STOP excluded (default 1:, skipping the T-pose)")
     p.add_argument("--fps", type=rules.positive_float, default=30.0, help="take frame rate; the clip is resampled (default 30)")
     p.add_argument("--rig", default="ring8", help=f"camera rig: {', '.join(RIGS)} or a calibration file")
+    p.add_argument("--units", choices=("m", "mm", "cm"), default=None,
+                   help="unit of the --rig calibration file's translations (anipose/FreeMoCap TOML: mm)")
     p.add_argument("--out", required=True, help="take folder to write")
     p.add_argument("--shape", action="append", help="body sliders, e.g. gender=0.2,weight=0.7,muscle=0.5,height=0.3 (0..1)")
     p.add_argument("--noise", action="append", help="erode=N, dilate=N, blobs=N, holes=N, missing=CAM:FRAC, calib=DEG:MM")
@@ -30,6 +32,6 @@ def main(args: argparse.Namespace) -> int:
     s = parse_frames(args.frames)
     res = synthesize(args.motion, args.out, frames=(s.start, s.stop), fps=args.fps, rig=args.rig,
                      shape=parse_shape(args.shape), noise=Noise.parse(args.noise), seed=args.seed,
-                     overwrite=args.overwrite, progress=True)
+                     overwrite=args.overwrite, progress=True, units=args.units)
     print(f"wrote {res.out}: {res.frames} frames x {len(res.cameras)} cameras in {res.seconds:.1f} s")
     return 0
