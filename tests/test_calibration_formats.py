@@ -164,3 +164,49 @@ def test_synth_rig_units_cli(samples, tmp_path, capsys):
     assert "millimetres" not in err and "Traceback" not in err, err
     assert rc == 0 or "leaves the views of the rig" in err, err
     assert digest(rig) == before
+
+
+# ------------------------------------------------------------------------------------- Caliscope
+CALISCOPE = ["caliscope/tests_sessions_4_cam_recording_camera_array.toml",
+             "caliscope/tests_sessions_4_cam_recording_config.toml"]
+
+
+def test_caliscope_files_load_into_a_plausible_rig(samples):
+    """Both layouts of the same session: the same 4 cameras, metres, passing the rig check.
+    (The anipose export in the folder is another rig, of fisheye cameras.)"""
+    a, b = (load_cameras(samples / n) for n in CALISCOPE)
+    assert [detect_format(samples / n) for n in CALISCOPE] == ["caliscope"] * 2
+    assert [c.name for c in a] == [c.name for c in b] == ["cam_0", "cam_1", "cam_2", "cam_3"]
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x.P, y.P, atol=1e-9)
+        assert (x.width, x.height) == (1280, 720)
+    assert not rig_problems(a)
+    assert 0.3 < rig_size(a) < 5
+
+
+def _caliscope(tmp_path, body: str):
+    p = tmp_path / "camera_array.toml"
+    p.write_text(body)
+    return p
+
+
+CAM = ('[cameras.{i}]\ncam_id = {i}\nignore = {ign}\nsize = [640, 480]\n'
+       'matrix = [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]\n'
+       'distortions = [0.0, 0.0, 0.0, 0.0, 0.0]\n{ext}\n')
+EXT = 'rotation = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\ntranslation = [{x}, 0.0, 2.0]'
+
+
+def test_caliscope_ignore_and_errors(tmp_path):
+    two = CAM.format(i=0, ign="false", ext=EXT.format(x=0.0)) + CAM.format(i=1, ign="true", ext="")
+    assert [c.name for c in load_cameras(_caliscope(tmp_path, two))] == ["cam_0"]
+    p = _caliscope(tmp_path, CAM.format(i=0, ign="false", ext=""))
+    with pytest.raises(CalibrationError, match=r"camera 'cam_0': has no extrinsics.*ignore = true"):
+        load_cameras(p)
+    p = _caliscope(tmp_path, CAM.format(i=0, ign="true", ext=EXT.format(x=0.0)))
+    with pytest.raises(CalibrationError, match="every camera is marked ignore = true"):
+        load_cameras(p)
+    bad = CAM.format(i=0, ign="false", ext=EXT.format(x=0.0)).replace("[1.0, 0.0, 0.0], [0.0, 1.0", "[1.0, 0.0, 0.0], [0.0, -1.0")
+    with pytest.raises(CalibrationError, match="rotation is not a rotation"):
+        load_cameras(_caliscope(tmp_path, bad))
+    with pytest.raises(CalibrationError, match="malformed TOML"):
+        load_cameras(_caliscope(tmp_path, "cam_id = 0\n[cameras.0\n"))

@@ -157,7 +157,9 @@ def test_every_format_through_load_cameras_mutated(tmp_path):
     may make a file look like another format)."""
     seeds = _seed_files(tmp_path)
     seeds["Calib.qca.txt"] = _seed_qca(tmp_path)
-    names = ["cameras.json", "Calib.toml", "cv.xml", "cv.yml", "P.xml", "Calib.qca.txt"]
+    seeds["camera_array.toml"] = (SHARED_DATA / "calibration-samples/caliscope"
+                                  / "tests_sessions_4_cam_recording_camera_array.toml").read_bytes()
+    names = ["cameras.json", "Calib.toml", "cv.xml", "cv.yml", "P.xml", "Calib.qca.txt", "camera_array.toml"]
 
     @QUICK
     @given(name=st.sampled_from(names), ops=mutations)

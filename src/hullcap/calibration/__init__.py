@@ -14,14 +14,15 @@ Formats (``docs/cameras.md`` has an example of each):
   ``Translation`` (:func:`read_opencv_storage`; the Utrecht studio layout: :func:`read_utrecht_folder`);
 - EasyMocap ``intri.yml`` + ``extri.yml`` (:func:`read_easymocap` / :func:`write_easymocap`);
 - Pose2Sim / anipose ``Calib.toml`` (:func:`read_calib_toml` / :func:`write_calib_toml`);
-- Qualisys QTM ``.qca.txt`` XML export (:func:`read_qualisys`).
+- Qualisys QTM ``.qca.txt`` XML export (:func:`read_qualisys`);
+- Caliscope ``camera_array.toml`` / ``config.toml`` (:func:`read_caliscope`).
 
 :func:`load_cameras` picks the reader from the path. Every input problem raises
 :class:`~hullcap.errors.CalibrationError` naming the file (and the camera where there is one).
 Image sizes are ``(width, height)`` in pixels throughout.
 
 One module per format family: :mod:`.hullcap_json`, :mod:`.pmatrix`, :mod:`.opencv`,
-:mod:`.easymocap`, :mod:`.toml`, :mod:`.qualisys`; world frames in :mod:`.world`, the shared checks in :mod:`.checks`,
+:mod:`.easymocap`, :mod:`.toml`, :mod:`.qualisys`, :mod:`.caliscope`; world frames in :mod:`.world`, the shared checks in :mod:`.checks`,
 format detection and :func:`load_cameras` in :mod:`.detect`.
 """
 
@@ -31,6 +32,7 @@ from .opencv import read_opencv_storage, read_utrecht_folder
 from .easymocap import read_easymocap, write_easymocap
 from .toml import read_calib_toml, write_calib_toml
 from .qualisys import read_qualisys
+from .caliscope import read_caliscope
 from .hullcap_json import FORMAT_NAME, FORMAT_VERSION, read_cameras_json, write_cameras_json
 from .detect import detect_format, load_cameras
 from .checks import MAX_CALIBRATION_BYTES, MAX_NODE_ITEMS
@@ -52,6 +54,7 @@ __all__ = [
     "read_calib_toml",
     "write_calib_toml",
     "read_qualisys",
+    "read_caliscope",
     "read_cameras_json",
     "write_cameras_json",
     "detect_format",

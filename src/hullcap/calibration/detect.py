@@ -13,6 +13,7 @@ from .checks import existing_path, image_size_param, read_head
 from .easymocap import read_easymocap
 from .hullcap_json import read_cameras_json
 from .opencv import read_opencv_storage, read_utrecht_folder
+from .caliscope import is_caliscope, read_caliscope
 from .qualisys import is_qca, read_qualisys
 from .pmatrix import read_projection_folder, read_projection_xml
 from .toml import read_calib_toml
@@ -33,7 +34,7 @@ def _resolve(path) -> tuple[str, Path]:
             return "qualisys", qcas[0]
         tomls = sorted(p.glob("*.toml"))
         if len(tomls) == 1:
-            return "calib-toml", tomls[0]
+            return _resolve(tomls[0])
         xmls = sorted(p.glob("*.xml"))
         if xmls and all("<camera" in h and "<opencv_storage" not in h for h in map(read_head, xmls)):
             return "projection-folder", p
@@ -46,7 +47,7 @@ def _resolve(path) -> tuple[str, Path]:
     if sfx == ".json":
         return "cameras-json", p
     if sfx == ".toml":
-        return "calib-toml", p
+        return ("caliscope" if is_caliscope(read_head(p)) else "calib-toml"), p
     if sfx in (".xml", ".txt") and is_qca(read_head(p)):
         return "qualisys", p
     if sfx in (".xml", ".yml", ".yaml"):
@@ -62,12 +63,13 @@ def _resolve(path) -> tuple[str, Path]:
 
 def detect_format(path) -> str:
     """Which reader fits ``path``: one of ``"cameras-json"``, ``"projection-xml"``,
-    ``"projection-folder"``, ``"opencv"``, ``"utrecht-folder"``, ``"easymocap"``, ``"calib-toml"``, ``"qualisys"``.
+    ``"projection-folder"``, ``"opencv"``, ``"utrecht-folder"``, ``"easymocap"``, ``"calib-toml"``, ``"qualisys"``, ``"caliscope"``.
 
     Folders: ``cameras.json`` inside, ``intri.yml`` + ``extri.yml``, ``camN/config.xml``, a single
     ``*.qca.txt``, a single ``*.toml``, ``*.xml`` files holding ``<camera>`` P matrices, or a ``calibration/`` sub-folder
     holding one of these. Files: by extension, then by content for XML/YAML
-    (``.txt``/``.xml`` holding ``<calibration><cameras>`` is a Qualisys export).
+    (``.txt``/``.xml`` holding ``<calibration><cameras>`` is a Qualisys export) and TOML (camera
+    tables keyed by ``cam_id``: Caliscope).
     """
     return _resolve(path)[0]
 
@@ -81,6 +83,7 @@ _READERS = {
     "easymocap": read_easymocap,
     "calib-toml": read_calib_toml,
     "qualisys": read_qualisys,
+    "caliscope": read_caliscope,
 }
 
 

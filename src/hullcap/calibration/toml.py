@@ -22,6 +22,21 @@ from .checks import (
 from .world import transform_world
 
 
+def load_toml(p) -> dict:
+    """The parsed TOML file ``p``; CalibrationError when it is not TOML."""
+    try:
+        with open(p, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise CalibrationError(f"{p}: malformed TOML ({exc})") from None
+    except RecursionError:
+        raise CalibrationError(f"{p}: malformed TOML (arrays or tables nested too deep for a calibration)") from None
+    except MemoryError:
+        raise CalibrationError(f"{p}: malformed TOML (too large to parse)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{p}: cannot read ({exc})") from None
+
+
 # ---------------------------------------------------------------------------- Pose2Sim / anipose TOML
 def read_calib_toml(path, *, world=None) -> list[Camera]:
     """Pose2Sim / anipose ``Calib.toml``: one table per camera, other tables (``[metadata]``) skipped.
@@ -33,17 +48,7 @@ def read_calib_toml(path, *, world=None) -> list[Camera]:
     (4, 4) similarity to apply.
     """
     p = existing_path(path)
-    try:
-        with open(p, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise CalibrationError(f"{p}: malformed TOML ({exc})") from None
-    except RecursionError:
-        raise CalibrationError(f"{p}: malformed TOML (arrays or tables nested too deep for a calibration)") from None
-    except MemoryError:
-        raise CalibrationError(f"{p}: malformed TOML (too large to parse)") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{p}: cannot read ({exc})") from None
+    doc = load_toml(p)
     cams = []
     for key, sec in doc.items():
         if not isinstance(sec, dict) or key == "metadata":
