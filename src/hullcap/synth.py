@@ -317,8 +317,8 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
         where the body leaves its view.
     """
     from .calibration import write_cameras_json
-    from .render import render_silhouettes
     from .folders import check_take_destination, staged_take
+    from .render import render_silhouettes
     from .take import mask_path, write_mask, write_take_meta
 
     t0 = time.perf_counter()
@@ -332,9 +332,8 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
     cameras = _take_cameras(rig, points, verts, units)
     outside = outside_views(cameras, verts)
     if outside:
-        msg = "; ".join(f"{c}: {len(fs)} frames (first {fs[0]})" for c, fs in outside.items())
-        raise TakeError(f"{motion}: the subject leaves the views of the rig: {msg}")
-
+        raise TakeError(f"{motion}: the subject leaves the views of the rig: "
+                        + "; ".join(f"{c}: {len(fs)} frames (first {fs[0]})" for c, fs in outside.items()))
     written_cams = cameras
     if noise.calib_deg or noise.calib_mm:
         written_cams = [perturb_camera(c, noise.calib_deg, noise.calib_mm, rng) for c in cameras]
@@ -353,9 +352,8 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
 
     with staged_take(out, overwrite=overwrite, inputs=inputs) as stage:
         frame_ids = list(range(n_frames))
-        iterator = frame_ids
         with ThreadPoolExecutor(max_workers=2) as pool:
-            futures = pool.map(do_frame, iterator)
+            futures = pool.map(do_frame, frame_ids)
             if progress:
                 from rich.progress import track
 
