@@ -20,6 +20,7 @@ from bvh import Bvh
 
 import hullcap
 from hullcap.demo import demo_clip_path
+from hullcap.export_bvh import BVH_JOINT_NAMES
 from hullcap.pipeline import write_motion_bvh
 from hullcap.synth import synthesize
 from hullcap.take import open_take
@@ -81,11 +82,11 @@ def independent_fk(mocap: Bvh) -> tuple[list[str], np.ndarray, dict[str, np.ndar
 
 
 def _spec_map() -> tuple[dict[str, str], dict[str, str]]:
-    """segment -> its proximal joint point, and leaf segment -> its end point (the packaged spec,
-    read as plain JSON)."""
+    """BVH joint name -> its segment's proximal joint point, and a leaf's BVH name -> its
+    segment's end point (the packaged spec, read as plain JSON; names per BVH_JOINT_NAMES)."""
     spec = json.loads((Path(hullcap.__file__).parent / "data" / "skeleton.json").read_text())
-    joint = {s["name"]: s["joint"] for s in spec["segments"]}
-    end = {s["name"]: s["end"] for s in spec["segments"] if "end" in s}
+    joint = {BVH_JOINT_NAMES[s["name"]]: s["joint"] for s in spec["segments"]}
+    end = {BVH_JOINT_NAMES[s["name"]]: s["end"] for s in spec["segments"] if "end" in s}
     return joint, end
 
 

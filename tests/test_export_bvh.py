@@ -9,6 +9,7 @@ from hullcap.body import load_body
 from hullcap.bvh import fk, read_bvh
 from hullcap.errors import HullcapError
 from hullcap.export_bvh import (
+    BVH_JOINT_NAMES,
     BVH_ROTATION_ORDER,
     ROOT_ROTATION_ORDER,
     export_bvh,
@@ -64,7 +65,7 @@ def test_fk_of_written_file_reproduces_the_points(sk, tmp_path, unit):
 def test_structure(sk, tmp_path):
     chi = _poses(sk, 5)
     m = export_bvh(tmp_path / "m.bvh", sk, chi, fps=25.0)
-    assert m.names == sk.segment_names
+    assert m.names == [BVH_JOINT_NAMES[n] for n in sk.segment_names]
     assert m.parents[0] == -1 and np.array_equal(m.parents, sk.parents)
     assert m.channels[0] == ("Xposition", "Yposition", "Zposition") + ROOT_ROTATION_ORDER
     assert all(ch == BVH_ROTATION_ORDER for ch in m.channels[1:])
@@ -73,7 +74,7 @@ def test_structure(sk, tmp_path):
     assert [s for s, e in enumerate(m.end_sites) if e is not None] == leaves
     assert np.all(m.offsets[0] == 0.0)
     text = (tmp_path / "m.bvh").read_text()
-    assert text.startswith("HIERARCHY\nROOT lower_torso\n") and "\nMOTION\nFrames: 5\n" in text
+    assert text.startswith("HIERARCHY\nROOT Hips\n") and "\nMOTION\nFrames: 5\n" in text
     assert text.count("End Site") == 5
 
 
@@ -86,8 +87,6 @@ def test_y_up_axes(sk):
     assert m.offsets[seg["upper_torso"], 1] > 0.1  # waist above pelvis
     assert m.end_sites[seg["left_foot"]][2] > 0.05  # toe end ahead of the ankle
     assert m.offsets[seg["left_thigh"], 0] > 0.03  # left hip on +x
-    # rest pose: every rotation channel zero
-    assert np.allclose(m.values[0, 3:], 0.0)
 
 
 def test_channels_are_continuous(sk):

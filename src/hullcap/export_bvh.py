@@ -1,16 +1,19 @@
 """The tracked skeleton as a BVH file (what Blender, MotionBuilder and most BVH readers load).
 
-Hierarchy: one BVH joint per segment of the skeleton spec, named after the segment
-(``lower_torso`` the ROOT, ``upper_torso``, ``head``, ``left_upper_arm``, …), in spec order (a
-parent always precedes its children there). A joint sits at its segment's proximal joint point
-(``lower_torso`` at ``pelvis``, ``left_thigh`` at ``left_hip``, …), so the bone Blender draws
-from it runs along the segment. Leaf segments (head, hands, feet) get an ``End Site`` at their end
-point (``head_top``, ``left_hand_end``, …). The 15 joints and 5 end sites are the skeleton's 20
-named points.
+Hierarchy: one BVH joint per segment of the skeleton spec, named as CMU / MotionBuilder files
+name them (:data:`BVH_JOINT_NAMES`: ``Hips`` the ROOT, ``Spine``, ``Neck``, ``LeftArm``, …; the
+names :data:`hullcap.retarget.CMU_NAME_MAP` maps onto the body rig), in spec order (a parent
+always precedes its children there). A joint sits at its segment's proximal joint point
+(``Hips`` at ``pelvis``, ``LeftUpLeg`` at ``left_hip``, …), so the bone Blender draws from it
+runs along the segment. Leaf segments (head, hands, feet) get an ``End Site`` at their end point
+(``head_top``, ``left_hand_end``, …). The 15 joints and 5 end sites are the skeleton's 20 named
+points.
 
-Offsets are the rest points (the skeleton's ``chi = 0`` configuration, i.e. the subject at the
-frame the skeleton was built from): a joint's OFFSET is its point minus its parent's, the root's
-OFFSET is zero and its position channels carry the pelvis's absolute position. Every joint has
+Rest: a T-pose (:data:`TPOSE`) with the skeleton's rest bone lengths: each segment turned rigidly
+by ``B_s`` (:func:`tpose_rotations`, T-pose -> the skeleton's rest, world), so a rest point ``x``
+of segment ``s`` sits at ``t_s + B_s^T (x - J_s)`` in the T-pose (``t_s`` its joint there). A
+joint's OFFSET is ``B_p^T (J_s - J_p)`` (``p`` the parent), the root's OFFSET is zero and its
+position channels carry the pelvis's absolute position. Every joint has
 three rotation channels (degrees, ``R`` the product in file order): ``Zrotation Yrotation
 Xrotation`` (the CMU order: the twist about the bone, ``y`` at rest for arms and legs, in the
 middle, where a limb seldom reaches the 90° of gimbal lock), and the root ``Xposition Yposition
@@ -26,12 +29,12 @@ file unit (default 1: metres, Blender's unit; 0.01 writes centimetres; both are 
 ``hullcap.bvh.fk(read_bvh(path), scale=unit)`` gives back the tracked points: joint ``j``'s
 position is the proximal joint of segment ``j`` and its end site the segment's end point.
 
-Why this is exact: the spec's rotations leave every segment rigid, with ``T_s`` (rest world →
-posed world) its transform. A BVH joint's global frame is its parent's times
-``translate(offset) · R_local``; with rest axes aligned to the file's axes and
-``R_local = R_parent⁻¹ R_s`` (both converted), the global rotation of joint ``s`` is ``R_s`` and
-its position ``R_p (J_s − J_p) + T_p J_p = T_p J_s = T_s J_s`` (a joint's own rotations keep it
-fixed), so every rest point ``x`` of the segment lands at ``R_s (x − J_s) + T_s J_s = T_s x``.
+Why this is exact: the spec's rotations leave every segment rigid, with ``T_s = (R_s, ·)`` (rest
+world -> posed world) its transform. A BVH joint's global frame is its parent's times
+``translate(offset) · R_local``; with the T-pose's axes the file's and ``G_s = R_s B_s`` each
+joint's global rotation (``R_local = G_p⁻¹ G_s``, both converted), joint ``s`` lands at
+``pos_p + G_p B_p^T (J_s − J_p) = T_p J_p + R_p (J_s − J_p) = T_p J_s = T_s J_s`` (a joint's own
+rotations keep it fixed), and an end point ``E`` at ``T_s J_s + R_s B_s B_s^T (E − J_s) = T_s E``.
 Euler angles are chosen frame to frame as the equivalent triple nearest the previous frame's,
 so curves stay continuous (no ±180° flips) for readers that interpolate channels.
 """
@@ -44,12 +47,104 @@ from scipy.spatial.transform import Rotation
 from .bvh import Motion, nearest_euler as _nearest_euler, up_rotation, write_bvh
 from .errors import HullcapError
 
-__all__ = ["BVH_ROTATION_ORDER", "ROOT_ROTATION_ORDER", "export_bvh", "skeleton_motion"]
+__all__ = ["BVH_JOINT_NAMES", "BVH_ROTATION_ORDER", "ROOT_ROTATION_ORDER", "TPOSE", "export_bvh",
+           "skeleton_motion", "tpose_rotations"]
 
 #: Rotation channels of every non-root joint, in file order (R = Rz @ Ry @ Rx).
 BVH_ROTATION_ORDER = ("Zrotation", "Yrotation", "Xrotation")
 #: Rotation channels of the root, after its position channels (R = Ry @ Rx @ Rz).
 ROOT_ROTATION_ORDER = ("Yrotation", "Xrotation", "Zrotation")
+
+
+#: BVH joint name of each segment of the packaged skeleton: the CMU / MotionBuilder names that
+#: :data:`hullcap.retarget.CMU_NAME_MAP` knows, each the rig bone whose head is the segment's
+#: proximal joint (``head`` sits at the neck, hence ``Neck``). Segments of another spec keep their names.
+BVH_JOINT_NAMES: dict[str, str] = {
+    "lower_torso": "Hips", "upper_torso": "Spine", "head": "Neck",
+    **{f"{side}_{seg}": f"{Side}{name}" for side, Side in (("left", "Left"), ("right", "Right"))
+       for seg, name in (("upper_arm", "Arm"), ("forearm", "ForeArm"), ("hand", "Hand"),
+                         ("thigh", "UpLeg"), ("shank", "Leg"), ("foot", "Foot"))},
+}
+
+#: T-pose of the rest: per segment either the body-frame direction (x the subject's right, y
+#: forward, z up) its bone (joint -> only child's joint, or -> end point) points along, or
+#: ("frame", up child, left child, right child): a torso segment turned upright (up child's
+#: joint straight above its joint) and square (right minus left child's joint along +x).
+TPOSE: dict[str, tuple] = {
+    "lower_torso": ("frame", "upper_torso", "left_thigh", "right_thigh"),
+    "upper_torso": ("frame", "head", "left_upper_arm", "right_upper_arm"),
+    "head": (0.0, 0.0, 1.0),
+    **{f"{side}_{seg}": (sx, 0.0, 0.0) for side, sx in (("left", -1.0), ("right", 1.0))
+       for seg in ("upper_arm", "forearm", "hand")},
+    **{f"{side}_{seg}": d for side in ("left", "right")
+       for seg, d in (("thigh", (0.0, 0.0, -1.0)), ("shank", (0.0, 0.0, -1.0)), ("foot", (0.0, 1.0, 0.0)))},
+}
+
+
+def _upright_frame(up: np.ndarray, lateral: np.ndarray) -> np.ndarray | None:
+    """(3, 3) rotation with columns (right, forward, up) from an up vector and a left -> right vector; None if degenerate."""
+    nu = np.linalg.norm(up)
+    if nu < 1e-9:
+        return None
+    z = up / nu
+    x = lateral - np.dot(lateral, z) * z
+    nx = np.linalg.norm(x)
+    if nx < 1e-9:
+        return None
+    x = x / nx
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _segment_end(skeleton, s: int, J: np.ndarray, parents: np.ndarray) -> np.ndarray | None:
+    """(3,) the rest point segment s's bone points to: its only child's joint, else its end point; None otherwise."""
+    kids = np.flatnonzero(parents == s)
+    if len(kids) == 1:
+        return J[kids[0]]
+    if len(kids) == 0:
+        own = [p for p in range(len(skeleton.point_names))
+               if skeleton.point_segment[p] == s and p != skeleton.segment_joint[s]]
+        if own:
+            return skeleton.rest_points[own[0]]
+    return None
+
+
+def tpose_rotations(skeleton) -> np.ndarray:
+    """(S, 3, 3) world rotations ``B_s`` taking each segment from the T-pose onto its rest pose.
+
+    The T-pose point of a rest point ``x`` of segment s is ``t_s + B_s^T (x - J_s)`` (``t_s`` its
+    joint's T-pose point): rigid
+    segments, the rest bone lengths. ``B_s`` for a ("frame", ...) segment of :data:`TPOSE` is
+    its upright frame; for a direction ``d`` the least rotation, relative to the parent's
+    ``B_p``, taking ``B_p d`` onto the rest bone; a segment without an entry (or a degenerate
+    one) keeps its parent's ``B_p`` (the root: identity), i.e. its rest shape relative to it.
+    """
+    from .retarget import _shortest_rotation
+
+    names = list(skeleton.segment_names)
+    parents = np.asarray(skeleton.parents)
+    J = skeleton.rest_points[skeleton.segment_joint]
+    B = np.empty((len(names), 3, 3))
+    for s, name in enumerate(names):
+        Bp = B[parents[s]] if parents[s] >= 0 else np.eye(3)
+        B[s] = Bp
+        entry = TPOSE.get(name)
+        if entry is None:
+            continue
+        if entry[0] == "frame":
+            idx = [names.index(n) if n in names else -1 for n in entry[1:]]
+            if min(idx) < 0 or any(parents[i] != s for i in idx):
+                continue
+            M = _upright_frame(J[idx[0]] - J[s], J[idx[2]] - J[idx[1]])
+            if M is not None:
+                B[s] = M
+            continue
+        end = _segment_end(skeleton, s, J, parents)
+        if end is None or np.linalg.norm(end - J[s]) < 1e-9:
+            continue
+        d = Bp @ np.asarray(entry, dtype=np.float64)
+        r = (end - J[s]) / np.linalg.norm(end - J[s])
+        B[s] = _shortest_rotation(d, r) @ Bp
+    return B
 
 
 def skeleton_motion(skeleton, chi: np.ndarray, fps: float, *, unit: float = 1.0) -> Motion:
@@ -80,17 +175,18 @@ def skeleton_motion(skeleton, chi: np.ndarray, fps: float, *, unit: float = 1.0)
     C = up_rotation("y")
     rest = skeleton.rest_points
     J = rest[skeleton.segment_joint]  # (S, 3) rest world joint positions
+    B = tpose_rotations(skeleton)  # (S, 3, 3) T-pose -> rest, world
     offsets = np.zeros((S, 3))
     for s in range(S):
         if parents[s] >= 0:
-            offsets[s] = C @ (J[s] - J[parents[s]]) / unit
+            offsets[s] = C @ B[parents[s]].T @ (J[s] - J[parents[s]]) / unit
     ends = []
     for s in range(S):
         kids = np.flatnonzero(parents == s)
         own = [p for p in range(len(skeleton.point_names))
                if skeleton.point_segment[p] == s and p != skeleton.segment_joint[s]]
         if len(kids) == 0 and own:
-            ends.append(C @ (rest[own[0]] - J[s]) / unit)
+            ends.append(C @ B[s].T @ (rest[own[0]] - J[s]) / unit)
         else:
             ends.append(None)
     channels = [("Xposition", "Yposition", "Zposition") + ROOT_ROTATION_ORDER] + \
@@ -98,7 +194,7 @@ def skeleton_motion(skeleton, chi: np.ndarray, fps: float, *, unit: float = 1.0)
 
     T, P = skeleton.fk(chi)  # (F, S, 4, 4), (F, 20, 3)
     F = len(chi)
-    Rw = T[:, :, :3, :3]
+    Rw = T[:, :, :3, :3] @ B[None]  # (F, S, 3, 3) T-pose -> posed, world
     Rb = np.einsum("ij,fsjk,kl->fsil", C, Rw, C)  # world rotations in the file's axes
     values = np.zeros((F, 6 + 3 * (S - 1)))
     values[:, 0:3] = P[:, skeleton.segment_joint[0]] @ C.T / unit
@@ -115,7 +211,8 @@ def skeleton_motion(skeleton, chi: np.ndarray, fps: float, *, unit: float = 1.0)
             ref = ang[f:f + 1]
         values[:, col:col + 3] = np.rad2deg(ang)
         col += 3
-    return Motion(names=list(skeleton.segment_names), parents=parents.copy(), offsets=offsets,
+    names = [BVH_JOINT_NAMES.get(n, n) for n in skeleton.segment_names]
+    return Motion(names=names, parents=parents.copy(), offsets=offsets,
                   channels=channels, end_sites=ends, frame_time=1.0 / float(fps), values=values,
                   source="hullcap track")
 
