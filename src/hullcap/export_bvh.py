@@ -118,7 +118,7 @@ def tpose_rotations(skeleton) -> np.ndarray:
     ``B_p``, taking ``B_p d`` onto the rest bone; a segment without an entry (or a degenerate
     one) keeps its parent's ``B_p`` (the root: identity), i.e. its rest shape relative to it.
     """
-    from .retarget import _shortest_rotation
+    from .retarget import shortest_rotation
 
     names = list(skeleton.segment_names)
     parents = np.asarray(skeleton.parents)
@@ -143,7 +143,7 @@ def tpose_rotations(skeleton) -> np.ndarray:
             continue
         d = Bp @ np.asarray(entry, dtype=np.float64)
         r = (end - J[s]) / np.linalg.norm(end - J[s])
-        B[s] = _shortest_rotation(d, r) @ Bp
+        B[s] = shortest_rotation(d, r) @ Bp
     return B
 
 

@@ -39,6 +39,7 @@ from .errors import MotionError
 
 __all__ = [
     "RetargetResult",
+    "shortest_rotation",
     "retarget",
     "resolve_name_map",
     "CMU_NAME_MAP",
@@ -215,7 +216,7 @@ def resolve_name_map(motion: Motion, rig, name_map: Mapping[str, str] | str | No
     return out
 
 
-def _shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(3, 3) rotation of least angle taking unit vector a onto unit vector b."""
     v = np.cross(a, b)
     c = float(np.dot(a, b))
@@ -372,7 +373,7 @@ def _rest_alignment(rig, policy, targets, p0, e0) -> tuple[np.ndarray, np.ndarra
             j, (kind, i) = targets[b]
             clip_dir = (p0[i] if kind == "joint" else e0[i]) - p0[j]
             rig_dir = tails[b] - heads[b]
-            A[b] = _shortest_rotation(rig_dir / np.linalg.norm(rig_dir), clip_dir / np.linalg.norm(clip_dir))
+            A[b] = shortest_rotation(rig_dir / np.linalg.norm(rig_dir), clip_dir / np.linalg.norm(clip_dir))
             aligned[b] = True
         elif mode in ("direction", "parent") and parents[b] >= 0:
             A[b] = A[parents[b]]
