@@ -22,7 +22,8 @@ from hullcap.cli import main
 from hullcap.demo import demo_clip_path
 from hullcap.errors import HullcapError, HullcapWarning
 from hullcap.export import export_run
-from hullcap.export.markers import DEFAULT_FPS, write_c3d, write_run_markers, write_trc
+from hullcap.export.markers import write_c3d, write_run_markers, write_trc
+from hullcap.runfolder import DEFAULT_FPS
 from hullcap.runfolder import load_points
 from hullcap.skeleton_spec import point_names
 from hullcap.synth import synthesize

@@ -229,9 +229,14 @@ class FolderLock:
 
 
 # ------------------------------------------------------------------------------------------ takes
+def _host_name() -> str:
+    """This host's name as it may stand in a folder name (letters, digits and dashes, 40 at most)."""
+    return "".join(ch if ch.isalnum() or ch == "-" else "-" for ch in socket.gethostname())[:40] or "host"
+
+
 def _sibling(out: Path, kind: str) -> Path:
     """A fresh hidden folder beside ``out``: ``.<name>.<kind>-<host>-<pid>-<random>``."""
-    host = "".join(ch if ch.isalnum() or ch == "-" else "-" for ch in socket.gethostname())[:40] or "host"
+    host = _host_name()
     p = Path(tempfile.mkdtemp(prefix=f".{out.name}.{kind}-{host}-{os.getpid()}-", dir=out.parent))
     umask = os.umask(0)
     os.umask(umask)
@@ -243,7 +248,7 @@ def _leftovers(out: Path, kind: str) -> list[Path]:
     """Hidden folders beside ``out`` of ``kind`` left by dead processes of this host."""
     from .io_utils import pid_alive
 
-    host = "".join(ch if ch.isalnum() or ch == "-" else "-" for ch in socket.gethostname())[:40] or "host"
+    host = _host_name()
     pre = f".{out.name}.{kind}-{host}-"
     found = []
     try:

@@ -292,8 +292,8 @@ def _voxel_hint(v) -> str:
 
 #: the run's seed: every random step is seeded from it (numpy's seeds; 32 bits as numpy's legacy ones)
 SEED = Rule("int", lo=0, hi=2**32, hi_open=True)
-#: voxel edge in metres: a body is 0.2-2 m, so voxels beyond 0.2 m carve nothing and below 1 mm
-#: exhaust memory
+#: voxel edge in metres: a body's parts are a few centimetres to two metres across, so voxels
+#: above the upper bound carve nothing and below the lower one exhaust memory
 VOXEL_SIZE = Rule("float", lo=0.001, hi=0.2, unit="metres", hint=_voxel_hint)
 #: the carving's silhouette tolerance (pixels); beyond a few pixels the hull loses its shape
 TOLERANCE_PX = Rule("float", lo=0.0, hi=100.0, unit="pixels")

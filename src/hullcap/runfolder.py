@@ -41,7 +41,10 @@ import numpy as np
 from .errors import HullcapError, HullcapWarning
 from .io_utils import atomic_path, load_npz, read_json, save_npz, write_json
 
-__all__ = ["MOTION_KINDS", "RunFolder", "load_points", "run_status", "warn_if_incomplete"]
+__all__ = ["DEFAULT_FPS", "MOTION_KINDS", "RunFolder", "load_points", "run_status", "warn_if_incomplete"]
+
+#: frames per second the exports assume when neither the caller nor the run's take says
+DEFAULT_FPS = 30.0
 
 RECORD = "run.json"
 CHECKPOINT = "checkpoint.npz"

@@ -27,6 +27,8 @@ __all__ = ["RunViewer", "open_run_take", "open_viewer", "serve_run", "serve_unti
 SKELETON_COLOR = (20, 20, 20)
 GT_SKELETON_COLOR = (230, 30, 200)
 GT_MESH_COLOR = (120, 200, 120)
+#: frames per second the viewer plays a run at when its take (and so the take's rate) is gone
+PLAYBACK_FPS = 25.0
 
 
 def skeleton_edges(spec: dict | None = None) -> np.ndarray:
@@ -83,7 +85,7 @@ def open_run_take(run_dir: str | Path, take=None):
         return take
     if take is None:
         take = RunFolder(run_dir).find_take("the viewer shows the run without its cameras and ground truth, "
-                                            "at 25 frames/s")
+                                            f"at {PLAYBACK_FPS:g} frames/s")
         if take is None:
             return None
     return open_take(take, check_files=False)
@@ -290,7 +292,7 @@ class RunViewer:
     def _build_gui(self) -> None:
         g = self.server.gui
         n = len(self.frames)
-        fps = float(self.take.fps) if self.take is not None else 25.0
+        fps = float(self.take.fps) if self.take is not None else PLAYBACK_FPS
         self.gui["frame"] = g.add_slider("frame index", min=0, max=max(n - 1, 1), step=1, initial_value=0,
                                          disabled=n < 2)
         self.gui["take_frame"] = g.add_text("take frame", initial_value=str(int(self.frames[0])), disabled=True)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HullcapError, HullcapWarning
+from ..runfolder import DEFAULT_FPS
 from .gltf import DEFAULT_MAX_MORPH_VALUES, write_animation_glb
 
 __all__ = ["part_paths", "write_run_glb"]
@@ -70,8 +71,8 @@ def write_run_glb(run_dir, out=None, *, weights: str | np.ndarray = "auto", fps:
     chi = z["chi"].astype(np.float64)
     frames = z["frames"].astype(np.int64) if "frames" in z else np.arange(len(chi))
     if fps is None:
-        fps = rf.take_fps("the animation runs at 30 frames/s, not the take's rate")
-    fps = float(fps or 30.0)
+        fps = rf.take_fps(f"the animation runs at {DEFAULT_FPS:g} frames/s, not the take's rate")
+    fps = float(fps or DEFAULT_FPS)
     sk = Skeleton.from_points(tpl.points)
     T, _ = sk.fk(chi)
     T = np.asarray(T).reshape(len(chi), len(sk.segment_names), 4, 4)

@@ -28,9 +28,9 @@ import numpy as np
 
 from ..errors import HullcapError, HullcapWarning
 from ..io_utils import atomic_path
+from ..runfolder import DEFAULT_FPS
 
 __all__ = [
-    "DEFAULT_FPS",
     "MAX_GAP_FRAMES",
     "TRC_FROM_WORLD",
     "marker_samples",
@@ -39,8 +39,6 @@ __all__ = [
     "write_trc",
 ]
 
-#: frames per second when neither the caller nor the run's take says
-DEFAULT_FPS = 30.0
 
 #: the most gap samples a run of chosen frames may add between its first and last frame: a
 #: frame list far sparser than this is a mistake, not a recording to fill with blanks
@@ -158,7 +156,7 @@ def write_run_markers(run_dir, fps: float | None = None, *, trc: bool = True, c3
         The run folder.
     fps : float, optional
         The take's frames per second (None: the run's take's, :meth:`RunFolder.take_fps`; else
-        :data:`DEFAULT_FPS` with a HullcapWarning).
+        :data:`hullcap.runfolder.DEFAULT_FPS` with a HullcapWarning).
     trc, c3d : bool
         Which files to write.
 
