@@ -30,6 +30,8 @@ FPS = 30.0
 TILT_DEG = 1e-6
 #: metres the file's FK may differ from the tracked points
 FK_TOL = 1e-5
+#: issue 26's floor: mean absolute point error (mm) of the body re-synthesized from motion.bvh
+ROUND_TRIP_MM = 5.0
 
 
 @pytest.fixture(scope="module")
@@ -128,8 +130,10 @@ def test_fk_equals_tracked_points_every_frame(stride, tmp_path, unit):
 
 
 def test_synth_reads_hullcap_bvh_back(stride, tmp_path):
-    """``hullcap synth --motion RUN/motion.bvh`` renders the tracked motion: the body's joints follow
-    the tracked ones (pelvis-relative: the rig's own proportions and its re-placed root differ)."""
+    """``hullcap synth --motion RUN/motion.bvh`` renders the tracked motion: the body's points follow
+    the tracked ones in absolute world positions (retarget's "points" alignment and "clip"
+    placement), within the 5 mm floor of issue 26; what is left is the tracked skeleton's rest
+    shape (the body at the demo clip's first frame: a bent spine and toes) against the rig's."""
     sk = stride
     chi = _poses(sk, 4)
     run = tmp_path / "run"
@@ -144,11 +148,11 @@ def test_synth_reads_hullcap_bvh_back(stride, tmp_path):
         Q = z["positions"]
     P = sk.points(chi)
     assert names == list(sk.point_names) and Q.shape == P.shape
-    joints = list(sk.segment_joint)  # the 15 joints; the 5 end points depend on the rig's hands and feet
-    rel_q = Q[:, joints] - Q[:, :1]
-    rel_p = P[:, joints] - P[:, :1]
-    err = np.linalg.norm(rel_q - rel_p, axis=-1)
-    assert err.mean() < 0.015, f"pelvis-relative joint error {err.mean() * 1000:.1f} mm"
+    err = np.linalg.norm(Q - P, axis=-1)  # (F, 20) metres, absolute
+    assert err.mean() < ROUND_TRIP_MM / 1000, f"absolute point error {err.mean() * 1000:.2f} mm"
+    joints = list(sk.segment_joint)  # the 15 joints: only the torso's rest shape differs
+    assert err[:, joints].mean() < 0.0025, f"absolute joint error {err[:, joints].mean() * 1000:.2f} mm"
+    assert err[:, sk.segment_joint[0]].max() < 1e-9  # the root where the file puts it
     # limb bones point where the tracked ones point
     parents = np.asarray(sk.parents)
     for s in range(len(sk.segment_names)):

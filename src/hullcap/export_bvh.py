@@ -48,7 +48,7 @@ from .bvh import Motion, nearest_euler as _nearest_euler, up_rotation, write_bvh
 from .errors import HullcapError
 
 __all__ = ["BVH_JOINT_NAMES", "BVH_ROTATION_ORDER", "ROOT_ROTATION_ORDER", "TPOSE", "export_bvh",
-           "skeleton_motion", "tpose_rotations"]
+           "is_skeleton_bvh", "skeleton_end_points", "skeleton_motion", "tpose_rotations"]
 
 #: Rotation channels of every non-root joint, in file order (R = Rz @ Ry @ Rx).
 BVH_ROTATION_ORDER = ("Zrotation", "Yrotation", "Xrotation")
@@ -226,3 +226,36 @@ def export_bvh(path, skeleton, chi: np.ndarray, fps: float, *, unit: float = 1.0
     motion = skeleton_motion(skeleton, chi, fps, unit=unit)
     write_bvh(path, motion)
     return motion
+
+
+def is_skeleton_bvh(motion: Motion, spec: dict | None = None) -> bool:
+    """Whether ``motion`` has this module's hierarchy for ``spec`` (None: the packaged skeleton spec).
+
+    True when its joints are the spec's segments under :data:`BVH_JOINT_NAMES`, in spec order
+    with the spec's parents, and End Sites exactly on the segments with an ``end`` point: then
+    every joint stands at its segment's proximal joint point and every End Site at its end
+    point, the points the body's bones carry (so :func:`hullcap.retarget.retarget` may align
+    the body onto it with ``alignment="points"``, exactly).
+    """
+    from .skeleton_spec import load_spec
+
+    spec = load_spec() if spec is None else spec
+    segs = spec["segments"]
+    names = [BVH_JOINT_NAMES.get(g["name"], g["name"]) for g in segs]
+    parents = [-1 if g.get("parent") is None else [x["name"] for x in segs].index(g["parent"]) for g in segs]
+    return (list(motion.names) == names and [int(p) for p in motion.parents] == parents
+            and [e is not None for e in motion.end_sites] == [g.get("end") is not None for g in segs])
+
+
+def skeleton_end_points(body, spec: dict | None = None) -> dict[str, np.ndarray]:
+    """{BVH joint name: (3,) rest point of ``body``} for the spec's segments with an ``end`` point.
+
+    The point an End Site of :func:`export_bvh`'s file stands for (``head_top``, ``left_hand_end``,
+    …), keyed by the joint it hangs from, which is also the body rig's bone of that name
+    (``retarget(..., end_points=)``).
+    """
+    from .skeleton_spec import load_spec
+
+    spec = load_spec() if spec is None else spec
+    return {BVH_JOINT_NAMES.get(g["name"], g["name"]): body.point(g["end"])
+            for g in spec["segments"] if g.get("end") is not None}

@@ -20,6 +20,16 @@ following the clip's; rig bones without a mapped joint keep their rest pose rela
 parent (``Q_b = Q_parent``). Bone lengths are the rig's: each head is carried by its parent's
 posed transform.
 
+A clip whose joints stand at the rig's own points (hullcap's ``motion.bvh`` on the body: each
+joint a named point of the skeleton spec, which the body's bones carry) is retargeted with
+``alignment="points"``: every driven rig bone, with the undriven bones it carries (the chain
+between two clip joints, e.g. LowerBack under Hips), is turned at rest as one rigid piece onto
+the clip's: ``A_b`` is the rotation best taking the rig's rest vectors from b's head to the points
+matching the clip joint's children (their heads) and End Site (``end_points``) onto the clip's
+rest vectors (Procrustes; the shortest rotation for one vector). The clip's segments are rigid,
+so the rig's points then follow the clip's; with ``placement="clip"`` the root stays where the
+clip puts it, so the round trip keeps absolute positions.
+
 Root placement (see :func:`retarget`): the leg-length ratio k scales the clip's path; the rig's
 hip centre starts over its rest position (the first frame's horizontal clip position is
 subtracted, so the subject starts near the world origin) and keeps the clip's heading;
@@ -382,14 +392,18 @@ def _rest_alignment(rig, policy, targets, p0, e0) -> tuple[np.ndarray, np.ndarra
 
 
 def _bone_rotations(D, A, src, parents, F) -> np.ndarray:
-    """World rotations (F, J, 3, 3) relative to the rig's rest, parents first (the Rig guarantees the order)."""
+    """World rotations (F, J, 3, 3) relative to the rig's rest, parents first (the Rig guarantees the order).
+
+    Driven bone b: ``D_j A_b``; undriven: ``Q_parent A_parent^T A_b``.
+    """
     J = len(parents)
     Q = np.empty((F, J, 3, 3))
     for b in range(J):
         if src[b] >= 0:
             Q[:, b] = D[:, src[b]] @ A[b]
-        elif parents[b] >= 0:
-            Q[:, b] = Q[:, parents[b]]
+        elif parents[b] >= 0:  # undriven: the parent's rotation, and its own rest alignment relative to it
+            p = parents[b]
+            Q[:, b] = Q[:, p] if np.array_equal(A[b], A[p]) else Q[:, p] @ (A[p].T @ A[b])
         else:  # pragma: no cover - resolve_name_map requires a mapped root
             Q[:, b] = np.eye(3)
     return Q
@@ -437,7 +451,9 @@ def retarget(
     name_map: Mapping[str, str] | str | None = None,
     scale: float | None = None,
     up: str = "y",
-    alignment: Mapping[str, str] | None = None,
+    alignment: Mapping[str, str] | str | None = None,
+    end_points: Mapping[str, np.ndarray] | None = None,
+    placement: str = "start",
 ) -> RetargetResult:
     """Pose ``rig`` (a :class:`hullcap.body.Rig`, soles at z = 0) with every frame of ``motion``.
 
@@ -446,7 +462,12 @@ def retarget(
     axis. alignment: per rig bone "direction" (rest direction aligned onto the clip bone's by
     the shortest rotation), "parent" (the parent's alignment) or "world" (none); entries
     override :func:`default_alignment`. A "direction" bone without a clip direction (see
-    :func:`bone_targets`) falls back to "parent".
+    :func:`bone_targets`) falls back to "parent". ``alignment="points"``: every driven bone
+    turned as a rigid piece onto the clip's points (module docstring; for a clip whose joints
+    stand at the rig's points), with ``end_points`` (rig bone name -> (3,) rest point, metres)
+    the rig points the End Sites of the clip joints driving those bones stand for.
+    placement: "start" (the root placement below) or "clip" (the rig's root head where the
+    clip's root joint is, in metres: the clip is already in the rig's world and size).
 
     Root placement (both legs mapped, see :func:`_leg_root_shift`): ``k = (thigh + shin)_rig /
     (thigh + shin)_clip``; the rig's hip centre (mean of the thigh heads) goes to
@@ -473,15 +494,26 @@ def retarget(
     e0 = rest.end_sites[0]
     D = Rg @ np.swapaxes(rest.frames[0, :, :3, :3], -1, -2)[None]
 
-    policy = _alignment_policy(rig, alignment)
+    if placement not in ("start", "clip"):
+        raise MotionError(f"placement {placement!r}: expected 'start' or 'clip'")
     targets = bone_targets(motion, rig, nmap)
-    A, aligned = _rest_alignment(rig, policy, targets, p0, e0)
+    if isinstance(alignment, str):
+        if alignment != "points":
+            raise MotionError(f"alignment {alignment!r}: expected 'points' or a per-bone mapping")
+        from .retarget_points import points_alignment
+
+        A, aligned = points_alignment(motion, rig, src, p0, e0, end_points)
+    else:
+        A, aligned = _rest_alignment(rig, _alignment_policy(rig, alignment), targets, p0, e0)
     F = motion.n_frames
     Q = _bone_rotations(D, A, src, parents, F)
     S = _chain_heads(Q, heads, parents)
 
     legs = _leg_chains(rig, nmap)
-    if len(legs) == 2:
+    if placement == "clip":
+        r = int(np.flatnonzero(parents < 0)[0])
+        shift, k = res.positions[:, src[r]] - heads[r], 1.0
+    elif len(legs) == 2:
         shift, k = _leg_root_shift(motion, rig, legs, targets, S, res, p0, e0)
     else:
         shift, k = _hip_root_shift(motion, rig, src, res, p0, e0)

@@ -182,10 +182,13 @@ def pose_clip(motion_path: str | Path, frames: tuple[int | None, int | None] = (
 
     Returns ``(body, vertices (F, V, 3), points (F, 20, 3), source_frames (F,))``: the posed mesh
     and the named points per frame, in metres, z up, with the clip's frames ``START:STOP`` (clip
-    rate, STOP excluded) resampled to ``fps``.
+    rate, STOP excluded) resampled to ``fps``. A clip in hullcap's own BVH hierarchy (a run's
+    ``motion.bvh``, :func:`hullcap.export_bvh.is_skeleton_bvh`) stands at the body's points: it is
+    retargeted with ``alignment="points"`` and ``placement="clip"`` (the run's world positions).
     """
     from .body import load_body
     from .bvh import read_bvh, resample, select_frames
+    from .export_bvh import is_skeleton_bvh, skeleton_end_points
     from .retarget import retarget
     from .skinning import lbs
 
@@ -201,7 +204,11 @@ def pose_clip(motion_path: str | Path, frames: tuple[int | None, int | None] = (
     if motion.values.shape[0] < 1:
         raise TakeError(f"{motion_path}: frames {start}:{stop} select no frame of the clip")
     body = load_body(**(shape or {}))
-    res = retarget(motion, body.rig, name_map=name_map)
+    if is_skeleton_bvh(motion):  # hullcap's own motion.bvh: its joints are the body's points
+        res = retarget(motion, body.rig, name_map=name_map, alignment="points",
+                       end_points=skeleton_end_points(body), placement="clip")
+    else:
+        res = retarget(motion, body.rig, name_map=name_map)
     verts = lbs(body.vertices, body.weights, res.skinning)
     points = body.points(res.skinning)
     return body, verts, points, src
