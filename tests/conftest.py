@@ -21,3 +21,17 @@ def shared_data() -> Path:
             raise RuntimeError(f"shared data not found at {SHARED_DATA}")
         pytest.skip(f"shared data not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory) -> Path:
+    """A run folder of the demo clip's first 4 frames (ring8, 30 fps) tracked from the true first
+    frame (``hullcap run --init-joints truth``), shared by the tests that only read it."""
+    from hullcap.demo import demo_clip_path
+    from hullcap.pipeline import run_take
+    from hullcap.synth import synthesize
+
+    tmp = tmp_path_factory.mktemp("demo_run")
+    take = synthesize(demo_clip_path(), tmp / "take", frames=(0, 4), fps=30, rig="ring8").out
+    run_take(take, tmp / "run", init_joints="truth", progress=False)
+    return tmp / "run"

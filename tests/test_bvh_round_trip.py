@@ -29,14 +29,9 @@ ROUND_TRIP_MM = 5.0
 
 
 @pytest.fixture(scope="module")
-def tracked(tmp_path_factory) -> Path:
-    """A 4-frame synthetic take of the demo clip tracked from its true first frame."""
-    from hullcap.pipeline import run_take
-
-    tmp = tmp_path_factory.mktemp("roundtrip")
-    take = synthesize(demo_clip_path(), tmp / "take", frames=(0, 4), fps=30, rig="ring8").out
-    run_take(take, tmp / "run", init_joints="truth", progress=False)
-    return tmp / "run"
+def tracked(demo_run) -> Path:
+    """A 4-frame synthetic take of the demo clip tracked from its true first frame (conftest)."""
+    return demo_run
 
 
 def test_tracked_run_round_trip_within_5mm(tracked, tmp_path):

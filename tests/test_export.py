@@ -3,7 +3,8 @@
 The glTF is checked by an independent reader written here (accessors, node hierarchy, LINEAR
 sampling with slerp, skinning with the file's joints/weights/inverse bind matrices, morph
 targets): sampled at a key, it must land on hullcap's LBS with the written weights (or on the
-per-frame surfaces) within 0.1 mm, after undoing the y-up root rotation.
+per-frame surfaces) within 0.1 mm, after undoing the file's axes (glTF +Y up, +Z forward:
+hullcap ``(x, y, z)`` written ``(−x, z, y)``).
 """
 
 from __future__ import annotations
@@ -161,8 +162,8 @@ def _target(t) -> int:
 
 
 def _to_hullcap(p_gltf: np.ndarray) -> np.ndarray:
-    """glTF (x, y, z) = hullcap (x, z, −y), so hullcap = (x, −z, y)."""
-    return np.stack([p_gltf[:, 0], -p_gltf[:, 2], p_gltf[:, 1]], axis=1)
+    """glTF (X, Y, Z) = hullcap (−x, z, y), so hullcap = (−X, Z, Y)."""
+    return np.stack([-p_gltf[:, 0], p_gltf[:, 2], p_gltf[:, 1]], axis=1)
 
 
 def _written_weights(glb: Glb, S: int = 15) -> np.ndarray:
@@ -194,11 +195,12 @@ def test_glb_structure_counts_and_bounds(motion, tmp_path):
         par = parent_of[skin.joints[s]]
         want = seg["parent"]
         assert (g.nodes[par].name == "hullcap_world") if want is None else (g.nodes[par].name == want)
-    assert np.allclose(g.nodes[0].rotation, [-np.sqrt(0.5), 0, 0, np.sqrt(0.5)])
+    assert g.nodes[0].rotation is None and g.nodes[0].matrix is None  # the file is in glTF axes itself
     prim = g.meshes[0].primitives[0]
     pos_acc = g.accessors[prim.attributes.POSITION]
     assert pos_acc.count == V
-    v32 = m["rest"].astype(np.float32)
+    rest = m["rest"]
+    v32 = np.stack([-rest[:, 0], rest[:, 2], rest[:, 1]], axis=1).astype(np.float32)  # glTF axes
     assert pos_acc.min == [float(x) for x in v32.min(0)] and pos_acc.max == [float(x) for x in v32.max(0)]
     assert np.array_equal(glb.acc(prim.attributes.POSITION), v32)
     assert g.accessors[prim.indices].count == 3 * len(m["faces"])

@@ -18,7 +18,14 @@ from hullcap.cli import view as view_cli
 from hullcap.errors import HullcapError
 from hullcap.export.gltf import SEGMENT_COLORS
 from hullcap.skeleton_spec import load_spec
-from hullcap.viewer import open_viewer, serve_run, skeleton_edges
+from hullcap.viewer import (
+    LAYER_ROOTS,
+    open_viewer,
+    scene_rotation,
+    serve_run,
+    skeleton_edges,
+    viser_root_rotation,
+)
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 
@@ -30,15 +37,9 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    from hullcap.demo import demo_clip_path
-    from hullcap.pipeline import run_take
-    from hullcap.synth import synthesize
-
-    tmp = tmp_path_factory.mktemp("viewer")
-    take = synthesize(demo_clip_path(), tmp / "take", frames=(0, 4), fps=30, rig="ring8").out
-    run_take(take, tmp / "run", init_joints="truth", progress=False)
-    return tmp / "run"
+def run_dir(demo_run):
+    """The demo clip's 4-frame run tracked from the truth (conftest's ``demo_run``)."""
+    return demo_run
 
 
 @pytest.fixture(scope="module")
@@ -127,6 +128,54 @@ def test_frame_slider_updates_mesh_and_skeleton(viewer, run_dir):
     assert not any(viewer.handles[n].visible for n in parts)
     viewer.gui["show_surface"].value = True
     viewer.set_frame(0)
+
+
+def test_viser_root_rotation_is_the_one_viser_sends():
+    """The three.js root turn viser applies for a +z-up scene, as :func:`viser_root_rotation` says."""
+    import viser
+    import viser.transforms as vtf
+
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        sent = []
+        real = server.scene._queue_scene_message
+        server.scene._queue_scene_message = lambda m: (sent.append(m), real(m))
+        for up in ("+z", (0.0, 0.0, 1.0), (0.3, -0.2, 0.9), "+y"):
+            sent.clear()
+            server.scene.set_up_direction(up)
+            msg = [m for m in sent if type(m).__name__ == "SetOrientationMessage" and m.name == ""]
+            assert len(msg) == 1
+            vec = {"+z": (0.0, 0.0, 1.0), "+y": (0.0, 1.0, 0.0)}.get(up, up) if isinstance(up, str) else up
+            want = vtf.SO3(np.asarray(msg[0].wxyz)).as_matrix()
+            assert np.abs(viser_root_rotation(vec) - want).max() < 1e-9, up
+    finally:
+        server.stop()
+
+
+def test_viewer_faces_like_the_exports(viewer, run_dir):
+    """three.js's world of the viewer is animation.glb's: +Y up, the body's front +Z, hullcap
+    ``(x, y, z)`` at ``(-x, z, y)``; every layer hangs under a root turned by ``scene_rotation``."""
+    import viser.transforms as vtf
+
+    from hullcap.export.gltf import Y_UP_ROTATION
+
+    three = viser_root_rotation((0.0, 0.0, 1.0)) @ scene_rotation()  # three.js world <- hullcap world
+    assert np.abs(three - Y_UP_ROTATION).max() < 1e-12
+    assert np.abs(Y_UP_ROTATION - [[-1, 0, 0], [0, 0, 1], [0, 1, 0]]).max() == 0
+    for root in LAYER_ROOTS:
+        R = vtf.SO3(np.asarray(viewer.handles[root].wxyz)).as_matrix()
+        assert np.abs(R - scene_rotation()).max() < 1e-6, root
+    layered = [n for n in viewer.handles if n not in LAYER_ROOTS and n != "/ground"]
+    assert layered and all(any(n.startswith(r + "/") for r in LAYER_ROOTS) for n in layered), layered
+    with np.load(run_dir / "joints.npz") as z:
+        names, J = [str(n) for n in z["names"]], z["positions"][0] @ three.T  # three.js world, frame 0
+    toe = 0.5 * (J[names.index("left_toe_end")] + J[names.index("right_toe_end")])
+    ankle = 0.5 * (J[names.index("left_ankle")] + J[names.index("right_ankle")])
+    assert toe[2] - ankle[2] > 0.05  # the feet point to +Z: the body faces +Z
+    assert J[names.index("head_top"), 1] - J[names.index("pelvis"), 1] > 0.5  # +Y up
+    # the initial camera is in front of the body in the viewer's world too
+    cam = viser_root_rotation((0.0, 0.0, 1.0)) @ np.asarray(viewer.server.initial_camera.position)
+    assert cam[2] - J[names.index("pelvis"), 2] > 0.5
 
 
 def test_serve_run_and_errors(run_dir, tmp_path):
@@ -240,3 +289,7 @@ def test_headless_chromium_screenshot(viewer, tmp_path):
     counts = _segment_pixel_counts(im)
     assert sum(counts.values()) > 1500, counts
     assert sum(v > 50 for v in counts.values()) >= 3, counts
+    # seen from the front: the right thigh on the picture's left of the left thigh
+    cols = {i: np.nonzero((np.abs(im - SEGMENT_COLORS[i] * 255).max(axis=-1) < 40))[1] for i in (9, 12)}
+    if min(len(c) for c in cols.values()) > 50:
+        assert cols[12].mean() < cols[9].mean(), {i: c.mean() for i, c in cols.items()}

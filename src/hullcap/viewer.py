@@ -1,6 +1,12 @@
 """``hullcap view OUT``: a local web viewer of a run folder (viser).
 
-The scene is z up and in metres, like the package: the cameras of the take as frusta, the
+Axes: the layers are given in hullcap's world (z up, metres) under root frames
+(:data:`LAYER_ROOTS`) turned by :func:`scene_rotation`, so that three.js's world, after viser's
+own root turn for a +z-up scene (:func:`viser_root_rotation`), is the frame of ``animation.glb``
+and ``motion.bvh``: +Y up, the body's front +Z, hullcap ``(x, y, z)`` at ``(−x, z, y)``
+(:data:`hullcap.export.gltf.Y_UP_ROTATION`). The viewer and the exports face the same way.
+
+The scene shows, in metres: the cameras of the take as frusta, the
 tracked surface of the current frame coloured by segment (one mesh per segment, so colours
 are exact and a frame change only replaces vertex arrays in place), the tracked skeleton
 (the 20 points of the spec joined along the spec tree), the ground-truth skeleton and mesh
@@ -21,7 +27,11 @@ import numpy as np
 from .errors import HullcapError
 from .io_utils import load_npz
 
-__all__ = ["RunViewer", "open_run_take", "open_viewer", "serve_run", "serve_until_interrupted", "skeleton_edges"]
+__all__ = ["LAYER_ROOTS", "RunViewer", "open_run_take", "open_viewer", "scene_rotation", "serve_run",
+           "serve_until_interrupted", "skeleton_edges", "viser_root_rotation"]
+
+#: the scene's layer roots: frames turned by :func:`scene_rotation`, every layer's nodes under one
+LAYER_ROOTS = ("/cameras", "/surface", "/skeleton", "/groundtruth", "/hull")
 
 #: tracked skeleton, ground-truth skeleton and ground-truth mesh colours (RGB 0..255)
 SKELETON_COLOR = (20, 20, 20)
@@ -51,12 +61,49 @@ def skeleton_edges(spec: dict | None = None) -> np.ndarray:
     return np.asarray(edges, dtype=np.int64)
 
 
+def viser_root_rotation(up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """(3, 3) three.js world <- viser world that viser's ``scene.set_up_direction(up)`` sets.
+
+    viser's rule (``viser/_scene_api.py``): the least rotation taking ``up`` onto three.js's +Y,
+    then a turn about +Y putting the world's (1, 1, 1) diagonal, flattened, along three.js's
+    (-1, 0, -1) (towards its default camera). tests/test_viewer.py checks it against the
+    orientation viser sends.
+    """
+    from scipy.spatial.transform import Rotation
+
+    d = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    y = np.array([0.0, 1.0, 0.0])
+    axis = np.cross(d, y)
+    if np.allclose(axis, 0.0, rtol=1e-3, atol=1e-5):
+        axis = np.cross(d, (np.arange(3) == np.argmin(np.abs(d))).astype(np.float64))
+    R = Rotation.from_rotvec(np.arccos(np.clip(d @ y, -1.0, 1.0)) * axis / np.linalg.norm(axis)).as_matrix()
+    cur = R @ np.full(3, 1.0 / np.sqrt(3.0)) * np.array([1.0, 0.0, 1.0])
+    cur /= np.linalg.norm(cur)
+    want = np.array([-1.0, 0.0, -1.0]) / np.sqrt(2.0)
+    return Rotation.from_rotvec([0.0, np.arctan2(np.cross(cur, want)[1], cur @ want), 0.0]).as_matrix() @ R
+
+
+def scene_rotation() -> np.ndarray:
+    """(3, 3) viser world <- hullcap world: the layer roots' turn, ``V^T C`` (V :func:`viser_root_rotation`
+    of +z, C the glTF's axes), so a hullcap point lands in three.js's world at ``C p``."""
+    from .export.gltf import Y_UP_ROTATION
+
+    return viser_root_rotation((0.0, 0.0, 1.0)).T @ Y_UP_ROTATION
+
+
 def _reorder_points(names, positions: np.ndarray, wanted: list[str], where: Path) -> np.ndarray:
     names = [str(n) for n in names]
     missing = [n for n in wanted if n not in names]
     if missing:
         raise HullcapError(f"{where}: points {missing} of the skeleton spec are missing")
     return np.asarray(positions, dtype=np.float64)[:, [names.index(n) for n in wanted]]
+
+
+def _wxyz(R: np.ndarray) -> np.ndarray:
+    """(4,) the w, x, y, z quaternion of rotation R (3, 3)."""
+    import viser.transforms as vtf
+
+    return np.asarray(vtf.SO3.from_matrix(R).wxyz)
 
 
 def _camera_pose(cam) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -212,6 +259,9 @@ class RunViewer:
         sc = self.server.scene
         sc.set_up_direction("+z")
         sc.add_grid("/ground", width=8.0, height=8.0, plane="xy", cell_size=0.5, section_size=1.0)
+        wxyz = _wxyz(scene_rotation())
+        for root in LAYER_ROOTS:
+            self.handles[root] = sc.add_frame(root, wxyz=wxyz, show_axes=False)
         ref = self.joints[0] if self.joints is not None else self.surface[0]
         center = ref.mean(axis=0)
         self._layers: dict[str, list[str]] = {}
@@ -284,8 +334,9 @@ class RunViewer:
         height = float(np.ptp(ref[:, 2])) or 1.7
         side = np.cross([0.0, 0.0, 1.0], forward)
         eye = center + (1.3 * forward + 0.4 * side) * max(height, 1.0) + np.array([0.0, 0.0, 0.3 * height])
-        self.server.initial_camera.look_at = center
-        self.server.initial_camera.position = eye
+        M = scene_rotation()  # the layers' turn (about z): the camera sees them from the same side
+        self.server.initial_camera.look_at = M @ center
+        self.server.initial_camera.position = M @ eye
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
 
     # ------------------------------------------------------------------- gui

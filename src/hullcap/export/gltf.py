@@ -2,12 +2,17 @@
 
 What the file holds (one scene, one mesh, one skin, one animation):
 
-- node 0 ``hullcap_world``: the axis conversion. glTF is y up, hullcap z up; this node rotates
-  the whole capture by −90° about x (quaternion ``(−√½, 0, 0, √½)``), so a hullcap point
-  ``(x, y, z)`` appears at glTF ``(x, z, −y)``. It is the same conversion Blender's glTF
-  importer undoes, so an imported file sits in Blender exactly at hullcap's world coordinates.
-  (The BVH writer, :mod:`hullcap.export_bvh`, uses ``(−x, z, y)`` instead; that turns the
-  subject to face +z, the BVH habit. The two files differ by a half turn about the vertical.)
+- axes: glTF's own, +Y up and +Z forward (the subject's front), +X the subject's left, metres.
+  Every position, normal, joint centre and transform in the file is hullcap's world turned by
+  :data:`Y_UP_ROTATION` ``C``: a hullcap point ``(x, y, z)`` (z up, the body's rest facing +y) is
+  written ``(−x, z, y)``, a rotation ``R`` as ``C R C``. The vertex positions themselves are in
+  that frame, so a loader that ignores the skin (trimesh) shows the body standing, and the
+  BVH export (:mod:`hullcap.export_bvh`) writes the same ``C``: Blender's default importers,
+  each turning its file's +Y up into Blender's +Z (glTF: ``(x, y, z) → (x, −z, y)``; BVH:
+  ``axis_forward='-Z', axis_up='Y'``, the same matrix), put both files' bones at the same place,
+  hullcap's ``(−x, −y, z)``: the capture turned half round about the vertical.
+- node 0 ``hullcap_world``: the skeleton's root node (no transform: the file is already in glTF
+  axes).
 - nodes 1…15: one joint per segment of the skeleton spec, in spec order, named after the
   segment, parented as in the spec's tree (``lower_torso`` under ``hullcap_world``). A joint
   node sits at its segment's proximal joint centre with the world's axes at rest (translation
@@ -23,7 +28,7 @@ Segment transforms ``T`` (rest world → posed world, as :meth:`hullcap.skeleton
 gives) become node transforms as follows: the joint's posed global frame is
 ``G_j = T_j · translate(c_j)``, its local transform ``G_parent⁻¹ G_j``; the skinning matrix
 ``G_j · IBM_j`` is then ``T_j`` itself, so a viewer skinning the file computes exactly hullcap's
-LBS ``Σ_j w_vj T_j v`` (with the written top-4 weights), then the axis conversion.
+LBS ``Σ_j w_vj T_j v`` (with the written top-4 weights) in the file's axes (``C T_j C``).
 
 Per-frame surfaces (``surfaces`` (F, V, 3), e.g. the silhouette-deformed meshes) are stored as
 morph targets, one per frame, with a ``weights`` animation that switches frame k's target on at
@@ -48,6 +53,7 @@ import numpy as np
 
 import warnings
 
+from ..bvh import up_rotation
 from ..errors import HullcapError, HullcapWarning
 from ..io_utils import atomic_path
 
@@ -79,9 +85,10 @@ SEGMENT_COLORS = np.array([
     [0.95, 0.70, 0.90],  # right_foot
 ])
 
-#: (3, 3) hullcap world (z up) → glTF (y up): −90° about x, ``(x, y, z) → (x, z, −y)``.
-Y_UP_ROTATION = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-_Y_UP_QUAT = [-float(np.sqrt(0.5)), 0.0, 0.0, float(np.sqrt(0.5))]
+#: (3, 3) hullcap world (z up, the body's rest facing +y) → glTF (+Y up, +Z forward):
+#: ``(x, y, z) → (−x, z, y)``, a half turn about (0, 1, 1)/√2, its own inverse; the BVH export's
+#: ``hullcap.bvh.up_rotation("y")``, so ``motion.bvh`` and ``animation.glb`` share one frame.
+Y_UP_ROTATION = up_rotation("y")
 
 DEFAULT_MAX_MORPH_VALUES = 2_000_000
 
@@ -182,6 +189,18 @@ class _Writer:
             acc.max = [float(x) for x in flat.max(axis=0)]
         self.gltf.accessors.append(acc)
         return len(self.gltf.accessors) - 1
+
+
+def _to_gltf_axes(p: np.ndarray) -> np.ndarray:
+    """(..., 3) hullcap world points or vectors in the file's axes: ``C p`` (:data:`Y_UP_ROTATION`)."""
+    return np.asarray(p, dtype=np.float64) @ Y_UP_ROTATION.T
+
+
+def _to_gltf_transforms(T: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) rigid transforms of hullcap's world in the file's axes: ``C T C`` (C its own inverse)."""
+    C4 = np.eye(4)
+    C4[:3, :3] = Y_UP_ROTATION
+    return C4 @ np.asarray(T, dtype=np.float64) @ C4.T
 
 
 def _joint_centres(rest_points: np.ndarray, spec: dict) -> np.ndarray:
@@ -323,7 +342,7 @@ def _add_skinned_mesh(w: _Writer, v, f, lab, joints4, weights4, centres, parents
     ibm_acc = w.accessor(np.swapaxes(ibm, 1, 2), _FLOAT, "MAT4", name="inverse_bind_matrices")  # column-major
 
     # nodes: 0 world, 1..S joints, S+1 mesh
-    world = g.Node(name="hullcap_world", rotation=list(_Y_UP_QUAT), children=[])
+    world = g.Node(name="hullcap_world", children=[])
     joint_nodes = []
     for s in range(S):
         p = parents[s]
@@ -461,6 +480,9 @@ def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_la
     centres = _joint_centres(rest_points, spec)
     notes: list[str] = []
     joints4, weights4, top4_err, top4_mean = _top4_skin(where, v, lab, weights, T, S, notes)
+    v, centres, T = _to_gltf_axes(v), _to_gltf_axes(centres), _to_gltf_transforms(T)
+    if surfaces is not None:
+        surfaces = _to_gltf_axes(np.asarray(surfaces, dtype=np.float64))
 
     w = _Writer()
     g = w.g
@@ -477,8 +499,8 @@ def write_animation_glb(path, vertices: np.ndarray, faces: np.ndarray, vertex_la
 
     gl.asset = g.Asset(version="2.0", generator=f"hullcap {__version__}")
     gl.asset.extras = {"hullcap": {
-        "units": "m", "up_axis": "hullcap world is z up; node hullcap_world rotates it by -90 deg about x "
-                                  "(glTF y up): (x, y, z) -> (x, z, -y)",
+        "units": "m", "axes": "glTF +Y up, +Z the subject's front; a hullcap world point (x, y, z) "
+                              "(z up) is written (-x, z, y), as motion.bvh writes it",
         "fps": float(fps), "frames": [int(x) if float(x).is_integer() else float(x) for x in fr],
         "segments": seg_names, "morph_targets": n_targets, "notes": notes}}
     if part is not None:
