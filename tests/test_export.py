@@ -313,7 +313,7 @@ def test_glb_passes_khronos_validator(motion, tmp_path):
     write_animation_glb(b, m["rest"], m["faces"], m["labels"], m["points0"], m["T"][:1], None, FPS)
     res = _run_validator([a, b])
     assert res.returncode == 0, res.stdout + res.stderr
-    assert res.stdout.count(": 0 errors") == 2, res.stdout
+    assert res.stdout.count(": 0 errors, 0 warnings") == 2, res.stdout
 
 
 def test_write_run_glb_from_run_folder(motion, tmp_path):

@@ -23,7 +23,10 @@ turning round would sweep ``ZYX``'s middle angle through its gimbal lock at ±90
 Axes and units (the inverse of :func:`hullcap.bvh.fk`'s conversion): BVH tools expect y up, so a
 world point ``(x, y, z)`` (metres, z up, the subject's rest facing +y) is written as
 ``C @ (x, y, z) / unit`` with ``C = hullcap.bvh.up_rotation("y")`` (``(−x, z, y)``: a proper
-rotation and its own inverse), and a world rotation ``R`` as ``C R C``. ``unit`` is metres per
+rotation and its own inverse), and a world rotation ``R`` as ``C R C``: the body faces +z, y up,
+the frame :mod:`hullcap.export.gltf` writes ``animation.glb`` in (``Y_UP_ROTATION`` is this
+``C``), so Blender's default BVH import (``axis_forward='-Z', axis_up='Y'``) and its glTF import
+put the two files' bones at the same place (docs/outputs.md, "Export axes and facing"). ``unit`` is metres per
 file unit (default 1: metres, Blender's unit; 0.01 writes centimetres; both are units that
 :func:`hullcap.bvh.guess_scale` recognizes from a person's height). So
 ``hullcap.bvh.fk(read_bvh(path), scale=unit)`` gives back the tracked points: joint ``j``'s
