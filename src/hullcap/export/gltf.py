@@ -15,20 +15,21 @@ What the file holds (one scene, one mesh, one skin, one animation):
   axes).
 - nodes 1…15: one joint per segment of the skeleton spec, in spec order, named after the
   segment, parented as in the spec's tree (``lower_torso`` under ``hullcap_world``). A joint
-  node sits at its segment's proximal joint centre with the world's axes at rest (translation
-  ``c_j − c_parent``, identity rotation), so its inverse bind matrix is ``translate(−c_j)``.
+  node sits at its segment's proximal joint centre with the file's axes at rest (translation
+  ``c_j − c_parent``, identity rotation; ``c`` the centres in the file's axes), so its inverse
+  bind matrix is ``translate(−c_j)``.
 - the mesh node (at the scene root, no transform, as glTF requires of skinned meshes): the
-  rest template (``POSITION`` in hullcap world coordinates, metres), ``NORMAL``, ``COLOR_0``
+  rest template (``POSITION`` in the file's axes, metres), ``NORMAL``, ``COLOR_0``
   (the segment colours of :data:`SEGMENT_COLORS`, linear), ``JOINTS_0``/``WEIGHTS_0``: the 4
   largest skin weights per vertex, renormalized (float32 rows summing to 1).
 - the animation ``motion``: per joint node a ``translation`` and a ``rotation`` channel,
   ``LINEAR`` (slerp for rotations), one key per frame at ``t = (frame − frame₀) / fps`` s.
 
 Segment transforms ``T`` (rest world → posed world, as :meth:`hullcap.skeleton.Skeleton.fk`
-gives) become node transforms as follows: the joint's posed global frame is
+gives, taken into the file's axes as ``C T C``) become node transforms as follows: the joint's posed global frame is
 ``G_j = T_j · translate(c_j)``, its local transform ``G_parent⁻¹ G_j``; the skinning matrix
 ``G_j · IBM_j`` is then ``T_j`` itself, so a viewer skinning the file computes exactly hullcap's
-LBS ``Σ_j w_vj T_j v`` (with the written top-4 weights) in the file's axes (``C T_j C``).
+LBS ``Σ_j w_vj T_j v`` (with the written top-4 weights), turned by ``C``.
 
 Per-frame surfaces (``surfaces`` (F, V, 3), e.g. the silhouette-deformed meshes) are stored as
 morph targets, one per frame, with a ``weights`` animation that switches frame k's target on at
