@@ -133,7 +133,8 @@ def test_synth_reads_hullcap_bvh_back(stride, tmp_path):
     """``hullcap synth --motion RUN/motion.bvh`` renders the tracked motion: the body's points follow
     the tracked ones in absolute world positions (retarget's "points" alignment and "clip"
     placement), within the 5 mm floor of issue 26; what is left is the tracked skeleton's rest
-    shape (the body at the demo clip's first frame: a bent spine and toes) against the rig's."""
+    shape (the body at the demo clip's first frame) that the rig's links cannot take: the
+    clavicles' and the neck's."""
     sk = stride
     chi = _poses(sk, 4)
     run = tmp_path / "run"
@@ -150,8 +151,9 @@ def test_synth_reads_hullcap_bvh_back(stride, tmp_path):
     assert names == list(sk.point_names) and Q.shape == P.shape
     err = np.linalg.norm(Q - P, axis=-1)  # (F, 20) metres, absolute
     assert err.mean() < ROUND_TRIP_MM / 1000, f"absolute point error {err.mean() * 1000:.2f} mm"
-    joints = list(sk.segment_joint)  # the 15 joints: only the torso's rest shape differs
-    assert err[:, joints].mean() < 0.0025, f"absolute joint error {err[:, joints].mean() * 1000:.2f} mm"
+    joints = list(sk.segment_joint)  # the 15 joints: only the shoulders' rest shape differs
+    assert err[:, joints].mean() < 0.0015, f"absolute joint error {err[:, joints].mean() * 1000:.2f} mm"
+    assert err.max() < 0.006, f"worst point {err.max() * 1000:.2f} mm"  # the head top, its neck bent
     assert err[:, sk.segment_joint[0]].max() < 1e-9  # the root where the file puts it
     # limb bones point where the tracked ones point
     parents = np.asarray(sk.parents)

@@ -49,8 +49,12 @@ def test_tracked_run_round_trip_within_5mm(tracked, tmp_path):
     assert err.mean() < ROUND_TRIP_MM / 1000, f"absolute mean {err.mean() * 1000:.2f} mm"
     rel = np.linalg.norm((Q - Q[:, :1]) - (P - P[:, :1]), axis=-1)
     assert rel.mean() < ROUND_TRIP_MM / 1000, f"pelvis-relative mean {rel.mean() * 1000:.2f} mm"
-    # the worst point (a toe or fingertip: its segment's rest shape is the first frame's) stays near
-    assert err.max() < 0.02, f"max {err.max() * 1000:.1f} mm at {names[int(np.argmax(err.max(0)))]}"
+    joints = [names.index(n) for n in ("pelvis", "waist", "neck", "left_shoulder", "left_elbow", "left_wrist",
+                                       "right_shoulder", "right_elbow", "right_wrist", "left_hip", "left_knee",
+                                       "left_ankle", "right_hip", "right_knee", "right_ankle")]
+    assert err[:, joints].mean() < 0.0015, f"15 joints: absolute mean {err[:, joints].mean() * 1000:.2f} mm"
+    # the worst point (the head top: the rig's neck cannot stretch to the first frame's) stays near
+    assert err.max() < 0.006, f"max {err.max() * 1000:.1f} mm at {names[int(np.argmax(err.max(0)))]}"
 
 
 def test_points_alignment_is_exact_for_the_rigs_own_shape(tmp_path):

@@ -250,15 +250,19 @@ def is_skeleton_bvh(motion: Motion, spec: dict | None = None) -> bool:
             and [e is not None for e in motion.end_sites] == [g.get("end") is not None for g in segs])
 
 
-def skeleton_end_points(body, spec: dict | None = None) -> dict[str, np.ndarray]:
-    """{BVH joint name: (3,) rest point of ``body``} for the spec's segments with an ``end`` point.
+def skeleton_end_points(body, spec: dict | None = None) -> dict[str, tuple[str, np.ndarray]]:
+    """{BVH joint name: (rig bone carrying it, (3,) rest point of ``body``)} for the spec's end points.
 
     The point an End Site of :func:`export_bvh`'s file stands for (``head_top``, ``left_hand_end``,
-    …), keyed by the joint it hangs from, which is also the body rig's bone of that name
-    (``retarget(..., end_points=)``).
+    …), keyed by the joint it hangs from, which is also the body rig's bone of that name, with
+    the bone that carries it (``retarget(..., end_points=)``).
     """
     from .skeleton_spec import load_spec
 
     spec = load_spec() if spec is None else spec
-    return {BVH_JOINT_NAMES.get(g["name"], g["name"]): body.point(g["end"])
-            for g in spec["segments"] if g.get("end") is not None}
+    out = {}
+    for g in spec["segments"]:
+        if g.get("end") is not None:
+            i = body.point_names.index(g["end"])
+            out[BVH_JOINT_NAMES.get(g["name"], g["name"])] = (body.rig.names[body.point_bones[i]], body.point(g["end"]))
+    return out

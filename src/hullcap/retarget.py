@@ -22,13 +22,15 @@ posed transform.
 
 A clip whose joints stand at the rig's own points (hullcap's ``motion.bvh`` on the body: each
 joint a named point of the skeleton spec, which the body's bones carry) is retargeted with
-``alignment="points"``: every driven rig bone, with the undriven bones it carries (the chain
-between two clip joints, e.g. LowerBack under Hips), is turned at rest as one rigid piece onto
-the clip's: ``A_b`` is the rotation best taking the rig's rest vectors from b's head to the points
+``alignment="points"`` (:mod:`hullcap.retarget_points`): every driven rig bone, with the
+undriven bones it carries (the links between two clip joints, e.g. LowerBack under Hips), is
+turned at rest onto the clip's: the links bent so each point is as far from the bone's head as
+the clip's, ``A_b`` the rotation best taking the rig's rest vectors from b's head to the points
 matching the clip joint's children (their heads) and End Site (``end_points``) onto the clip's
-rest vectors (Procrustes; the shortest rotation for one vector). The clip's segments are rigid,
-so the rig's points then follow the clip's; with ``placement="clip"`` the root stays where the
-clip puts it, so the round trip keeps absolute positions.
+(Procrustes; the shortest rotation for one vector), the links then aimed at their clip joints.
+The clip's segments are rigid, so the rig's points follow the clip's; with
+``placement="clip"`` the root stays where the clip puts it, so the round trip keeps absolute
+positions.
 
 Root placement (see :func:`retarget`): the leg-length ratio k scales the clip's path; the rig's
 hip centre starts over its rest position (the first frame's horizontal clip position is
@@ -452,7 +454,7 @@ def retarget(
     scale: float | None = None,
     up: str = "y",
     alignment: Mapping[str, str] | str | None = None,
-    end_points: Mapping[str, np.ndarray] | None = None,
+    end_points: Mapping[str, tuple[str, np.ndarray]] | None = None,
     placement: str = "start",
 ) -> RetargetResult:
     """Pose ``rig`` (a :class:`hullcap.body.Rig`, soles at z = 0) with every frame of ``motion``.
@@ -464,7 +466,8 @@ def retarget(
     override :func:`default_alignment`. A "direction" bone without a clip direction (see
     :func:`bone_targets`) falls back to "parent". ``alignment="points"``: every driven bone
     turned as a rigid piece onto the clip's points (module docstring; for a clip whose joints
-    stand at the rig's points), with ``end_points`` (rig bone name -> (3,) rest point, metres)
+    stand at the rig's points), with ``end_points`` (rig bone name -> (the rig bone carrying it,
+    (3,) rest point, metres))
     the rig points the End Sites of the clip joints driving those bones stand for.
     placement: "start" (the root placement below) or "clip" (the rig's root head where the
     clip's root joint is, in metres: the clip is already in the rig's world and size).
