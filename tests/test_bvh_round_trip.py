@@ -87,6 +87,8 @@ def test_points_options_are_checked(tmp_path):
         retarget(m, body.rig, alignment="bones")
     with pytest.raises(MotionError, match="placement 'origin'"):
         retarget(m, body.rig, alignment="points", placement="origin")
+    with pytest.raises(MotionError, match="'LeftToe', not a rig bone"):
+        retarget(m, body.rig, alignment="points", end_points={"LeftFoot": ("LeftToe", np.zeros(3))})
     # without the body's end points the End Sites stand for the rig's chain ends: the toes and
     # fingertips then miss, the joints do not
     ends = skeleton_end_points(body)

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .errors import MotionError
 from .retarget import shortest_rotation
 from .rigid import procrustes
 
@@ -70,6 +71,8 @@ def point_pairs(motion, rig, src: np.ndarray, p0: np.ndarray, e0: np.ndarray,
         if motion.end_sites[j] is not None and np.all(np.isfinite(e0[j])):
             if end_points and rig.names[b] in end_points:
                 carrier, point = end_points[rig.names[b]]
+                if carrier not in rig.names:
+                    raise MotionError(f"end_points: {rig.names[b]!r}'s point is carried by {carrier!r}, not a rig bone")
                 pairs.append((np.asarray(point, dtype=np.float64), rig.names.index(carrier), e0[j] - p0[j]))
             else:
                 last = chain_end(rig, b, src)
@@ -124,8 +127,8 @@ def points_alignment(motion, rig, src: np.ndarray, p0: np.ndarray, e0: np.ndarra
 
     The pairs of :func:`point_pairs`, bent by :func:`bend_links`; for driven bone b the rotation
     best taking its rig vectors (point - head_b) onto the clip directions at the rig's lengths
-    (Procrustes), the shortest rotation for one direction, the parent's with none; undriven
-    bones ``A_parent`` times their bend relative to the parent's; then :func:`aim_links`.
+    (Procrustes), the shortest rotation for one direction, the parent's with none; then
+    :func:`aim_links`, which gives the undriven bones their own (bent, aimed) alignments.
     """
     parents = np.asarray(rig.parents, dtype=np.int64)
     heads = np.asarray(rig.heads, dtype=np.float64)
@@ -157,7 +160,8 @@ def aim_links(rig, src, A: np.ndarray, p0: np.ndarray, B: np.ndarray | None = No
     """Alignments (J, 3, 3) with each undriven bone that ends at a driven bone's head aimed at its clip joint.
 
     The rig at the clip's rest (heads chained by ``A`` from the root at its clip joint): an
-    undriven bone u whose tail is the head of a driven child c turns about its head by the
+    undriven bone u takes its parent's alignment times its rest bend relative to the parent's
+    (``A_p B_p^T B_u``, B of :func:`bend_links`; none given: ``A_p``); one whose tail is the head of a driven child c turns about its head by the
     shortest rotation onto c's clip joint, so the links between clip joints (LowerBack, Spine1,
     the clavicles) take the clip's rest shape, not only its orientation; bones below u follow.
     """

@@ -48,11 +48,10 @@ exactly as without parts.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
-
-import warnings
 
 from ..bvh import up_rotation
 from ..errors import HullcapError, HullcapWarning
