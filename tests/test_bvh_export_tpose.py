@@ -141,7 +141,8 @@ def test_synth_reads_hullcap_bvh_back(stride, tmp_path):
     run.mkdir()
     export_bvh(run / "motion.bvh", sk, chi, FPS)
     out = tmp_path / "T"
-    rc = main(["synth", "--motion", str(run / "motion.bvh"), "--frames", "0:", "--fps", "30",
+    # no --frames/--fps: a motion.bvh hullcap wrote is read from its frame 0 at its own rate
+    rc = main(["synth", "--motion", str(run / "motion.bvh"),
                "--rig", "ring8", "--out", str(out)])
     assert rc in (0, None)
     with np.load(out / "groundtruth" / "joints.npz", allow_pickle=False) as z:
@@ -164,3 +165,15 @@ def test_synth_reads_hullcap_bvh_back(stride, tmp_path):
         b = Q[:, sk.segment_joint[s]] - Q[:, sk.segment_joint[parents[s]]]
         cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
         assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 2.0, sk.segment_names[s]
+
+
+def test_synth_defaults_tell_hullcap_bvh_from_cmu(stride, tmp_path, shared_data):
+    """The CLI's clip defaults: a CMU clip skips its T-pose frame and is resampled to 30 fps; a
+    hullcap motion.bvh starts at frame 0 at its own rate."""
+    from hullcap.cli.synth import clip_defaults
+
+    export_bvh(tmp_path / "motion.bvh", stride, _poses(stride, 3), 25.0)
+    assert clip_defaults(tmp_path / "motion.bvh", None, None) == ("0:", 25.0)
+    cmu = shared_data / "motion" / "cmu" / "07_01.bvh"
+    assert clip_defaults(cmu, None, None) == ("1:", 30.0)
+    assert clip_defaults(cmu, "5:9", 60.0) == ("5:9", 60.0)

@@ -12,8 +12,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     from ..synth import RIGS
 
     p.add_argument("--motion", required=True, help="BVH clip (CMU or any skeleton the name map knows)")
-    p.add_argument("--frames", default="1:", help="clip frames START:STOP at the clip's rate, STOP excluded (default 1:, skipping the T-pose)")
-    p.add_argument("--fps", type=rules.positive_float, default=30.0, help="take frame rate; the clip is resampled (default 30)")
+    p.add_argument("--frames", default=None,
+                   help="clip frames START:STOP at the clip's rate, STOP excluded (default 1:, skipping the "
+                        "T-pose; 0: for a motion.bvh hullcap wrote, whose rest pose is in its offsets)")
+    p.add_argument("--fps", type=rules.positive_float, default=None,
+                   help="take frame rate; the clip is resampled (default 30; a hullcap motion.bvh's own rate)")
     p.add_argument("--rig", default="ring8", help=f"camera rig: {', '.join(RIGS)} or a calibration file")
     p.add_argument("--units", choices=("m", "mm", "cm"), default=None,
                    help="unit of the --rig calibration file's translations (anipose/FreeMoCap TOML: mm)")
@@ -24,13 +27,35 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace a take already in --out (once the new one is complete)")
 
 
+def clip_defaults(motion_path, frames: str | None, fps: float | None) -> tuple[str, float]:
+    """``(frames, fps)`` with the defaults filled in for the clip at ``motion_path``.
+
+    A CMU-style clip starts with a T-pose frame and is resampled to 30 fps; a ``motion.bvh``
+    that hullcap wrote (:func:`hullcap.export_bvh.is_skeleton_bvh`) keeps its rest pose in the
+    offsets, so its frame 0 is motion and its own rate keeps the take frame-for-frame with the run.
+    """
+    if frames is not None and fps is not None:
+        return frames, fps
+    from ..bvh import read_bvh
+    from ..export_bvh import is_skeleton_bvh
+
+    motion = read_bvh(motion_path)
+    own = is_skeleton_bvh(motion)
+    if frames is None:
+        frames = "0:" if own else "1:"
+    if fps is None:
+        fps = motion.fps if own else 30.0
+    return frames, fps
+
+
 def main(args: argparse.Namespace) -> int:
     """Render the take (the arguments' text parsed by the library's parsers); print what was written."""
     from ..synth import Noise, parse_shape, synthesize
     from ..take import parse_frames
 
-    s = parse_frames(args.frames)
-    res = synthesize(args.motion, args.out, frames=(s.start, s.stop), fps=args.fps, rig=args.rig,
+    frames, fps = clip_defaults(args.motion, args.frames, args.fps)
+    s = parse_frames(frames)
+    res = synthesize(args.motion, args.out, frames=(s.start, s.stop), fps=fps, rig=args.rig,
                      shape=parse_shape(args.shape), noise=Noise.parse(args.noise), seed=args.seed,
                      overwrite=args.overwrite, progress=True, units=args.units)
     print(f"wrote {res.out}: {res.frames} frames x {len(res.cameras)} cameras in {res.seconds:.1f} s")
