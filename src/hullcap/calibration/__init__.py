@@ -22,19 +22,20 @@ Formats (``docs/cameras.md`` has an example of each):
 Image sizes are ``(width, height)`` in pixels throughout.
 
 One module per format family: :mod:`.hullcap_json`, :mod:`.pmatrix`, :mod:`.opencv`,
-:mod:`.easymocap`, :mod:`.toml`, :mod:`.qualisys`, :mod:`.caliscope`; world frames in :mod:`.world`, the shared checks in :mod:`.checks`,
+:mod:`.easymocap`, :mod:`.toml`, :mod:`.qualisys`, :mod:`.caliscope`; world frames in :mod:`.world`, an imported rig's unit, world and image sizes in :mod:`.sanity`, the shared checks in :mod:`.checks`,
 format detection and :func:`load_cameras` in :mod:`.detect`.
 """
 
 from .world import Z_DOWN_TO_Z_UP, Y_UP_TO_Z_UP, decompose_projection, similarity_transform, transform_world
 from .pmatrix import read_projection_xml, read_projection_folder
 from .opencv import read_opencv_storage, read_utrecht_folder
-from .easymocap import read_easymocap, write_easymocap
+from .easymocap import read_easymocap, read_easymocap_names, write_easymocap
 from .toml import read_calib_toml, write_calib_toml
 from .qualisys import read_qualisys
 from .caliscope import read_caliscope
 from .hullcap_json import FORMAT_NAME, FORMAT_VERSION, read_cameras_json, write_cameras_json
 from .detect import detect_format, load_cameras
+from .sanity import UNITS, UP_AXES, check_rig_scale, match_media_size, turn_up, world_up_warning
 from .checks import MAX_CALIBRATION_BYTES, MAX_NODE_ITEMS
 
 __all__ = [
@@ -50,6 +51,7 @@ __all__ = [
     "read_opencv_storage",
     "read_utrecht_folder",
     "read_easymocap",
+    "read_easymocap_names",
     "write_easymocap",
     "read_calib_toml",
     "write_calib_toml",
@@ -61,4 +63,10 @@ __all__ = [
     "load_cameras",
     "MAX_CALIBRATION_BYTES",
     "MAX_NODE_ITEMS",
+    "UNITS",
+    "UP_AXES",
+    "check_rig_scale",
+    "match_media_size",
+    "turn_up",
+    "world_up_warning",
 ]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -71,7 +71,8 @@ def read_easymocap(path, image_size=None, *, extri=None, world=None) -> list[Cam
     absent = no distortion), optional ``H_<cam>``/``W_<cam>`` (image size). extri.yml: ``Rot_<cam>``
     (3×3) or ``R_<cam>`` (Rodrigues 3×1), ``T_<cam>`` (3×1, metres); world to camera. When both
     ``Rot_`` and ``R_`` are present they must agree. Image size: ``H_``/``W_``, else ``image_size``
-    ``(width, height)``. The world is taken as is, unless ``world`` gives a (4, 4) similarity
+    ``(width, height)`` for every camera, or a mapping ``{name: (width, height)}`` (the sizes of
+    each camera's media, :func:`hullcap.importers.import_media`). The world is taken as is, unless ``world`` gives a (4, 4) similarity
     (e.g. :data:`Y_UP_TO_Z_UP`) to apply.
     """
     import cv2
@@ -93,7 +94,9 @@ def read_easymocap(path, image_size=None, *, extri=None, world=None) -> list[Cam
             H, W = fs_value(ipath, fi, f"H_{nm}"), fs_value(ipath, fi, f"W_{nm}")
             if H is not None and W is not None and H.size == 1 and W.size == 1 and H[0] > 0 and W[0] > 0:
                 w, h = image_size_param(ipath, (W[0], H[0]))
-            elif image_size is not None:
+            elif isinstance(image_size, Mapping) and nm in image_size:
+                w, h = image_size_param(ipath, image_size[nm])
+            elif image_size is not None and not isinstance(image_size, Mapping):
                 w, h = image_size_param(ipath, image_size)
             else:
                 raise CalibrationError(f"{ipath}: {where}no H_{nm}/W_{nm} image size; pass image_size")
@@ -118,6 +121,16 @@ def read_easymocap(path, image_size=None, *, extri=None, world=None) -> list[Cam
         fe.release()
     cams = check_unique(ipath, cams)
     return cams if world is None else transform_world(cams, world)
+
+
+def read_easymocap_names(path, *, extri=None) -> list[str]:
+    """The camera names of an EasyMocap calibration (``names`` of its ``intri.yml``), before sizes are known."""
+    ipath, _ = _easymocap_paths(path, extri)
+    fi = fs_open(ipath)
+    try:
+        return _fs_names(ipath, fi)
+    finally:
+        fi.release()
 
 
 def write_easymocap(folder, cameras: Sequence[Camera]) -> tuple[Path, Path]:

@@ -21,12 +21,21 @@ into it once. Two layouts are recognised (:func:`detect_layout`):
   subtraction (:mod:`hullcap.bgsub`) with a threshold measured per camera on its background video;
   the calibration is converted to metres with z up; ``fps`` is the video's.
 
-Both importers then drop the mask components that no view-consistent volume supports
+``media`` — any calibrated multi-camera recording (:mod:`.capture`)::
+
+    SRC/cam01.mp4 ... or SRC/cam01/000001.png ... (also under SRC/videos/, SRC/images/)
+    SRC/Calib.toml, intri.yml + extri.yml, *.qca.txt, camera_array.toml, ... (or --calibration)
+
+  Cameras matched to media by name (:mod:`.matching`); silhouettes from ``--masks PATTERN``,
+  ``--background`` plates or the optional learned segmenter (:mod:`.silhouettes`).
+
+The importers then drop the mask components that no view-consistent volume supports
 (:func:`prune_unsupported`: specks, a lamp stand, a checkerboard that is in the take but not in
 the background), unless told not to, and record what they did in ``take.json`` (``source``).
 ``take.json`` is written last, so an interrupted import never looks like a complete take.
 
-Modules: :mod:`.dancer` and :mod:`.video` (one per layout), :mod:`.common` (frame selection,
+Modules: :mod:`.dancer`, :mod:`.video` and :mod:`.capture` (one per layout; :mod:`.media`,
+:mod:`.matching`, :mod:`.silhouettes` for the last), :mod:`.common` (frame selection,
 support check), :mod:`.layouts` (detection, :func:`import_take`, and :func:`import_capture`: ``hullcap import``).
 """
 
@@ -34,6 +43,8 @@ from .layouts import LAYOUTS, ImportedTake, detect_layout, import_capture, impor
 from .dancer import import_dancer
 from .video import import_video
 from .common import prune_unsupported
+from .capture import find_calibration, import_media
+from .matching import match_cameras, name_key
 
 __all__ = [
     "LAYOUTS",
@@ -44,4 +55,8 @@ __all__ = [
     "prune_unsupported",
     "import_capture",
     "ImportedTake",
+    "import_media",
+    "find_calibration",
+    "match_cameras",
+    "name_key",
 ]
