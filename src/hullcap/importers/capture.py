@@ -134,9 +134,12 @@ def load_rig(calib: Path, names: dict[str, tuple[int, int]], *, units: str | Non
 def _floor_shift(cams: list[Camera], masks: list[np.ndarray], frame: int, where: str) -> np.ndarray:
     """(3,) the world point moved to the origin by ``--floor``: under the centre of the first frame's
     hull, at its lowest point (the subject's feet on the floor)."""
-    from ..carve import carve
+    from ..carve import capture_box_from_cameras, carve
 
-    hull = carve(cams, masks, voxel_size=0.02, max_misses=0, frame=frame)
+    z = [float(c.center[2]) for c in cams]
+    # the floor is not at z = 0 yet: search from well below the lowest camera to above the highest
+    box = capture_box_from_cameras(cams, z_range=(min(z) - 4.0, max(z) + 1.0))
+    hull = carve(cams, masks, voxel_size=0.02, max_misses=0, frame=frame, bbox=box)
     if hull.n_voxels == 0:
         raise TakeError(f"{where}: --floor: the first frame ({frame}) carves an empty hull, so there is no subject to "
                         "stand on the floor")
@@ -282,16 +285,16 @@ def import_media(src: str | Path, out: str | Path, *, calibration: str | Path | 
             if files is not None:
                 check_silhouettes([c.name for c in cams], masks_f, f"{pat.text} frame {f}", f,
                                   hint="fix the mask, or leave frame {frame} out with --frames")
-            if support:
-                masks_f, dd = prune_unsupported(cams, masks_f, frame=f)
-                for c, n in zip(cams, dd):
-                    dropped[c.name] += n
             if k == 0:
                 if floor:
                     shift = _floor_shift(cams, masks_f, f, str(src))
                     cams = transform_world(cams, similarity_transform(translation=-shift))
                 write_cameras_json(root / "cameras.json", cams, world_note=f"imported from {calib.name}"
                                    + (f", turned {up} up" if up else "") + (", floor at the hull's feet" if floor else ""))
+            if support:
+                masks_f, dd = prune_unsupported(cams, masks_f, frame=f)
+                for c, n in zip(cams, dd):
+                    dropped[c.name] += n
             for c, m, img in zip(cams, masks_f, imgs):
                 write_mask(mask_path(root, c.name, f), m)
                 if img is not None:
