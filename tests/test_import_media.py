@@ -356,3 +356,34 @@ def test_four_portrait_videos_and_a_calib_toml(shared_data, tmp_path):
         hull = carve(imp.cameras, masks, voxel_size=0.01, max_misses=0)
         cov = silhouette_coverage(hull, imp.cameras, masks)
         assert cov.min() >= 0.95, cov
+
+
+def test_capture_errors(truth, tmp_path):
+    from hullcap.importers import detect_layout, import_capture
+
+    take = open_take(truth)
+    src = pose2sim_capture(take, tmp_path / "cap")
+    pattern = str(src / "masks/{camera}/{frame}.png")
+    assert detect_layout(src) == "media"
+    with pytest.raises(TakeError, match=r"unknown field \{cam\}"):
+        import_media(src, tmp_path / "out", masks=str(src / "masks/{cam}/{frame}.png"))
+    with pytest.raises(TakeError, match="no file matches"):
+        import_media(src, tmp_path / "out", masks=str(src / "nothing/{camera}/{frame}.png"))
+    (src / "masks" / "cam2" / "2.png").rename(tmp_path / "2.png")
+    with pytest.raises(TakeError, match=r"frame 2 is missing for camera 'cam02' \(its masks are frames 1..3"):
+        import_media(src, tmp_path / "out", masks=pattern)
+    (tmp_path / "2.png").rename(src / "masks" / "cam2" / "2.png")
+    with pytest.raises(TakeError, match="selects no frame"):
+        import_media(src, tmp_path / "out", masks=pattern, frames="50:60")
+    with pytest.raises(HullcapError, match="only apply to the media layout"):
+        import_capture(src, tmp_path / "out", layout="dancer", masks=pattern)
+    write_easymocap(src, [c.copy(name=f"cam{i + 1:02d}") for i, c in enumerate(take.cameras)])
+    with pytest.raises(CalibrationError, match="several calibrations .*pick one with --calibration"):
+        import_media(src, tmp_path / "out", masks=pattern)
+    out = import_media(src, tmp_path / "out", masks=pattern, calibration=src / "calibration" / "Calib.toml",
+                       frames="2:4", images=False)
+    assert open_take(out).frames == [2, 3]
+    bare = tmp_path / "bare"
+    shutil.copytree(src / "videos", bare)
+    with pytest.raises(CalibrationError, match="no calibration found"):
+        import_media(bare, tmp_path / "out2", masks=pattern)

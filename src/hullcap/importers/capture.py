@@ -76,8 +76,6 @@ def calibration_candidates(src: Path) -> list[Path]:
                 continue
             if any(isinstance(v, dict) and "matrix" in v for v in doc.values()):
                 out.append(p)  # Pose2Sim / anipose / FreeMoCap camera tables
-        if out:
-            return out
     return out
 
 
@@ -148,20 +146,20 @@ def _floor_shift(cams: list[Camera], masks: list[np.ndarray], frame: int, where:
 
 
 def _available(media: dict[str, Media | None], mask_files, video_masks: bool, cams) -> tuple[list[int], int]:
-    """(the frames every camera has, the offset of mask numbers over video frames)."""
+    """(the capture's frames, the offset of mask numbers over video frames). Videos: the frames every
+    video has (they may be trimmed unevenly); numbered files: every number found, so a file missing
+    for one camera is an error naming it (:class:`~hullcap.importers.silhouettes.PatternMasks`)."""
+    if mask_files is not None and video_masks:
+        return list(range(min(video_media(mask_files[c.name][0]).count for c in cams))), 0
+    videos = any(m is not None and m.kind == "video" for m in media.values())
     if mask_files is not None:
-        if video_masks:
-            n = min(video_media(mask_files[c.name][0]).count for c in cams)
-            return list(range(n)), 0
         sets = [set(mask_files[c.name]) for c in cams]
-        offset = min(min(s) for s in sets) if any(m is not None and m.kind == "video" for m in media.values()) else 0
-    else:
-        sets = [set(media[c.name].frames) for c in cams]
-        offset = 0
-    common = sorted(set.intersection(*sets))
+        return sorted(set.union(*sets)), min(min(s) for s in sets) if videos else 0
+    sets = [set(media[c.name].frames) for c in cams]
+    common = sorted(set.intersection(*sets) if videos else set.union(*sets))
     if not common:
         raise TakeError(f"the cameras have no frame number in common ({', '.join(f'{c.name}: {min(s)}..{max(s)}' for c, s in zip(cams, sets))})")
-    return common, offset
+    return common, 0
 
 
 def _rate(media: dict[str, Media | None], fps: float | None) -> tuple[float, bool]:

@@ -67,14 +67,14 @@ class Media:
         from ..bgsub import read_video_frames
 
         want = set(frames)
-        it = read_video_frames(self.path, start=frames[0], stop=frames[-1] + 1)
-        got = frames[0]
-        for k, img in enumerate(it):
-            got = frames[0] + k
-            if got in want:
-                yield got, img
-        if got < frames[-1]:
-            raise TakeError(f"{self.path}: the video ends at frame {got}, before frame {frames[-1]}")
+        last = None
+        for k, img in enumerate(read_video_frames(self.path, start=frames[0], stop=frames[-1] + 1)):
+            last = frames[0] + k
+            if last in want:
+                yield last, img
+        if last is None or last < frames[-1]:
+            missing = frames[0] if last is None else next(f for f in frames if f > last)
+            raise TakeError(f"{self.path}: the video ends before frame {missing}")
 
 
 def read_image(path: Path) -> np.ndarray:
