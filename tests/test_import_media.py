@@ -387,3 +387,42 @@ def test_capture_errors(truth, tmp_path):
     shutil.copytree(src / "videos", bare)
     with pytest.raises(CalibrationError, match="no calibration found"):
         import_media(bare, tmp_path / "out2", masks=pattern)
+
+
+def test_pose2sim_demo_rig_with_mask_videos(shared_data, tmp_path, monkeypatch, capsys):
+    """The Pose2Sim demo's 4 portrait 1088x1920 Qualisys cameras (its Calib_qualisys.toml, the world
+    moved under the rig's centre), videos in videos/ and silhouettes as one mask video per camera;
+    then, through ``hullcap`` itself, no silhouette source is exit status 2."""
+    from hullcap.calibration import load_cameras, similarity_transform
+    from hullcap.cli import main
+
+    real = load_cameras(shared_data / "calibration-samples/pose2sim_session_2024/Calib_qualisys.toml")
+    rig = tmp_path / "Calib.toml"
+    write_calib_toml(rig, transform_world(real, similarity_transform(translation=[0.94, 0.02, 0.0])))
+    take = open_take(synthesize(shared_data / "motion/cmu/07_01.bvh", tmp_path / "truth", frames=(1, 9), fps=30,
+                                rig=str(rig)).out)
+    src = tmp_path / "S01"
+    (src / "calibration").mkdir(parents=True)
+    (src / "videos").mkdir()
+    (src / "masks").mkdir()
+    shutil.copyfile(rig, src / "calibration" / "Calib.toml")
+    for i, c in enumerate(take.cameras):
+        room = plate(c.width, c.height, seed=20 + i)
+        ms = [take.mask(f, c.name) for f in take.frames]
+        write_video(src / "videos" / f"{c.name}.mp4", [composite(m, room) for m in ms])
+        write_video(src / "masks" / f"{c.name}.mp4", [np.repeat(np.where(m, 255, 0).astype(np.uint8)[..., None], 3, 2)
+                                                      for m in ms])
+    out = tmp_path / "out"
+    imp = open_take(import_media(src, out, masks=str(src / "masks/{camera}.mp4"), images=False))
+    assert [(c.width, c.height) for c in imp.cameras] == [(1088, 1920)] * 4
+    _, P = take.groundtruth_joints()
+    assert joints_px_error(take.cameras, imp.cameras, P.reshape(-1, 3)) < 0.5
+    for f0, f1 in zip(take.frames, imp.frames):
+        masks = imp.masks(f1)
+        for c, m in zip(take.cameras, masks):
+            assert iou(take.mask(f0, c.name), m) > 0.97, (c.name, f1)
+        cov = silhouette_coverage(carve(imp.cameras, masks, voxel_size=0.01, max_misses=0), imp.cameras, masks)
+        assert cov.min() >= 0.95, cov
+    monkeypatch.setitem(sys.modules, "hullcap.segment", None)
+    assert main(["import", str(src), "--out", str(tmp_path / "seg")]) == 2
+    assert "no silhouettes to import" in capsys.readouterr().err
