@@ -97,7 +97,9 @@ def check_masks_equal(take, imported) -> None:
 def test_name_keys_and_matching():
     for a in ("cam01", "cam_01", "cam1", "Camera1", "CAM-1", "01", "1", "c1", "port_1", "view 1"):
         assert name_key(a) == "#1", a
-    assert name_key("left") == "left" and name_key("cam01") != name_key("cam10")
+    for a in ("int_cam01_img", "sesh_2022-09-19_16_16_50_in_class_jsm_synced_Cam1", "cam01_video"):
+        assert name_key(a) == "#1", a  # Pose2Sim scene calibration, FreeMoCap session names
+    assert name_key("left") == "left" and name_key("cam01") != name_key("cam10") and name_key("abc1") == "abc1"
     pairs, how = match_cameras(["cam01", "cam02", "cam10"], ["Camera10", "cam_2", "CAM-1"], where="x")
     assert how == "name" and pairs == {"cam01": "CAM-1", "cam02": "cam_2", "cam10": "Camera10"}
     pairs, how = match_cameras(["a", "b", "c"], ["v10", "v2", "v1"], where="x")
@@ -229,6 +231,28 @@ def test_camera_frame_world_turned_up_and_floored(truth, tmp_path):
     assert np.abs(feet).min() < 0.05, feet  # the floor is under the feet
     assert joints_px_error(take.cameras, imp.cameras, np.zeros((1, 3))) > 1.0  # a moved world ...
     assert max(float(np.abs(a.project(P[0]) - b.project(Pn)).max()) for a, b in zip(take.cameras, imp.cameras)) < 0.5
+
+
+def test_sample_worlds_are_said(shared_data):
+    """The tools' own files: anipose/FreeMoCap (mm, camera-built worlds) and Caliscope are not z up
+    and say which --up to pass; Qualisys / Pose2Sim scene worlds are z up and say nothing."""
+    from hullcap.calibration import check_rig_scale, load_cameras, world_up_warning
+
+    s = shared_data / "calibration-samples"
+    for f, units in (("freemocap/freemocap_test_data_camera_calibration.toml", "mm"),
+                     ("aniposelib/calib_motobs_7cam.toml", "mm"),
+                     ("caliscope/tests_sessions_4_cam_recording_config.toml", None)):
+        cams = load_cameras(s / f, units=units)
+        check_rig_scale(cams, f, units)
+        with pytest.warns(HullcapWarning, match=r"is not z up .* pass --up [+-][xyz]"):
+            world_up_warning(cams, f)
+    for f in ("pose2sim_session_2024/Calib.qca.txt", "pose2sim_singleperson_2025/Calib_scene.toml"):
+        cams = load_cameras(s / f)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert world_up_warning(cams, f) is None
+        with pytest.raises(CalibrationError, match="pass --units m"):
+            check_rig_scale([c.copy(t=c.t * 1e-3) for c in cams], f, "mm")
 
 
 # ---------------------------------------------------------------------------- EasyMocap

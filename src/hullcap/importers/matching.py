@@ -1,8 +1,9 @@
 """Calibrated cameras matched to media (videos, image folders, mask files) by name.
 
 Tools spell one camera many ways (``cam01``, ``cam_01``, ``cam1``, ``Camera1``, ``CAM-1``,
-``01``, ``port_1``), so a name is reduced to a key: a word prefix from :data:`CAMERA_WORDS`
-followed by a number is the number alone, anything else its lower-case letters and digits.
+``01``, ``port_1``, Pose2Sim's ``int_cam01_img``, FreeMoCap's ``<session>_synced_Cam1``), so a
+name is reduced to a key (:func:`name_key`): a camera word (:data:`CAMERA_WORDS`) and a number,
+alone or inside the name, is the number; anything else its lower-case letters and digits.
 Cameras and media match when their keys are equal. When no key matches at all and the counts
 agree, cameras and media are paired in sorted order (numbers compared as numbers); any other
 ambiguity is an error naming the cameras and media involved.
@@ -18,14 +19,23 @@ from ..errors import TakeError
 #: Words that only say "camera" before a camera's number.
 CAMERA_WORDS = ("camera", "cam", "c", "view", "video", "vid", "port", "cams", "")
 _NUMBERED = re.compile(r"^(?P<word>[a-z]*)[\s_\-.]*0*(?P<num>\d+)$")
+_INNER = re.compile(r"(?<![a-z])(?:camera|cams|cam|view|video|vid|port|c)[\s_\-.]*(\d+)(?![0-9])")
 
 
 def name_key(name: str) -> str:
-    """The matching key of a camera or media name (module doc): ``"Camera1"`` -> ``"#1"``."""
+    """The matching key of a camera or media name (module doc): ``"Camera1"`` -> ``"#1"``.
+
+    A name that is a camera word and a number is that number; else the last camera word followed
+    by a number inside the name (``int_cam01_img``, ``..._synced_Cam1``), the word not preceded by
+    a letter; else the lower-case letters and digits.
+    """
     s = name.strip().lower()
     m = _NUMBERED.match(s)
     if m and m["word"] in CAMERA_WORDS:
         return f"#{int(m['num'])}"
+    inner = _INNER.findall(s)
+    if inner:
+        return f"#{int(inner[-1])}"
     return re.sub(r"[^a-z0-9]", "", s)
 
 
