@@ -450,3 +450,34 @@ def test_pose2sim_demo_rig_with_mask_videos(shared_data, tmp_path, monkeypatch, 
     monkeypatch.setitem(sys.modules, "hullcap.segment", None)
     assert main(["import", str(src), "--out", str(tmp_path / "seg")]) == 2
     assert "no silhouettes to import" in capsys.readouterr().err
+
+
+def test_silhouettes_and_projection_matrices_in_text(truth, tmp_path):
+    """camXX/N.png silhouettes (unpadded, no videos) with one P matrix per camera in a text file, and
+    the same rig as one KITTI-style file (``P0: 12 numbers`` lines), matched in sorted order."""
+    from hullcap.calibration import detect_format
+
+    take = open_take(truth)
+    src = pose2sim_capture(take, tmp_path / "cap", video_names=[None] * 4)
+    (src / "calibration" / "Calib.toml").unlink()
+    lines = []
+    for i, c in enumerate(take.cameras):
+        P = -3.7 * c.P  # a projection matrix is defined up to scale and sign
+        rows = "\n".join(" ".join(f"{v:.17g}" for v in r) for r in P)
+        (src / "calibration" / f"cam{i + 1}.txt").write_text(f"# camera {i + 1}\n{rows}\n")
+        lines.append(f"P{i}: " + " ".join(f"{v:.17g}" for v in P.ravel()))
+    assert detect_format(src / "calibration") == "projection-text"
+    _, P = take.groundtruth_joints()
+    imp = open_take(import_media(src, tmp_path / "out", masks=str(src / "masks/{camera}/{frame}.png")))
+    assert [c.name for c in imp.cameras] == ["cam1", "cam2", "cam3", "cam4"]
+    assert joints_px_error(take.cameras, imp.cameras, P.reshape(-1, 3)) < 0.5
+    check_masks_equal(take, imp)
+    kitti = tmp_path / "calib.txt"
+    kitti.write_text("\n".join(lines) + "\n")
+    imp = open_take(import_media(src, tmp_path / "out2", masks=str(src / "masks/{camera}/{frame}.png"),
+                                 calibration=kitti))
+    assert [c.name for c in imp.cameras] == ["P0", "P1", "P2", "P3"]
+    assert joints_px_error(take.cameras, imp.cameras, P.reshape(-1, 3)) < 0.5
+    kitti.write_text(lines[0] + "\n1 2 3\n")
+    with pytest.raises(CalibrationError, match="line 2: 3 numbers left over"):
+        import_media(src, tmp_path / "out3", masks=str(src / "masks/{camera}/{frame}.png"), calibration=kitti)

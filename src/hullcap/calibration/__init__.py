@@ -9,7 +9,8 @@ Formats (``docs/cameras.md`` has an example of each):
 
 - hullcap ``cameras.json`` (:func:`read_cameras_json` / :func:`write_cameras_json`), exact round trip;
 - INRIA-style 3×4 projection matrices, ``<camera>12 numbers</camera>`` (:func:`read_projection_xml`,
-  :func:`read_projection_folder`), decomposed by :func:`decompose_projection`;
+  :func:`read_projection_folder`), decomposed by :func:`decompose_projection`; the same as numbers in
+  text, KITTI-style ``P0: …`` lines or one file per camera (:func:`read_projection_text`);
 - OpenCV FileStorage XML/YAML with ``CameraMatrix``, ``DistortionCoeffs``, ``Rotation``,
   ``Translation`` (:func:`read_opencv_storage`; the Utrecht studio layout: :func:`read_utrecht_folder`);
 - EasyMocap ``intri.yml`` + ``extri.yml`` (:func:`read_easymocap` / :func:`write_easymocap`);
@@ -21,13 +22,14 @@ Formats (``docs/cameras.md`` has an example of each):
 :class:`~hullcap.errors.CalibrationError` naming the file (and the camera where there is one).
 Image sizes are ``(width, height)`` in pixels throughout.
 
-One module per format family: :mod:`.hullcap_json`, :mod:`.pmatrix`, :mod:`.opencv`,
+One module per format family: :mod:`.hullcap_json`, :mod:`.pmatrix`, :mod:`.ptext`, :mod:`.opencv`,
 :mod:`.easymocap`, :mod:`.toml`, :mod:`.qualisys`, :mod:`.caliscope`; world frames in :mod:`.world`, an imported rig's unit, world and image sizes in :mod:`.sanity`, the shared checks in :mod:`.checks`,
 format detection and :func:`load_cameras` in :mod:`.detect`.
 """
 
 from .world import Z_DOWN_TO_Z_UP, Y_UP_TO_Z_UP, decompose_projection, similarity_transform, transform_world
 from .pmatrix import read_projection_xml, read_projection_folder
+from .ptext import read_projection_text
 from .opencv import read_opencv_storage, read_utrecht_folder
 from .easymocap import read_easymocap, read_easymocap_names, write_easymocap
 from .toml import read_calib_toml, write_calib_toml
@@ -48,6 +50,7 @@ __all__ = [
     "transform_world",
     "read_projection_xml",
     "read_projection_folder",
+    "read_projection_text",
     "read_opencv_storage",
     "read_utrecht_folder",
     "read_easymocap",

@@ -16,6 +16,7 @@ from .opencv import read_opencv_storage, read_utrecht_folder
 from .caliscope import is_caliscope, read_caliscope
 from .qualisys import is_qca, read_qualisys
 from .pmatrix import read_projection_folder, read_projection_xml
+from .ptext import is_projection_text, looks_like_projection_text, read_projection_text
 from .toml import read_calib_toml
 
 
@@ -38,6 +39,9 @@ def _resolve(path) -> tuple[str, Path]:
         xmls = sorted(p.glob("*.xml"))
         if xmls and all("<camera" in h and "<opencv_storage" not in h for h in map(read_head, xmls)):
             return "projection-folder", p
+        txts = [t for t in sorted(p.glob("*.txt")) if not t.name.endswith(".qca.txt")]
+        if txts and is_projection_text(p):
+            return "projection-text", p
         if (p / "calibration").is_dir():
             return _resolve(p / "calibration")
         raise CalibrationError(f"{p}: no calibration layout recognised in this folder "
@@ -50,6 +54,8 @@ def _resolve(path) -> tuple[str, Path]:
         return ("caliscope" if is_caliscope(read_head(p)) else "calib-toml"), p
     if sfx in (".xml", ".txt") and is_qca(read_head(p)):
         return "qualisys", p
+    if sfx == ".txt" and looks_like_projection_text(read_head(p)):
+        return "projection-text", p
     if sfx in (".xml", ".yml", ".yaml"):
         head = read_head(p)
         if p.name in ("intri.yml", "extri.yml") or re.search(r"^names\s*:|<names>", head, re.M):
@@ -63,10 +69,12 @@ def _resolve(path) -> tuple[str, Path]:
 
 def detect_format(path) -> str:
     """Which reader fits ``path``: one of ``"cameras-json"``, ``"projection-xml"``,
-    ``"projection-folder"``, ``"opencv"``, ``"utrecht-folder"``, ``"easymocap"``, ``"calib-toml"``, ``"qualisys"``, ``"caliscope"``.
+    ``"projection-folder"``, ``"opencv"``, ``"utrecht-folder"``, ``"easymocap"``, ``"calib-toml"``, ``"qualisys"``, ``"caliscope"``,
+    ``"projection-text"``.
 
     Folders: ``cameras.json`` inside, ``intri.yml`` + ``extri.yml``, ``camN/config.xml``, a single
-    ``*.qca.txt``, a single ``*.toml``, ``*.xml`` files holding ``<camera>`` P matrices, or a ``calibration/`` sub-folder
+    ``*.qca.txt``, a single ``*.toml``, ``*.xml`` files holding ``<camera>`` P matrices, ``*.txt`` files
+    holding 3x4 P matrices as numbers (:mod:`.ptext`), or a ``calibration/`` sub-folder
     holding one of these. Files: by extension, then by content for XML/YAML
     (``.txt``/``.xml`` holding ``<calibration><cameras>`` is a Qualisys export) and TOML (camera
     tables keyed by ``cam_id``: Caliscope).
@@ -84,6 +92,7 @@ _READERS = {
     "calib-toml": read_calib_toml,
     "qualisys": read_qualisys,
     "caliscope": read_caliscope,
+    "projection-text": read_projection_text,
 }
 
 

@@ -53,6 +53,7 @@ def calibration_candidates(src: Path) -> list[Path]:
     """Files and folders in ``src`` (or its ``calibration/``) that hold a calibration."""
     from ..calibration.caliscope import is_caliscope
     from ..calibration.checks import read_head
+    from ..calibration.ptext import is_projection_text
     from ..calibration.qualisys import is_qca
     from ..calibration.toml import load_toml
 
@@ -66,6 +67,9 @@ def calibration_candidates(src: Path) -> list[Path]:
         if (d / "cameras.json").is_file():
             out.append(d / "cameras.json")
         out += [p for p in sorted(d.glob("*.qca.txt")) if is_qca(read_head(p))]
+        txts = [p for p in sorted(d.glob("*.txt")) if not p.name.endswith(".qca.txt")]
+        if txts and is_projection_text(d):
+            out.append(txts[0] if len(txts) == 1 else d)  # P matrices as numbers, in one file or one per camera
         for p in sorted(d.glob("*.toml")):
             if is_caliscope(read_head(p)):
                 out.append(p)
@@ -87,7 +91,7 @@ def find_calibration(src: Path) -> Path:
     if not found:
         raise CalibrationError(f"{src}: no calibration found (looked in it and in calibration/ for Calib.toml or another "
                                "camera TOML, intri.yml + extri.yml, *.qca.txt, camera_array.toml / config.toml, "
-                               "cameras.json): pass --calibration FILE")
+                               "cameras.json, *.txt P matrices): pass --calibration FILE")
     raise CalibrationError(f"{src}: several calibrations ({', '.join(str(p.relative_to(src)) for p in found)}): "
                            "pick one with --calibration FILE")
 
@@ -107,9 +111,11 @@ def load_rig(calib: Path, names: dict[str, tuple[int, int]], *, units: str | Non
     (cameras sized to their media, {camera: media name}, "name" or "order"). Unit and size checked."""
     from ..calibration import check_rig_scale, detect_format, load_cameras, match_media_size, read_easymocap_names
 
+    from ..calibration.ptext import projection_text_names
+
     fmt = detect_format(calib)
-    if fmt == "easymocap":
-        cam_names = read_easymocap_names(calib)
+    if fmt in ("easymocap", "projection-text"):  # formats without image sizes: the media's
+        cam_names = read_easymocap_names(calib) if fmt == "easymocap" else projection_text_names(calib)
         pairs, how = match_cameras(cam_names, list(names), where=where, what=what)
         cams = load_cameras(calib, units=units, image_size={c: names[m] for c, m in pairs.items()})
     else:
