@@ -212,6 +212,7 @@ def test_camera_frame_world_turned_up_and_floored(truth, tmp_path):
     pattern = str(src / "masks/{camera}/{frame}.png")
     with pytest.warns(HullcapWarning, match=r"world is camera 'cam01''s frame .* pass --up -y"):
         import_media(src, tmp_path / "plain", masks=pattern, images=False)
+    check_masks_equal(take, open_take(tmp_path / "plain"))  # the support check searched the whole room
     with pytest.raises(CalibrationError, match="--floor needs a z-up world"), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import_media(src, tmp_path / "bad", masks=pattern, floor=True)

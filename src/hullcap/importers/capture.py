@@ -135,15 +135,21 @@ def load_rig(calib: Path, names: dict[str, tuple[int, int]], *, units: str | Non
     return out, pairs, how
 
 
+def room_box(cams: list[Camera]) -> np.ndarray:
+    """(2, 3) a carving box for a world whose floor is not (yet) at z = 0: the cameras' capture box
+    from 4 m below the lowest camera to 1 m above the highest."""
+    from ..carve import capture_box_from_cameras
+
+    z = [float(c.center[2]) for c in cams]
+    return capture_box_from_cameras(cams, z_range=(min(z) - 4.0, max(z) + 1.0))
+
+
 def _floor_shift(cams: list[Camera], masks: list[np.ndarray], frame: int, where: str) -> np.ndarray:
     """(3,) the world point moved to the origin by ``--floor``: under the centre of the first frame's
     hull, at its lowest point (the subject's feet on the floor)."""
-    from ..carve import capture_box_from_cameras, carve
+    from ..carve import carve
 
-    z = [float(c.center[2]) for c in cams]
-    # the floor is not at z = 0 yet: search from well below the lowest camera to above the highest
-    box = capture_box_from_cameras(cams, z_range=(min(z) - 4.0, max(z) + 1.0))
-    hull = carve(cams, masks, voxel_size=0.02, max_misses=0, frame=frame, bbox=box)
+    hull = carve(cams, masks, voxel_size=0.02, max_misses=0, frame=frame, bbox=room_box(cams))
     if hull.n_voxels == 0:
         raise TakeError(f"{where}: --floor: the first frame ({frame}) carves an empty hull, so there is no subject to "
                         "stand on the floor")
@@ -272,10 +278,13 @@ def import_media(src: str | Path, out: str | Path, *, calibration: str | Path | 
     out = check_take_destination(out, overwrite=overwrite, inputs=inputs)
     pat = parse_mask_pattern(masks) if masks is not None else None
     cams, media, files, match = _rig_and_media(src, calib, pat, units, log)
+    tilted = False
     if up is not None:
         cams, _ = turn_up(cams, up)
-    elif world_up_warning(cams, str(calib)) and floor:
-        raise CalibrationError(f"{calib}: --floor needs a z-up world: pass --up too")
+    elif world_up_warning(cams, str(calib)):
+        if floor:
+            raise CalibrationError(f"{calib}: --floor needs a z-up world: pass --up too")
+        tilted = True
     check_rig(cams, where=str(calib))
     available, offset = _available(media, files, pat is not None and not pat.has_frame, cams)
     sel = select_frames(frames, available)
@@ -293,10 +302,12 @@ def import_media(src: str | Path, out: str | Path, *, calibration: str | Path | 
                 if floor:
                     shift = _floor_shift(cams, masks_f, f, str(src))
                     cams = transform_world(cams, similarity_transform(translation=-shift))
+                # a world without its floor at z = 0 is searched whole, not above the floor
+                box = room_box(cams) if tilted or (up is not None and not floor) else None
                 write_cameras_json(root / "cameras.json", cams, world_note=f"imported from {calib.name}"
                                    + (f", turned {up} up" if up else "") + (", floor at the hull's feet" if floor else ""))
             if support:
-                masks_f, dd = prune_unsupported(cams, masks_f, frame=f)
+                masks_f, dd = prune_unsupported(cams, masks_f, frame=f, bbox=box)
                 for c, n in zip(cams, dd):
                     dropped[c.name] += n
             for c, m, img in zip(cams, masks_f, imgs):

@@ -43,7 +43,7 @@ def select_frames(frames: FrameSel, available: list[int]) -> list[int]:
 # =========================================================================== multi-view support
 
 def prune_unsupported(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, voxel_size: float = 0.02,
-                      min_support: float = 0.5, frame=None) -> tuple[list[np.ndarray], list[int]]:
+                      min_support: float = 0.5, frame=None, bbox=None) -> tuple[list[np.ndarray], list[int]]:
     """Drop mask components that no view-consistent volume explains.
 
     Carves the strict hull (``max_misses=0``) of ``masks`` at ``voxel_size`` metres, renders it in
@@ -52,7 +52,8 @@ def prune_unsupported(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *,
     checkerboard seen by one camera only. Parts of the subject are seen by the other cameras, so
     they are kept whole (including their own noise: a component is kept or dropped, never cut).
 
-    cameras: C cameras; masks: C bool (H, W). Returns the new masks and, per camera, the number
+    cameras: C cameras; masks: C bool (H, W); bbox: the (2, 3) world box to carve in (None: the
+    cameras' capture box with the floor at z = 0). Returns the new masks and, per camera, the number
     of pixels dropped. With no volume at all (empty masks) nothing is dropped.
     """
     import cv2
@@ -62,7 +63,7 @@ def prune_unsupported(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *,
 
     masks = [np.asarray(m, dtype=bool) for m in masks]
     try:
-        hull = carve(cameras, masks, voxel_size=voxel_size, max_misses=0, frame=frame)
+        hull = carve(cameras, masks, voxel_size=voxel_size, max_misses=0, frame=frame, bbox=bbox)
     except (TakeError, CalibrationError):
         raise  # bad masks or an implausible rig: the import must say so, not carry on
     except HullcapError:

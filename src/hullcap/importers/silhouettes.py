@@ -9,6 +9,7 @@ every camera is in memory at a time.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -183,17 +184,18 @@ class SegmenterMasks(FrameSource):
         import cv2
 
         readers = self._readers(True)
-        last: list = [None] * len(self.cameras)
+        # the frames handed to the segmenter and not yet answered (it may read ahead)
+        fed: list[deque] = [deque() for _ in self.cameras]
 
         def rgb(i: int, reader: Iterator):
             for _, img in reader:
-                last[i] = img
+                fed[i].append(img)
                 yield cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
         streams = [iter(self.person_masks(rgb(i, r))) for i, r in enumerate(readers)]
         for f in self.frames:
-            masks = []
-            for cam, s in zip(self.cameras, streams):
+            masks, imgs = [], []
+            for i, (cam, s) in enumerate(zip(self.cameras, streams)):
                 m = next(s, None)
                 if m is None:
                     raise HullcapError(f"camera {cam.name!r} frame {f}: the segmenter gave no mask")
@@ -202,7 +204,8 @@ class SegmenterMasks(FrameSource):
                     raise HullcapError(f"camera {cam.name!r} frame {f}: the segmenter's mask is {m.shape[1]}x{m.shape[0]}, "
                                        f"not the camera's {cam.width}x{cam.height}")
                 masks.append(m)
-            yield f, masks, list(last) if self.images else [None] * len(last)
+                imgs.append(fed[i].popleft() if fed[i] else None)
+            yield f, masks, imgs if self.images else [None] * len(imgs)
 
     def info(self):
         return {"from": "segmenter", "module": "hullcap.segment"}
