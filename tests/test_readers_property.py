@@ -159,7 +159,8 @@ def test_every_format_through_load_cameras_mutated(tmp_path):
     seeds["Calib.qca.txt"] = _seed_qca(tmp_path)
     seeds["camera_array.toml"] = (SHARED_DATA / "calibration-samples/caliscope"
                                   / "tests_sessions_4_cam_recording_camera_array.toml").read_bytes()
-    names = ["cameras.json", "Calib.toml", "cv.xml", "cv.yml", "P.xml", "Calib.qca.txt", "camera_array.toml"]
+    seeds["P.txt"] = b"# KITTI-style\nP0: 500 0 320 0 0 500 240 0 0 0 1 0\nP1: 500 0 320 -500 0 500 240 0 0 0 1 0.5\n"
+    names = ["cameras.json", "Calib.toml", "cv.xml", "cv.yml", "P.xml", "Calib.qca.txt", "camera_array.toml", "P.txt"]
 
     @QUICK
     @given(name=st.sampled_from(names), ops=mutations)
@@ -167,7 +168,7 @@ def test_every_format_through_load_cameras_mutated(tmp_path):
         p = tmp_path / "one" / name
         p.parent.mkdir(exist_ok=True)
         p.write_bytes(mutate(seeds[name], ops))
-        kw = {"image_size": (644, 486)} if name == "P.xml" else {}
+        kw = {"image_size": (644, 486)} if name in ("P.xml", "P.txt") else {}
         cams = outcome(load_cameras, p, **kw)
         if cams is not None:
             assert all(np.all(np.isfinite(c.P)) for c in cams)

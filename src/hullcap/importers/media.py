@@ -23,8 +23,9 @@ from .matching import natural_key
 #: Sub-folders of a capture searched for media after the capture folder itself (Pose2Sim and
 #: EasyMocap keep them there).
 MEDIA_FOLDERS = ("videos", "video", "images")
-#: Folders that never hold a camera's frames.
-_NOT_MEDIA = {"calibration", "calib", "masks", "mask", "silhouettes", "background", "backgrounds", "pose", "output"}
+#: Folder (and video) names that never hold a camera's frames.
+_NOT_MEDIA = {"calibration", "calib", "masks", "mask", "silhouettes", "background", "backgrounds", "plate", "plates",
+              "pose", "output"}
 _DIGITS = re.compile(r"(\d+)(?!.*\d)")
 
 
@@ -127,7 +128,8 @@ def scan_media(src: Path) -> list[Media]:
         if not where.is_dir():
             continue
         entries = sorted(where.iterdir(), key=lambda p: natural_key(p.name))
-        videos = [video_media(p) for p in entries if p.is_file() and p.suffix.lower() in VIDEO_EXT]
+        videos = [video_media(p) for p in entries if p.is_file() and p.suffix.lower() in VIDEO_EXT
+                  and p.stem.lower() not in _NOT_MEDIA]
         if videos:
             return videos
         folders = [image_folder_media(p) for p in entries if p.is_dir() and p.name.lower() not in _NOT_MEDIA]
