@@ -210,7 +210,7 @@ def test_camera_frame_world_turned_up_and_floored(truth, tmp_path):
     own = [c.copy(name=f"cam{i + 1:02d}") for i, c in enumerate(transform_world(take.cameras, S))]
     src = pose2sim_capture(take, tmp_path / "cap", cams=own)
     pattern = str(src / "masks/{camera}/{frame}.png")
-    with pytest.warns(HullcapWarning, match=r"world is camera 'cam01''s frame .* pass --up -y"):
+    with pytest.warns(HullcapWarning, match=r"world is camera 'cam01''s frame .* pass --up=-y"):
         import_media(src, tmp_path / "plain", masks=pattern, images=False)
     check_masks_equal(take, open_take(tmp_path / "plain"))  # the support check searched the whole room
     with pytest.raises(CalibrationError, match="--floor needs a z-up world"), warnings.catch_warnings():
@@ -245,7 +245,7 @@ def test_sample_worlds_are_said(shared_data):
                      ("caliscope/tests_sessions_4_cam_recording_config.toml", None)):
         cams = load_cameras(s / f, units=units)
         check_rig_scale(cams, f, units)
-        with pytest.warns(HullcapWarning, match=r"is not z up .* pass --up [+-][xyz]"):
+        with pytest.warns(HullcapWarning, match=r"is not z up .* pass --up=[+-][xyz]"):
             world_up_warning(cams, f)
     for f in ("pose2sim_session_2024/Calib.qca.txt", "pose2sim_singleperson_2025/Calib_scene.toml"):
         cams = load_cameras(s / f)
@@ -390,6 +390,9 @@ def test_capture_errors(truth, tmp_path):
     src = pose2sim_capture(take, tmp_path / "cap")
     pattern = str(src / "masks/{camera}/{frame}.png")
     assert detect_layout(src) == "media"
+    parser = argparse.ArgumentParser()
+    import_cli.configure(parser)
+    assert parser.parse_args([str(src), "--out", "o", "--up=-y", "--units", "mm"]).up == "-y"
     with pytest.raises(TakeError, match=r"unknown field \{cam\}"):
         import_media(src, tmp_path / "out", masks=str(src / "masks/{cam}/{frame}.png"))
     with pytest.raises(TakeError, match="no file matches"):

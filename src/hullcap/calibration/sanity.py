@@ -117,7 +117,7 @@ def world_up_warning(cams: Sequence[Camera], where: str) -> str | None:
     what = (f"the calibration's world is camera {own!r}'s frame (at the origin with identity rotation: x right, "
             "y down, z forward)" if own is not None else
             f"the calibration's world is not z up (the cameras' mean up direction is {angle:.0f}° from +z, nearest {axis})")
-    msg = (f"{where}: {what}; hullcap's world is z up: pass --up {axis} (or --up cameras) to turn it, and --floor "
+    msg = (f"{where}: {what}; hullcap's world is z up: pass --up={axis} (or --up cameras) to turn it, and --floor "
            "to put the floor under the subject")
     warnings.warn(msg, HullcapWarning, stacklevel=2)
     return msg

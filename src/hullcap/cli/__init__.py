@@ -21,7 +21,7 @@ from ..errors import HullcapError, HullcapWarning
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("hullcap.cli.demo", "render the embedded default take and run the pipeline on it"),
     "synth": ("hullcap.cli.synth", "render a synthetic take (masks + ground truth) from a BVH clip"),
-    "import": ("hullcap.cli.import_", "import a real capture (INRIA-style P matrices + silhouettes, or videos + background) as a take"),
+    "import": ("hullcap.cli.import_", "import a real capture (per-camera videos or images with a calibration, INRIA-style P matrices + silhouettes, or videos + background) as a take"),
     "carve": ("hullcap.cli.carve", "visual hulls of a take's frames"),
     "template": ("hullcap.cli.template", "build the segmented template from a take's first frame"),
     "track": ("hullcap.cli.track", "track the skeleton through a take"),

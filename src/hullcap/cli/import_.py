@@ -49,7 +49,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", choices=tuple(UNITS), default=None,
                    help="media: the unit of the calibration's translations (default: the format's own)")
     p.add_argument("--up", choices=UP_AXES, default=None,
-                   help="media: the calibration world's up axis, turned to +z (cameras: the cameras' mean up)")
+                   help="media: the calibration world's up axis, turned to +z (cameras: the cameras' mean up); "
+                        "write a negative axis with '=': --up=-y")
     p.add_argument("--floor", action="store_true",
                    help="media: put the world's origin on the floor under the first frame's hull (its lowest point)")
     p.add_argument("--shadow-distance", type=rules.nonneg_float, default=None, metavar="METRES",
