@@ -8,7 +8,9 @@ is rendered in each rig; its masks are composited over a smooth coloured room an
 videos, with a 5-frame plate video per camera; ``hullcap import SRC --out TAKE --background PLATES``
 is run through the CLI. Printed per rig (one JSON line): the import's seconds, each camera's IoU of
 the imported masks against the exact ones, the strict hull's coverage of each camera's mask
-(1 cm voxels), and the largest reprojection difference of the true joints (px).
+(1 cm voxels), the largest reprojection difference of the true joints (px), and the largest
+fraction of a second person's pixels left in a mask (a copy of the subject's silhouette beside it,
+in two of the four views: the import's multi-view support check must drop it).
 
     PYTHONPATH=src python benchmarks/bench_import.py [--frames 1:31]
 """
@@ -72,6 +74,7 @@ def one(name: str, rig: Path, root: Path, frames: tuple[int, int]) -> dict:
     take = open_take(synthesize(DATA / "motion/cmu/07_01.bvh", root / f"{name}-truth", frames=frames, fps=30,
                                 rig=str(rig)).out)
     src = root / f"{name}-capture"
+    others: dict = {}
     (src / "plates").mkdir(parents=True)
     (src / "Calib.toml").write_bytes(rig.read_bytes())
     for i, c in enumerate(take.cameras):
@@ -79,8 +82,16 @@ def one(name: str, rig: Path, root: Path, frames: tuple[int, int]) -> dict:
         write_video(src / "plates" / f"{c.name}.mp4", [room] * 5)
         frames_c = []
         for f in take.frames:
+            m = take.mask(f, c.name)
+            if i in (1, 2):  # a second person beside the subject, seen by these two cameras only
+                cols = np.flatnonzero(m.any(0))
+                shift = cols.max() - cols.min() + 60
+                shift = shift if cols.max() + shift < c.width else -shift
+                other = np.roll(m, shift, axis=1)
+                others[c.name, f] = other & ~m
+                m = m | other
             img = room.copy()
-            img[take.mask(f, c.name)] = BODY_BGR
+            img[m] = BODY_BGR
             frames_c.append(img)
         write_video(src / f"{c.name}.mp4", frames_c)
     t0, ticks = time.perf_counter(), cpu_ticks()
@@ -90,12 +101,16 @@ def one(name: str, rig: Path, root: Path, frames: tuple[int, int]) -> dict:
     imp = open_take(root / f"{name}-take")
     ious = {c.name: [] for c in imp.cameras}
     covs = {c.name: [] for c in imp.cameras}
+    left: list[float] = []
     for f0, f1 in zip(take.frames, imp.frames):
         masks = imp.masks(f1)
         cov = silhouette_coverage(carve(imp.cameras, masks, voxel_size=0.01, max_misses=0), imp.cameras, masks)
         for c, c0, m, v in zip(imp.cameras, take.cameras, masks, cov):
             t = take.mask(f0, c0.name)
             ious[c.name].append(np.count_nonzero(t & m) / max(1, np.count_nonzero(t | m)))
+            if (c0.name, f0) in others:
+                o = others[c0.name, f0]
+                left.append(np.count_nonzero(m & o) / max(1, np.count_nonzero(o)))
             covs[c.name].append(float(v))
     _, P = take.groundtruth_joints()
     px = max(float(np.abs(a.project(P.reshape(-1, 3)) - b.project(P.reshape(-1, 3))).max())
@@ -103,7 +118,7 @@ def one(name: str, rig: Path, root: Path, frames: tuple[int, int]) -> dict:
     return {"rig": name, "rc": rc, "frames": len(imp.frames), "import_s": round(secs, 2),
             "iou_mean": {k: round(float(np.mean(v)), 4) for k, v in ious.items()},
             "coverage_min": {k: round(float(np.min(v)), 4) for k, v in covs.items()},
-            "reprojection_px_max": px, "cpu": cpu_shares(ticks, cpu_ticks())}
+            "reprojection_px_max": px, "second_person_left_max": round(float(max(left)), 4), "cpu": cpu_shares(ticks, cpu_ticks())}
 
 
 def main_() -> None:

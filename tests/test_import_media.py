@@ -350,9 +350,9 @@ def portrait_rig() -> list[Camera]:
     return cams
 
 
-def test_four_portrait_videos_and_a_calib_toml(shared_data, tmp_path):
-    """A folder of 4 portrait 1080x1920 videos + a Pose2Sim Calib.toml imports with one command, and
-    its hull covers >= 95 % of each camera's mask."""
+def test_four_portrait_videos_and_a_calib_toml(shared_data, tmp_path, capsys):
+    """A folder of 4 portrait 1080x1920 videos + a Pose2Sim Calib.toml imports with one command, its
+    hull covers >= 95 % of each camera's mask, and a second person in two of the views is dropped."""
     rig = tmp_path / "rig.toml"
     write_calib_toml(rig, portrait_rig())
     truth = synthesize(shared_data / "motion/cmu/07_01.bvh", tmp_path / "truth", frames=(1, 9), fps=30, rig=str(rig)).out
@@ -362,15 +362,29 @@ def test_four_portrait_videos_and_a_calib_toml(shared_data, tmp_path):
     src = tmp_path / "capture"
     (src / "background").mkdir(parents=True)
     shutil.copyfile(rig, src / "Calib.toml")
+    others = {}
     for i, c in enumerate(cams):
         room = plate(c.width, c.height, seed=10 + i)
         write_video(src / "background" / f"cam{i + 1:02d}.mp4", [room] * 5)
-        write_video(src / f"cam{i + 1:02d}.mp4", [composite(take.mask(f, c.name), room) for f in take.frames])
+        frames = []
+        for f in take.frames:
+            m = take.mask(f, c.name)
+            if i in (1, 2):  # a second person beside the subject, seen by these two cameras only
+                cols = np.flatnonzero(m.any(0))
+                shift = cols.max() - cols.min() + 60
+                shift = shift if cols.max() + shift < c.width else -shift
+                other = np.roll(m, shift, axis=1)
+                others[c.name, f] = other & ~m
+                m = m | other
+            frames.append(composite(m, room))
+        write_video(src / f"cam{i + 1:02d}.mp4", frames)
     p = argparse.ArgumentParser()
     import_cli.configure(p)
     out = tmp_path / "out"
     assert import_cli.main(p.parse_args([str(src), "--out", str(out), "--background", str(src / "background"),
                                          "--no-images"])) == 0
+    said = capsys.readouterr().out
+    assert "cam02: dropped" in said and "cam03: dropped" in said and "cam01: dropped" not in said
     imp = open_take(out)
     assert [(c.width, c.height) for c in imp.cameras] == [(1080, 1920)] * 4
     assert joints_px_error(take.cameras, imp.cameras, P.reshape(-1, 3)) < 0.5
@@ -378,6 +392,8 @@ def test_four_portrait_videos_and_a_calib_toml(shared_data, tmp_path):
         masks = imp.masks(f1)
         for c, m in zip(take.cameras, masks):
             assert iou(take.mask(f0, c.name), m) > 0.95, (c.name, f1)
+            if (c.name, f0) in others:  # the second person is dropped
+                assert np.count_nonzero(m & others[c.name, f0]) < 0.01 * np.count_nonzero(others[c.name, f0])
         hull = carve(imp.cameras, masks, voxel_size=0.01, max_misses=0)
         cov = silhouette_coverage(hull, imp.cameras, masks)
         assert cov.min() >= 0.95, cov

@@ -314,6 +314,10 @@ def import_media(src: str | Path, out: str | Path, *, calibration: str | Path | 
                 write_mask(mask_path(root, c.name, f), m)
                 if img is not None:
                     _write_image(mask_path(root, c.name, f, "images"), img)
+        for c in cams:
+            if dropped[c.name]:
+                log(f"{c.name}: dropped {dropped[c.name]} pixels of mask components that no multi-view volume supports "
+                    "(another person or object seen by too few cameras)")
         meta = {"kind": source.kind, "layout": "media", "path": str(src.resolve()), "calibration": str(calib.resolve()),
                 "units": units, "up": up, "floor_origin": None if shift is None else [round(float(v), 6) for v in shift],
                 "match": match, "silhouettes": source.info(), "fps_assumed": assumed, "media_frame_offset": offset,
