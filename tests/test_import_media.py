@@ -501,3 +501,19 @@ def test_silhouettes_and_projection_matrices_in_text(truth, tmp_path):
     kitti.write_text(lines[0] + "\n1 2 3\n")
     with pytest.raises(CalibrationError, match="line 2: 3 numbers left over"):
         import_media(src, tmp_path / "out3", masks=str(src / "masks/{camera}/{frame}.png"), calibration=kitti)
+
+
+def test_masks_numbered_from_one_over_images_from_zero(truth, tmp_path):
+    """EasyMocap images 000000.png... with masks 1.png...: the first mask is the first image."""
+    take = open_take(truth)
+    src = easymocap_capture(take, tmp_path / "cap")
+    for i, c in enumerate(take.cameras):
+        d = tmp_path / "sil" / f"{i + 1:02d}"
+        d.mkdir(parents=True)
+        for k, f in enumerate(take.frames):
+            cv2.imwrite(str(d / f"{k + 1}.png"), np.where(take.mask(f, c.name), 255, 0).astype(np.uint8))
+    imp = open_take(import_media(src, tmp_path / "out", masks=str(tmp_path / "sil/{camera}/{frame}.png")))
+    assert imp.frames == [1, 2, 3]
+    check_masks_equal(take, imp)
+    for k, f in enumerate(imp.frames):
+        assert np.array_equal(imp.image(f, "02"), cv2.imread(str(src / "images" / "02" / f"{k:06d}.png")))

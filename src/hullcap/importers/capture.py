@@ -22,8 +22,8 @@ The import, all checked before anything is written:
    are dropped (:func:`~hullcap.importers.common.prune_unsupported`).
 
 Frame numbers are the media's (videos from 0, images by their names). Masks given by a pattern
-keep their own numbers; with videos, the lowest mask number (0 or 1 in the tools' outputs) is
-the video's first frame.
+keep their own numbers, and the lowest of them is the media's first frame (the tools number from
+0 or from 1: masks 1..N over a video's frames 0..N-1).
 """
 
 from __future__ import annotations
@@ -158,7 +158,7 @@ def _floor_shift(cams: list[Camera], masks: list[np.ndarray], frame: int, where:
 
 
 def _available(media: dict[str, Media | None], mask_files, video_masks: bool, cams) -> tuple[list[int], int]:
-    """(the capture's frames, the offset of mask numbers over video frames). Videos: the frames every
+    """(the capture's frames, mask number minus media frame number). Videos: the frames every
     video has (they may be trimmed unevenly); numbered files: every number found, so a file missing
     for one camera is an error naming it (:class:`~hullcap.importers.silhouettes.PatternMasks`)."""
     if mask_files is not None and video_masks:
@@ -166,7 +166,10 @@ def _available(media: dict[str, Media | None], mask_files, video_masks: bool, ca
     videos = any(m is not None and m.kind == "video" for m in media.values())
     if mask_files is not None:
         sets = [set(mask_files[c.name]) for c in cams]
-        return sorted(set.union(*sets)), min(min(s) for s in sets) if videos else 0
+        firsts = [m.frames[0] for m in media.values() if m is not None]
+        # the first mask is the media's first frame (tools number from 0 or from 1)
+        offset = min(min(s) for s in sets) - min(firsts) if firsts else 0
+        return sorted(set.union(*sets)), offset
     sets = [set(media[c.name].frames) for c in cams]
     common = sorted(set.intersection(*sets) if videos else set.union(*sets))
     if not common:
