@@ -517,3 +517,29 @@ def test_masks_numbered_from_one_over_images_from_zero(truth, tmp_path):
     check_masks_equal(take, imp)
     for k, f in enumerate(imp.frames):
         assert np.array_equal(imp.image(f, "02"), cv2.imread(str(src / "images" / "02" / f"{k:06d}.png")))
+
+
+def test_per_camera_folders_with_one_video_or_named_images(truth, tmp_path):
+    """cam01/recording.mp4 folders, and image folders whose names put the frame first
+    (000000_cam1.png): the frame is the number that changes."""
+    from hullcap.importers.media import scan_media
+
+    take = open_take(truth)
+    src = pose2sim_capture(take, tmp_path / "cap", video_names=[None] * 4)
+    for i, c in enumerate(take.cameras):
+        d = src / "videos" / f"Camera{i + 1}"
+        d.mkdir()
+        write_video(d / "recording.mp4", [np.repeat(np.where(take.mask(f, c.name), 255, 0).astype(np.uint8)[..., None],
+                                                    3, 2) for f in take.frames])
+    media = scan_media(src)
+    assert [(m.name, m.kind, m.count) for m in media] == [(f"Camera{i}", "video", 3) for i in range(1, 5)]
+    imp = open_take(import_media(src, tmp_path / "out", masks=str(src / "masks/{camera}/{frame}.png")))
+    check_masks_equal(take, imp)
+    shutil.rmtree(src / "videos")
+    for i, c in enumerate(take.cameras):
+        d = src / "images" / f"cam{i + 1}"
+        d.mkdir(parents=True)
+        for k, f in enumerate(take.frames):
+            cv2.imwrite(str(d / f"{k:06d}_cam{i + 1}.png"), composite(take.mask(f, c.name), plate(1000, 1000, i)))
+    media = scan_media(src)
+    assert [m.frames for m in media] == [[0, 1, 2]] * 4

@@ -2,7 +2,8 @@
 and empty-room plates; frames decoded as (H, W, 3) uint8 BGR (OpenCV's order).
 
 Frame numbers: a video's frames count from 0; an image folder's and a mask pattern's come from
-the digits of the file names (``000001.png`` and ``1.png`` are both frame 1).
+the digits of the file names (``000001.png`` and ``1.png`` are both frame 1; in a folder, the
+last run of digits that differs between its files: ``000012_cam1.png`` is frame 12).
 """
 
 from __future__ import annotations
@@ -26,13 +27,20 @@ MEDIA_FOLDERS = ("videos", "video", "images")
 #: Folder (and video) names that never hold a camera's frames.
 _NOT_MEDIA = {"calibration", "calib", "masks", "mask", "silhouettes", "background", "backgrounds", "plate", "plates",
               "pose", "output"}
-_DIGITS = re.compile(r"(\d+)(?!.*\d)")
 
 
-def frame_number(path: Path) -> int | None:
-    """The last run of digits in a file's stem (``img_000012.png`` -> 12), or None."""
-    m = _DIGITS.search(path.stem)
-    return int(m.group(1)) if m else None
+def frame_numbers(paths: list[Path]) -> dict[Path, int]:
+    """Each file's frame number: the last run of digits in its stem that differs between the files
+    (``000012_cam1.png`` -> 12 when every file says ``cam1``); files without digits are left out."""
+    runs = {p: [int(d) for d in re.findall(r"\d+", p.stem)] for p in paths}
+    runs = {p: r for p, r in runs.items() if r}
+    counts = {len(r) for r in runs.values()}
+    if len(runs) > 1 and len(counts) == 1:
+        n = counts.pop()
+        for k in range(n - 1, -1, -1):
+            if len({r[k] for r in runs.values()}) == len(runs):
+                return {p: r[k] for p, r in runs.items()}
+    return {p: r[-1] for p, r in runs.items()}
 
 
 @dataclass
@@ -109,12 +117,11 @@ def video_media(path: Path, name: str | None = None) -> Media:
 def image_folder_media(folder: Path) -> Media | None:
     """A folder of numbered images as :class:`Media` (size from its first image); None if it holds none."""
     files: dict[int, Path] = {}
-    for p in sorted(folder.iterdir()):
-        f = frame_number(p)
-        if p.is_file() and p.suffix.lower() in IMAGE_EXT and f is not None:
-            if f in files:
-                raise TakeError(f"{p}: frame {f} is also {files[f].name} in the same camera folder")
-            files[f] = p
+    images = [p for p in sorted(folder.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_EXT]
+    for p, f in frame_numbers(images).items():
+        if f in files:
+            raise TakeError(f"{p}: frame {f} is also {files[f].name} in the same camera folder")
+        files[f] = p
     if not files:
         return None
     img = read_image(files[min(files)])
@@ -123,7 +130,8 @@ def image_folder_media(folder: Path) -> Media | None:
 
 def scan_media(src: Path) -> list[Media]:
     """The capture's per-camera media: videos in ``src`` (else in one of :data:`MEDIA_FOLDERS`), or
-    folders of numbered images there; the first place holding any wins. [] when there are none."""
+    per-camera folders there holding numbered images or one video (named after the folder); the
+    first place holding any wins. [] when there are none."""
     for where in (src, *(src / d for d in MEDIA_FOLDERS)):
         if not where.is_dir():
             continue
@@ -132,11 +140,23 @@ def scan_media(src: Path) -> list[Media]:
                   and p.stem.lower() not in _NOT_MEDIA]
         if videos:
             return videos
-        folders = [image_folder_media(p) for p in entries if p.is_dir() and p.name.lower() not in _NOT_MEDIA]
+        folders = [_folder_media(p) for p in entries if p.is_dir() and p.name.lower() not in _NOT_MEDIA]
         folders = [m for m in folders if m is not None]
         if folders:
             return folders
     return []
+
+
+def _folder_media(folder: Path) -> Media | None:
+    """A camera's folder: its numbered images, else its one video (``cam01/video.mp4``), else None."""
+    m = image_folder_media(folder)
+    if m is not None:
+        return m
+    videos = [p for p in sorted(folder.iterdir()) if p.is_file() and p.suffix.lower() in VIDEO_EXT
+              and p.stem.lower() not in _NOT_MEDIA]
+    if len(videos) > 1:
+        raise TakeError(f"{folder}: several videos ({', '.join(p.name for p in videos)}) for one camera: keep one")
+    return video_media(videos[0], folder.name) if videos else None
 
 
 def plate_media(path: Path) -> list[Media]:
