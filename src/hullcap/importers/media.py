@@ -140,7 +140,8 @@ def scan_media(src: Path) -> list[Media]:
                   and p.stem.lower() not in _NOT_MEDIA]
         if videos:
             return videos
-        folders = [_folder_media(p) for p in entries if p.is_dir() and p.name.lower() not in _NOT_MEDIA]
+        folders = [_folder_media(p) for p in entries if p.is_dir() and p.name.lower() not in _NOT_MEDIA
+                   and p.name not in MEDIA_FOLDERS]
         folders = [m for m in folders if m is not None]
         if folders:
             return folders
@@ -148,15 +149,14 @@ def scan_media(src: Path) -> list[Media]:
 
 
 def _folder_media(folder: Path) -> Media | None:
-    """A camera's folder: its numbered images, else its one video (``cam01/video.mp4``), else None."""
+    """A camera's folder: its numbered images, else its one video (``cam01/video.mp4``), else None
+    (a folder of several videos is not one camera's)."""
     m = image_folder_media(folder)
     if m is not None:
         return m
     videos = [p for p in sorted(folder.iterdir()) if p.is_file() and p.suffix.lower() in VIDEO_EXT
               and p.stem.lower() not in _NOT_MEDIA]
-    if len(videos) > 1:
-        raise TakeError(f"{folder}: several videos ({', '.join(p.name for p in videos)}) for one camera: keep one")
-    return video_media(videos[0], folder.name) if videos else None
+    return video_media(videos[0], folder.name) if len(videos) == 1 else None  # several: not one camera's
 
 
 def plate_media(path: Path) -> list[Media]:
