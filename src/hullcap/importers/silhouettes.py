@@ -41,7 +41,8 @@ def _media_frames(cam: Camera, media: Media | None, frames: list[int], offset: i
 
 
 class FrameSource:
-    """Frames of every camera in lockstep (module doc); ``kind`` names the mask source."""
+    """What every source shares: the cameras, their media and the frames; subclasses iterate
+    (module doc). ``kind`` names the mask source for ``take.json`` (``masks`` or ``video``)."""
 
     kind = "masks"
 
@@ -56,17 +57,8 @@ class FrameSource:
     def _readers(self, need_images: bool) -> list[Iterator]:
         return [_media_frames(c, self.media.get(c.name), self.frames, self.offset, need_images) for c in self.cameras]
 
-    def masks_of(self, frame: int, imgs: list) -> list[np.ndarray]:  # pragma: no cover - abstract
-        raise NotImplementedError
-
     def info(self) -> dict:
         return {"from": self.kind}
-
-    def __iter__(self) -> Iterator[tuple[int, list[np.ndarray], list]]:
-        readers = self._readers(self.images)
-        for f in self.frames:
-            imgs = [next(r)[1] for r in readers]
-            yield f, self.masks_of(f, imgs), imgs
 
 
 class PatternMasks(FrameSource):
@@ -92,7 +84,14 @@ class PatternMasks(FrameSource):
         _, img = next(self._videos[cam.name])
         return img.max(axis=2) > VIDEO_MASK_THRESHOLD
 
-    def masks_of(self, frame, imgs):
+    def __iter__(self) -> Iterator[tuple[int, list[np.ndarray], list]]:
+        readers = self._readers(self.images)
+        for f in self.frames:
+            imgs = [next(r)[1] for r in readers]
+            yield f, self.masks_of(f), imgs
+
+    def masks_of(self, frame: int) -> list[np.ndarray]:
+        """Every camera's mask of ``frame``, each checked to be of its camera's size."""
         out = []
         for cam in self.cameras:
             have = self.files[cam.name]
