@@ -130,7 +130,7 @@ def _check_units(p, fmt: str, cams: list[Camera]) -> None:
         raise CalibrationError(
             f"{p}: the {len(cams)} cameras are {rig_size(cams):,.0f} m apart read as metres (the median distance "
             f"between their centres; a capture rig spans {RIG_SIZE[0]:g}-{RIG_SIZE[1]:g} m): is the calibration in "
-            f"{unit}? (anipose and FreeMoCap write mm) load it with units=\"{guess}\" (hullcap synth: --units {guess})")
+            f"{unit}? (anipose and FreeMoCap write mm) load it with units=\"{guess}\" (hullcap synth, import: --units {guess})")
 
 
 def load_cameras(path, units: str | None = None, **kw) -> list[Camera]:
