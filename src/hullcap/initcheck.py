@@ -12,7 +12,8 @@ what to do:
 - *placement*: most points (or several joint centres) outside the hull: when the hull stands
   upright and the points' body axis (pelvis -> neck) lies horizontal the file looks y-up;
   otherwise the message gives the shortest shift that brings them in (:func:`fit_translation`),
-  or says that none does;
+  or, when none does and the points span more (or much less) than the hull
+  (:func:`extent_ratio`), says they are scaled, or says that nothing fits;
 - *a point off*: a few points far outside a hull that holds the rest (named, with distances);
   bones that leave the hull though their points lie in it; left and right bones of very
   different lengths;
@@ -35,7 +36,7 @@ import numpy as np
 
 from .errors import TakeError
 
-__all__ = ["check_init_joints", "hip_shoulder_cos", "leg_handedness", "outside_distance", "spread_ratio"]
+__all__ = ["check_init_joints", "extent_ratio", "hip_shoulder_cos", "leg_handedness", "outside_distance", "spread_ratio"]
 
 
 def outside_distance(points: np.ndarray, centers: np.ndarray, voxel_size: float, tree=None) -> np.ndarray:
@@ -98,6 +99,17 @@ def spread_ratio(points: np.ndarray, centers: np.ndarray) -> float:
     return _spread(points) / max(_spread(centers), 1e-12)
 
 
+def extent_ratio(points: np.ndarray, centers: np.ndarray, voxel_size: float) -> float:
+    """The largest ratio of the points' (K, 3) extent to the hull voxels' (N, 3) extent (plus a
+    voxel) along the hull's principal axes: about 1 or less for a body's joints in its hull."""
+    c0 = centers.mean(axis=0)
+    _, evec = np.linalg.eigh(np.cov((centers - c0).T))
+    hp = (centers - c0) @ evec
+    pp = (np.asarray(points, dtype=np.float64) - c0) @ evec
+    span_h = hp.max(axis=0) - hp.min(axis=0) + voxel_size
+    return float(np.max((pp.max(axis=0) - pp.min(axis=0)) / np.maximum(span_h, 1e-9)))
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.maximum(n, 1e-12)
@@ -150,6 +162,9 @@ ASYMMETRY = 1.5
 SWAPPED_FEET = -0.5
 #: One foot's handedness below this, the other's not, is a foot turned backwards.
 BACKWARD_FOOT = -0.3
+#: Points whose extent is this many times the hull's (or this many times smaller) are scaled
+#: (:func:`extent_ratio`; a body's joints span about 0.95 of its hull).
+SCALED = 1.12
 _ENDS = ("head_top",)
 #: A point outside the silhouettes of at least this many cameras (or of all, with fewer) is not
 #: the subject's: a hole in one mask removes a part from the hull while its joints stay right.
@@ -213,6 +228,11 @@ def _misplaced(points, centers, voxel_size, d, names, where, bad, tree):
         raise TakeError(f"{head}: they are shifted: moved by {_vec(t)} (at least {np.linalg.norm(t):.2f} m) they fit it "
                         f"(another frame, take or world origin): give this frame's joints in the take's world "
                         f"(metres, z up), or use --init-joints auto")
+    ratio = extent_ratio(points, centers, voxel_size)
+    if not 1.0 / SCALED < ratio < SCALED:
+        raise TakeError(f"{head}: the skeleton is {ratio:.2f}x the hull's extent (a body's joints lie inside it, at "
+                        f"most about 1x): the points are scaled; check --init-joints units (\"units\" in the file) "
+                        f"or pass --subject-height, or use --init-joints auto")
     raise TakeError(f"{head}; the hull's centre lies {_vec(centers.mean(axis=0) - points.mean(axis=0))} from the "
                     f"points' and no shift fits them: the points are of another pose, frame or take; give this "
                     f"frame's joints in the take's world (metres, z up), or use --init-joints auto")

@@ -376,7 +376,7 @@ class RunFolder:
         save_npz(self.poses_path(), chi=chi, dof_names=np.array(skeleton.dof_names), frames=frames_a)
 
     def write_tracking(self, skeleton, frames, segment_distance, D, seconds, stages, outside, unexplained,
-                       confidence, lost, severed) -> None:
+                       confidence, lost, severed, model=None) -> None:
         """The tracker's ``tracking.npz``.
 
         Parameters
@@ -392,11 +392,17 @@ class RunFolder:
         outside, unexplained, confidence, lost, severed : ndarray
             (F, 15), (F,), (F,), (F,) bool, (F,) bool: the tracking confidence
             (:mod:`hullcap.track.confidence`) and the frames carved allowing one miss.
+        model : ndarray, optional
+            (F, 17) the skeleton's check against the silhouettes per frame
+            (:func:`hullcap.track.modelcheck.frame_terms`), saved as ``model_limb_out`` (F, 15),
+            ``model_silhouette_unexplained`` (F,) and ``model_handedness`` (F,).
         """
+        extra = {} if model is None else {"model_limb_out": model[:, :-2], "model_silhouette_unexplained": model[:, -2],
+                                          "model_handedness": model[:, -1]}
         save_npz(self.tracking_path, segment_distance=segment_distance, D=D,
                  frames=np.asarray(frames, dtype=np.int64), segment_names=np.array(skeleton.segment_names),
                  seconds=seconds, stages=np.array(stages), outside=outside, unexplained=unexplained,
-                 confidence=confidence, lost=lost, severed_fallback=np.asarray(severed, bool))
+                 confidence=confidence, lost=lost, severed_fallback=np.asarray(severed, bool), **extra)
 
     def write_bvh(self, skeleton, chi: np.ndarray, fps: float) -> None:
         """``motion.bvh`` of poses ``chi`` (frames, 42) at ``fps`` (:func:`hullcap.export_bvh.export_bvh`)."""
@@ -409,14 +415,14 @@ class RunFolder:
         write_json(self.record_path, record)
 
     def write_tracking_outputs(self, skeleton, frames, chi, D, segment_distance, seconds, stages, outside,
-                               unexplained, confidence, lost, severed, record: dict) -> None:
+                               unexplained, confidence, lost, severed, record: dict, model=None) -> None:
         """Everything the tracker writes at a checkpoint and at its end, in its order:
         ``joints.npz``, ``poses.npz`` (:meth:`write_motion`), ``tracking.npz``
         (:meth:`write_tracking`) and ``run.json``. ``motion.bvh`` is an export
         (:meth:`write_bvh`), written once tracking is done."""
         self.write_motion(skeleton, chi, frames)
         self.write_tracking(skeleton, frames, segment_distance, D, seconds, stages, outside, unexplained,
-                            confidence, lost, severed)
+                            confidence, lost, severed, model)
         self.write_record(record)
 
     def keep_tracking_motion(self) -> None:

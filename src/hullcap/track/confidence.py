@@ -16,6 +16,11 @@ and a frame is ``lost`` when its confidence is below ``LOST_BELOW`` (0.6): a seg
 itself out of the hull, or 4 % of the hull unexplained. The hull's phantom volume only adds
 voxels, it never removes body, so the true pose stays well inside these bounds and a limb swung
 off its data far outside them (the measured figures: docs/design-notes/track.md).
+
+At the template frame the template *is* the hull, so this check cannot see a wrong skeleton;
+the reported confidence is also bounded by the skeleton's own check against every silhouette
+(:mod:`hullcap.track.modelcheck`: limbs outside the masks, silhouette far from every bone, the
+legs' handedness). The search's triggers (recovery, backward pass) use the hull terms alone.
 """
 
 from __future__ import annotations
@@ -34,12 +39,18 @@ UNEXPLAINED_SCALE = 0.1
 LOST_BELOW = 0.6
 
 
-def confidence(outside, unexplained) -> np.ndarray:
+def confidence(outside, unexplained, model=None) -> np.ndarray:
     """Confidence (F,) in [0, 1] from per-segment outside fractions ``outside`` (F, S) and the
-    unexplained hull fractions ``unexplained`` (F,) (NaN where unknown stays NaN)."""
+    unexplained hull fractions ``unexplained`` (F,) (NaN where unknown stays NaN); with
+    ``model`` (F, S + 2), the skeleton's own check per frame
+    (:func:`hullcap.track.modelcheck.frame_terms`), also at most ``1 − model_penalty``."""
     outside = np.atleast_2d(np.asarray(outside, dtype=np.float64))
     unexplained = np.atleast_1d(np.asarray(unexplained, dtype=np.float64))
     worst = np.maximum(outside.max(axis=1), unexplained / UNEXPLAINED_SCALE)
+    if model is not None:
+        from .modelcheck import model_penalty
+
+        worst = np.maximum(worst, model_penalty(model))
     return np.clip(1.0 - worst, 0.0, 1.0)
 
 

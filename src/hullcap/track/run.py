@@ -35,6 +35,7 @@ from ..rules import SEED, TOLERANCE_PX, VOXEL_SIZE
 from .apf import APFConfig
 from .backward import apply_backward, backward_arrays, track_backward
 from .confidence import confidence, is_lost
+from .modelcheck import RunChecks
 from .options import TrackOptions
 from .tracker import STAGES, Tracker
 
@@ -265,11 +266,12 @@ class _TakeRun:
         S, nd = tracker.n_segments, self.sk.n_dofs
         F = self.F = len(sel)
         self.chi, self.D, self.Dst, self.sec = np.zeros((F, nd)), np.zeros(F), np.zeros((F, S)), np.zeros((F, len(STAGES)))
-        self.outside = np.full((F, S), np.nan)
-        self.unexplained = np.full(F, np.nan)
+        self.outside, self.unexplained = np.full((F, S), np.nan), np.full(F, np.nan)
         self.severed = np.zeros(F, bool)  # the frame's hull kept a severed part (carve_frame's fallback)
         self.n0 = 0
+        self.checks = RunChecks(F, S)  # the skeleton against the silhouettes, per frame
         if ckpt is not None:
+            self.checks.resume(out / CHECKPOINT, ckpt[0])
             n0 = self.n0 = ckpt[0]
             (self.chi[:n0], self.D[:n0], self.Dst[:n0], self.sec[:n0], self.outside[:n0], self.unexplained[:n0],
              self.severed[:n0]) = ckpt[1:8]
@@ -316,14 +318,17 @@ class _TakeRun:
                  params=np.array(json.dumps(self.params, default=str)),
                  frames=np.asarray(self.sel[:n_done], np.int64), chi=self.chi[:n_done], D=self.D[:n_done],
                  Dst=self.Dst[:n_done], seconds=self.sec[:n_done], outside=self.outside[:n_done],
-                 unexplained=self.unexplained[:n_done], severed=self.severed[:n_done], **extra)
+                 unexplained=self.unexplained[:n_done], severed=self.severed[:n_done],
+                 model=self.checks.rows[:n_done], **extra)
         final = apply_backward((self.chi, self.D, self.Dst, self.sec, self.outside, self.unexplained), bw, n_done)
+        self.model = self.checks.final(bw, n_done, self.sk.points(final[0][:n_done]), self.tk.cameras,
+                                       lambda k: self.tk.masks(self.sel[k]))
         rec = self.run_record(n_done, final[3], final[1])
         if bw is not None:
             rec["backward"] = {"stretches": int(bw["n_stretches"]), "retracked_frames": int(len(bw["index"])),
                                "replaced_frames": [int(self.sel[k]) for k in bw["index"][bw["kept"]]]}
         _write_outputs(self.out, self.sk, self.sel[:n_done], *[a[:n_done] for a in final[:3]], final[3][:n_done],
-                       final[4][:n_done], final[5][:n_done], self.severed[:n_done], rec)
+                       final[4][:n_done], final[5][:n_done], self.severed[:n_done], rec, self.model)
         return final, rec
 
     def track(self, progress: bool) -> dict | None:
@@ -371,6 +376,8 @@ class _TakeRun:
             chi[i], D[i], self.Dst[i] = r.chi, r.D, r.Dst
             self.outside[i], self.unexplained[i] = r.info["outside"], r.info["unexplained"]
             self.severed[i] = "severed_fallback" in hull.info
+            self.checks.check(i, r.points, tk.cameras, tk.masks(f) if masks is None else masks, hull if i == 0 else None,
+                              str(self.tpl.info.get("joints", "auto")), f"{tk.root} frame {f}")
             self.sec[i] = [r.seconds[s] for s in STAGES]
             if (i + 1 - n_checkpointed) >= self.opts.checkpoint_every:
                 self.checkpoint(i + 1)
@@ -409,7 +416,7 @@ class _TakeRun:
         write_json(self.out / "run.json", rec)
         return TrackResult(out=self.out, frames=list(self.sel), chi=chi_f, joints=self.sk.points(chi_f), D=D_f,
                            Dst=Dst_f, seconds=sec_f, computed=self.F - self.n0, fps=rec["fps"], run=rec,
-                           confidence=confidence(out_f, unex_f))
+                           confidence=confidence(out_f, unex_f, self.model))
 
 
 class _ReadAhead:
@@ -537,13 +544,13 @@ def _load_checkpoint(path: Path, fingerprint: str, params: dict, frames: list[in
     return n, chi[:n], D[:n], Dst[:n], sec[:n], fit[0][:n], fit[1][:n], fit[2][:n], bw
 
 
-def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexplained, severed, run: dict) -> None:
+def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexplained, severed, run: dict, model):
     """joints.npz, poses.npz, tracking.npz and run.json of ``frames`` (:class:`hullcap.runfolder.RunFolder`)."""
     from ..runfolder import RunFolder
 
-    conf = confidence(outside, unexplained) if len(D) else np.zeros(0)
+    conf = confidence(outside, unexplained, model) if len(D) else np.zeros(0)
     RunFolder(out).write_tracking_outputs(sk, frames, chi, D, Dst, seconds, STAGES, outside, unexplained, conf,
-                                          is_lost(conf), severed, run)
+                                          is_lost(conf), severed, run, model=model)
 
 
 def _precarved(hulls, frame: int) -> Path | None:
