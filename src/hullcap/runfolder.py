@@ -393,12 +393,12 @@ class RunFolder:
             (F, 15), (F,), (F,), (F,) bool, (F,) bool: the tracking confidence
             (:mod:`hullcap.track.confidence`) and the frames carved allowing one miss.
         model : ndarray, optional
-            (F, 17) the skeleton's check against the silhouettes per frame
+            (F, 18) the skeleton's check against the silhouettes per frame
             (:func:`hullcap.track.modelcheck.frame_terms`), saved as ``model_limb_out`` (F, 15),
-            ``model_silhouette_unexplained`` (F,) and ``model_handedness`` (F,).
+            ``model_silhouette_unexplained``, ``model_handedness`` and ``model_asymmetry`` (F,).
         """
-        extra = {} if model is None else {"model_limb_out": model[:, :-2], "model_silhouette_unexplained": model[:, -2],
-                                          "model_handedness": model[:, -1]}
+        extra = {} if model is None else {"model_limb_out": model[:, :-3], "model_silhouette_unexplained": model[:, -3],
+                                          "model_handedness": model[:, -2], "model_asymmetry": model[:, -1]}
         save_npz(self.tracking_path, segment_distance=segment_distance, D=D,
                  frames=np.asarray(frames, dtype=np.int64), segment_names=np.array(skeleton.segment_names),
                  seconds=seconds, stages=np.array(stages), outside=outside, unexplained=unexplained,

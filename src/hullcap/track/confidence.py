@@ -20,7 +20,7 @@ off its data far outside them (the measured figures: docs/design-notes/track.md)
 At the template frame the template *is* the hull, so this check cannot see a wrong skeleton;
 the reported confidence is also bounded by the skeleton's own check against every silhouette
 (:mod:`hullcap.track.modelcheck`: limbs outside the masks, silhouette far from every bone, the
-legs' handedness). The search's triggers (recovery, backward pass) use the hull terms alone.
+legs' handedness, left and right bone lengths). The search's triggers (recovery, backward pass) use the hull terms alone.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ LOST_BELOW = 0.6
 def confidence(outside, unexplained, model=None) -> np.ndarray:
     """Confidence (F,) in [0, 1] from per-segment outside fractions ``outside`` (F, S) and the
     unexplained hull fractions ``unexplained`` (F,) (NaN where unknown stays NaN); with
-    ``model`` (F, S + 2), the skeleton's own check per frame
+    ``model`` (F, S + 3), the skeleton's own check per frame
     (:func:`hullcap.track.modelcheck.frame_terms`), also at most ``1 − model_penalty``."""
     outside = np.atleast_2d(np.asarray(outside, dtype=np.float64))
     unexplained = np.atleast_1d(np.asarray(unexplained, dtype=np.float64))

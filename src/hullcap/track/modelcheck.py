@@ -76,6 +76,10 @@ UNEXPLAINED_SCALE = 0.1
 #: A handedness this far below 0 (the swapped labelling's front fits this much better) costs as
 #: much as a limb wholly out (the given labelling's legs score about +2 to +3).
 HANDEDNESS_SCALE = 1.0
+#: Left and right bones this many times apart cost nothing (one body's sides differ a little) ...
+ASYMMETRY_FREE = 1.1
+#: ... and each this much more costs as much as a limb wholly out (1.5x: the file check's error).
+ASYMMETRY_SCALE = 0.4
 
 
 def swap_names(names: list[str]) -> list[str]:
@@ -232,18 +236,20 @@ def check_model(points, cameras, masks, names: list[str] | None = None, hull=Non
 
 
 def frame_terms(r: dict) -> np.ndarray:
-    """(S + 2,) the per-frame terms of a :func:`check_model` result: ``limb_out`` (S), then
-    ``sil_unexplained`` and ``handedness`` (the row a run stores per frame)."""
-    return np.concatenate([r["limb_out"], [r["sil_unexplained"], r["handedness"]]])
+    """(S + 3,) the per-frame terms of a :func:`check_model` result: ``limb_out`` (S), then
+    ``sil_unexplained``, ``handedness`` and ``asymmetry`` (the row a run stores per frame)."""
+    return np.concatenate([r["limb_out"], [r["sil_unexplained"], r["handedness"], r["asymmetry"]]])
 
 
 def model_penalty(terms) -> np.ndarray:
-    """The model check's cost (F,) in [0, 1] from rows of :func:`frame_terms` (F, S + 2):
+    """The model check's cost (F,) in [0, 1] from rows of :func:`frame_terms` (F, S + 3):
     ``max(LIMB_WEIGHT · max_s limb_out[s], sil_unexplained / UNEXPLAINED_SCALE,
-    −handedness / HANDEDNESS_SCALE)``; a NaN term (not checked) costs 0."""
-    t = np.nan_to_num(np.atleast_2d(np.asarray(terms, dtype=np.float64)), nan=0.0)
-    worst = np.maximum.reduce([LIMB_WEIGHT * t[:, :-2].max(axis=1), t[:, -2] / UNEXPLAINED_SCALE,
-                               -t[:, -1] / HANDEDNESS_SCALE])
+    −handedness / HANDEDNESS_SCALE, (asymmetry − ASYMMETRY_FREE) / ASYMMETRY_SCALE)``; a NaN
+    term (not checked) costs 0."""
+    t = np.atleast_2d(np.asarray(terms, dtype=np.float64))
+    t = np.where(np.isnan(t), np.r_[np.zeros(t.shape[1] - 1), 1.0], t)
+    worst = np.maximum.reduce([LIMB_WEIGHT * t[:, :-3].max(axis=1), t[:, -3] / UNEXPLAINED_SCALE,
+                               -t[:, -2] / HANDEDNESS_SCALE, (t[:, -1] - ASYMMETRY_FREE) / ASYMMETRY_SCALE])
     return np.clip(worst, 0.0, 1.0)
 
 
@@ -315,13 +321,13 @@ def raise_or_warn(r: dict, cameras, source: str, where: str) -> None:
 
 
 class RunChecks:
-    """A run's per-frame model terms (``rows`` (F, S + 2), :func:`frame_terms`; NaN until
+    """A run's per-frame model terms (``rows`` (F, S + 3), :func:`frame_terms`; NaN until
     checked): computed once per frame from the tracked points and the frame's masks, resumed
     from and saved to the checkpoint (key ``model``), and redone for the frames the backward pass
     replaced."""
 
     def __init__(self, n_frames: int, n_segments: int):
-        self.rows = np.full((n_frames, n_segments + 2), np.nan)
+        self.rows = np.full((n_frames, n_segments + 3), np.nan)
 
     def resume(self, path, n_done: int) -> None:
         """Rows of a checkpoint ``path`` (an older checkpoint without them leaves NaN)."""
