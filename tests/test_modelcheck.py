@@ -20,14 +20,19 @@ import numpy as np
 import pytest
 
 from hullcap.carve import carve_frame
-from hullcap.skeleton_spec import point_names
+from hullcap.skeleton_spec import point_names, segment_names
 from hullcap.synth import synthesize
 from hullcap.take import open_take
 from hullcap.track.confidence import confidence
-from hullcap.track.modelcheck import check_model, frame0_verdict, frame_terms, swap_names
+from hullcap.track.modelcheck import (
+    check_model,
+    frame0_verdict,
+    frame_terms,
+    swap_names,
+)
 
 #: name: (clip, rig, seed, clip frames at 120 fps)
-TAKES = {"walk8": ("07_01", "ring8", 0, (1, 5)), "run4": ("09_11", "ring4", 1, (1, 5)),
+TAKES = {"walk8": ("07_01", "ring8", 0, (1, 9)), "run4": ("09_11", "ring4", 1, (1, 5)),
          "dance8": ("55_01", "ring8", 2, (41, 45)), "jump4": ("13_26", "ring4", 0, (1, 5)),
          "walkc4": ("08_02", "corners4", 1, (1, 5))}
 
@@ -115,10 +120,10 @@ def test_automatic_skeleton_of_the_demo_is_not_flagged(tmp_path):
 def test_per_camera_and_limb_terms_name_the_misplaced_limb(takes):
     """A wrist moved 0.3 m: the right hand and forearm are out, the left limbs are not; a camera
     without a mask gives NaN there."""
-    tk, masks, hull, P = takes["walk8"]
+    tk, masks, _, P = takes["walk8"]
     Q = doctored(P, "move", ("right_wrist", 1))
     r = check_model(Q, tk.cameras, [None] + list(masks[1:]))
-    segs = __import__("hullcap.skeleton_spec", fromlist=["x"]).segment_names()
+    segs = segment_names()
     worst = {segs[s] for s in np.flatnonzero(r["limb_out"] > 0.25)}
     assert worst and worst <= {"right_forearm", "right_hand"}, worst
     assert np.isnan(r["outside"][0]).all() and np.isfinite(r["outside"][1:]).all()
@@ -144,3 +149,31 @@ def test_track_warns_at_frame_0_and_the_confidence_falls(takes, tmp_path):
     assert res.confidence[0] <= 0.7
     z = np.load(Path(res.out) / "tracking.npz")
     assert z["model_limb_out"].shape == (1, 15) and z["model_limb_out"].max() > 0.25
+
+
+def test_report_draws_the_skeleton_over_every_camera(takes, tmp_path):
+    """The report's skeleton section holds a picture per shown frame (frame 0 first); the tracked
+    joints project onto each camera's silhouette, and the tiles show them at those pixels; a
+    skeleton 1.3x too large shows bone points out in every camera."""
+    from hullcap.report import write_report
+    from hullcap.report.sections.skeleton import JOINT_RGB, skeleton_pictures
+    from hullcap.track.run import track_take
+
+    tk, masks, _, P = takes["walk8"]
+    res = track_take(tk.root, tmp_path / "run", frames="0:2", init_joints="truth", progress=False)
+    html = write_report(res.out).read_text()
+    sec = html[html.index('<section id="skeleton">'):]
+    sec = sec[:sec.index("</section>")]
+    assert "<h3>Frame 0" in sec and sec.count("<img") == 2, sec[:500]
+    for name, tile, t_uv, frac in skeleton_pictures(tk, 0, res.joints[0], masks, 260):
+        c = [cam.name for cam in tk.cameras].index(name)
+        uv = np.rint(tk.cameras[c].project(res.joints[0])).astype(int)
+        win = [masks[c][v - 2:v + 3, u - 2:u + 3].any() for u, v in uv]
+        assert np.mean(win) >= 0.95, (name, np.mean(win))
+        px = np.rint(t_uv).astype(int)
+        inside = (px[:, 0] >= 0) & (px[:, 0] < tile.shape[1]) & (px[:, 1] >= 0) & (px[:, 1] < tile.shape[0])
+        drawn = [np.array_equal(tile[v, u], JOINT_RGB) for u, v in px[inside]]
+        assert inside.all() and np.mean(drawn) >= 0.8, (name, np.mean(drawn))
+        assert frac is not None and frac <= 0.02
+    big = skeleton_pictures(tk, 0, doctored(P, "scale", 1.3), masks, 120)
+    assert min(t[3] for t in big) > 0.05

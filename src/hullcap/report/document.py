@@ -19,6 +19,7 @@ from .sections.files import files_section
 from .sections.joint_error import joint_error_section
 from .sections.overlays import overlays_section
 from .sections.silhouettes import silhouettes_section
+from .sections.skeleton import skeleton_section
 from .sections.summary import summary_section
 from .sections.surfaces import surfaces_section
 from .sections.template import template_section
@@ -87,6 +88,7 @@ def write_report(run_dir, take=None, out=None, *, overlay_frames: int = 3, misma
     body["silhouettes"] = silhouettes_section(run, tk, frames, est, mismatch_frames, cache)
     body["joint-error"] = joint_error_section(run, tk, frames)
     body["overlays"] = overlays_section(run, tk, est, picks, frames, tile_height, cache)
+    body["skeleton"] = skeleton_section(run, tk, frames, tile_height, cache)
     body["surfaces"] = surfaces_section(run, tk, est, picks, picture_height)
     body["template"] = template_section(run, picture_height)
     body["files"] = files_section(root, out_path)

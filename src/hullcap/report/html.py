@@ -34,7 +34,7 @@ summary { cursor: pointer; color: #345; font-weight: 600; }
 
 SECTIONS = [("summary", "Summary"), ("tracking", "Tracking: per-segment distance"),
              ("silhouettes", "Silhouette mismatch"), ("joint-error", "Joint error (ground truth)"),
-             ("overlays", "Overlays"), ("surfaces", "Surfaces"), ("template", "Template, hull, segmentation"),
+             ("overlays", "Overlays"), ("skeleton", "Skeleton over the cameras"), ("surfaces", "Surfaces"), ("template", "Template, hull, segmentation"),
              ("files", "Files")]
 
 
