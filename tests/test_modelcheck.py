@@ -177,3 +177,36 @@ def test_report_draws_the_skeleton_over_every_camera(takes, tmp_path):
         assert frac is not None and frac <= 0.02
     big = skeleton_pictures(tk, 0, doctored(P, "scale", 1.3), masks, 120)
     assert min(t[3] for t in big) > 0.05
+
+
+def _joints_file(path: Path, P: np.ndarray) -> Path:
+    path.write_text(json.dumps({"units": "m", "points": {n: [float(x) for x in p] for n, p in zip(point_names(), P)}}))
+    return path
+
+
+def test_cli_a_scaled_joints_file_says_how_much_larger(takes, tmp_path, capsys):
+    """``hullcap template --init-joints`` with the truth scaled 1.3x: exit 2, the scale named."""
+    from cli_helpers import assert_error, run_cli
+
+    tk, _, _, P = takes["dance8"]
+    f = _joints_file(tmp_path / "big.json", doctored(P, "scale", 1.3))
+    rc, err = run_cli(capsys, "template", tk.root, "--out", tmp_path / "tpl", "--init-joints", f)
+    assert_error(rc, err, "template", str(f), "x the hull's extent", "scaled", "--subject-height")
+    assert not (tmp_path / "tpl" / "template.npz").exists()
+
+
+def test_cli_track_stops_on_a_swapped_template(takes, tmp_path, capsys, monkeypatch):
+    """A template built from swapped joints elsewhere (the file check bypassed), then ``hullcap
+    track --template``: exit 2 at frame 0, saying left and right look swapped."""
+    from cli_helpers import assert_error, run_cli
+
+    import hullcap.initcheck
+    from hullcap.template import make_template
+
+    tk, _, _, P = takes["jump4"]
+    with monkeypatch.context() as m:
+        m.setattr(hullcap.initcheck, "check_init_joints", lambda *a, **k: None)
+        make_template(tk.root, tmp_path / "tpl", joints=doctored(P, "swap", None), voxel_size=0.01)
+    rc, err = run_cli(capsys, "track", tk.root, "--template", tmp_path / "tpl", "--out", tmp_path / "run",
+                      "--frames", "0:1", "--no-progress")
+    assert_error(rc, err, "track", "frame 0", "left and right look swapped", "swapped")

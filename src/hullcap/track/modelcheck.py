@@ -14,8 +14,9 @@ checks here look at the skeleton itself, which the template does not make right:
   ``limb_out[s]`` is the fraction of segment ``s``'s points that are out;
 - **unexplained silhouette** (``unexplained`` (C,)): the fraction of each camera's silhouette
   pixels (a regular subsample, at most :data:`N_PIXELS`) farther than :data:`REACH_M` metres
-  (the pixel distance times depth over focal length) from every projected bone: a limb the
-  skeleton does not reach. The summary ``sil_unexplained`` is the :data:`MISSES`-th largest
+  (the pixel distance times depth over focal length) from every projected bone but nearer than
+  :data:`NEAR_M` (farther is a blob or another object, not the body): a limb near the skeleton
+  that it does not reach. The summary ``sil_unexplained`` is the :data:`MISSES`-th largest
   over cameras (one camera's blob is not a lost limb);
 - **extent** (``extent_ratio``, :func:`hullcap.initcheck.extent_ratio`): the skeleton's points'
   extent over the hull's along the hull's principal axes, the largest of the three: the points
@@ -59,8 +60,14 @@ MISSES = 2
 N_PIXELS = 800
 #: A silhouette pixel farther than this (m, at the body's depth) from every bone is unexplained.
 REACH_M = 0.16
+#: Silhouette pixels farther than this (m) from every bone are not the subject's (a blob, another
+#: object): only the band between :data:`REACH_M` and this is a limb the skeleton misses.
+NEAR_M = 0.45
 #: Frame 0: a limb with this fraction of its bone points out is surely misplaced (an error).
 LIMB_SURE = 0.5
+#: Silhouette pixels farther than this (m) from every bone are not the subject's (a blob, another
+#: object): only the band between :data:`REACH_M` and this is a limb the skeleton misses.
+NEAR_M = 0.45
 #: Frame 0: a limb with this fraction out is likely misplaced (a warning).
 LIMB_LIKELY = 0.25
 #: Frame 0: the skeleton this many times the hull's extent is surely too large (an error).
@@ -68,18 +75,21 @@ EXTENT_SURE = 1.15
 #: Frame 0: this many times the hull's extent is likely too large (a warning).
 EXTENT_LIKELY = 1.07
 #: Frame 0: this fraction of silhouette unexplained in two cameras is a part the skeleton misses.
-UNEXPLAINED_LIKELY = 0.04
+UNEXPLAINED_LIKELY = 0.06
+#: Frame 0: left and right bones this many times apart are likely misplaced (a warning); the
+#: file check's :data:`hullcap.initcheck.ASYMMETRY` is sure (an error).
+ASYMMETRY_LIKELY = 1.3
 #: A segment whose bone points are all out costs the confidence this much (confidence terms).
 LIMB_WEIGHT = 1.0
 #: An unexplained silhouette fraction of this size costs as much as a limb wholly out.
-UNEXPLAINED_SCALE = 0.1
+UNEXPLAINED_SCALE = 0.25
 #: A handedness this far below 0 (the swapped labelling's front fits this much better) costs as
 #: much as a limb wholly out (the given labelling's legs score about +2 to +3).
 HANDEDNESS_SCALE = 1.0
 #: Left and right bones this many times apart cost nothing (one body's sides differ a little) ...
-ASYMMETRY_FREE = 1.1
+ASYMMETRY_FREE = 1.2
 #: ... and each this much more costs as much as a limb wholly out (1.5x: the file check's error).
-ASYMMETRY_SCALE = 0.4
+ASYMMETRY_SCALE = 0.3
 
 
 def swap_names(names: list[str]) -> list[str]:
@@ -223,7 +233,8 @@ def check_model(points, cameras, masks, names: list[str] | None = None, hull=Non
             ends = np.stack([cam.project(a), cam.project(b)], axis=1)
             d_px = _segment_distance(pix, ends[:, 0], ends[:, 1])
             metres_per_px = float(np.median(z[seen])) / float(cam.K[0, 0])
-            unexplained[c] = float(np.mean(d_px * metres_per_px > REACH_M))
+            d_m = d_px * metres_per_px
+            unexplained[c] = float(np.mean((d_m > REACH_M) & (d_m < NEAR_M)))
     n_views = sum(m is not None for m in masks)
     out_pt = miss >= min(MISSES, max(n_views, 1))
     limb_out = np.bincount(seg_x, weights=out_pt, minlength=S) / np.maximum(n_seg, 1)
@@ -288,7 +299,7 @@ def frame0_verdict(r: dict, cameras, source: str) -> tuple[list[str], list[str]]
         msg = (f"the {segs[s]} lies outside the silhouettes ({100 * lo[s]:.0f} % of its bone points outside "
                f"two or more cameras' masks: {', '.join(cams)}): a joint of it is misplaced; {todo}")
         (errors if lo[s] > LIMB_SURE else warns).append(msg)
-    if r["asymmetry"] > 1.25:
+    if r["asymmetry"] > ASYMMETRY_LIKELY:
         msg = (f"left and right bones differ in length ({r['asymmetric_bone']} {r['asymmetry']:.2f}x its twin): "
                f"a joint of it is misplaced along the limb; {todo}")
         (errors if r["asymmetry"] > ASYMMETRY else warns).append(msg)
