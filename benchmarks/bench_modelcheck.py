@@ -51,6 +51,7 @@ def doctored(P: np.ndarray, names: list[str], kind: str, arg) -> np.ndarray:
 
 def cases(out: Path) -> None:
     import hullcap.initcheck
+    from hullcap.errors import HullcapError
     from hullcap.skeleton_spec import point_names
     from hullcap.synth import synthesize
     from hullcap.take import open_take
@@ -75,7 +76,7 @@ def cases(out: Path) -> None:
                 res = track_take(tk, out / "runs" / label.split()[0] / t, init_joints=init, progress=False)
                 row.update(confidence=[round(float(c), 3) for c in res.confidence],
                            mpjpe_mm=round(1000 * float(np.linalg.norm(res.joints - gp, axis=2).mean()), 1))
-            except Exception as exc:  # the frame-0 error (or the template's own)
+            except HullcapError as exc:  # the frame-0 error (or the template's own)
                 row["error"] = str(exc)[:240]
         row["warnings"] = [str(x.message)[:160] for x in w if "silhouettes" in str(x.message)
                            or "skeleton" in str(x.message)]
