@@ -240,3 +240,21 @@ def test_headless_chromium_screenshot(viewer, tmp_path):
     counts = _segment_pixel_counts(im)
     assert sum(counts.values()) > 1500, counts
     assert sum(v > 50 for v in counts.values()) >= 3, counts
+
+
+def test_skeleton_over_a_camera(viewer):
+    """The viewer's camera panel: the tracked skeleton drawn over the chosen camera's mask, the
+    joints (magenta) where they project; it follows the frame slider and the camera choice."""
+    from hullcap.report.sections.skeleton import JOINT_RGB
+
+    img0 = np.asarray(viewer.gui["camera_image"].image)
+    assert img0.ndim == 3 and img0.shape[0] == 320
+    pic = viewer.skeleton_picture(0, 0)
+    assert (np.all(pic == JOINT_RGB, axis=2)).sum() >= 20  # 20 joint dots of a few pixels
+    cams = [c.name for c in viewer.take.cameras]
+    viewer.gui["camera"].value = cams[2]
+    assert not np.array_equal(np.asarray(viewer.gui["camera_image"].image), img0)
+    viewer.set_frame(2)
+    np.testing.assert_array_equal(np.asarray(viewer.gui["camera_image"].image), viewer.skeleton_picture(2, 2))
+    viewer.gui["camera"].value = cams[0]
+    viewer.set_frame(0)

@@ -305,10 +305,34 @@ class RunViewer:
                 box = g.add_checkbox(layer, initial_value=visible)
                 box.on_update(lambda _e, box=box, names=names: self._show(names, box.value))
                 self.gui[f"show_{layer}"] = box
+        if self.take is not None and self.joints is not None:
+            with g.add_folder("skeleton over a camera"):
+                cams = [c.name for c in self.take.cameras]
+                self.gui["camera"] = g.add_dropdown("camera", cams, initial_value=cams[0])
+                self.gui["camera_image"] = g.add_image(self.skeleton_picture(0, 0), label="tracked skeleton",
+                                                       format="jpeg")
+                self.gui["camera"].on_update(lambda _e: self._refresh_picture())
         if "surface" in self._layers:
             op = g.add_slider("surface opacity", min=0.1, max=1.0, step=0.05, initial_value=1.0)
             op.on_update(lambda _e: self._set_opacity(float(op.value)))
             self.gui["surface_opacity"] = op
+
+    def skeleton_picture(self, camera: int, index: int, height: int = 320) -> np.ndarray:
+        """(h, w, 3) uint8 RGB: the tracked skeleton of frame ``index`` projected into camera
+        ``camera`` over its image, or its mask (:func:`hullcap.report.sections.skeleton.skeleton_tile`)."""
+        from .report.sections.skeleton import skeleton_crop, skeleton_tile
+
+        cam, f = self.take.cameras[camera], int(self.frames[index])
+        mask = None if f in self.take.missing.get(cam.name, ()) else self.take.mask(f, camera)
+        im = self.take.image(f, camera)
+        uv = cam.project(self.joints[index])
+        return skeleton_tile(None if im is None else im[..., ::-1], mask, uv, (cam.height, cam.width),
+                             skeleton_crop(cam, mask, uv), height, cam.name)[0]
+
+    def _refresh_picture(self) -> None:
+        if "camera" in self.gui:
+            names = [c.name for c in self.take.cameras]
+            self.gui["camera_image"].image = self.skeleton_picture(names.index(self.gui["camera"].value), self.index)
 
     def _show(self, names: list[str], visible: bool) -> None:
         for nm in names:
@@ -338,6 +362,7 @@ class RunViewer:
             if self.gt_mesh is not None:
                 h["/groundtruth/mesh"].vertices = self.gt_mesh[0][index]
             self.gui["take_frame"].value = str(int(self.frames[index]))
+            self._refresh_picture()
             if int(self.gui["frame"].value) != index:
                 self.gui["frame"].value = index  # its callback re-enters set_frame, a no-op change
 

@@ -269,7 +269,8 @@ def _advice(source: str) -> str:
     if source == "auto":
         return ("the automatic skeleton does not fit this subject: pass --init-joints FILE with this frame's "
                 "joints, or --subject-height")
-    return f"correct the joints in {source}, or use --init-joints auto"
+    where = {"given": "the given joints", "groundtruth": "the take's ground truth (groundtruth/joints.npz)"}
+    return f"correct {where.get(source, 'the joints in ' + source)}, or use --init-joints auto"
 
 
 def frame0_verdict(r: dict, cameras, source: str) -> tuple[list[str], list[str]]:

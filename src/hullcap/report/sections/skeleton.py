@@ -16,7 +16,8 @@ from ..html import esc, html_img, html_note
 from ..pictures import png_bytes, tile_grid
 from ..rundata import RunData, take_masks
 
-__all__ = ["JOINT_RGB", "LEFT_RGB", "MID_RGB", "RIGHT_RGB", "frames_to_show", "skeleton_section", "skeleton_tile"]
+__all__ = ["JOINT_RGB", "LEFT_RGB", "MID_RGB", "RIGHT_RGB", "frames_to_show", "skeleton_crop", "skeleton_section",
+           "skeleton_tile"]
 
 LEFT_RGB = (40, 200, 255)
 RIGHT_RGB = (255, 90, 40)
@@ -73,7 +74,7 @@ def skeleton_tile(base: np.ndarray | None, mask: np.ndarray | None, uv: np.ndarr
     return img, t_uv
 
 
-def _crop(cam, mask, uv) -> tuple[int, int, int, int]:
+def skeleton_crop(cam, mask, uv) -> tuple[int, int, int, int]:
     """The box around the silhouette and the projected skeleton (8 % margin), in the image."""
     xs, ys = [uv[:, 0]], [uv[:, 1]]
     if mask is not None and mask.any():
@@ -99,7 +100,7 @@ def skeleton_pictures(take, frame: int, points: np.ndarray, masks, tile_height: 
         base = None if im is None else im[..., ::-1]
         frac = None if masks[c] is None else float(np.nanmean(r["outside"][c]))
         label = f"{cam.name}" + ("  (no mask)" if frac is None else f"  {100 * frac:.0f}% out")
-        tile, t_uv = skeleton_tile(base, masks[c], uv, (cam.height, cam.width), _crop(cam, masks[c], uv),
+        tile, t_uv = skeleton_tile(base, masks[c], uv, (cam.height, cam.width), skeleton_crop(cam, masks[c], uv),
                                    tile_height, label)
         out.append((cam.name, tile, t_uv, frac))
     return out
