@@ -210,3 +210,16 @@ def test_cli_track_stops_on_a_swapped_template(takes, tmp_path, capsys, monkeypa
     rc, err = run_cli(capsys, "track", tk.root, "--template", tmp_path / "tpl", "--out", tmp_path / "run",
                       "--frames", "0:1", "--no-progress")
     assert_error(rc, err, "track", "frame 0", "left and right look swapped", "swapped")
+
+
+def test_an_automatic_skeleton_is_warned_not_stopped(takes):
+    """The same sure finding stops given joints (TakeError) but only warns for ``auto``."""
+    from hullcap.errors import HullcapWarning, TakeError
+    from hullcap.track.modelcheck import raise_or_warn
+
+    tk, masks, hull, P = takes["dance8"]
+    r = check_model(doctored(P, "swap", None), tk.cameras, masks, hull=hull)
+    with pytest.raises(TakeError, match="left and right look swapped"):
+        raise_or_warn(r, tk.cameras, "given", "frame 0")
+    with pytest.warns(HullcapWarning, match="left and right look swapped.*--init-joints FILE"):
+        raise_or_warn(r, tk.cameras, "auto", "frame 0")

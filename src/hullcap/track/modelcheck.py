@@ -320,12 +320,15 @@ def frame0_verdict(r: dict, cameras, source: str) -> tuple[list[str], list[str]]
 def raise_or_warn(r: dict, cameras, source: str, where: str) -> None:
     """Raise :class:`~hullcap.errors.TakeError` with every error of :func:`frame0_verdict` (and
     its warnings), or issue its warnings as :class:`~hullcap.errors.HullcapWarning`; ``where``
-    names the frame."""
+    names the frame. For the automatic skeleton (``source`` ``"auto"``) the errors are warnings
+    too: the user gave nothing to correct, and the run's report then shows the skeleton."""
     import warnings
 
     from ..errors import HullcapWarning, TakeError
 
     errors, warns = frame0_verdict(r, cameras, source)
+    if source == "auto":  # nothing the user gave to correct: the run goes on, its confidence low
+        errors, warns = [], errors + warns
     if errors:
         raise TakeError(f"{where}: the skeleton does not fit the silhouettes: " + "; ".join(errors + warns))
     for w in warns:
