@@ -8,8 +8,9 @@ checks here look at the skeleton itself, which the template does not make right:
 
 - **per camera, per limb** (``outside`` (C, S)): the fraction of the sample points along segment
   ``s``'s bones (:data:`ALONG` of each bone) whose projection in camera ``c`` falls outside its
-  silhouette by more than :data:`SLACK_M` metres at the point's depth (and :data:`TOL_PX` pixels). A joint lies inside the body, so a correct
-  bone's points lie inside every silhouette; a point is *out* when at least :data:`MISSES`
+  silhouette by more than :data:`SLACK_M` metres at the point's depth (and :data:`TOL_PX`
+  pixels). A joint lies inside the body, so a correct bone's points lie inside every
+  silhouette; a point is *out* when at least :data:`MISSES`
   cameras say so (one bad mask, or a camera that does not see it, is not enough), and
   ``limb_out[s]`` is the fraction of segment ``s``'s points that are out;
 - **unexplained silhouette** (``unexplained`` (C,)): the fraction of each camera's silhouette
@@ -31,8 +32,9 @@ checks here look at the skeleton itself, which the template does not make right:
   score them alike; the body's front tells them apart, and the swapped labelling scoring as
   well or better means the names are swapped.
 
-:func:`model_penalty` folds the two silhouette terms into the per-frame confidence (eq. of
-:func:`hullcap.track.confidence.confidence`); :func:`frame0_verdict` turns the template frame's
+:func:`model_penalty` folds the per-frame terms (limbs out, unexplained silhouette, handedness,
+asymmetry; :func:`frame_terms`) into the reported confidence
+(:func:`hullcap.track.confidence.confidence`); :func:`frame0_verdict` turns the template frame's
 check into an error (sure: the check cannot fail on a correct skeleton) or a warning (likely),
 each saying what is wrong and what to do. One frame costs one projection of ``19 × 9`` points
 and a point-to-segment distance of at most ``N_PIXELS × 19`` pairs per camera, vectorised.
@@ -65,9 +67,6 @@ REACH_M = 0.16
 NEAR_M = 0.45
 #: Frame 0: a limb with this fraction of its bone points out is surely misplaced (an error).
 LIMB_SURE = 0.5
-#: Silhouette pixels farther than this (m) from every bone are not the subject's (a blob, another
-#: object): only the band between :data:`REACH_M` and this is a limb the skeleton misses.
-NEAR_M = 0.45
 #: Frame 0: a limb with this fraction out is likely misplaced (a warning).
 LIMB_LIKELY = 0.25
 #: Frame 0: the skeleton this many times the hull's extent is surely too large (an error).
