@@ -70,7 +70,8 @@ def tracking_section(run: RunData, frames) -> str:
     if has_c:
         lost = lost_frame_numbers(run, x) or []
         cap += (f" Confidence (green, the pose against the hull without labels: the share of each segment "
-                f"outside the hull and of the hull far from the model) mean {np.nanmean(run.confidence):.2f}; "
+                f"outside the hull and of the hull far from the model; and the skeleton against every camera's "
+                f"silhouette: limbs outside, left and right, bone lengths) mean {np.nanmean(run.confidence):.2f}; "
                 + (f"tracking lost (red bands) in {len(lost)} frames: {frame_ranges(lost)}." if lost
                    else "no frame lost."))
     return html_img(fig_png(fig), "per-segment distance over frames", cap)
