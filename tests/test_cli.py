@@ -101,6 +101,8 @@ def test_without_a_config_the_settings_are_the_old_defaults():
         a.voxel_size, a.max_misses, a.seed, a.segmentation)
     assert CarveOptions.resolve(None, kw["carve_options"], voxel_size=0.01, max_misses=0, tolerance_px=0.0) == \
         CarveOptions(voxel_size=0.01, max_misses=0, tolerance_px=0.0)
+    # the template is carved as hullcap run carves it: the run's tolerance, misses from the masks
+    assert (kw["tolerance_px"], kw["max_misses"], kw["subject_height"]) == (track_settings(None)["tolerance_px"], None, 0.0)
     a = _parsed("track", "T", "--out", "O")
     kw = track_settings(None)
     assert kw["config"] == APFConfig(n_particles=a.particles, n_layers=a.layers)

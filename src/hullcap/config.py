@@ -38,7 +38,7 @@ import numpy as np
 
 from .carve import DEFAULT_TOLERANCE_PX, CarveOptions
 from .errors import HullcapError, HullcapWarning
-from .rules import JOINTS, SEED, TOLERANCE_PX, VOXEL_SIZE, Invalid, Rule, between, choice, key_name, numbers_list, show
+from .rules import JOINTS, SEED, SUBJECT_HEIGHT, TOLERANCE_PX, VOXEL_SIZE, Invalid, Rule, between, choice, key_name, numbers_list, show
 from .surface.stage import SurfaceOptions
 from .track.apf import METHODS, OUTPUTS, APFConfig
 from .track.options import TrackOptions
@@ -51,14 +51,14 @@ RUN_OWNED = ("method", "seed")
 CARVE_IN_RUN = ("voxel_size", "tolerance_px")
 #: [template]'s keys: the :func:`hullcap.template.build_template` arguments a user sets (their
 #: defaults are that function's)
-TEMPLATE_KEYS = ("segmentation", "target_vertices")
-#: the [carve] keys ``hullcap template`` does not read: its voxels, misses and the strict centre
-#: rule (tolerance 0) are its own arguments
+TEMPLATE_KEYS = ("segmentation", "target_vertices", "subject_height")
+#: the [carve] keys that are :func:`hullcap.template.build_template`'s own arguments (voxels,
+#: misses, tolerance), not ``carve_options``
 _TEMPLATE_OWN = ("voxel_size", "max_misses", "tolerance_px")
 #: what ``hullcap run``, ``batch`` and ``track`` read of the sections of the stages they run inside
 #: with their own settings: a value there that differs from the default is named in a warning
 #: (:func:`warn_unread`)
-INNER_READS = {"carve": CARVE_IN_RUN, "template": ()}
+INNER_READS = {"carve": CARVE_IN_RUN, "template": ("subject_height",)}
 
 #: The accepted range of every parameter that is not a boolean (its type comes from the dataclass
 #: field's annotation, for [run] from its default): a :class:`hullcap.rules.Rule` or the keywords
@@ -86,6 +86,7 @@ RANGES: dict[str, dict[str, Rule | dict]] = {
     "template": {
         "segmentation": choice("auto", "bones", "geodesic", "planes"),
         "target_vertices": between(100, 10_000_000),
+        "subject_height": SUBJECT_HEIGHT,  # 0: the hull's height (the subject standing upright)
     },
     "search": {
         "n_layers": between(1, 1000),
@@ -352,9 +353,10 @@ def config_toml(cfg: dict) -> str:
     head = ("# hullcap configuration: every parameter with its default; command-line options override it.\n"
             "# hullcap run TAKE --out OUT --config THIS_FILE (and batch): [run], [search], [tracking], [surface]\n"
             "# hullcap carve --config THIS_FILE: [carve]\n"
-            "# hullcap template --config THIS_FILE: [carve] (not tolerance_px: the strict centre rule),\n"
+            "# hullcap template --config THIS_FILE: [carve] (tolerance_px as run's; max_misses, when set),\n"
             "#   [template], [run] seed\n"
-            "# hullcap track --config THIS_FILE: [search], [tracking], [run] method, seed, init_joints\n"
+            "# hullcap track --config THIS_FILE: [search], [tracking], [run] method, seed, init_joints,\n"
+            "#   [template] subject_height (run and batch read it too)\n"
             "# run, batch and track carve with [carve] voxel_size and tolerance_px; [run] voxel_size and\n"
             "# tolerance_px (where older files set them) win over [carve]'s when not the default.\n"
             "# run, batch and track warn of the [carve] and [template] values they do not use.\n\n")
@@ -424,12 +426,16 @@ def carve_settings(config=None, **given) -> CarveOptions:
 
 
 def template_settings(config=None, **given) -> dict:
-    """The keywords of :func:`hullcap.template.build_template` for ``hullcap template``: [carve]'s
-    voxels, misses and other settings (``carve_options``; the template keeps the strict centre
-    rule), [template], [run] seed, with ``given`` (the command line's, by keyword) over them."""
+    """The keywords of :func:`hullcap.template.build_template` for ``hullcap template``: the
+    carving (:func:`carving`: voxels and tolerance as ``hullcap run``'s; misses None, decided from
+    the masks as a run decides them, unless [carve] max_misses is set; the other [carve] settings
+    as ``carve_options``), [template], [run] seed, with ``given`` (the command line's, by keyword)
+    over them."""
     cfg = command_tree(config)
     c = carving(cfg)
-    kw = {"voxel_size": c["voxel_size"], "max_misses": c["max_misses"], "seed": cfg["run"]["seed"], **cfg["template"],
+    misses = c["max_misses"] if c["max_misses"] != default_config()["carve"]["max_misses"] else None
+    kw = {"voxel_size": c["voxel_size"], "max_misses": misses, "tolerance_px": c["tolerance_px"],
+          "seed": cfg["run"]["seed"], **cfg["template"],
           "carve_options": _carve_fields({k: v for k, v in c.items() if k not in _TEMPLATE_OWN})}
     return {**kw, **given}
 
@@ -440,7 +446,8 @@ TRACK_GIVEN = {"search": ("n_particles", "n_layers"), "tracking": ("icp", "recov
 
 def track_settings(config=None, **given) -> dict:
     """The keywords of :func:`hullcap.track.run.track_take` for ``hullcap track``: [run] method,
-    seed and init_joints, the carving's voxel size and tolerance (:func:`carving`), [search] as
+    seed and init_joints, the carving's voxel size and tolerance (:func:`carving`), [template]
+    subject_height, [search] as
     ``config`` (an :class:`~hullcap.track.apf.APFConfig`) and [tracking] as ``options``, with
     ``given`` (the command line's: those keywords, and the fields of :data:`TRACK_GIVEN`) over them."""
     cfg = command_tree(config)
@@ -449,6 +456,6 @@ def track_settings(config=None, **given) -> dict:
     part = {sec: {k: given.pop(k) for k in keys if k in given} for sec, keys in TRACK_GIVEN.items()}
     r = cfg["run"]
     kw = {"method": r["method"], "seed": r["seed"], "init_joints": r["init_joints"], "voxel_size": c["voxel_size"],
-          "tolerance_px": c["tolerance_px"], **given}
+          "tolerance_px": c["tolerance_px"], "subject_height": cfg["template"]["subject_height"], **given}
     return {**kw, "config": APFConfig(**{**cfg["search"], **part["search"]}),
             "options": TrackOptions(**{**cfg["tracking"], **part["tracking"]})}

@@ -21,7 +21,8 @@ from .track.options import TrackOptions
 
 
 def run_take(take, out, *, frames: str | None = None, config: dict | str | Path | None = None, seed: int | None = None,
-             method: str | None = None, init_joints=None, hulls=None, progress: bool = True) -> dict:
+             method: str | None = None, init_joints=None, hulls=None, progress: bool = True,
+             subject_height: float | None = None) -> dict:
     """Run every stage on ``take`` into ``out`` (``hullcap run``): track, surface, metrics,
     exports, report.
 
@@ -42,6 +43,8 @@ def run_take(take, out, *, frames: str | None = None, config: dict | str | Path 
         their defaults), or a TOML file's path (:func:`hullcap.config.load_config`).
     seed, method, init_joints : optional
         Override the config's [run] values (see :func:`hullcap.track.run.track_take`).
+    subject_height : float, optional
+        Overrides the config's [template] subject_height (metres, 0: the hull's height).
     hulls : str or Path, optional
         A folder of pre-carved frames (:func:`hullcap.carve.carve_take`), used where present.
     progress : bool
@@ -64,6 +67,8 @@ def run_take(take, out, *, frames: str | None = None, config: dict | str | Path 
 
     source = str(config) if isinstance(config, (str, Path)) else "config"
     cfg = load_config(config) if isinstance(config, (str, Path)) else config_tree(config, "config")
+    if subject_height is not None:
+        cfg = config_tree({**cfg, "template": {**cfg["template"], "subject_height": subject_height}}, "run_take")
     warn_unread(cfg, "run", source)
     r = run_settings(cfg, "run_take", seed=seed, method=method, init_joints=init_joints)
     init = r["init_joints"]
@@ -94,6 +99,7 @@ def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOp
     init = None if isinstance(init, str) and init == "auto" else init
     track_take(take_obj, out, frames=frames, method=r["method"], init_joints=init, config=search, options=topt,
                seed=r["seed"], voxel_size=r["voxel_size"], tolerance_px=r["tolerance_px"], hulls=hulls,
+               subject_height=cfg["template"]["subject_height"],
                refine=surface_refiner(out) if topt.feedback else None, progress=progress)
     stages = {"track": time.perf_counter() - t0}
     if r["surface"]:

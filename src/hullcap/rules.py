@@ -22,7 +22,7 @@ import numpy as np
 
 __all__ = ["Invalid", "Rule", "show", "key_name", "between", "choice", "numbers_list", "JOINTS", "SEED", "VOXEL_SIZE",
            "TOLERANCE_PX", "positive_int", "nonneg_int", "positive_float", "nonneg_float", "seed", "voxel_size",
-           "tolerance_px", "port"]
+           "tolerance_px", "port", "SUBJECT_HEIGHT", "subject_height"]
 
 
 class Invalid(ValueError):
@@ -297,6 +297,19 @@ SEED = Rule("int", lo=0, hi=2**32, hi_open=True)
 VOXEL_SIZE = Rule("float", lo=0.001, hi=0.2, unit="metres", hint=_voxel_hint)
 #: the carving's silhouette tolerance (pixels); beyond a few pixels the hull loses its shape
 TOLERANCE_PX = Rule("float", lo=0.0, hi=100.0, unit="pixels")
+def _height_hint(v) -> str:
+    """Words for a height given in centimetres or millimetres."""
+    if _is_bool(v) or not isinstance(v, numbers.Real) or not math.isfinite(float(v)):
+        return ""
+    x = float(v)
+    for unit, f in (("cm", 1e-2), ("mm", 1e-3)):
+        if SUBJECT_HEIGHT.lo <= x * f <= SUBJECT_HEIGHT.hi:
+            return f"(did you mean {x * f:g} for {x:g} {unit}?)"
+    return ""
+
+
+#: the subject's standing height (metres; 0: read from the hull): a person's, children included
+SUBJECT_HEIGHT = Rule("float", lo=0.8, hi=2.5, off=0.0, unit="metres", hint=_height_hint)
 #: init_joints: the template frame's joints
 JOINTS = Rule("joints")
 
@@ -313,4 +326,5 @@ nonneg_float = NONNEG_FLOAT.argtype()
 seed = SEED.argtype("seed")
 voxel_size = VOXEL_SIZE.argtype("voxel_size")
 tolerance_px = TOLERANCE_PX.argtype("tolerance_px")
+subject_height = SUBJECT_HEIGHT.argtype("subject_height")
 port = Rule("int", lo=1, hi=65535).argtype("port")

@@ -35,7 +35,7 @@ import numpy as np
 from .errors import HullcapError
 from .io_utils import load_npz
 
-__all__ = ["Template", "build_template", "make_template", "resolve_joints", "segment_mesh"]
+__all__ = ["Template", "build_template", "decide_max_misses", "make_template", "resolve_joints", "segment_mesh"]
 
 TEMPLATE_FORMAT = "hullcap-template"
 TEMPLATE_VERSION = 1
@@ -160,7 +160,7 @@ class Template:
 # ============================================================================ pieces
 
 def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0,
-                   check: bool = True) -> tuple[np.ndarray, str]:
+                   check: bool = True, subject_height: float | None = None) -> tuple[np.ndarray, str]:
     """The 20 named points (spec order) for ``frame`` and where they came from.
 
     joints: ``None`` or ``"auto"`` (fit the default skeleton to ``hull``), ``"groundtruth"``
@@ -168,7 +168,11 @@ def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0,
     name -> (3,), or a (20, 3) array. Raises HullcapError naming the file and the missing points.
     check: given joints (not ``"auto"``) are checked against ``hull`` when there is one
     (:func:`hullcap.initcheck.check_init_joints`: units, placement, left and right), since
-    they fix the skeleton for the whole take.
+    they fix the skeleton for the whole take; the automatic ones by their bone lengths against
+    an adult's of the subject's height (:func:`hullcap.autofit.check_auto_skeleton`, an
+    :class:`~hullcap.autofit.ImplausibleSkeletonError` saying what to pass instead).
+    subject_height: the subject's standing height in m for the automatic fit (None or 0: the
+    hull's height, which assumes the subject stands upright).
     """
     from .skeleton_spec import point_names
     from .take import read_joints_doc
@@ -176,11 +180,16 @@ def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0,
     names = point_names()
     units = None
     if joints is None or (isinstance(joints, str) and joints == "auto"):
-        from .autofit import fit_skeleton_to_hull
+        from .autofit import check_auto_skeleton, fit_skeleton_to_hull
 
         if hull is None:
             raise HullcapError("automatic joints need the frame's hull")
-        return fit_skeleton_to_hull(hull, rng=np.random.default_rng(seed)), "auto"
+        height = float(subject_height) if subject_height else None
+        pts, info = fit_skeleton_to_hull(hull, height=height, rng=np.random.default_rng(seed), return_info=True)
+        if check:
+            where = f"{take.root} frame {frame}" if take is not None else f"frame {frame}"
+            check_auto_skeleton(pts, height=info["height"], given=height is not None, where=where)
+        return pts, "auto"
     if isinstance(joints, str) and joints == "groundtruth":
         gt_names, pos = take.groundtruth_joints()
         if frame not in take.frames:
@@ -361,9 +370,51 @@ def _check_segment_counts(counts: np.ndarray, where: str, tolerance_px: float) -
     _warn_lopsided(counts, where, tolerance_px)
 
 
-def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, max_misses: int = 0,
+def decide_max_misses(tk, frames: list[int], voxel_size: float, tolerance_px: float, max_misses):
+    """``(max_misses, holes)``: the carving's misses for a take's ``frames`` (the template's and
+    every tracked frame's alike). ``max_misses`` None: decided from the masks' holes
+    (:func:`hullcap.carve.masks_with_holes`, with a :class:`~hullcap.errors.HullcapWarning` when
+    one miss is allowed; ``holes`` its figures), else 0 or 1 as given (``holes`` None)."""
+    holes = None
+    if max_misses is None:
+        from .carve import masks_with_holes
+
+        holes = masks_with_holes(tk, frames, voxel_size=voxel_size, tolerance_px=tolerance_px)
+        max_misses = holes["max_misses"]
+        if max_misses:
+            import warnings
+
+            from .errors import HullcapWarning
+
+            warnings.warn(f"{tk.root}: the strict hull leaves up to "
+                          f"{100 * max(max(u) for u in holes['uncovered']):.1f} % of a silhouette's inside uncovered "
+                          f"at frames {holes['frames']} (holes in the masks, or a calibration off by more than the "
+                          f"{tolerance_px:g} px tolerance): carving every frame with one miss allowed", HullcapWarning,
+                          stacklevel=3)
+    elif max_misses not in (0, 1):
+        raise HullcapError(f"track: max_misses must be 0, 1 or None (decide from the masks), got {max_misses!r}")
+    return max_misses, holes
+
+
+def _template_hull(tk, frame: int, voxel_size: float, max_misses, tolerance_px, carve_options):
+    """``(hull, options)`` of the template frame, carved by the run's rule (one for ``hullcap
+    template`` and ``hullcap run``): its tolerance (None: the default) and misses (None: from the
+    masks' holes over the frames from ``frame`` on), ``carve_options`` over them. carve_frame
+    leaves out cameras whose mask is declared missing and names empty silhouettes."""
+    from .carve import DEFAULT_TOLERANCE_PX, CarveOptions, carve_frame
+
+    tol = DEFAULT_TOLERANCE_PX if tolerance_px is None else float(tolerance_px)
+    if max_misses is None:
+        max_misses, _ = decide_max_misses(tk, [f for f in tk.frames if f >= frame], voxel_size, tol, None)
+    options = CarveOptions.resolve(None, carve_options, voxel_size=voxel_size, max_misses=max_misses,
+                                   tolerance_px=tol)
+    return carve_frame(tk, frame, options=options), options
+
+
+def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, max_misses: int | None = 0,
                    joints=None, mesh=None, target_vertices: int = 15000, seed: int = 0,
                    segmentation: str = "auto", repair: bool = True, sample_rate: float = 0.02,
+                   tolerance_px: float | None = None, subject_height: float = 0.0,
                    carve_options: Mapping | None = None) -> Template:
     """Build the segmented template of ``take`` (the steps of the module docstring).
 
@@ -375,8 +426,9 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
         Take frame number (default the first).
     voxel_size : float
         The carve's voxel edge, metres.
-    max_misses : int
-        Silhouettes a voxel may miss (the carve's).
+    max_misses : int or None
+        Silhouettes a voxel may miss (the carve's); None: decided from the masks' holes as a run
+        decides it (:func:`decide_max_misses` over the take's frames from ``frame`` on).
     joints : None, str, Path, mapping or ndarray
         None / ``"auto"``, ``"groundtruth"``, a joints JSON path, a mapping name -> (3,) or a
         (20, 3) array, metres (see :func:`resolve_joints`).
@@ -392,9 +444,16 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
         Apply :func:`hullcap.labelling.repair_extremities` to the voxel labels.
     sample_rate : float
         Fraction of the voxels in the octree sample (:func:`hullcap.sampling.octree_sample`).
+    tolerance_px : float, optional
+        The carving's silhouette tolerance in pixels (None: the run's,
+        :data:`hullcap.carve.DEFAULT_TOLERANCE_PX`): ``hullcap template`` and ``hullcap run``
+        carve the template frame alike, so both give the same automatic skeleton.
+    subject_height : float
+        The subject's standing height in m for the automatic fit and its plausibility check
+        (0: the hull's height, which assumes the subject stands upright).
     carve_options : mapping, optional
-        More :class:`hullcap.carve.CarveOptions` fields (e.g. ``{"tolerance_px": 1.0}``) over
-        the template's strict centre rule (``tolerance_px`` 0).
+        More :class:`hullcap.carve.CarveOptions` fields (e.g. ``{"unseen": "carve"}``) over
+        these.
 
     Returns
     -------
@@ -413,7 +472,6 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     Paper section 2 (segmented template mesh, volumetric model, voxel labels by the nearest
     vertex) and section 3 (the octree sample, about 2 % of the voxels).
     """
-    from .carve import CarveOptions, carve_frame
     from .sampling import octree_sample
     from .skeleton_spec import segment_names
     from .take import Take, open_take
@@ -423,14 +481,10 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     frame = tk.frames[0] if frame is None else int(frame)
     if frame not in tk.frames:
         raise HullcapError(f"{tk.root}: frame {frame} is not in the take ({tk.frames[0]}..{tk.frames[-1]})")
-    # carve_frame leaves out cameras whose mask is declared missing and names empty silhouettes;
-    # the template keeps the strict centre rule unless carve_options asks for a tolerance
-    options = CarveOptions.resolve(None, carve_options, voxel_size=voxel_size, max_misses=max_misses,
-                                   tolerance_px=0.0)
-    hull = carve_frame(tk, frame, options=options)
+    hull, options = _template_hull(tk, frame, voxel_size, max_misses, tolerance_px, carve_options)
     t_carve = time.perf_counter()
     # the joints first: given ones are checked against the hull, and a bad file fails before meshing
-    points, joints_source = resolve_joints(joints, tk, frame, hull, seed=seed)
+    points, joints_source = resolve_joints(joints, tk, frame, hull, seed=seed, subject_height=subject_height)
     t_joints = time.perf_counter()
     v, f, mesh_source = _template_mesh(hull, mesh, target_vertices)
     t_mesh = time.perf_counter()
@@ -445,7 +499,8 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     t_end = time.perf_counter()
     info = {
         "take": str(tk.root), "frame": frame, "voxel_size": hull.grid.voxel_size,
-        "max_misses": hull.info.get("max_misses", max_misses),
+        "max_misses": hull.info.get("max_misses", max_misses), "tolerance_px": options.tolerance_px,
+        **({"subject_height": float(subject_height)} if subject_height else {}),
         "joints": joints_source, "mesh": mesh_source, "segmentation": seg_info, "seed": seed,
         "n_vertices": len(v), "n_voxels": len(lab), "n_sample": len(sample),
         "voxels_per_segment": counts.tolist(), "sample_per_segment": np.bincount(lab[sample], minlength=S).tolist(),

@@ -43,16 +43,21 @@ against the body is placed where the volume allows; a crouch is not "standing" (
 from the hull is then too small; pass ``height``).
 
 Modules: :mod:`.hull` (steps 1 and 3: coarse volume, graph, extremities), :mod:`.body` (the
-default body and its sample), :mod:`.fit` (steps 2-5 and the driver), :mod:`.refine` (step 6).
+default body and its sample), :mod:`.fit` (steps 2-5 and the driver), :mod:`.refine` (step 6),
+:mod:`.plausible` (the result's bones against an adult's of the subject's height).
 """
 
 from .hull import coarse_volume, find_extremities
 from .body import default_body_points
 from .fit import fit_skeleton_to_hull
+from .plausible import ImplausibleSkeletonError, check_auto_skeleton, plausibility
 
 __all__ = [
+    "ImplausibleSkeletonError",
+    "check_auto_skeleton",
     "coarse_volume",
     "default_body_points",
     "find_extremities",
     "fit_skeleton_to_hull",
+    "plausibility",
 ]

@@ -16,7 +16,11 @@ from .hull import (
     tree_path,
     voxel_graph,
 )
-from .refine import arm_restarts, refine
+from .refine import SCALE_RANGE, arm_restarts, refine
+
+#: With the subject's height given, the body's global scale stays within this fraction of 1 (the
+#: hull is a little taller than its subject: hair, shoes, the voxels).
+GIVEN_HEIGHT_SCALE = 0.05
 
 
 def _hull_frame(hull, height):
@@ -190,8 +194,9 @@ class _Targets:
         return np.array(idx), np.array(X), np.array(w), R
 
 
-def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts):
-    """Step 6 for one heading: initial pose from the targets, refinement, arm restarts, polish.
+def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale):
+    """Step 6 for one heading: initial pose from the targets, refinement, arm restarts, polish
+    (``scale``: the global scale's bounds).
 
     Returns (q (43,), cost, fw, initial points (20, 3) m, (point indices, targets))."""
     idx, X, w, R = targets.for_heading(fw)
@@ -204,11 +209,12 @@ def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0
     chi0[:3] = X[0] - pel
     chi = skel.fit_points(X, idx, chi0=chi0, weights=w, rng=rng, n_random=6, max_iter=60)
     q0 = np.r_[chi, 1.0]
-    q, cost = refine(model, q0, field, hull_pts, targets=(idx, X, w), w_target=w_target)
+    q, cost = refine(model, q0, field, hull_pts, targets=(idx, X, w), w_target=w_target, scale=scale)
     # the targets only guide: the polish trusts the volumes
-    q, cost = refine(model, q, field, hull_pts)
+    q, cost = refine(model, q, field, hull_pts, scale=scale)
     q, cost = arm_restarts(model, q, field, hull_pts, rng,
-                            lambda flip, fw=fw: targets.for_heading(fw, flip), dict(targets.arm_tip), n_starts)
+                            lambda flip, fw=fw: targets.for_heading(fw, flip), dict(targets.arm_tip), n_starts,
+                            scale=scale)
     return q, cost, fw, model.points(q0), (idx, X)
 
 
@@ -221,7 +227,9 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     hull : hullcap.carve.Hull
         Visual hull of a subject standing roughly upright (z up).
     height : float, optional
-        The subject's standing height in m if known (default: the hull's height).
+        The subject's standing height in m if known (default: the hull's height, which assumes
+        the subject stands upright). Given, it also bounds the body's global scale to
+        1 +- :data:`GIVEN_HEIGHT_SCALE` (else :data:`~hullcap.autofit.refine.SCALE_RANGE`).
     rng : numpy.random.Generator
         Drives the model and hull samples.
     w_target : float
@@ -294,9 +302,10 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     hull_pts = centers[rng.choice(len(centers), size=nh, replace=False)]
 
     headings = [fwd] if sure else [fwd, -fwd]
+    scale = SCALE_RANGE if height is None else (1.0 - GIVEN_HEIGHT_SCALE, 1.0 + GIVEN_HEIGHT_SCALE)
     best = None
     for fw in headings:
-        res = _fit_heading(fw, targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts)
+        res = _fit_heading(fw, targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale)
         if best is None or res[1] < best[1]:
             best = res
     q, cost, fw, init_pts, tg = best

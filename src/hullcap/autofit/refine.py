@@ -11,6 +11,10 @@ from numba import njit
 from .body import BodyModel
 from .hull import HullField
 
+#: The global scale's bounds when the subject's height is read from the hull: the hull's extent
+#: is the subject's height only when standing upright, within about this much.
+SCALE_RANGE = (0.7, 1.3)
+
 
 @njit(cache=True)
 def normal_equations(J, r):
@@ -42,21 +46,22 @@ def normal_equations_reference(J, r):
 
 def refine(model: BodyModel, q0: np.ndarray, field: HullField, hull_pts: np.ndarray, *,
             targets=None, w_target: float = 0.2, iters: int = 25, cap: float = 0.12,
-            prior: float = 0.02, free: np.ndarray | None = None):
+            prior: float = 0.02, free: np.ndarray | None = None, scale: tuple = SCALE_RANGE):
     """Damped Gauss–Newton (Levenberg–Marquardt, bounds by projection) on
 
     ``mean_i D(y_i)^2 + mean_j min(|x_j - y_c(j)|, cap)^2 + w_target^2 sum_k w_k |P_k - X_k|^2
     + prior^2 |θ - θ0|^2``: model points ``y`` outside the hull, hull points ``x`` far from
     their nearest model point, named points ``P`` far from their targets ``(idx, X, w)``.
-    ``free``: (43,) bool, the parameters to move (default all). Returns ``(q, cost)``.
+    ``free``: (43,) bool, the parameters to move (default all); ``scale``: the global scale's
+    bounds. Returns ``(q, cost)``.
     """
     # scipy's tree on one thread: these trees are small and rebuilt every step, where
     # pykdtree's OpenMP threads cost more than they give on a busy machine
     from scipy.spatial import cKDTree
 
     skel = model.skel
-    lo = np.r_[skel.lower, 0.7]
-    hi = np.r_[skel.upper, 1.3]
+    lo = np.r_[skel.lower, scale[0]]
+    hi = np.r_[skel.upper, scale[1]]
     na, nb = len(model.p), len(hull_pts)
     wa, wb = np.sqrt(1.0 / na), np.sqrt(1.0 / nb)
     x = np.ascontiguousarray(hull_pts)
@@ -120,18 +125,19 @@ def refine(model: BodyModel, q0: np.ndarray, field: HullField, hull_pts: np.ndar
     return q, cost
 
 
-def _data_cost(model, q, field, hull_pts) -> float:
-    return refine(model, q, field, hull_pts, iters=0, prior=0.0)[1]
+def _data_cost(model, q, field, hull_pts, scale: tuple = SCALE_RANGE) -> float:
+    return refine(model, q, field, hull_pts, iters=0, prior=0.0, scale=scale)[1]
 
 
 def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np.ndarray,
-                  rng: np.random.Generator, targets_for, arm_tip: dict, n_starts: int):
+                  rng: np.random.Generator, targets_for, arm_tip: dict, n_starts: int,
+                  scale: tuple = SCALE_RANGE):
     """Arms fall into local minima most (a hand on the body leaves no tip; a forearm in front
     of the chest gives a short path): per arm, refit its DOFs from the other reading of its tip
     (hand <-> elbow) and from ``n_starts`` random in-limit starts, keep the lowest data cost,
-    then polish everything."""
+    then polish everything; ``scale``: the global scale's bounds (:func:`refine`)."""
     skel = model.skel
-    best_cost = _data_cost(model, q, field, hull_pts)
+    best_cost = _data_cost(model, q, field, hull_pts, scale)
     for side in ("left", "right"):
         segs = [skel.segment_index[f"{side}_{n}"] for n in ("upper_arm", "forearm", "hand")]
         cols = np.concatenate([skel.segment_dofs(sg) for sg in segs])
@@ -144,7 +150,7 @@ def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np
             sel = np.isin(idx, [skel.point_index[f"{side}_{n}"] for n in ("elbow", "wrist", "hand_end")])
             if sel.any():
                 qa, _ = refine(model, q, field, hull_pts, targets=(idx[sel], X[sel], w[sel]),
-                                free=free, iters=15)
+                                free=free, iters=15, scale=scale)
                 cands.append(qa)
         lo = np.maximum(skel.lower[cols], np.radians(-100.0))
         hi = np.minimum(skel.upper[cols], np.radians(100.0))
@@ -153,8 +159,8 @@ def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np
             qr[cols] = rng.uniform(lo, hi)
             cands.append(qr)
         for qc in cands:
-            qc, _ = refine(model, qc, field, hull_pts, free=free, iters=15, prior=0.0)
-            c = _data_cost(model, qc, field, hull_pts)
+            qc, _ = refine(model, qc, field, hull_pts, free=free, iters=15, prior=0.0, scale=scale)
+            c = _data_cost(model, qc, field, hull_pts, scale)
             if c < best_cost:
                 q, best_cost = qc, c
-    return refine(model, q, field, hull_pts)
+    return refine(model, q, field, hull_pts, scale=scale)

@@ -22,6 +22,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("take", help="take folder (docs/take-format.md; real captures: hullcap import)")
     p.add_argument("--out", required=True, help="run folder (docs/outputs.md)")
     add_run_options(p)
+    p.add_argument("--subject-height", type=rules.subject_height, metavar="METRES",
+                   help="the subject's standing height for the automatic skeleton (default: [template] "
+                        "subject_height, 0: the hull's height, which assumes the subject stands upright)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -29,5 +32,6 @@ def main(args: argparse.Namespace) -> int:
     from ..pipeline import run_take
 
     run_take(args.take, args.out, frames=args.frames, config=args.config, seed=args.seed,
-             method=args.method, init_joints=args.init_joints, progress=not args.no_progress)
+             method=args.method, init_joints=args.init_joints, progress=not args.no_progress,
+             subject_height=args.subject_height)
     return 0

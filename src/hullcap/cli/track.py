@@ -26,6 +26,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="joints JSON of the first frame ({\"points\": {name: [x, y, z]}}, e.g. a synthetic take's "
                         "groundtruth/init_joints.json), or 'truth' for a synthetic take's own")
     g.add_argument("--auto-init", action=GivenFlag, help="fit the default skeleton to the first hull (the default)")
+    p.add_argument("--subject-height", type=rules.subject_height, default=None, action=Given, metavar="METRES",
+                   help="the subject's standing height for the automatic skeleton (default: [template] "
+                        "subject_height, 0: the hull's height, which assumes the subject stands upright)")
     p.add_argument("--template", metavar="DIR", help="a template folder from 'hullcap template' (built at the first "
                                                      "tracked frame) instead of building one")
     p.add_argument("--seed", type=rules.seed, default=0, action=Given,
@@ -62,7 +65,7 @@ def main(args: argparse.Namespace) -> int:
 
     cli = given(args, method="method", seed="seed", n_particles="particles", n_layers="layers",
                 voxel_size="voxel_size", tolerance_px="tolerance_px", icp="icp", recover=("no_recover", False),
-                backward=("no_backward", False), feedback="feedback")
+                backward=("no_backward", False), feedback="feedback", subject_height="subject_height")
     if {"init_joints", "auto_init"} & getattr(args, "given", frozenset()):
         cli["init_joints"] = "auto" if args.auto_init or not args.init_joints else args.init_joints
     settings = track_settings(args.config, **cli)

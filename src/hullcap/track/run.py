@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HullcapError, RunMismatchError
-from ..rules import SEED, TOLERANCE_PX, VOXEL_SIZE
+from ..rules import SEED, SUBJECT_HEIGHT, TOLERANCE_PX, VOXEL_SIZE
+from ..template import decide_max_misses
 from .apf import APFConfig
 from .backward import apply_backward, backward_arrays, track_backward
 from .confidence import confidence, is_lost
@@ -81,7 +82,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
                options: TrackOptions | None = None, template=None, hulls=None,
                tolerance_px: float | None = None, max_misses: int | None = None, refine=None,
-               progress: bool = True) -> TrackResult:
+               subject_height: float = 0.0, progress: bool = True) -> TrackResult:
     """Track the skeleton through ``take`` into ``out``.
 
     Parameters
@@ -120,6 +121,9 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         The feedback step (``options.feedback``, required then and only then):
         ``refine(chi (42,), cameras, masks) -> chi (42,)``, the surface stage's refined pose of
         a tracked one (:func:`hullcap.pipeline.surface_refiner`).
+    subject_height : float
+        The subject's standing height in m for the automatic initialisation (0: the hull's
+        height; :func:`hullcap.template.build_template`).
     progress : bool
         A progress bar.
 
@@ -141,6 +145,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
 
     tol = DEFAULT_TOLERANCE_PX if tolerance_px is None else float(_checked("tolerance_px", tolerance_px, TOLERANCE_PX))
     seed, voxel_size = _checked("seed", seed, SEED), _checked("voxel_size", voxel_size, VOXEL_SIZE)
+    height = float(_checked("subject_height", subject_height, SUBJECT_HEIGHT))
     # the settings are checked before the run folder is touched
     cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
     cfg.validate()
@@ -157,56 +162,36 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     with FolderLock(out, "track"):
         return _track_locked(tk, out, frames=frames, method=method, init_joints=init_joints, cfg=cfg, seed=seed,
                              voxel_size=voxel_size, opts=opts, template=template, hulls=hulls, tol=tol,
-                             max_misses=max_misses, refine=refine, progress=progress, t_start=t_start)
+                             max_misses=max_misses, refine=refine, progress=progress, t_start=t_start,
+                             subject_height=height)
 
 
 def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig, seed, voxel_size,
                   opts: TrackOptions, template, hulls, tol: float, max_misses, refine, progress: bool,
-                  t_start: float) -> TrackResult:
+                  t_start: float, subject_height: float) -> TrackResult:
     """:func:`track_take` once its take is open, its folder checked and locked: the run's
     settings and template, then the forward and backward passes."""
     out.mkdir(parents=True, exist_ok=True)
     sel = _select_frames(tk, frames)
-    max_misses, holes = _decide_max_misses(tk, sel, voxel_size, tol, max_misses)
+    max_misses, holes = decide_max_misses(tk, sel, voxel_size, tol, max_misses)
     given, joints_arg, joints_desc = _given_template(template, sel, voxel_size, init_joints)
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
               "tolerance_px": tol, "max_misses": int(max_misses), "apf": _config_dict(cfg),
               "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}}
+    if subject_height and given is None:
+        params["subject_height"] = subject_height  # only when set: older runs' fingerprints stand
     fingerprint = _fingerprint(params)
     t0 = time.perf_counter()
     tpl, ckpt = _template_and_checkpoint(tk, out, sel, given, joints_arg, fingerprint, params, seed=seed,
-                                         voxel_size=voxel_size, max_misses=max_misses, tol=tol)
+                                         voxel_size=voxel_size, max_misses=max_misses, tol=tol,
+                                         subject_height=subject_height)
     t_template = time.perf_counter() - t0
     run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed), tpl, params, fingerprint, ckpt,
                    seed=seed, voxel_size=voxel_size, hulls=hulls, tol=tol, max_misses=int(max_misses),
                    holes=holes, t_template=t_template, refine=refine)
     bw = run.track(progress)
     return run.finish(bw, t_start)
-
-
-def _decide_max_misses(tk, sel: list[int], voxel_size: float, tol: float, max_misses):
-    """``(max_misses, holes)``: the carving's misses (None: decided from the masks' holes, with a
-    warning when one miss is allowed; ``holes`` the check's figures, else None)."""
-    holes = None
-    if max_misses is None:
-        from ..carve import masks_with_holes
-
-        holes = masks_with_holes(tk, sel, voxel_size=voxel_size, tolerance_px=tol)
-        max_misses = holes["max_misses"]
-        if max_misses:
-            import warnings
-
-            from ..errors import HullcapWarning
-
-            warnings.warn(f"{tk.root}: the strict hull leaves up to "
-                          f"{100 * max(max(u) for u in holes['uncovered']):.1f} % of a silhouette's inside uncovered "
-                          f"at frames {holes['frames']} (holes in the masks, or a calibration off by more than the "
-                          f"{tol:g} px tolerance): carving every frame with one miss allowed", HullcapWarning,
-                          stacklevel=3)
-    elif max_misses not in (0, 1):
-        raise HullcapError(f"track: max_misses must be 0, 1 or None (decide from the masks), got {max_misses!r}")
-    return max_misses, holes
 
 
 def _given_template(template, sel: list[int], voxel_size: float, init_joints):
@@ -229,7 +214,7 @@ def _given_template(template, sel: list[int], voxel_size: float, init_joints):
 
 
 def _template_and_checkpoint(tk, out: Path, sel: list[int], given, joints_arg, fingerprint: str, params: dict, *,
-                             seed, voxel_size: float, max_misses, tol: float):
+                             seed, voxel_size: float, max_misses, tol: float, subject_height: float = 0.0):
     """``(template, checkpoint)``: the template (the given one, the one a previous run of these
     parameters left, or built and saved now) and the checkpoint it resumes (None: start over)."""
     from ..template import Template, build_template
@@ -246,7 +231,7 @@ def _template_and_checkpoint(tk, out: Path, sel: list[int], given, joints_arg, f
         tpl.save(tpl_dir)
     elif tpl is None:
         tpl = build_template(tk, frame=sel[0], voxel_size=voxel_size, max_misses=int(max_misses), joints=joints_arg,
-                             seed=seed, carve_options={"tolerance_px": tol})
+                             seed=seed, tolerance_px=tol, subject_height=subject_height)
         tpl.save(tpl_dir)
         ckpt = None
     return tpl, ckpt
