@@ -188,7 +188,8 @@ def resolve_joints(joints, take, frame: int, hull=None, *, seed: int = 0,
         pts, info = fit_skeleton_to_hull(hull, height=height, rng=np.random.default_rng(seed), return_info=True)
         if check:
             where = f"{take.root} frame {frame}" if take is not None else f"frame {frame}"
-            check_auto_skeleton(pts, height=info["height"], given=height is not None, where=where)
+            check_auto_skeleton(pts, height=info["height"], given=height is not None, where=where,
+                                volume_ratio=info["volume_ratio"])
         return pts, "auto"
     if isinstance(joints, str) and joints == "groundtruth":
         gt_names, pos = take.groundtruth_joints()

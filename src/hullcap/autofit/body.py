@@ -32,8 +32,8 @@ def default_body_points(height: float = 1.7) -> np.ndarray:
 
 
 def model_sample(height: float, rng: np.random.Generator, n: int = 2500):
-    """Default body of ``height`` m: rest points (20, 3), and a volumetric sample: rest voxel
-    centres (M, 3) and their segment labels (M,)."""
+    """Default body of ``height`` m: rest points (20, 3), a volumetric sample: rest voxel
+    centres (M, 3) and their segment labels (M,), and the body's volume (m^3, its voxels)."""
     from pykdtree.kdtree import KDTree
 
     from ..mesh.surface import voxelize_mesh
@@ -51,7 +51,7 @@ def model_sample(height: float, rng: np.random.Generator, n: int = 2500):
     want = np.maximum(np.minimum(counts, 40), np.round(n * counts / counts.sum()).astype(int))
     pick = np.concatenate([rng.choice(np.flatnonzero(lab == s), size=min(want[s], counts[s]), replace=False)
                            for s in range(S) if counts[s]])
-    return body.points() * k, c[pick], lab[pick]
+    return body.points() * k, c[pick], lab[pick], float(len(c)) * FIT_VOXEL ** 3
 
 
 class BodyModel:

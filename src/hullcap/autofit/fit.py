@@ -21,6 +21,9 @@ from .refine import SCALE_RANGE, arm_restarts, refine
 #: With the subject's height given, the body's global scale stays within this fraction of 1 (the
 #: hull is a little taller than its subject: hair, shoes, the voxels).
 GIVEN_HEIGHT_SCALE = 0.05
+#: A model point farther than this outside the hull (m, two coarse voxels) counts as outside in
+#: ``info["outside"]``: a fitted body lies inside its hull, which holds the subject.
+OUTSIDE_BY = 0.04
 
 
 def _hull_frame(hull, height):
@@ -272,7 +275,7 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     head, arms, legs = _classify_tips(tips, paths, centers, root, depth, d_tip, H, vs, info)
 
     # --- default body and bone lengths
-    P0, mpts, mlab = model_sample(H, rng)
+    P0, mpts, mlab, body_volume = model_sample(H, rng)
 
     def L(a: str, b: str) -> float:
         return float(np.linalg.norm(P0[P[a]] - P0[P[b]]))
@@ -314,6 +317,10 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
                             "arms": [centers[t].tolist() for t in arms],
                             "legs": [centers[t].tolist() for t in legs]})
     pts = model.points(q)
+    d_out, _ = field(model.pose(q)[0])
+    info["outside"] = float(np.mean(d_out > OUTSIDE_BY))
+    # how many bodies of the fitted size the hull's volume would hold (a chair, phantom volume)
+    info["volume_ratio"] = float(occ.sum() * vs ** 3 / (body_volume * q[42] ** 3))
     info.update(cost=float(cost), scale=float(q[42]), forward=np.r_[fw, 0.0].tolist(),
                 chi=q[:42].tolist())
     return (pts, info) if return_info else pts

@@ -22,14 +22,18 @@ from ..errors import HullcapError
 
 #: A bone may differ from the reference adult's by this fraction (the issue's floor).
 BONE_TOLERANCE = 0.15
-#: Standing heights (m) read as an adult's when the height comes from the hull: about the 1st
-#: to 99th percentiles of adult stature, widened by the tolerance's spirit (a hull is a few cm
-#: taller than its subject).
-ADULT_HEIGHT = (1.40, 2.10)
+#: Standing heights (m) read as a person's when the height comes from the hull: wider than the
+#: adult range, so that a short or a very tall subject (and the hull's few cm of hair and shoes)
+#: passes, while a hull of the wrong size (a unit slip, a seated subject's) does not.
+ADULT_HEIGHT = (1.20, 2.20)
 #: The bones checked: (name, from point, to point), both sides where there are two.
 BONES = (("thigh", "hip", "knee"), ("shank", "knee", "ankle"), ("upper arm", "shoulder", "elbow"),
          ("forearm", "elbow", "wrist"))
 TRUNK = ("trunk", "pelvis", "neck")
+#: A hull holding more than this many times the fitted body's volume is not one person alone
+#: (a chair or other furniture fused with the subject, or the phantom volume of too few
+#: cameras): a sparse rig's phantom volume and a heavy body stay well below it.
+MAX_VOLUME_RATIO = 3.5
 
 
 class ImplausibleSkeletonError(HullcapError):
@@ -66,12 +70,15 @@ def plausibility(points: np.ndarray, height: float) -> dict:
             "ratios": ratios, "off": off}
 
 
-def check_auto_skeleton(points: np.ndarray, *, height: float, given: bool, where: str) -> dict:
+def check_auto_skeleton(points: np.ndarray, *, height: float, given: bool, where: str,
+                        volume_ratio: float | None = None) -> dict:
     """Raise :class:`ImplausibleSkeletonError` when the automatic skeleton ``points`` (20, 3) m is
-    not an adult's of ``height`` m: a bone off by more than :data:`BONE_TOLERANCE`, or (``given``
-    False: the height is the hull's) a height outside :data:`ADULT_HEIGHT`. ``where`` names the
-    take and frame. Returns :func:`plausibility`'s report when it passes."""
+    not an adult's of ``height`` m: a bone off by more than :data:`BONE_TOLERANCE`, (``given``
+    False: the height is the hull's) a height outside :data:`ADULT_HEIGHT`, or a hull of more than
+    :data:`MAX_VOLUME_RATIO` times the fitted body's volume (``volume_ratio``, the fit's). ``where``
+    names the take and frame. Returns :func:`plausibility`'s report when it passes."""
     rep = plausibility(points, height)
+    rep["volume_ratio"] = volume_ratio
     lo, hi = ADULT_HEIGHT
     problems = []
     if rep["off"]:
@@ -81,6 +88,10 @@ def check_auto_skeleton(points: np.ndarray, *, height: float, given: bool, where
                         + f" against an adult's of {height:.2f} m (more than {100 * BONE_TOLERANCE:.0f} % off)")
     if not given and not lo <= height <= hi:
         problems.append(f"the hull is {height:.2f} m tall, which is not a standing adult's ({lo}-{hi} m)")
+    if volume_ratio is not None and volume_ratio > MAX_VOLUME_RATIO:
+        problems.append(f"the hull holds {volume_ratio:.1f} times the fitted body's volume (more than "
+                        f"{MAX_VOLUME_RATIO:g}): it is not one person alone (a chair or furniture fused with the "
+                        f"subject, or phantom volume of too few cameras)")
     if not problems:
         return rep
     how = "given" if given else "read from the hull, which assumes the subject stands upright"

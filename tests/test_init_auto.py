@@ -1,0 +1,128 @@
+"""The automatic initialisation shared by ``hullcap template`` and ``hullcap run``/``track``: one
+carving rule, the subject's height, and the plausibility check of the skeleton it builds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cli_helpers import assert_error, run_cli
+from hullcap.autofit import ImplausibleSkeletonError, check_auto_skeleton, fit_skeleton_to_hull, plausibility
+from hullcap.carve import Hull, carve_frame
+from hullcap.skeleton_spec import point_names
+from hullcap.take import open_take
+from hullcap.template import Template
+from hullcap.volume import VoxelGrid
+
+NAMES = point_names()
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory, shared_data):
+    """CMU 07_01 (walk), 2 frames, ring8, exact masks."""
+    from hullcap.synth import synthesize
+
+    out = tmp_path_factory.mktemp("init_walk") / "take"
+    synthesize(shared_data / "motion" / "cmu" / "07_01.bvh", out, frames=(1, 3))
+    return open_take(out)
+
+
+def _truth(take):
+    gt = take.init_joints()
+    return np.array([gt[n] for n in NAMES])
+
+
+def _mpjpe_mm(pts, gt):
+    return 1000.0 * float(np.mean(np.linalg.norm(pts - gt, axis=1)))
+
+
+def test_template_and_track_build_the_same_automatic_skeleton(walk, tmp_path, capsys):
+    """``hullcap template`` and the run's template (``hullcap track``/``run`` build it alike)
+    carve the template frame by one rule and fit the same skeleton, bit for bit."""
+    rc, err = run_cli(capsys, "template", walk.root, "--out", tmp_path / "tpl")
+    assert rc == 0, err
+    rc, err = run_cli(capsys, "track", walk.root, "--out", tmp_path / "run", "--frames", "0:1", "--no-backward",
+                      "--no-progress")
+    assert rc == 0, err
+    a, b = Template.load(tmp_path / "tpl"), Template.load(tmp_path / "run" / "template")
+    assert np.array_equal(a.points, b.points)
+    assert np.array_equal(a.voxel_ijk, b.voxel_ijk) and a.info["tolerance_px"] == b.info["tolerance_px"] == 1.0
+    # and that skeleton is the right one: measured 36.9 mm mean over the 20 points
+    assert _mpjpe_mm(a.points, _truth(walk)) < 45.0
+
+
+def test_a_given_height_bounds_the_scale(walk):
+    """With the subject's height the body keeps its size (scale 1 +- 0.05) and the fit stays close
+    to the one from the hull's height (measured 43.2 mm against 36.9 mm on this frame)."""
+    from hullcap.body import load_body
+
+    hull = carve_frame(walk, walk.frames[0], voxel_size=0.01, tolerance_px=1.0)
+    H = load_body().height
+    pts, info = fit_skeleton_to_hull(hull, height=H, rng=np.random.default_rng(0), return_info=True)
+    assert 0.95 <= info["scale"] <= 1.05 and info["height"] == H
+    assert _mpjpe_mm(pts, _truth(walk)) < 50.0
+    # too short a height cannot be stretched to the hull: the fit stays at 1.05 x 1.3 m
+    _, short = fit_skeleton_to_hull(hull, height=1.3, rng=np.random.default_rng(0), return_info=True)
+    assert short["scale"] <= 1.05 + 1e-12
+
+
+def test_plausibility_of_the_true_skeleton_and_a_scaled_one(walk):
+    """The true skeleton's bones are within the tolerance of the reference adult of its height;
+    the same skeleton 1.3x larger is flagged with what to do."""
+    from hullcap.body import load_body
+
+    gt, H = _truth(walk), load_body().height
+    rep = check_auto_skeleton(gt, height=H, given=True, where="walk")
+    assert max(abs(r - 1.0) for r in rep["ratios"].values()) < 0.10 and abs(rep["stature"] - H) < 0.05 * H
+    big = gt[0] + 1.3 * (gt - gt[0])
+    with pytest.raises(ImplausibleSkeletonError, match=r"thigh .*1\.30x.*--subject-height.*--init-joints.*--init-frame"):
+        check_auto_skeleton(big, height=H, given=True, where="walk")
+    assert plausibility(big, H)["stature"] == pytest.approx(1.3 * rep["stature"], rel=0.02)
+
+
+def _scaled(hull: Hull, k: float) -> Hull:
+    """The hull ``k`` times larger about the world origin (its voxels kept, their size scaled)."""
+    g = hull.grid
+    return Hull(VoxelGrid(g.origin * k, g.voxel_size * k, g.shape), hull.ijk)
+
+
+def test_a_giant_hull_or_a_chair_is_not_taken_for_a_person(walk):
+    """A hull 1.5x too large (2.4 m, e.g. a unit slip) stops the automatic fit instead of giving
+    a giant's skeleton; so does a person fused with a block of furniture (the volume check)."""
+    hull = carve_frame(walk, walk.frames[0], voxel_size=0.01, tolerance_px=1.0)
+    with pytest.raises(ImplausibleSkeletonError, match="not a standing adult's"):
+        _check_hull(_scaled(hull, 1.5))
+    # a 1.2 x 1.0 x 1.0 m block beside the subject, fused with it
+    ijk = hull.ijk
+    lo, hi = ijk.min(0), ijk.max(0)
+    block = np.argwhere(np.ones((120, 100, 100), bool)) + [hi[0] - 5, lo[1], lo[2]]
+    grid = VoxelGrid(hull.grid.origin, hull.grid.voxel_size, np.maximum(hull.grid.shape, block.max(0) + 1))
+    with pytest.raises(ImplausibleSkeletonError, match=r"times the fitted body's volume"):
+        _check_hull(Hull(grid, np.unique(np.vstack([ijk, block]), axis=0)))
+
+
+def _check_hull(hull: Hull) -> None:
+    pts, info = fit_skeleton_to_hull(hull, rng=np.random.default_rng(0), return_info=True)
+    check_auto_skeleton(pts, height=info["height"], given=False, where="test", volume_ratio=info["volume_ratio"])
+
+
+def test_subject_height_is_validated(walk, tmp_path, capsys):
+    rc, err = run_cli(capsys, "template", walk.root, "--out", tmp_path / "t", "--subject-height", "175")
+    assert rc == 2 and "did you mean 1.75 for 175 cm" in err and "0.8 <= subject_height <= 2.5" in err
+    bad = tmp_path / "c.toml"
+    bad.write_text("[template]\nsubject_height = 3.5\n")
+    rc, err = run_cli(capsys, "track", walk.root, "--out", tmp_path / "r", "--config", bad)
+    assert_error(rc, err, "track", "[template] subject_height = 3.5", "metres")
+
+
+def test_the_seated_utrecht_subject_gets_a_clear_message(shared_data, tmp_path, capsys):
+    """The real seated subject (4 cameras, on a chair): its hull is no standing adult's, and the
+    template stops with what to pass instead, with or without the subject's height."""
+    take = tmp_path / "utrecht"
+    rc, err = run_cli(capsys, "import", shared_data / "real" / "utrecht-4cam", "--out", take, "--frames", "0:1",
+                      "--no-images")
+    assert rc == 0, err
+    rc, err = run_cli(capsys, "template", take, "--out", tmp_path / "t")
+    assert_error(rc, err, "template", "frame 0", "not plausible", "thigh", "--subject-height", "--init-joints")
+    rc, err = run_cli(capsys, "template", take, "--out", tmp_path / "t2", "--subject-height", "1.75")
+    assert_error(rc, err, "template", "times the fitted body's volume", "--init-joints")
