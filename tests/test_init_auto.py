@@ -5,9 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from cli_helpers import assert_error, run_cli
-from hullcap.autofit import ImplausibleSkeletonError, check_auto_skeleton, fit_skeleton_to_hull, plausibility
+
+from hullcap.autofit import (
+    ImplausibleSkeletonError,
+    check_auto_skeleton,
+    fit_skeleton_to_hull,
+    plausibility,
+)
 from hullcap.carve import Hull, carve_frame
 from hullcap.skeleton_spec import point_names
 from hullcap.take import open_take
@@ -24,6 +29,16 @@ def walk(tmp_path_factory, shared_data):
 
     out = tmp_path_factory.mktemp("init_walk") / "take"
     synthesize(shared_data / "motion" / "cmu" / "07_01.bvh", out, frames=(1, 3))
+    return open_take(out)
+
+
+@pytest.fixture(scope="module")
+def walk4(tmp_path_factory, shared_data):
+    """CMU 07_01 (walk), 4 frames, ring8, exact masks."""
+    from hullcap.synth import synthesize
+
+    out = tmp_path_factory.mktemp("init_walk4") / "take"
+    synthesize(shared_data / "motion" / "cmu" / "07_01.bvh", out, frames=(1, 17))
     return open_take(out)
 
 
@@ -126,3 +141,21 @@ def test_the_seated_utrecht_subject_gets_a_clear_message(shared_data, tmp_path, 
     assert_error(rc, err, "template", "frame 0", "not plausible", "thigh", "--subject-height", "--init-joints")
     rc, err = run_cli(capsys, "template", take, "--out", tmp_path / "t2", "--subject-height", "1.75")
     assert_error(rc, err, "template", "times the fitted body's volume", "--init-joints")
+
+
+def test_init_frame_tracks_forwards_then_backwards(walk4, tmp_path, capsys):
+    """``--init-frame`` builds the template at a later frame and tracks the frames before it
+    backwards in time: the outputs are in time order and as close to the truth as tracking from
+    the first frame (hullcap eval's MPJPE: 7.0 mm from frame 2, 8.5 mm from frame 0)."""
+    rc, err = run_cli(capsys, "track", walk4.root, "--out", tmp_path / "mid", "--init-joints", "truth",
+                      "--init-frame", "2", "--no-backward", "--no-progress")
+    assert rc == 0, err
+    z, poses = np.load(tmp_path / "mid" / "joints.npz"), np.load(tmp_path / "mid" / "poses.npz")
+    assert list(poses["frames"]) == walk4.frames
+    assert Template.load(tmp_path / "mid" / "template").frame == 2
+    names, gt = walk4.groundtruth_joints()
+    sel = [names.index(n) for n in NAMES]
+    err_mm = 1000.0 * float(np.mean(np.linalg.norm(z["positions"] - gt[:, sel], axis=2)))
+    assert err_mm < 12.0
+    rc, err = run_cli(capsys, "track", walk4.root, "--out", tmp_path / "bad", "--init-frame", "9", "--no-progress")
+    assert_error(rc, err, "track", "init_frame 9 is not one of the tracked frames")

@@ -22,7 +22,7 @@ from .track.options import TrackOptions
 
 def run_take(take, out, *, frames: str | None = None, config: dict | str | Path | None = None, seed: int | None = None,
              method: str | None = None, init_joints=None, hulls=None, progress: bool = True,
-             subject_height: float | None = None) -> dict:
+             subject_height: float | None = None, init_frame: int | None = None) -> dict:
     """Run every stage on ``take`` into ``out`` (``hullcap run``): track, surface, metrics,
     exports, report.
 
@@ -45,6 +45,9 @@ def run_take(take, out, *, frames: str | None = None, config: dict | str | Path 
         Override the config's [run] values (see :func:`hullcap.track.run.track_take`).
     subject_height : float, optional
         Overrides the config's [template] subject_height (metres, 0: the hull's height).
+    init_frame : int, optional
+        The template frame, tracked from forwards and backwards (see
+        :func:`hullcap.track.run.track_take`; default the first).
     hulls : str or Path, optional
         A folder of pre-carved frames (:func:`hullcap.carve.carve_take`), used where present.
     progress : bool
@@ -80,11 +83,12 @@ def run_take(take, out, *, frames: str | None = None, config: dict | str | Path 
     search = APFConfig(**{**cfg.get("search", {}), "method": r["method"], "seed": r["seed"]})
     topt = TrackOptions(**cfg.get("tracking", {}))
     with FolderLock(out, "run"):
-        return _run_locked(take_obj, out, cfg, search, topt, init, frames=frames, hulls=hulls, progress=progress)
+        return _run_locked(take_obj, out, cfg, search, topt, init, frames=frames, hulls=hulls, progress=progress,
+                           init_frame=init_frame)
 
 
 def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOptions, init, *, frames, hulls,
-                progress: bool) -> dict:
+                progress: bool, init_frame=None) -> dict:
     """:func:`run_take`'s stages, once its folder is checked and locked."""
     from .export.gltf_run import write_run_glb
     from .export.markers import write_run_markers
@@ -99,7 +103,7 @@ def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOp
     init = None if isinstance(init, str) and init == "auto" else init
     track_take(take_obj, out, frames=frames, method=r["method"], init_joints=init, config=search, options=topt,
                seed=r["seed"], voxel_size=r["voxel_size"], tolerance_px=r["tolerance_px"], hulls=hulls,
-               subject_height=cfg["template"]["subject_height"],
+               subject_height=cfg["template"]["subject_height"], init_frame=init_frame,
                refine=surface_refiner(out) if topt.feedback else None, progress=progress)
     stages = {"track": time.perf_counter() - t0}
     if r["surface"]:

@@ -22,6 +22,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("take", help="take folder (docs/take-format.md; real captures: hullcap import)")
     p.add_argument("--out", required=True, help="run folder (docs/outputs.md)")
     add_run_options(p)
+    p.add_argument("--init-frame", type=rules.nonneg_int, metavar="N",
+                   help="take frame whose hull builds the template and initialises the skeleton (default the first "
+                        "of --frames): tracking runs forwards from it, then backwards over the frames before it")
     p.add_argument("--subject-height", type=rules.subject_height, metavar="METRES",
                    help="the subject's standing height for the automatic skeleton (default: [template] "
                         "subject_height, 0: the hull's height, which assumes the subject stands upright)")
@@ -33,5 +36,5 @@ def main(args: argparse.Namespace) -> int:
 
     run_take(args.take, args.out, frames=args.frames, config=args.config, seed=args.seed,
              method=args.method, init_joints=args.init_joints, progress=not args.no_progress,
-             subject_height=args.subject_height)
+             subject_height=args.subject_height, init_frame=args.init_frame)
     return 0

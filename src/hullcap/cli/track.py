@@ -26,6 +26,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="joints JSON of the first frame ({\"points\": {name: [x, y, z]}}, e.g. a synthetic take's "
                         "groundtruth/init_joints.json), or 'truth' for a synthetic take's own")
     g.add_argument("--auto-init", action=GivenFlag, help="fit the default skeleton to the first hull (the default)")
+    p.add_argument("--init-frame", type=rules.nonneg_int, metavar="N",
+                   help="take frame whose hull builds the template and initialises the skeleton (default the first "
+                        "of --frames): tracking runs forwards from it, then backwards over the frames before it")
     p.add_argument("--subject-height", type=rules.subject_height, default=None, action=Given, metavar="METRES",
                    help="the subject's standing height for the automatic skeleton (default: [template] "
                         "subject_height, 0: the hull's height, which assumes the subject stands upright)")
@@ -69,7 +72,7 @@ def main(args: argparse.Namespace) -> int:
     if {"init_joints", "auto_init"} & getattr(args, "given", frozenset()):
         cli["init_joints"] = "auto" if args.auto_init or not args.init_joints else args.init_joints
     settings = track_settings(args.config, **cli)
-    res = track_and_write_bvh(args.take, args.out, frames=args.frames, template=args.template,
+    res = track_and_write_bvh(args.take, args.out, frames=args.frames, template=args.template, init_frame=args.init_frame,
                               progress=not args.no_progress, **settings)
     speed = f"{res.fps:.2f} frames/s" if len(res.frames) > 1 else "the template frame only"
     lost = int(np.sum(is_lost(res.confidence)))

@@ -37,6 +37,7 @@ from .apf import APFConfig
 from .backward import apply_backward, backward_arrays, track_backward
 from .confidence import confidence, is_lost
 from .options import TrackOptions
+from .order import directions, n_forward, previous, tracking_order
 from .tracker import STAGES, Tracker
 
 __all__ = ["CHECKPOINT", "RUN_FORMAT", "TrackResult", "frame_hull", "track_take"]
@@ -82,7 +83,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
                options: TrackOptions | None = None, template=None, hulls=None,
                tolerance_px: float | None = None, max_misses: int | None = None, refine=None,
-               subject_height: float = 0.0, progress: bool = True) -> TrackResult:
+               subject_height: float = 0.0, init_frame: int | None = None, progress: bool = True) -> TrackResult:
     """Track the skeleton through ``take`` into ``out``.
 
     Parameters
@@ -122,8 +123,12 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         ``refine(chi (42,), cameras, masks) -> chi (42,)``, the surface stage's refined pose of
         a tracked one (:func:`hullcap.pipeline.surface_refiner`).
     subject_height : float
-        The subject's standing height in m for the automatic initialisation (0: the hull's
-        height; :func:`hullcap.template.build_template`).
+        The subject's standing height (m) for the automatic initialisation (0: the hull's).
+    init_frame : int, optional
+        The take frame whose hull builds the template and initialises the skeleton (default the
+        first selected): the frames from it on are tracked forwards, then those before it
+        backwards in time from it (:func:`hullcap.track.order.tracking_order`); the outputs are in
+        time order.
     progress : bool
         A progress bar.
 
@@ -163,24 +168,26 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         return _track_locked(tk, out, frames=frames, method=method, init_joints=init_joints, cfg=cfg, seed=seed,
                              voxel_size=voxel_size, opts=opts, template=template, hulls=hulls, tol=tol,
                              max_misses=max_misses, refine=refine, progress=progress, t_start=t_start,
-                             subject_height=height)
+                             subject_height=height, init_frame=init_frame)
 
 
 def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig, seed, voxel_size,
                   opts: TrackOptions, template, hulls, tol: float, max_misses, refine, progress: bool,
-                  t_start: float, subject_height: float) -> TrackResult:
+                  t_start: float, subject_height: float, init_frame) -> TrackResult:
     """:func:`track_take` once its take is open, its folder checked and locked: the run's
     settings and template, then the forward and backward passes."""
     out.mkdir(parents=True, exist_ok=True)
-    sel = _select_frames(tk, frames)
-    max_misses, holes = decide_max_misses(tk, sel, voxel_size, tol, max_misses)
+    times = _select_frames(tk, frames)
+    max_misses, holes = decide_max_misses(tk, times, voxel_size, tol, max_misses)
+    sel = tracking_order(times, init_frame)
     given, joints_arg, joints_desc = _given_template(template, sel, voxel_size, init_joints)
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
               "tolerance_px": tol, "max_misses": int(max_misses), "apf": _config_dict(cfg),
               "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}}
-    if subject_height and given is None:
-        params["subject_height"] = subject_height  # only when set: older runs' fingerprints stand
+    # only when set: older runs' fingerprints stand
+    params.update({"subject_height": subject_height} if subject_height and given is None else {},
+                  **({"init_frame": sel[0]} if sel != times else {}))
     fingerprint = _fingerprint(params)
     t0 = time.perf_counter()
     tpl, ckpt = _template_and_checkpoint(tk, out, sel, given, joints_arg, fingerprint, params, seed=seed,
@@ -204,7 +211,7 @@ def _given_template(template, sel: list[int], voxel_size: float, init_joints):
     given = template if isinstance(template, Template) else Template.load(template)
     if given.frame != sel[0]:
         raise HullcapError(f"track: the template was built at frame {given.frame}, but tracking starts at "
-                           f"frame {sel[0]}; pass --frames starting at {given.frame}")
+                           f"frame {sel[0]}; pass --frames starting at {given.frame} or --init-frame {given.frame}")
     if abs(given.voxel_size - voxel_size) > 1e-12:
         raise HullcapError(f"track: the template's voxels are {given.voxel_size} m, not {voxel_size} m")
     digest = hashlib.sha256(np.ascontiguousarray(given.voxel_labels).tobytes()
@@ -249,6 +256,7 @@ class _TakeRun:
         self.opts, self.sk = tracker.options, tracker.sk
         S, nd = tracker.n_segments, self.sk.n_dofs
         F = self.F = len(sel)
+        self.n_forward = n_forward(sel)  # the frames from the template frame on; those before it follow
         self.chi, self.D, self.Dst, self.sec = np.zeros((F, nd)), np.zeros(F), np.zeros((F, S)), np.zeros((F, len(STAGES)))
         self.outside = np.full((F, S), np.nan)
         self.unexplained = np.full(F, np.nan)
@@ -275,8 +283,8 @@ class _TakeRun:
         fps = (n_done - 1) / tracked if tracked > 0 else 0.0
         return {"format": RUN_FORMAT, "command": "track", "take": str(tk.root), "out": str(self.out),
                 "take_abs": str(Path(tk.root).resolve()), "made_in": str(Path.cwd()),
-                "frames": {"first": sel[0], "last": sel[n_done - 1] if n_done else None, "count": n_done,
-                           "selected": self.F},
+                "frames": {"first": min(sel[:n_done], default=sel[0]), "last": max(sel[:n_done]) if n_done else None,
+                           "count": n_done, "selected": self.F},
                 "complete": False,  # set by the final record only (hullcap.runfolder.run_status)
                 "params": self.params, "seed": int(self.seed), "versions": _versions(),
                 "template": {"frame": tpl.frame, "joints": tpl.info.get("joints"),
@@ -307,9 +315,14 @@ class _TakeRun:
         if bw is not None:
             rec["backward"] = {"stretches": int(bw["n_stretches"]), "retracked_frames": int(len(bw["index"])),
                                "replaced_frames": [int(self.sel[k]) for k in bw["index"][bw["kept"]]]}
-        _write_outputs(self.out, self.sk, self.sel[:n_done], *[a[:n_done] for a in final[:3]], final[3][:n_done],
-                       final[4][:n_done], final[5][:n_done], self.severed[:n_done], rec)
+        t = self.in_time(n_done)
+        _write_outputs(self.out, self.sk, [self.sel[k] for k in t], *[a[t] for a in final[:6]], self.severed[t], rec)
         return final, rec
+
+    def in_time(self, n_done: int) -> np.ndarray:
+        """Indices of the first ``n_done`` tracked frames in time order (the tracking order is
+        the template frame's first, :mod:`hullcap.track.order`)."""
+        return np.argsort(np.asarray(self.sel[:n_done]), kind="stable")
 
     def track(self, progress: bool) -> dict | None:
         """The forward pass over the frames not done yet, then the backward pass; returns the
@@ -346,7 +359,8 @@ class _TakeRun:
             if i == 0:
                 r = tracker.first(hull, rng)
             else:
-                r = tracker.step(hull, chi[i - 1], chi[i - 2] if i >= 2 else chi[i - 1], rng, D_recent=D[1:i])
+                p1, p2 = previous(i, self.n_forward)
+                r = tracker.step(hull, chi[p1], chi[p2], rng, D_recent=D[1:i])
             r.seconds["carve"] = t_carve
             if self.refine is not None and i > 0:
                 t0 = time.perf_counter()
@@ -375,12 +389,19 @@ class _TakeRun:
         if bar is not None:
             back_task = bar.add_task("re-tracking low-confidence frames backwards", total=None)
         refine = self.refine
-        res = track_backward(tracker, self.hull, sel, self.chi, self.D, self.outside, self.unexplained,
-                             seed=self.seed, below=opts.backward_below, lead=opts.backward_lead,
-                             feed_back=None if refine is None else
-                             (lambda r, hull, k: tracker.feed_back(r, hull, refine(r.chi, tk.cameras, tk.masks(sel[k])))),
-                             progress=None if back_task is None else
-                             (lambda k, n: bar.update(back_task, completed=k, total=n)))
+        res = {"stretches": [], "index": [], "kept": [], "results": []}
+        for idx in directions(self.n_forward, F):  # each direction on its own, from the template frame out
+            fb = None if refine is None else (lambda r, hull, j, idx=idx: tracker.feed_back(
+                r, hull, refine(r.chi, tk.cameras, tk.masks(sel[int(idx[j])]))))
+            part = track_backward(tracker, lambda j, idx=idx: self.hull(int(idx[j])), [sel[k] for k in idx],
+                                  self.chi[idx], self.D[idx], self.outside[idx], self.unexplained[idx], seed=self.seed,
+                                  below=opts.backward_below, lead=opts.backward_lead, feed_back=fb,
+                                  progress=None if back_task is None else
+                                  (lambda k, n: bar.update(back_task, completed=k, total=n)))
+            res["stretches"] += [(int(idx[a]), int(idx[b])) for a, b in part["stretches"]]
+            res["index"], res["kept"] = [*res["index"], idx[part["index"]]], [*res["kept"], part["kept"]]
+            res["results"] += part["results"]
+        res["index"], res["kept"] = np.concatenate(res["index"]), np.concatenate(res["kept"])
         return backward_arrays(res, F, self.sk.n_dofs, tracker.n_segments)
 
     def finish(self, bw: dict | None, t_start: float) -> TrackResult:
@@ -388,12 +409,13 @@ class _TakeRun:
         from ..io_utils import write_json
 
         final, rec = self.checkpoint(self.F, bw)
-        chi_f, D_f, Dst_f, sec_f, out_f, unex_f = final
         rec["seconds"]["wall"] = time.perf_counter() - t_start
         rec["complete"] = True
         write_json(self.out / "run.json", rec)
-        return TrackResult(out=self.out, frames=list(self.sel), chi=chi_f, joints=self.sk.points(chi_f), D=D_f,
-                           Dst=Dst_f, seconds=sec_f, computed=self.F - self.n0, fps=rec["fps"], run=rec,
+        t = self.in_time(self.F)
+        chi_f, D_f, Dst_f, sec_f, out_f, unex_f = (a[t] for a in final)
+        return TrackResult(out=self.out, frames=[self.sel[k] for k in t], chi=chi_f, joints=self.sk.points(chi_f),
+                           D=D_f, Dst=Dst_f, seconds=sec_f, computed=self.F - self.n0, fps=rec["fps"], run=rec,
                            confidence=confidence(out_f, unex_f))
 
 
