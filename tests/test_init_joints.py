@@ -196,10 +196,16 @@ def test_a_hole_in_one_mask_is_not_blamed_on_the_joints(capsys, base, tmp_path):
     yy, xx = np.mgrid[:m.shape[0], :m.shape[1]]
     m[(xx - uv[2, 0]) ** 2 + (yy - uv[2, 1]) ** 2 < (0.9 * np.linalg.norm(uv[1] - uv[0]) + 12) ** 2] = False
     write_mask(mask_path(take, cam.name, 0), m)
-    rc, err = run_template(take, tmp_path / "tpl", take / "groundtruth" / "init_joints.json", capsys)
+    # the strict hull (every camera agrees): by default the template, as a run, allows one miss
+    # where the masks have holes, which gives the foot back (below)
+    rc, err = run_template(take, tmp_path / "tpl", take / "groundtruth" / "init_joints.json", capsys,
+                           "--max-misses", "0")
     assert rc == 0, err
     warns = [ln for ln in err.splitlines() if "warning" in ln]
     assert len(warns) == 1 and "left_foot has" in warns[0], err
+    rc, err = run_template(take, tmp_path / "tpl1", take / "groundtruth" / "init_joints.json", capsys)
+    warns = [ln for ln in err.splitlines() if "warning" in ln]
+    assert rc == 0 and len(warns) == 1 and "carving every frame with one miss allowed" in warns[0], err
 
 
 # ------------------------------------------------------------------ no false positives, many poses

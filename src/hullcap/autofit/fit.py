@@ -21,6 +21,9 @@ from .refine import SCALE_RANGE, arm_restarts, refine
 #: With the subject's height given, the body's global scale stays within this fraction of 1 (the
 #: hull is a little taller than its subject: hair, shoes, the voxels).
 GIVEN_HEIGHT_SCALE = 0.05
+#: A hand higher than the head tip by this fraction of the hull's height is a raised arm: the
+#: standing height is then the head's (:func:`_standing_height`).
+RAISED_ABOVE = 0.05
 #: A model point farther than this outside the hull (m, two coarse voxels) counts as outside in
 #: ``info["outside"]``: a fitted body lies inside its hull, which holds the subject.
 OUTSIDE_BY = 0.04
@@ -61,6 +64,16 @@ def _classify_tips(tips, paths, centers, root, depth, d_tip, H, vs, info):
     arms = [t for t in up if t != head][:2]
     legs = sorted(down, key=lambda t: centers[t, 2])[:2]
     return head, arms, legs
+
+
+def _standing_height(centers, head, arms, zmin: float, vs: float, H: float) -> float:
+    """The subject's standing height read from the hull (m): its vertical extent ``H``, or, when
+    a hand reaches above the head (an arm raised), the head tip's top. Why: the body is built at
+    this height, and a raised hand would make it a taller subject's, every bone too long."""
+    if head is None or not arms:
+        return H
+    top = float(centers[head, 2]) + 0.5 * vs - zmin
+    return top if max(float(centers[t, 2]) for t in arms) > centers[head, 2] + RAISED_ABOVE * H else H
 
 
 def _heading(legs, paths, lengths, band, zrel, centers, root, H, info):
@@ -221,6 +234,15 @@ def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0
     return q, cost, fw, model.points(q0), (idx, X)
 
 
+def _agreement(model, q, field, hull_volume: float, body_volume: float) -> dict:
+    """The fitted body against its hull: ``outside``, the fraction of its sample farther than
+    :data:`OUTSIDE_BY` outside the hull, and ``volume_ratio``, how many bodies of the fitted size
+    the hull's volume (m^3) would hold (above 1 by phantom volume; far above: a chair, furniture)."""
+    d_out, _ = field(model.pose(q)[0])
+    return {"outside": float(np.mean(d_out > OUTSIDE_BY)),
+            "volume_ratio": hull_volume / (body_volume * float(q[42]) ** 3)}
+
+
 def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Generator,
                          w_target: float = 0.2, n_starts: int = 6, return_info: bool = False):
     """The default skeleton fitted to a frame-0 visual hull (see the module docstring).
@@ -273,6 +295,8 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     paths = {t: centers[tree_path(pred, t)][::-1] for t in tips}  # root -> tip
     info: dict = {"height": H, "hull_height": H_hull, "tips": len(tips)}
     head, arms, legs = _classify_tips(tips, paths, centers, root, depth, d_tip, H, vs, info)
+    if height is None:
+        H_hull = H = info["height"] = _standing_height(centers, head, arms, zmin, vs, H)
 
     # --- default body and bone lengths
     P0, mpts, mlab, body_volume = model_sample(H, rng)
@@ -317,10 +341,7 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
                             "arms": [centers[t].tolist() for t in arms],
                             "legs": [centers[t].tolist() for t in legs]})
     pts = model.points(q)
-    d_out, _ = field(model.pose(q)[0])
-    info["outside"] = float(np.mean(d_out > OUTSIDE_BY))
-    # how many bodies of the fitted size the hull's volume would hold (a chair, phantom volume)
-    info["volume_ratio"] = float(occ.sum() * vs ** 3 / (body_volume * q[42] ** 3))
+    info.update(_agreement(model, q, field, float(occ.sum()) * vs ** 3, body_volume))
     info.update(cost=float(cost), scale=float(q[42]), forward=np.r_[fw, 0.0].tolist(),
                 chi=q[:42].tolist())
     return (pts, info) if return_info else pts
