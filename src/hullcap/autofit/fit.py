@@ -257,10 +257,8 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
         1 +- :data:`GIVEN_HEIGHT_SCALE` (else :data:`~hullcap.autofit.refine.SCALE_RANGE`).
     rng : numpy.random.Generator
         Drives the model and hull samples.
-    w_target : float
-        Weight of the initial targets in the first refinement.
-    n_starts : int
-        Random in-limit starts per arm in the arm restarts.
+    w_target, n_starts : float, int
+        Weight of the initial targets in the first refinement; random in-limit starts per arm.
     return_info : bool
         Also return a dict of diagnostics.
 
