@@ -159,3 +159,17 @@ def test_init_frame_tracks_forwards_then_backwards(walk4, tmp_path, capsys):
     assert err_mm < 12.0
     rc, err = run_cli(capsys, "track", walk4.root, "--out", tmp_path / "bad", "--init-frame", "9", "--no-progress")
     assert_error(rc, err, "track", "init_frame 9 is not one of the tracked frames")
+
+
+def test_a_long_stride_keeps_its_legs_apart(tmp_path, shared_data):
+    """The tallest body (``--shape height=1``) in mid-stride: its legs leave the root front and
+    back, and read by their side alone they came out swapped (348 mm mean error); trying them the
+    other way round and keeping the better fit gives 37.6 mm (given the height, the bones are
+    also an adult's of it, so the check alone could not have caught the swap)."""
+    from hullcap.synth import synthesize
+
+    synthesize(shared_data / "motion" / "cmu" / "07_01.bvh", tmp_path / "tall", frames=(1, 5), shape={"height": 1.0})
+    tk = open_take(tmp_path / "tall")
+    hull = carve_frame(tk, tk.frames[0], voxel_size=0.01, tolerance_px=1.0)
+    pts, info = fit_skeleton_to_hull(hull, rng=np.random.default_rng(0), return_info=True)
+    assert _mpjpe_mm(pts, _truth(tk)) < 50.0

@@ -16,7 +16,7 @@ from .hull import (
     tree_path,
     voxel_graph,
 )
-from .refine import SCALE_RANGE, arm_restarts, refine
+from .refine import SCALE_RANGE, arm_restarts, data_cost, refine
 
 #: With the subject's height given, the body's global scale stays within this fraction of 1 (the
 #: hull is a little taller than its subject: hair, shoes, the voxels).
@@ -142,6 +142,7 @@ class _Targets:
         self.head, self.arms, self.legs, self.elbow_tips = head, arms, legs, elbow_tips
         self.lengths, self.fwd = lengths, fwd
         self.arm_tip: dict = {}
+        self.swap_legs = False  # the legs' sides the other way round (see _legs_other_way)
 
     def side_of(self, t, at):
         p = along_path(self.paths[t], at)
@@ -183,6 +184,8 @@ class _Targets:
         order_a = sorted(arms, key=lambda t: side_of(t, 0.3 * H))
         if len(legs) == 1:
             order_l = [None, legs[0]] if side_of(legs[0], 0.15 * H) > 0 else [legs[0], None]
+        elif self.swap_legs:
+            order_l = order_l[::-1]
         if len(arms) == 1:
             order_a = [None, arms[0]] if side_of(arms[0], 0.3 * H) > 0 else [arms[0], None]
         for side, t in zip(("left", "right"), order_l + [None] * (2 - len(order_l))):
@@ -210,6 +213,22 @@ class _Targets:
         return np.array(idx), np.array(X), np.array(w), R
 
 
+def _legs_other_way(fw, targets: _Targets, skel, model, field, hull_pts, rng, chi0, w_target, scale, q, cost):
+    """The fit with the legs' sides swapped, kept when its data cost is lower: ``(q, cost)``.
+    Why: in a long stride the legs leave the root front and back, not left and right, so their
+    side near the root says little; the model with crossed thighs does not fit the hull. Its
+    randomness is a generator spawned from ``rng``, whose own stream it leaves as it was."""
+    targets.swap_legs = True
+    idx, X, w, _ = targets.for_heading(fw)
+    chi = skel.fit_points(X, idx, chi0=chi0, weights=w, rng=rng.spawn(1)[0], n_random=6, max_iter=60)
+    q2, _ = refine(model, np.r_[chi, 1.0], field, hull_pts, targets=(idx, X, w), w_target=w_target, scale=scale)
+    q2, c2 = refine(model, q2, field, hull_pts, scale=scale)
+    if data_cost(model, q2, field, hull_pts, scale) < data_cost(model, q, field, hull_pts, scale):
+        return q2, c2
+    targets.swap_legs = False
+    return q, cost
+
+
 def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale):
     """Step 6 for one heading: initial pose from the targets, refinement, arm restarts, polish
     (``scale``: the global scale's bounds).
@@ -228,6 +247,8 @@ def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0
     q, cost = refine(model, q0, field, hull_pts, targets=(idx, X, w), w_target=w_target, scale=scale)
     # the targets only guide: the polish trusts the volumes
     q, cost = refine(model, q, field, hull_pts, scale=scale)
+    if len(targets.legs) == 2:
+        q, cost = _legs_other_way(fw, targets, skel, model, field, hull_pts, rng, chi0, w_target, scale, q, cost)
     q, cost = arm_restarts(model, q, field, hull_pts, rng,
                             lambda flip, fw=fw: targets.for_heading(fw, flip), dict(targets.arm_tip), n_starts,
                             scale=scale)

@@ -125,7 +125,8 @@ def refine(model: BodyModel, q0: np.ndarray, field: HullField, hull_pts: np.ndar
     return q, cost
 
 
-def _data_cost(model, q, field, hull_pts, scale: tuple = SCALE_RANGE) -> float:
+def data_cost(model, q, field, hull_pts, scale: tuple = SCALE_RANGE) -> float:
+    """The two-sided chamfer of :func:`refine` at ``q``, without the prior or targets."""
     return refine(model, q, field, hull_pts, iters=0, prior=0.0, scale=scale)[1]
 
 
@@ -137,7 +138,7 @@ def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np
     (hand <-> elbow) and from ``n_starts`` random in-limit starts, keep the lowest data cost,
     then polish everything; ``scale``: the global scale's bounds (:func:`refine`)."""
     skel = model.skel
-    best_cost = _data_cost(model, q, field, hull_pts, scale)
+    best_cost = data_cost(model, q, field, hull_pts, scale)
     for side in ("left", "right"):
         segs = [skel.segment_index[f"{side}_{n}"] for n in ("upper_arm", "forearm", "hand")]
         cols = np.concatenate([skel.segment_dofs(sg) for sg in segs])
@@ -160,7 +161,7 @@ def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np
             cands.append(qr)
         for qc in cands:
             qc, _ = refine(model, qc, field, hull_pts, free=free, iters=15, prior=0.0, scale=scale)
-            c = _data_cost(model, qc, field, hull_pts, scale)
+            c = data_cost(model, qc, field, hull_pts, scale)
             if c < best_cost:
                 q, best_cost = qc, c
     return refine(model, q, field, hull_pts, scale=scale)
