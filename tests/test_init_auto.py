@@ -171,5 +171,5 @@ def test_a_long_stride_keeps_its_legs_apart(tmp_path, shared_data):
     synthesize(shared_data / "motion" / "cmu" / "07_01.bvh", tmp_path / "tall", frames=(1, 5), shape={"height": 1.0})
     tk = open_take(tmp_path / "tall")
     hull = carve_frame(tk, tk.frames[0], voxel_size=0.01, tolerance_px=1.0)
-    pts, info = fit_skeleton_to_hull(hull, rng=np.random.default_rng(0), return_info=True)
+    pts = fit_skeleton_to_hull(hull, rng=np.random.default_rng(0))
     assert _mpjpe_mm(pts, _truth(tk)) < 50.0
