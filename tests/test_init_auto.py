@@ -64,6 +64,10 @@ def test_template_and_track_build_the_same_automatic_skeleton(walk, tmp_path, ca
     assert np.array_equal(a.voxel_ijk, b.voxel_ijk) and a.info["tolerance_px"] == b.info["tolerance_px"] == 1.0
     # and that skeleton is the right one: measured 36.9 mm mean over the 20 points
     assert _mpjpe_mm(a.points, _truth(walk)) < 45.0
+    # a template of frame 0 does not start a run at frame 1
+    rc, err = run_cli(capsys, "track", walk.root, "--out", tmp_path / "run1", "--frames", "1:2", "--template",
+                      tmp_path / "tpl", "--no-progress")
+    assert_error(rc, err, "track", "built at frame 0, but tracking starts at frame 1", "and --init-frame 0")
 
 
 def test_a_given_height_bounds_the_scale(walk):

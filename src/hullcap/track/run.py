@@ -125,10 +125,8 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     subject_height : float
         The subject's standing height (m) for the automatic initialisation (0: the hull's).
     init_frame : int, optional
-        The take frame whose hull builds the template and initialises the skeleton (default the
-        first selected): the frames from it on are tracked forwards, then those before it
-        backwards in time from it (:func:`hullcap.track.order.tracking_order`); the outputs are in
-        time order.
+        The template frame (default the first selected): the frames after it are tracked forwards,
+        then those before it backwards (:mod:`hullcap.track.order`); the outputs are in time order.
     progress : bool
         A progress bar.
 
@@ -210,8 +208,9 @@ def _given_template(template, sel: list[int], voxel_size: float, init_joints):
         return (None, *_joints_arg(init_joints))
     given = template if isinstance(template, Template) else Template.load(template)
     if given.frame != sel[0]:
-        raise HullcapError(f"track: the template was built at frame {given.frame}, but tracking starts at "
-                           f"frame {sel[0]}; pass --frames starting at {given.frame} or --init-frame {given.frame}")
+        f = given.frame
+        raise HullcapError(f"track: the template was built at frame {f}, but tracking starts at frame {sel[0]}; "
+                           f"pass --frames starting at {f}, or --frames holding it and --init-frame {f}")
     if abs(given.voxel_size - voxel_size) > 1e-12:
         raise HullcapError(f"track: the template's voxels are {given.voxel_size} m, not {voxel_size} m")
     digest = hashlib.sha256(np.ascontiguousarray(given.voxel_labels).tobytes()
