@@ -24,7 +24,7 @@ NAMES = point_names()
 
 @pytest.fixture(scope="module")
 def walk(tmp_path_factory, shared_data):
-    """CMU 07_01 (walk), 2 frames, ring8, exact masks."""
+    """CMU 07_01 (walk), its first frame, ring8, exact masks."""
     from hullcap.synth import synthesize
 
     out = tmp_path_factory.mktemp("init_walk") / "take"
@@ -51,7 +51,7 @@ def _mpjpe_mm(pts, gt):
     return 1000.0 * float(np.mean(np.linalg.norm(pts - gt, axis=1)))
 
 
-def test_template_and_track_build_the_same_automatic_skeleton(walk, tmp_path, capsys):
+def test_template_and_track_build_the_same_automatic_skeleton(walk, walk4, tmp_path, capsys):
     """``hullcap template`` and the run's template (``hullcap track``/``run`` build it alike)
     carve the template frame by one rule and fit the same skeleton, bit for bit."""
     rc, err = run_cli(capsys, "template", walk.root, "--out", tmp_path / "tpl")
@@ -62,10 +62,10 @@ def test_template_and_track_build_the_same_automatic_skeleton(walk, tmp_path, ca
     a, b = Template.load(tmp_path / "tpl"), Template.load(tmp_path / "run" / "template")
     assert np.array_equal(a.points, b.points)
     assert np.array_equal(a.voxel_ijk, b.voxel_ijk) and a.info["tolerance_px"] == b.info["tolerance_px"] == 1.0
-    # and that skeleton is the right one: measured 36.9 mm mean over the 20 points
+    # and that skeleton is the right one: measured 36.9 mm mean over the 20 points (07_01 frame 0)
     assert _mpjpe_mm(a.points, _truth(walk)) < 45.0
     # a template of frame 0 does not start a run at frame 1
-    rc, err = run_cli(capsys, "track", walk.root, "--out", tmp_path / "run1", "--frames", "1:2", "--template",
+    rc, err = run_cli(capsys, "track", walk4.root, "--out", tmp_path / "run1", "--frames", "1:2", "--template",
                       tmp_path / "tpl", "--no-progress")
     assert_error(rc, err, "track", "built at frame 0, but tracking starts at frame 1", "and --init-frame 0")
 
