@@ -234,6 +234,7 @@ def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0
     (``scale``: the global scale's bounds).
 
     Returns (q (43,), cost, fw, initial points (20, 3) m, (point indices, targets))."""
+    targets.swap_legs = False  # each heading reads the legs' sides afresh
     idx, X, w, R = targets.for_heading(fw)
     chi0 = np.zeros(skel.n_dofs)
     ang = skel.joint_angles(skel.root, R)
