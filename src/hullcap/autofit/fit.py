@@ -229,9 +229,12 @@ def _legs_other_way(fw, targets: _Targets, skel, model, field, hull_pts, rng, ch
     return q, cost
 
 
-def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale):
+def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale,
+                 try_legs: bool):
     """Step 6 for one heading: initial pose from the targets, refinement, arm restarts, polish
-    (``scale``: the global scale's bounds).
+    (``scale``: the global scale's bounds; ``try_legs``: also the legs the other way round, for a
+    sure heading only: with two headings the other one reads the legs the other way already, and
+    a torso turned round fits a hull about as well).
 
     Returns (q (43,), cost, fw, initial points (20, 3) m, (point indices, targets))."""
     targets.swap_legs = False  # each heading reads the legs' sides afresh
@@ -248,7 +251,7 @@ def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0
     q, cost = refine(model, q0, field, hull_pts, targets=(idx, X, w), w_target=w_target, scale=scale)
     # the targets only guide: the polish trusts the volumes
     q, cost = refine(model, q, field, hull_pts, scale=scale)
-    if len(targets.legs) == 2:
+    if len(targets.legs) == 2 and try_legs:
         q, cost = _legs_other_way(fw, targets, skel, model, field, hull_pts, rng, chi0, w_target, scale, q, cost)
     q, cost = arm_restarts(model, q, field, hull_pts, rng,
                             lambda flip, fw=fw: targets.for_heading(fw, flip), dict(targets.arm_tip), n_starts,
@@ -352,7 +355,8 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     scale = SCALE_RANGE if height is None else (1.0 - GIVEN_HEIGHT_SCALE, 1.0 + GIVEN_HEIGHT_SCALE)
     best = None
     for fw in headings:
-        res = _fit_heading(fw, targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale)
+        res = _fit_heading(fw, targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale,
+                           try_legs=len(headings) == 1)
         if best is None or res[1] < best[1]:
             best = res
     q, cost, fw, init_pts, tg = best
