@@ -355,8 +355,7 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     scale = SCALE_RANGE if height is None else (1.0 - GIVEN_HEIGHT_SCALE, 1.0 + GIVEN_HEIGHT_SCALE)
     best = None
     for fw in headings:
-        res = _fit_heading(fw, targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale,
-                           try_legs=len(headings) == 1)
+        res = _fit_heading(fw, targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale, sure)
         if best is None or res[1] < best[1]:
             best = res
     q, cost, fw, init_pts, tg = best
