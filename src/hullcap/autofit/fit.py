@@ -16,7 +16,17 @@ from .hull import (
     tree_path,
     voxel_graph,
 )
-from .refine import arm_restarts, refine
+from .refine import SCALE_RANGE, arm_restarts, data_cost, refine
+
+#: With the subject's height given, the body's global scale stays within this fraction of 1 (the
+#: hull is a little taller than its subject: hair, shoes, the voxels).
+GIVEN_HEIGHT_SCALE = 0.05
+#: A hand higher than the head tip by this fraction of the hull's height is a raised arm: the
+#: standing height is then the head's (:func:`_standing_height`).
+RAISED_ABOVE = 0.05
+#: A model point farther than this outside the hull (m, two coarse voxels) counts as outside in
+#: ``info["outside"]``: a fitted body lies inside its hull, which holds the subject.
+OUTSIDE_BY = 0.04
 
 
 def _hull_frame(hull, height):
@@ -54,6 +64,16 @@ def _classify_tips(tips, paths, centers, root, depth, d_tip, H, vs, info):
     arms = [t for t in up if t != head][:2]
     legs = sorted(down, key=lambda t: centers[t, 2])[:2]
     return head, arms, legs
+
+
+def _standing_height(centers, head, arms, zmin: float, vs: float, H: float) -> float:
+    """The subject's standing height read from the hull (m): its vertical extent ``H``, or, when
+    a hand reaches above the head (an arm raised), the head tip's top. Why: the body is built at
+    this height, and a raised hand would make it a taller subject's, every bone too long."""
+    if head is None or not arms:
+        return H
+    top = float(centers[head, 2]) + 0.5 * vs - zmin
+    return top if max(float(centers[t, 2]) for t in arms) > centers[head, 2] + RAISED_ABOVE * H else H
 
 
 def _heading(legs, paths, lengths, band, zrel, centers, root, H, info):
@@ -122,6 +142,7 @@ class _Targets:
         self.head, self.arms, self.legs, self.elbow_tips = head, arms, legs, elbow_tips
         self.lengths, self.fwd = lengths, fwd
         self.arm_tip: dict = {}
+        self.swap_legs = False  # the legs' sides the other way round (see _legs_other_way)
 
     def side_of(self, t, at):
         p = along_path(self.paths[t], at)
@@ -163,6 +184,8 @@ class _Targets:
         order_a = sorted(arms, key=lambda t: side_of(t, 0.3 * H))
         if len(legs) == 1:
             order_l = [None, legs[0]] if side_of(legs[0], 0.15 * H) > 0 else [legs[0], None]
+        elif self.swap_legs:
+            order_l = order_l[::-1]
         if len(arms) == 1:
             order_a = [None, arms[0]] if side_of(arms[0], 0.3 * H) > 0 else [arms[0], None]
         for side, t in zip(("left", "right"), order_l + [None] * (2 - len(order_l))):
@@ -190,10 +213,31 @@ class _Targets:
         return np.array(idx), np.array(X), np.array(w), R
 
 
-def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts):
-    """Step 6 for one heading: initial pose from the targets, refinement, arm restarts, polish.
+def _legs_other_way(fw, targets: _Targets, skel, model, field, hull_pts, rng, chi0, w_target, scale, q, cost):
+    """The fit with the legs' sides swapped, kept when its data cost is lower: ``(q, cost)``.
+    Why: in a long stride the legs leave the root front and back, not left and right, so their
+    side near the root says little; the model with crossed thighs does not fit the hull. Its
+    randomness is a generator spawned from ``rng``, whose own stream it leaves as it was."""
+    targets.swap_legs = True
+    idx, X, w, _ = targets.for_heading(fw)
+    chi = skel.fit_points(X, idx, chi0=chi0, weights=w, rng=rng.spawn(1)[0], n_random=6, max_iter=60)
+    q2, _ = refine(model, np.r_[chi, 1.0], field, hull_pts, targets=(idx, X, w), w_target=w_target, scale=scale)
+    q2, c2 = refine(model, q2, field, hull_pts, scale=scale)
+    if data_cost(model, q2, field, hull_pts, scale) < data_cost(model, q, field, hull_pts, scale):
+        return q2, c2
+    targets.swap_legs = False
+    return q, cost
+
+
+def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale,
+                 try_legs: bool):
+    """Step 6 for one heading: initial pose from the targets, refinement, arm restarts, polish
+    (``scale``: the global scale's bounds; ``try_legs``: also the legs the other way round, for a
+    sure heading only: with two headings the other one reads the legs the other way already, and
+    a torso turned round fits a hull about as well).
 
     Returns (q (43,), cost, fw, initial points (20, 3) m, (point indices, targets))."""
+    targets.swap_legs = False  # each heading reads the legs' sides afresh
     idx, X, w, R = targets.for_heading(fw)
     chi0 = np.zeros(skel.n_dofs)
     ang = skel.joint_angles(skel.root, R)
@@ -204,12 +248,24 @@ def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0
     chi0[:3] = X[0] - pel
     chi = skel.fit_points(X, idx, chi0=chi0, weights=w, rng=rng, n_random=6, max_iter=60)
     q0 = np.r_[chi, 1.0]
-    q, cost = refine(model, q0, field, hull_pts, targets=(idx, X, w), w_target=w_target)
+    q, cost = refine(model, q0, field, hull_pts, targets=(idx, X, w), w_target=w_target, scale=scale)
     # the targets only guide: the polish trusts the volumes
-    q, cost = refine(model, q, field, hull_pts)
+    q, cost = refine(model, q, field, hull_pts, scale=scale)
+    if len(targets.legs) == 2 and try_legs:
+        q, cost = _legs_other_way(fw, targets, skel, model, field, hull_pts, rng, chi0, w_target, scale, q, cost)
     q, cost = arm_restarts(model, q, field, hull_pts, rng,
-                            lambda flip, fw=fw: targets.for_heading(fw, flip), dict(targets.arm_tip), n_starts)
+                            lambda flip, fw=fw: targets.for_heading(fw, flip), dict(targets.arm_tip), n_starts,
+                            scale=scale)
     return q, cost, fw, model.points(q0), (idx, X)
+
+
+def _agreement(model, q, field, hull_volume: float, body_volume: float) -> dict:
+    """The fitted body against its hull: ``outside``, the fraction of its sample farther than
+    :data:`OUTSIDE_BY` outside the hull, and ``volume_ratio``, how many bodies of the fitted size
+    the hull's volume (m^3) would hold (above 1 by phantom volume; far above: a chair, furniture)."""
+    d_out, _ = field(model.pose(q)[0])
+    return {"outside": float(np.mean(d_out > OUTSIDE_BY)),
+            "volume_ratio": hull_volume / (body_volume * float(q[42]) ** 3)}
 
 
 def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Generator,
@@ -221,13 +277,13 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     hull : hullcap.carve.Hull
         Visual hull of a subject standing roughly upright (z up).
     height : float, optional
-        The subject's standing height in m if known (default: the hull's height).
+        The subject's standing height in m if known (default: the hull's height, which assumes
+        the subject stands upright). Given, it also bounds the body's global scale to
+        1 +- :data:`GIVEN_HEIGHT_SCALE` (else :data:`~hullcap.autofit.refine.SCALE_RANGE`).
     rng : numpy.random.Generator
         Drives the model and hull samples.
-    w_target : float
-        Weight of the initial targets in the first refinement.
-    n_starts : int
-        Random in-limit starts per arm in the arm restarts.
+    w_target, n_starts : float, int
+        Weight of the initial targets in the first refinement; random in-limit starts per arm.
     return_info : bool
         Also return a dict of diagnostics.
 
@@ -262,9 +318,11 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     paths = {t: centers[tree_path(pred, t)][::-1] for t in tips}  # root -> tip
     info: dict = {"height": H, "hull_height": H_hull, "tips": len(tips)}
     head, arms, legs = _classify_tips(tips, paths, centers, root, depth, d_tip, H, vs, info)
+    if height is None:
+        H_hull = H = info["height"] = _standing_height(centers, head, arms, zmin, vs, H)
 
     # --- default body and bone lengths
-    P0, mpts, mlab = model_sample(H, rng)
+    P0, mpts, mlab, body_volume = model_sample(H, rng)
 
     def L(a: str, b: str) -> float:
         return float(np.linalg.norm(P0[P[a]] - P0[P[b]]))
@@ -294,9 +352,10 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     hull_pts = centers[rng.choice(len(centers), size=nh, replace=False)]
 
     headings = [fwd] if sure else [fwd, -fwd]
+    scale = SCALE_RANGE if height is None else (1.0 - GIVEN_HEIGHT_SCALE, 1.0 + GIVEN_HEIGHT_SCALE)
     best = None
     for fw in headings:
-        res = _fit_heading(fw, targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts)
+        res = _fit_heading(fw, targets, skel, model, field, hull_pts, rng, P, P0, w_target, n_starts, scale, sure)
         if best is None or res[1] < best[1]:
             best = res
     q, cost, fw, init_pts, tg = best
@@ -305,6 +364,7 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
                             "arms": [centers[t].tolist() for t in arms],
                             "legs": [centers[t].tolist() for t in legs]})
     pts = model.points(q)
+    info.update(_agreement(model, q, field, float(occ.sum()) * vs ** 3, body_volume))
     info.update(cost=float(cost), scale=float(q[42]), forward=np.r_[fw, 0.0].tolist(),
                 chi=q[:42].tolist())
     return (pts, info) if return_info else pts

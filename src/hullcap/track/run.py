@@ -31,12 +31,14 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HullcapError, RunMismatchError
-from ..rules import SEED, TOLERANCE_PX, VOXEL_SIZE
+from ..rules import SEED, SUBJECT_HEIGHT, TOLERANCE_PX, VOXEL_SIZE
+from ..template import decide_max_misses
 from .apf import APFConfig
 from .backward import apply_backward, backward_arrays, track_backward
 from .confidence import confidence, is_lost
 from .modelcheck import RunChecks
 from .options import TrackOptions
+from .order import directions, in_time, n_forward, previous, tracking_order
 from .tracker import STAGES, Tracker
 
 __all__ = ["CHECKPOINT", "RUN_FORMAT", "TrackResult", "frame_hull", "track_take"]
@@ -82,7 +84,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
                options: TrackOptions | None = None, template=None, hulls=None,
                tolerance_px: float | None = None, max_misses: int | None = None, refine=None,
-               progress: bool = True) -> TrackResult:
+               subject_height: float = 0.0, init_frame: int | None = None, progress: bool = True) -> TrackResult:
     """Track the skeleton through ``take`` into ``out``.
 
     Parameters
@@ -121,6 +123,11 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         The feedback step (``options.feedback``, required then and only then):
         ``refine(chi (42,), cameras, masks) -> chi (42,)``, the surface stage's refined pose of
         a tracked one (:func:`hullcap.pipeline.surface_refiner`).
+    subject_height : float
+        The subject's standing height (m) for the automatic initialisation (0: the hull's).
+    init_frame : int, optional
+        The template frame (default the first selected): the frames after it are tracked forwards,
+        then those before it backwards (:mod:`hullcap.track.order`); the outputs are in time order.
     progress : bool
         A progress bar.
 
@@ -142,6 +149,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
 
     tol = DEFAULT_TOLERANCE_PX if tolerance_px is None else float(_checked("tolerance_px", tolerance_px, TOLERANCE_PX))
     seed, voxel_size = _checked("seed", seed, SEED), _checked("voxel_size", voxel_size, VOXEL_SIZE)
+    height = float(_checked("subject_height", subject_height, SUBJECT_HEIGHT))
     # the settings are checked before the run folder is touched
     cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
     cfg.validate()
@@ -158,56 +166,38 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     with FolderLock(out, "track"):
         return _track_locked(tk, out, frames=frames, method=method, init_joints=init_joints, cfg=cfg, seed=seed,
                              voxel_size=voxel_size, opts=opts, template=template, hulls=hulls, tol=tol,
-                             max_misses=max_misses, refine=refine, progress=progress, t_start=t_start)
+                             max_misses=max_misses, refine=refine, progress=progress, t_start=t_start,
+                             subject_height=height, init_frame=init_frame)
 
 
 def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig, seed, voxel_size,
                   opts: TrackOptions, template, hulls, tol: float, max_misses, refine, progress: bool,
-                  t_start: float) -> TrackResult:
+                  t_start: float, subject_height: float, init_frame) -> TrackResult:
     """:func:`track_take` once its take is open, its folder checked and locked: the run's
     settings and template, then the forward and backward passes."""
     out.mkdir(parents=True, exist_ok=True)
-    sel = _select_frames(tk, frames)
-    max_misses, holes = _decide_max_misses(tk, sel, voxel_size, tol, max_misses)
+    times = _select_frames(tk, frames)
+    max_misses, holes = decide_max_misses(tk, times, voxel_size, tol, max_misses)
+    sel = tracking_order(times, init_frame)
     given, joints_arg, joints_desc = _given_template(template, sel, voxel_size, init_joints)
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
               "tolerance_px": tol, "max_misses": int(max_misses), "apf": _config_dict(cfg),
               "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}}
+    # only when set: older runs' fingerprints stand
+    params.update({"subject_height": subject_height} if subject_height and given is None else {},
+                  **({"init_frame": sel[0]} if sel != times else {}))
     fingerprint = _fingerprint(params)
     t0 = time.perf_counter()
     tpl, ckpt = _template_and_checkpoint(tk, out, sel, given, joints_arg, fingerprint, params, seed=seed,
-                                         voxel_size=voxel_size, max_misses=max_misses, tol=tol)
+                                         voxel_size=voxel_size, max_misses=max_misses, tol=tol,
+                                         subject_height=subject_height)
     t_template = time.perf_counter() - t0
     run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed), tpl, params, fingerprint, ckpt,
                    seed=seed, voxel_size=voxel_size, hulls=hulls, tol=tol, max_misses=int(max_misses),
                    holes=holes, t_template=t_template, refine=refine)
     bw = run.track(progress)
     return run.finish(bw, t_start)
-
-
-def _decide_max_misses(tk, sel: list[int], voxel_size: float, tol: float, max_misses):
-    """``(max_misses, holes)``: the carving's misses (None: decided from the masks' holes, with a
-    warning when one miss is allowed; ``holes`` the check's figures, else None)."""
-    holes = None
-    if max_misses is None:
-        from ..carve import masks_with_holes
-
-        holes = masks_with_holes(tk, sel, voxel_size=voxel_size, tolerance_px=tol)
-        max_misses = holes["max_misses"]
-        if max_misses:
-            import warnings
-
-            from ..errors import HullcapWarning
-
-            warnings.warn(f"{tk.root}: the strict hull leaves up to "
-                          f"{100 * max(max(u) for u in holes['uncovered']):.1f} % of a silhouette's inside uncovered "
-                          f"at frames {holes['frames']} (holes in the masks, or a calibration off by more than the "
-                          f"{tol:g} px tolerance): carving every frame with one miss allowed", HullcapWarning,
-                          stacklevel=3)
-    elif max_misses not in (0, 1):
-        raise HullcapError(f"track: max_misses must be 0, 1 or None (decide from the masks), got {max_misses!r}")
-    return max_misses, holes
 
 
 def _given_template(template, sel: list[int], voxel_size: float, init_joints):
@@ -219,8 +209,9 @@ def _given_template(template, sel: list[int], voxel_size: float, init_joints):
         return (None, *_joints_arg(init_joints))
     given = template if isinstance(template, Template) else Template.load(template)
     if given.frame != sel[0]:
-        raise HullcapError(f"track: the template was built at frame {given.frame}, but tracking starts at "
-                           f"frame {sel[0]}; pass --frames starting at {given.frame}")
+        f = given.frame
+        raise HullcapError(f"track: the template was built at frame {f}, but tracking starts at frame {sel[0]}; "
+                           f"pass --frames starting at {f}, or --frames holding it and --init-frame {f}")
     if abs(given.voxel_size - voxel_size) > 1e-12:
         raise HullcapError(f"track: the template's voxels are {given.voxel_size} m, not {voxel_size} m")
     digest = hashlib.sha256(np.ascontiguousarray(given.voxel_labels).tobytes()
@@ -230,7 +221,7 @@ def _given_template(template, sel: list[int], voxel_size: float, init_joints):
 
 
 def _template_and_checkpoint(tk, out: Path, sel: list[int], given, joints_arg, fingerprint: str, params: dict, *,
-                             seed, voxel_size: float, max_misses, tol: float):
+                             seed, voxel_size: float, max_misses, tol: float, subject_height: float = 0.0):
     """``(template, checkpoint)``: the template (the given one, the one a previous run of these
     parameters left, or built and saved now) and the checkpoint it resumes (None: start over)."""
     from ..template import Template, build_template
@@ -247,7 +238,7 @@ def _template_and_checkpoint(tk, out: Path, sel: list[int], given, joints_arg, f
         tpl.save(tpl_dir)
     elif tpl is None:
         tpl = build_template(tk, frame=sel[0], voxel_size=voxel_size, max_misses=int(max_misses), joints=joints_arg,
-                             seed=seed, carve_options={"tolerance_px": tol})
+                             seed=seed, tolerance_px=tol, subject_height=subject_height)
         tpl.save(tpl_dir)
         ckpt = None
     return tpl, ckpt
@@ -265,6 +256,7 @@ class _TakeRun:
         self.opts, self.sk = tracker.options, tracker.sk
         S, nd = tracker.n_segments, self.sk.n_dofs
         F = self.F = len(sel)
+        self.n_forward = n_forward(sel)  # the frames from the template frame on; those before it follow
         self.chi, self.D, self.Dst, self.sec = np.zeros((F, nd)), np.zeros(F), np.zeros((F, S)), np.zeros((F, len(STAGES)))
         self.outside, self.unexplained = np.full((F, S), np.nan), np.full(F, np.nan)
         self.severed = np.zeros(F, bool)  # the frame's hull kept a severed part (carve_frame's fallback)
@@ -292,8 +284,8 @@ class _TakeRun:
         fps = (n_done - 1) / tracked if tracked > 0 else 0.0
         return {"format": RUN_FORMAT, "command": "track", "take": str(tk.root), "out": str(self.out),
                 "take_abs": str(Path(tk.root).resolve()), "made_in": str(Path.cwd()),
-                "frames": {"first": sel[0], "last": sel[n_done - 1] if n_done else None, "count": n_done,
-                           "selected": self.F},
+                "frames": {"first": min(sel[:n_done], default=sel[0]), "last": max(sel[:n_done]) if n_done else None,
+                           "count": n_done, "selected": self.F},
                 "complete": False,  # set by the final record only (hullcap.runfolder.run_status)
                 "params": self.params, "seed": int(self.seed), "versions": _versions(),
                 "template": {"frame": tpl.frame, "joints": tpl.info.get("joints"),
@@ -327,8 +319,9 @@ class _TakeRun:
         if bw is not None:
             rec["backward"] = {"stretches": int(bw["n_stretches"]), "retracked_frames": int(len(bw["index"])),
                                "replaced_frames": [int(self.sel[k]) for k in bw["index"][bw["kept"]]]}
-        _write_outputs(self.out, self.sk, self.sel[:n_done], *[a[:n_done] for a in final[:3]], final[3][:n_done],
-                       final[4][:n_done], final[5][:n_done], self.severed[:n_done], rec, self.model)
+        t = in_time(self.sel, n_done)
+        _write_outputs(self.out, self.sk, [self.sel[k] for k in t], *[a[t] for a in final[:6]], self.severed[t], rec,
+                       self.model[t])
         return final, rec
 
     def track(self, progress: bool) -> dict | None:
@@ -366,7 +359,8 @@ class _TakeRun:
             if i == 0:
                 r = tracker.first(hull, rng)
             else:
-                r = tracker.step(hull, chi[i - 1], chi[i - 2] if i >= 2 else chi[i - 1], rng, D_recent=D[1:i])
+                p1, p2 = previous(i, self.n_forward)
+                r = tracker.step(hull, chi[p1], chi[p2], rng, D_recent=D[1:i])
             r.seconds["carve"] = t_carve
             if self.refine is not None and i > 0:
                 t0 = time.perf_counter()
@@ -397,12 +391,19 @@ class _TakeRun:
         if bar is not None:
             back_task = bar.add_task("re-tracking low-confidence frames backwards", total=None)
         refine = self.refine
-        res = track_backward(tracker, self.hull, sel, self.chi, self.D, self.outside, self.unexplained,
-                             seed=self.seed, below=opts.backward_below, lead=opts.backward_lead,
-                             feed_back=None if refine is None else
-                             (lambda r, hull, k: tracker.feed_back(r, hull, refine(r.chi, tk.cameras, tk.masks(sel[k])))),
-                             progress=None if back_task is None else
-                             (lambda k, n: bar.update(back_task, completed=k, total=n)))
+        res = {"stretches": [], "index": [], "kept": [], "results": []}
+        for idx in directions(self.n_forward, F):  # each direction on its own, from the template frame out
+            fb = None if refine is None else (lambda r, hull, j, idx=idx: tracker.feed_back(
+                r, hull, refine(r.chi, tk.cameras, tk.masks(sel[int(idx[j])]))))
+            part = track_backward(tracker, lambda j, idx=idx: self.hull(int(idx[j])), [sel[k] for k in idx],
+                                  self.chi[idx], self.D[idx], self.outside[idx], self.unexplained[idx], seed=self.seed,
+                                  below=opts.backward_below, lead=opts.backward_lead, feed_back=fb,
+                                  progress=None if back_task is None else
+                                  (lambda k, n: bar.update(back_task, completed=k, total=n)))
+            res["stretches"] += [(int(idx[a]), int(idx[b])) for a, b in part["stretches"]]
+            res["index"], res["kept"] = [*res["index"], idx[part["index"]]], [*res["kept"], part["kept"]]
+            res["results"] += part["results"]
+        res["index"], res["kept"] = np.concatenate(res["index"]), np.concatenate(res["kept"])
         return backward_arrays(res, F, self.sk.n_dofs, tracker.n_segments)
 
     def finish(self, bw: dict | None, t_start: float) -> TrackResult:
@@ -410,13 +411,14 @@ class _TakeRun:
         from ..io_utils import write_json
 
         final, rec = self.checkpoint(self.F, bw)
-        chi_f, D_f, Dst_f, sec_f, out_f, unex_f = final
         rec["seconds"]["wall"] = time.perf_counter() - t_start
         rec["complete"] = True
         write_json(self.out / "run.json", rec)
-        return TrackResult(out=self.out, frames=list(self.sel), chi=chi_f, joints=self.sk.points(chi_f), D=D_f,
-                           Dst=Dst_f, seconds=sec_f, computed=self.F - self.n0, fps=rec["fps"], run=rec,
-                           confidence=confidence(out_f, unex_f, self.model))
+        t = in_time(self.sel, self.F)
+        chi_f, D_f, Dst_f, sec_f, out_f, unex_f = (a[t] for a in final)
+        return TrackResult(out=self.out, frames=[self.sel[k] for k in t], chi=chi_f, joints=self.sk.points(chi_f),
+                           D=D_f, Dst=Dst_f, seconds=sec_f, computed=self.F - self.n0, fps=rec["fps"], run=rec,
+                           confidence=confidence(out_f, unex_f, self.model[t]))
 
 
 class _ReadAhead:
