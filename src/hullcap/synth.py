@@ -269,10 +269,40 @@ def _write_groundtruth(gt: Path, body, verts: np.ndarray, points: np.ndarray, tr
     write_json(gt / "info.json", info)
 
 
+def _colour_setup(body, cameras, background, seed: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(face albedo (F, 3), one RGB plate per camera) of the colour frames."""
+    from .render.backdrop import camera_plates, face_albedo
+
+    return face_albedo(body.faces, body.labels, body.segment_names, seed), camera_plates(background, cameras)
+
+
+def _write_rgb(path: Path, rgb: np.ndarray) -> None:
+    """An (H, W, 3) uint8 RGB image as a PNG, atomically."""
+    import cv2
+
+    from .io_utils import atomic_path
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[:, :, ::-1])):
+            raise TakeError(f"{path}: could not write image")
+
+
+def _write_colour(stage: Path, f: int, verts: np.ndarray, faces: np.ndarray, cameras, colour, missing) -> None:
+    """Frame ``f``'s shaded colour image of every camera (``images/<camera>/<frame>.png``)."""
+    from .render.shade import shade_views
+    from .take import mask_path
+
+    for cam, (img, _mask) in zip(cameras, shade_views(verts, faces, colour[0], cameras, colour[1])):
+        if f not in missing.get(cam.name, ()):
+            _write_rgb(mask_path(stage, cam.name, f, "images"), img)
+
+
 def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None, int | None] = (1, None),
                fps: float | None = 30.0, rig: str = "ring8", shape: dict | None = None, noise: Noise | None = None,
-               seed: int = 0, images: bool = False, name_map: dict | None = None,
-               overwrite: bool = False, progress: bool = False, units: str | None = None) -> SynthResult:
+               seed: int = 0, images: bool = False, background: str | Path | None = None,
+               name_map: dict | None = None, overwrite: bool = False, progress: bool = False,
+               units: str | None = None) -> SynthResult:
     """Render a synthetic take into ``out`` (see docs/take-format.md).
 
     A take already in ``out`` is replaced only with ``overwrite``, and only once the new one is
@@ -298,7 +328,12 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
     seed : int
         The noise's randomness.
     images : bool
-        Not used: only the masks are rendered.
+        Also write shaded colour frames (``images/``, :func:`hullcap.render.shade.shade_views`)
+        composited over ``background``; the masks are the same with or without them.
+    background : str or Path, optional
+        The empty-room plate(s) of the colour frames: an image, a video or a folder
+        (:func:`hullcap.render.backdrop.camera_plates`); None: a plain grey backdrop. The plates
+        used are written to ``groundtruth/plates/<camera>.png``.
     name_map : dict, optional
         Clip joint -> body bone names, or a built-in map's name (None: the best-matching built-in
         map; :func:`hullcap.retarget.resolve_name_map`).
@@ -322,7 +357,9 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
     from .take import mask_path, write_mask, write_take_meta
 
     t0 = time.perf_counter()
-    inputs = [motion] + ([] if rig in RIGS else [rig])
+    inputs = [motion] + ([] if rig in RIGS else [rig]) + ([background] if background is not None else [])
+    if background is not None and not images:
+        raise HullcapError("--background is the plate of the colour frames: give --images with it")
     out = check_take_destination(out, overwrite=overwrite, inputs=inputs)
     noise = noise or Noise()
     rng = np.random.default_rng(seed)
@@ -340,9 +377,12 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
     missing = _missing_frames(noise, cameras, n_frames, rng)
 
     seeds = rng.integers(0, 2**31, size=(n_frames, len(cameras)))
+    colour = _colour_setup(body, cameras, background, seed) if images else None
 
     def do_frame(f: int) -> None:
         masks = render_silhouettes(verts[f], body.faces, cameras, closed=True)
+        if colour is not None:
+            _write_colour(stage, f, verts[f], body.faces, cameras, colour, missing)
         for ci, (cam, m) in enumerate(zip(cameras, masks)):
             if f in missing.get(cam.name, ()):
                 continue
@@ -362,6 +402,9 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
                 pass
 
         write_cameras_json(stage / "cameras.json", written_cams)
+        if colour is not None:
+            for cam, plate in zip(cameras, colour[1]):
+                _write_rgb(stage / "groundtruth" / "plates" / f"{cam.name}.png", plate)
         _write_groundtruth(stage / "groundtruth", body, verts, points, cameras if written_cams is not cameras else None,
                            {"motion": str(motion), "source_frames": [float(s) for s in src],
                             "shape": shape or {}, "noise": noise.as_dict(), "seed": seed})

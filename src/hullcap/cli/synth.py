@@ -20,6 +20,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="take folder to write")
     p.add_argument("--shape", action="append", help="body sliders, e.g. gender=0.2,weight=0.7,muscle=0.5,height=0.3 (0..1)")
     p.add_argument("--noise", action="append", help="erode=N, dilate=N, blobs=N, holes=N, missing=CAM:FRAC, calib=DEG:MM")
+    p.add_argument("--images", action="store_true", help="also write shaded colour frames (images/) over --background")
+    p.add_argument("--background", default=None, metavar="PLATE",
+                   help="empty-room plate of --images: an image, a video or a folder of them (one per camera, cycled)")
     p.add_argument("--seed", type=rules.seed, default=0)
     p.add_argument("--overwrite", action="store_true", help="replace a take already in --out (once the new one is complete)")
 
@@ -32,6 +35,7 @@ def main(args: argparse.Namespace) -> int:
     s = parse_frames(args.frames)
     res = synthesize(args.motion, args.out, frames=(s.start, s.stop), fps=args.fps, rig=args.rig,
                      shape=parse_shape(args.shape), noise=Noise.parse(args.noise), seed=args.seed,
-                     overwrite=args.overwrite, progress=True, units=args.units)
+                     images=args.images, background=args.background, overwrite=args.overwrite,
+                     progress=True, units=args.units)
     print(f"wrote {res.out}: {res.frames} frames x {len(res.cameras)} cameras in {res.seconds:.1f} s")
     return 0
