@@ -1,0 +1,117 @@
+"""A plate estimated from the take itself, and its use around a prior mask.
+
+For a fixed camera the empty room is what a pixel shows in the frames where nobody covers it:
+the plate is the per-pixel median of a window of frames, over the frames where the pixel lies
+outside the (dilated) prior person mask (all frames when there is no prior). A pixel with fewer
+than ``max(MIN_SAMPLES, MIN_SAMPLE_FRACTION * n)`` such frames has no reliable plate (a person who
+sits or dances on the spot covers it most of the time).
+
+The fused mask keeps the prior's interior, and decides the band of ``band`` pixels on either side
+of the prior's contour by background subtraction (:func:`hullcap.bgsub.classify`) against the
+plate where the plate is reliable, and by the prior elsewhere: the network's edges are a few of
+its 256 pixels wide, the colour difference is exact to the pixel, and the interior (where
+clothes can match the wall) is the network's to decide.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..bgsub import BgSubParams, classify, clean_mask
+
+MIN_SAMPLES = 3
+MIN_SAMPLE_FRACTION = 0.2
+#: The camera's difference threshold: this margin over the given quantile of ``||frame - plate||``
+#: on pixels away from the people, floored (the rule of :func:`hullcap.bgsub.background_model`).
+NOISE_QUANTILE, NOISE_MARGIN, MIN_THRESHOLD, ROBUST_FACTOR = 0.995, 1.5, 8.0, 4.0
+
+
+def _disc(radius: int) -> np.ndarray:
+    import cv2
+
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+def scale_radius(shape: tuple[int, int], fraction: float) -> int:
+    """A radius of ``fraction`` of the image's shorter side, at least one pixel."""
+    return max(1, round(fraction * min(shape)))
+
+
+def temporal_plate(frames: np.ndarray, exclude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The per-pixel median of ``frames`` (N, H, W, 3) uint8 over the frames where ``exclude``
+    (N, H, W) bool is False (None: all frames).
+
+    Returns ``(plate (H, W, 3) uint8, reliable (H, W) bool)``; ``reliable`` says the pixel had at
+    least ``max(MIN_SAMPLES, MIN_SAMPLE_FRACTION * N)`` samples (unreliable pixels hold the
+    median of all frames).
+    """
+    n = frames.shape[0]
+    if exclude is None:
+        return np.median(frames, axis=0).round().astype(np.uint8), np.ones(frames.shape[1:3], bool)
+    # excluded samples sort last as 256; the median is the middle of the valid ones
+    v = frames.astype(np.uint16)
+    v[exclude] = 256
+    v.sort(axis=0)
+    count = (n - exclude.sum(axis=0)).astype(np.int64)
+    lo = np.maximum(count - 1, 0) // 2
+    hi = np.minimum(count // 2, np.maximum(count - 1, 0))
+    pick_lo = np.take_along_axis(v, lo[None, :, :, None].repeat(3, axis=3), axis=0)[0]
+    pick_hi = np.take_along_axis(v, hi[None, :, :, None].repeat(3, axis=3), axis=0)[0]
+    plate = ((pick_lo.astype(np.float32) + pick_hi) / 2).round()
+    reliable = count >= max(MIN_SAMPLES, MIN_SAMPLE_FRACTION * n)
+    fallback = np.median(frames, axis=0).round()
+    plate = np.where(reliable[:, :, None] & (count[:, :, None] > 0), plate, fallback)
+    return plate.astype(np.uint8), reliable
+
+
+def noise_threshold(frames: np.ndarray, plate: np.ndarray, exclude: np.ndarray | None,
+                    reliable: np.ndarray) -> float:
+    """``τ_D`` (grey levels) of the window, at least ``MIN_THRESHOLD``: ``NOISE_MARGIN`` times the
+    ``NOISE_QUANTILE`` quantile of ``||frame - plate||`` over reliable pixels outside ``exclude``;
+    without ``exclude`` (the people are among the samples) ``ROBUST_FACTOR`` times its median,
+    which the few pixels a person covers cannot move (for Gaussian noise the median of the
+    3-channel norm is 1.54 σ, the 0.999 quantile 4.0 σ)."""
+    step = max(1, frames.shape[0] // 8)
+    vals = []
+    for i in range(0, frames.shape[0], step):
+        d = np.linalg.norm(frames[i].astype(np.float32) - plate, axis=2)
+        keep = reliable if exclude is None else reliable & ~exclude[i]
+        vals.append(d[keep][::7])
+    v = np.concatenate(vals) if vals else np.zeros(0)
+    if v.size == 0:
+        return MIN_THRESHOLD
+    if exclude is None:
+        return max(MIN_THRESHOLD, ROBUST_FACTOR * float(np.median(v)))
+    return max(MIN_THRESHOLD, NOISE_MARGIN * float(np.quantile(v, NOISE_QUANTILE)))
+
+
+def fuse(frame: np.ndarray, prior: np.ndarray, plate: np.ndarray, reliable: np.ndarray, threshold: float,
+         band: int, params: BgSubParams | None = None) -> np.ndarray:
+    """The prior (H, W) bool with its contour band decided by the plate (see the module doc).
+
+    frame, plate: (H, W, 3) uint8 in one channel order; reliable: (H, W) bool; threshold: ``τ_D``;
+    band: pixels on either side of the prior's contour. Returns the cleaned (H, W) bool mask
+    (:func:`hullcap.bgsub.clean_mask`).
+    """
+    import cv2
+
+    params = params or BgSubParams()
+    p8 = prior.astype(np.uint8)
+    k = _disc(band)
+    outer = cv2.dilate(p8, k).astype(bool)
+    inner = cv2.erode(p8, k).astype(bool)
+    ring = outer & ~inner
+    colour = classify(frame, plate, threshold, params)
+    mask = inner | (ring & reliable & colour) | (ring & ~reliable & prior)
+    return clean_mask(mask, params)
+
+
+def plate_masks(frames: np.ndarray, params: BgSubParams | None = None) -> list[np.ndarray]:
+    """Masks of a window of frames (N, H, W, 3) uint8 without any prior: background subtraction
+    against the window's plain median (right when the person moves across the view, wrong where
+    they stay)."""
+    from ..bgsub import subtract
+
+    plate, reliable = temporal_plate(frames)
+    tau = noise_threshold(frames, plate, None, reliable)
+    return [subtract(f, plate, threshold=tau, params=params) for f in frames]
