@@ -10,7 +10,10 @@ The fused mask keeps the prior's interior, and decides the band of ``band`` pixe
 of the prior's contour by background subtraction (:func:`hullcap.bgsub.classify`) against the
 plate where the plate is reliable, and by the prior elsewhere: the network's edges are a few of
 its 256 pixels wide, the colour difference is exact to the pixel, and the interior (where
-clothes can match the wall) is the network's to decide.
+clothes can match the wall) is the network's to decide. A component of the prior that the plate
+explains (at least ``STATIC_FRACTION`` of its pixels reliable and no different from the plate)
+is scenery the network took for a person in some frames (a draped cloth, a coat stand), and is
+dropped.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ MIN_SAMPLES = 3
 MIN_SAMPLE_FRACTION = 0.2
 #: The camera's difference threshold: this margin over the given quantile of ``||frame - plate||``
 #: on pixels away from the people, floored (the rule of :func:`hullcap.bgsub.background_model`).
+STATIC_FRACTION = 0.6
 NOISE_QUANTILE, NOISE_MARGIN, MIN_THRESHOLD, ROBUST_FACTOR = 0.995, 1.5, 8.0, 4.0
 
 
@@ -85,6 +89,21 @@ def noise_threshold(frames: np.ndarray, plate: np.ndarray, exclude: np.ndarray |
     return max(MIN_THRESHOLD, NOISE_MARGIN * float(np.quantile(v, NOISE_QUANTILE)))
 
 
+def drop_static(prior: np.ndarray, explained: np.ndarray) -> np.ndarray:
+    """``prior`` (H, W) bool without its 8-connected components of which at least
+    ``STATIC_FRACTION`` is ``explained`` (H, W) bool (reliable plate, no colour difference)."""
+    import cv2
+
+    n, lab = cv2.connectedComponents(prior.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return prior
+    area = np.bincount(lab.ravel(), minlength=n)
+    hit = np.bincount(lab.ravel(), weights=explained.ravel(), minlength=n)
+    static = hit >= STATIC_FRACTION * np.maximum(area, 1)
+    static[0] = False
+    return prior & ~static[lab]
+
+
 def fuse(frame: np.ndarray, prior: np.ndarray, plate: np.ndarray, reliable: np.ndarray, threshold: float,
          band: int, params: BgSubParams | None = None) -> np.ndarray:
     """The prior (H, W) bool with its contour band decided by the plate (see the module doc).
@@ -96,12 +115,13 @@ def fuse(frame: np.ndarray, prior: np.ndarray, plate: np.ndarray, reliable: np.n
     import cv2
 
     params = params or BgSubParams()
+    colour = classify(frame, plate, threshold, params)
+    prior = drop_static(prior, reliable & ~colour)
     p8 = prior.astype(np.uint8)
     k = _disc(band)
     outer = cv2.dilate(p8, k).astype(bool)
     inner = cv2.erode(p8, k).astype(bool)
     ring = outer & ~inner
-    colour = classify(frame, plate, threshold, params)
     mask = inner | (ring & reliable & colour) | (ring & ~reliable & prior)
     return clean_mask(mask, params)
 
