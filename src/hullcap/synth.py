@@ -298,6 +298,35 @@ def _write_colour(stage: Path, f: int, verts: np.ndarray, faces: np.ndarray, cam
             _write_rgb(mask_path(stage, cam.name, f, "images"), img)
 
 
+def _render_frames(stage: Path, verts: np.ndarray, faces: np.ndarray, cameras, noise: Noise, seeds: np.ndarray,
+                   missing: dict, colour, progress: bool) -> None:
+    """Every frame's masks (degraded by ``noise`` with the per-(frame, camera) ``seeds``) and, with
+    ``colour`` (:func:`_colour_setup`), its colour images, on two threads."""
+    from .render import render_silhouettes
+    from .take import mask_path, write_mask
+
+    def do_frame(f: int) -> None:
+        masks = render_silhouettes(verts[f], faces, cameras, closed=True)
+        if colour is not None:
+            _write_colour(stage, f, verts[f], faces, cameras, colour, missing)
+        for ci, (cam, m) in enumerate(zip(cameras, masks)):
+            if f in missing.get(cam.name, ()):
+                continue
+            if not noise.masks_are_exact:
+                m = degrade_mask(m, noise, np.random.default_rng(seeds[f, ci]))
+            write_mask(mask_path(stage, cam.name, f), m)
+
+    n_frames = verts.shape[0]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = pool.map(do_frame, range(n_frames))
+        if progress:
+            from rich.progress import track
+
+            futures = track(futures, total=n_frames, description="rendering frames" if colour else "rendering masks")
+        for _ in futures:
+            pass
+
+
 def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None, int | None] = (1, None),
                fps: float | None = 30.0, rig: str = "ring8", shape: dict | None = None, noise: Noise | None = None,
                seed: int = 0, images: bool = False, background: str | Path | None = None,
@@ -353,8 +382,7 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
     """
     from .calibration import write_cameras_json
     from .folders import check_take_destination, staged_take
-    from .render import render_silhouettes
-    from .take import mask_path, write_mask, write_take_meta
+    from .take import write_take_meta
 
     t0 = time.perf_counter()
     inputs = [motion] + ([] if rig in RIGS else [rig]) + ([background] if background is not None else [])
@@ -379,28 +407,9 @@ def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None,
     seeds = rng.integers(0, 2**31, size=(n_frames, len(cameras)))
     colour = _colour_setup(body, cameras, background, seed) if images else None
 
-    def do_frame(f: int) -> None:
-        masks = render_silhouettes(verts[f], body.faces, cameras, closed=True)
-        if colour is not None:
-            _write_colour(stage, f, verts[f], body.faces, cameras, colour, missing)
-        for ci, (cam, m) in enumerate(zip(cameras, masks)):
-            if f in missing.get(cam.name, ()):
-                continue
-            if not noise.masks_are_exact:
-                m = degrade_mask(m, noise, np.random.default_rng(seeds[f, ci]))
-            write_mask(mask_path(stage, cam.name, f), m)
-
     with staged_take(out, overwrite=overwrite, inputs=inputs) as stage:
         frame_ids = list(range(n_frames))
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            futures = pool.map(do_frame, frame_ids)
-            if progress:
-                from rich.progress import track
-
-                futures = track(futures, total=n_frames, description="rendering masks")
-            for _ in futures:
-                pass
-
+        _render_frames(stage, verts, body.faces, cameras, noise, seeds, missing, colour, progress)
         write_cameras_json(stage / "cameras.json", written_cams)
         if colour is not None:
             for cam, plate in zip(cameras, colour[1]):
