@@ -46,8 +46,8 @@ def temporal_plate(frames: np.ndarray, exclude: np.ndarray | None = None) -> tup
     (N, H, W) bool is False (None: all frames).
 
     Returns ``(plate (H, W, 3) uint8, reliable (H, W) bool)``; ``reliable`` says the pixel had at
-    least ``max(MIN_SAMPLES, MIN_SAMPLE_FRACTION * N)`` samples (unreliable pixels hold the
-    median of all frames).
+    least ``max(MIN_SAMPLES, MIN_SAMPLE_FRACTION * N)`` samples (an unreliable pixel holds the
+    median of its few samples, or the middle frame's value when it has none).
     """
     n = frames.shape[0]
     if exclude is None:
@@ -55,16 +55,16 @@ def temporal_plate(frames: np.ndarray, exclude: np.ndarray | None = None) -> tup
     # excluded samples sort last as 256; the median is the middle of the valid ones
     v = frames.astype(np.uint16)
     v[exclude] = 256
-    v.sort(axis=0)
+    v = np.ascontiguousarray(np.moveaxis(v, 0, -1))  # (H, W, 3, N): each pixel's samples contiguous
+    v.sort(axis=-1)
     count = (n - exclude.sum(axis=0)).astype(np.int64)
     lo = np.maximum(count - 1, 0) // 2
     hi = np.minimum(count // 2, np.maximum(count - 1, 0))
-    pick_lo = np.take_along_axis(v, lo[None, :, :, None].repeat(3, axis=3), axis=0)[0]
-    pick_hi = np.take_along_axis(v, hi[None, :, :, None].repeat(3, axis=3), axis=0)[0]
+    pick_lo = np.take_along_axis(v, lo[:, :, None, None].repeat(3, axis=2), axis=-1)[..., 0]
+    pick_hi = np.take_along_axis(v, hi[:, :, None, None].repeat(3, axis=2), axis=-1)[..., 0]
     plate = ((pick_lo.astype(np.float32) + pick_hi) / 2).round()
     reliable = count >= max(MIN_SAMPLES, MIN_SAMPLE_FRACTION * n)
-    fallback = np.median(frames, axis=0).round()
-    plate = np.where(reliable[:, :, None] & (count[:, :, None] > 0), plate, fallback)
+    plate = np.where(count[:, :, None] > 0, plate, frames[n // 2])
     return plate.astype(np.uint8), reliable
 
 
@@ -110,20 +110,30 @@ def fuse(frame: np.ndarray, prior: np.ndarray, plate: np.ndarray, reliable: np.n
 
     frame, plate: (H, W, 3) uint8 in one channel order; reliable: (H, W) bool; threshold: ``τ_D``;
     band: pixels on either side of the prior's contour. Returns the cleaned (H, W) bool mask
-    (:func:`hullcap.bgsub.clean_mask`).
+    (:func:`hullcap.bgsub.clean_mask`). The work is done in the box of the dilated prior with a
+    background margin, where it gives what it gives on the whole image.
     """
     import cv2
 
     params = params or BgSubParams()
-    colour = classify(frame, plate, threshold, params)
-    prior = drop_static(prior, reliable & ~colour)
-    p8 = prior.astype(np.uint8)
+    out = np.zeros(prior.shape, bool)
+    ys, xs = np.nonzero(prior)
+    if ys.size == 0:
+        return out
+    m = band + int(params.close_radius) + 2
+    H, W = prior.shape
+    y0, y1, x0, x1 = max(0, ys.min() - m), min(H, ys.max() + m + 1), max(0, xs.min() - m), min(W, xs.max() + m + 1)
+    box = (slice(y0, y1), slice(x0, x1))
+    colour = classify(np.ascontiguousarray(frame[box]), np.ascontiguousarray(plate[box]), threshold, params)
+    sure = reliable[box]
+    p = drop_static(prior[box], sure & ~colour)
     k = _disc(band)
+    p8 = p.astype(np.uint8)
     outer = cv2.dilate(p8, k).astype(bool)
     inner = cv2.erode(p8, k).astype(bool)
     ring = outer & ~inner
-    mask = inner | (ring & reliable & colour) | (ring & ~reliable & prior)
-    return clean_mask(mask, params)
+    out[box] = clean_mask(inner | (ring & sure & colour) | (ring & ~sure & p), params)
+    return out
 
 
 def plate_masks(frames: np.ndarray, params: BgSubParams | None = None) -> list[np.ndarray]:
