@@ -68,8 +68,10 @@ def utrecht_take(work: Path, data: Path) -> Path:
 
 
 def learned_only(frames):
+    boxes = []
     for f in frames:
-        yield clean_mask(person_probability(f) > PRIOR_THRESHOLD)
+        p, boxes = person_probability(f, boxes)
+        yield clean_mask(p > PRIOR_THRESHOLD)
 
 
 METHODS = {"fused": person_masks, "learned": learned_only, "plate": plate_masks_of}

@@ -6,7 +6,8 @@ Two evidences are combined (docs/design-notes/segmentation.md has the measured c
   ``hullcap[video]``): right about who is a person, a few pixels loose at the contour;
 - a plate estimated from the frames themselves, :mod:`.temporal` (the per-pixel median over the
   frames where the prior says nobody is there): exact at the contour wherever the person has
-  uncovered the background at some point, unknown where they never did.
+  uncovered the background at some point, unknown where they never did; what moves against it
+  also gets a crop of the learned pass (a person too small for the whole-frame network).
 
 :func:`person_masks` keeps the prior's interior and settles its contour band by background
 subtraction against the estimated plate where that plate is reliable. Frames are processed in
@@ -26,10 +27,20 @@ from ..errors import HullcapError
 from .learned import (
     PRIOR_THRESHOLD,
     SegmenterUnavailable,
-    person_probability,
+    add_boxes,
+    coarse_pass,
+    refine,
     runtime_status,
+    square_box,
 )
-from .temporal import fuse, noise_threshold, plate_masks, scale_radius, temporal_plate
+from .temporal import (
+    fuse,
+    moving_boxes,
+    noise_threshold,
+    plate_masks,
+    scale_radius,
+    temporal_plate,
+)
 
 __all__ = ["WINDOW", "SegmenterUnavailable", "person_masks", "plate_masks_of", "segmenter_available"]
 
@@ -71,18 +82,25 @@ def _windows(frames: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
         yield np.stack(buf)
 
 
-def _fused_window(win: np.ndarray) -> list[np.ndarray]:
-    """The masks of one window: the learned prior, the plate where it excludes the person, fused."""
+def _fused_window(win: np.ndarray, boxes: list) -> tuple[list[np.ndarray], list]:
+    """The masks of one window (the learned prior, the plate where it excludes the person, fused)
+    and the people's crops of its last frame; ``boxes``: those of the frame before the window."""
     import cv2
 
     shape = win.shape[1:3]
-    prior = np.stack([person_probability(f) > PRIOR_THRESHOLD for f in win])
+    coarse = [coarse_pass(f) for f in win]
+    moving = moving_boxes(win, [c for c, _ in coarse])
+    priors = []
+    for f, (c, found), mv in zip(win, coarse, moving):
+        boxes = add_boxes(found, [square_box(*b, shape) for b in mv]) or boxes
+        priors.append(refine(f, c, boxes) > PRIOR_THRESHOLD)
+    prior = np.stack(priors)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * scale_radius(shape, EXCLUDE_FRACTION) + 1,) * 2)
     exclude = np.stack([cv2.dilate(p.astype(np.uint8), k).astype(bool) for p in prior])
     plate, reliable = temporal_plate(win, exclude)
     tau = noise_threshold(win, plate, exclude, reliable)
     band = scale_radius(shape, BAND_FRACTION)
-    return [fuse(f, p, plate, reliable, tau, band) for f, p in zip(win, prior)]
+    return [fuse(f, p, plate, reliable, tau, band) for f, p in zip(win, prior)], boxes
 
 
 def person_masks(frames: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
@@ -96,8 +114,10 @@ def person_masks(frames: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
     ok, msg = segmenter_available()
     if not ok:
         raise SegmenterUnavailable(msg)
+    boxes: list = []
     for win in _windows(frames):
-        yield from _fused_window(win)
+        masks, boxes = _fused_window(win, boxes)
+        yield from masks
 
 
 def plate_masks_of(frames: Iterable[np.ndarray]) -> Iterator[np.ndarray]:

@@ -8,7 +8,8 @@ Both are Apache-2.0 and shipped in the package (``hullcap/data/models/``, see th
 so nothing is downloaded; the runtime (``ai-edge-litert``) is the optional extra
 ``hullcap[video]``. Per frame: the selfie network on the whole frame finds the people (its
 connected components), the selfie network again on a square crop around all of them gives a
-finer map, BlazePose on a square crop around each person gives its body, and the prior is
+finer map, BlazePose on a square crop around each person gives its body (callers may add crops
+found otherwise, e.g. where the frame moves: :func:`refine`), and the prior is
 ``POSE_WEIGHT * max(BlazePose maps) + (1 - POSE_WEIGHT) * selfie``, thresholded at
 ``PRIOR_THRESHOLD`` (BlazePose is the better edge, the selfie map covers what its single-person
 crop misses).
@@ -104,16 +105,36 @@ def people_boxes(prob: np.ndarray, shape: tuple[int, int]) -> list[tuple[int, in
     if n <= 1:
         return []
     areas = st[1:, cv2.CC_STAT_AREA]
-    H, W = shape
-    sy, sx = H / prob.shape[0], W / prob.shape[1]
+    sy, sx = shape[0] / prob.shape[0], shape[1] / prob.shape[1]
     out = []
     for k in np.nonzero(areas >= MIN_PERSON_FRACTION * areas.max())[0] + 1:
         x0, y0 = st[k, cv2.CC_STAT_LEFT] * sx, st[k, cv2.CC_STAT_TOP] * sy
-        x1, y1 = x0 + st[k, cv2.CC_STAT_WIDTH] * sx, y0 + st[k, cv2.CC_STAT_HEIGHT] * sy
-        side = max(CROP_MARGIN * max(x1 - x0, y1 - y0), CROP_MIN_FRACTION * min(H, W))
-        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-        out.append((int(np.floor(cx - side / 2)), int(np.floor(cy - side / 2)),
-                    int(np.ceil(cx + side / 2)), int(np.ceil(cy + side / 2))))
+        out.append(square_box(x0, y0, x0 + st[k, cv2.CC_STAT_WIDTH] * sx, y0 + st[k, cv2.CC_STAT_HEIGHT] * sy, shape))
+    return out
+
+
+def square_box(x0: float, y0: float, x1: float, y1: float, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """The square crop around a person's box (pixels) in an image of ``shape`` (H, W):
+    ``CROP_MARGIN`` times the box's longer side, at least ``CROP_MIN_FRACTION`` of the image's
+    shorter side, on the box's centre (it may reach past the image)."""
+    side = max(CROP_MARGIN * max(x1 - x0, y1 - y0), CROP_MIN_FRACTION * min(shape))
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    return (int(np.floor(cx - side / 2)), int(np.floor(cy - side / 2)),
+            int(np.ceil(cx + side / 2)), int(np.ceil(cy + side / 2)))
+
+
+def add_boxes(boxes: list, extra, overlap: float = 0.5) -> list:
+    """``boxes`` and each box of ``extra`` that overlaps none of them by ``overlap`` (IoU)."""
+    def iou(a, b):
+        w = max(0, min(a[2], b[2]) - max(a[0], b[0]))
+        h = max(0, min(a[3], b[3]) - max(a[1], b[1]))
+        area = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - w * h
+        return w * h / area if area > 0 else 0.0
+
+    out = list(boxes)
+    for b in extra:
+        if not any(iou(b, o) > overlap for o in out):
+            out.append(b)
     return out
 
 
@@ -147,15 +168,20 @@ def pose_probability(rgb: np.ndarray, box: tuple[int, int, int, int]) -> np.ndar
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
-def person_probability(rgb: np.ndarray) -> np.ndarray:
-    """(H, W) float32 person probability of one RGB uint8 frame (the blend in the module doc)."""
+def coarse_pass(rgb: np.ndarray) -> tuple[np.ndarray, list]:
+    """The whole-frame selfie map (256, 256) of an RGB uint8 frame and the people's crops in it."""
+    coarse = network_probability(np.ascontiguousarray(rgb))
+    return coarse, people_boxes(coarse, rgb.shape[:2])
+
+
+def refine(rgb: np.ndarray, coarse: np.ndarray, boxes: list) -> np.ndarray:
+    """(H, W) float32 person probability: the blend of the module doc over the crops ``boxes``
+    (the upsampled whole-frame map ``coarse`` alone when there are none)."""
     import cv2
 
     rgb = np.ascontiguousarray(rgb)
     H, W = rgb.shape[:2]
-    coarse = network_probability(rgb)
     selfie = cv2.resize(coarse, (W, H), interpolation=cv2.INTER_LINEAR)
-    boxes = people_boxes(coarse, (H, W))
     if not boxes:
         return selfie
     x0, y0, x1, y1 = union_box(boxes, (H, W))
@@ -163,3 +189,12 @@ def person_probability(rgb: np.ndarray) -> np.ndarray:
     selfie[y0:y1, x0:x1] = cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
     pose = np.max([pose_probability(rgb, b) for b in boxes], axis=0)
     return POSE_WEIGHT * pose + (1.0 - POSE_WEIGHT) * selfie
+
+
+def person_probability(rgb: np.ndarray, previous: list | tuple = ()) -> tuple[np.ndarray, list]:
+    """(H, W) float32 person probability of one RGB uint8 frame and the crops it used;
+    ``previous``: the crops of the camera's previous frame, used when the whole-frame pass finds
+    nobody (a person a few dozen network pixels tall can drop out of it for a frame)."""
+    coarse, boxes = coarse_pass(rgb)
+    boxes = boxes or list(previous)
+    return refine(rgb, coarse, boxes), boxes

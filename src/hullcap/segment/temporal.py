@@ -12,8 +12,8 @@ plate where the plate is reliable, and by the prior elsewhere: the network's edg
 its 256 pixels wide, the colour difference is exact to the pixel, and the interior (where
 clothes can match the wall) is the network's to decide. A component of the prior that the plate
 explains (at least ``STATIC_FRACTION`` of its pixels reliable and no different from the plate)
-is scenery the network took for a person in some frames (a draped cloth, a coat stand), and is
-dropped.
+is scenery the network took for a person in some frames (a draped cloth, a coat stand): its
+explained pixels are dropped.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ MIN_SAMPLE_FRACTION = 0.2
 #: The camera's difference threshold: this margin over the given quantile of ``||frame - plate||``
 #: on pixels away from the people, floored (the rule of :func:`hullcap.bgsub.background_model`).
 STATIC_FRACTION = 0.6
+MIN_MOVING_FRACTION = 0.001
 NOISE_QUANTILE, NOISE_MARGIN, MIN_THRESHOLD, ROBUST_FACTOR = 0.995, 1.5, 8.0, 4.0
 
 
@@ -90,8 +91,9 @@ def noise_threshold(frames: np.ndarray, plate: np.ndarray, exclude: np.ndarray |
 
 
 def drop_static(prior: np.ndarray, explained: np.ndarray) -> np.ndarray:
-    """``prior`` (H, W) bool without its 8-connected components of which at least
-    ``STATIC_FRACTION`` is ``explained`` (H, W) bool (reliable plate, no colour difference)."""
+    """``prior`` (H, W) bool less the ``explained`` (H, W) bool pixels (reliable plate, no colour
+    difference) of each 8-connected component at least ``STATIC_FRACTION`` explained: scenery
+    alone goes, and a person the scenery's false mask touches keeps their unexplained pixels."""
     import cv2
 
     n, lab = cv2.connectedComponents(prior.astype(np.uint8), connectivity=8)
@@ -101,7 +103,7 @@ def drop_static(prior: np.ndarray, explained: np.ndarray) -> np.ndarray:
     hit = np.bincount(lab.ravel(), weights=explained.ravel(), minlength=n)
     static = hit >= STATIC_FRACTION * np.maximum(area, 1)
     static[0] = False
-    return prior & ~static[lab]
+    return prior & ~(static[lab] & explained)
 
 
 def fuse(frame: np.ndarray, prior: np.ndarray, plate: np.ndarray, reliable: np.ndarray, threshold: float,
@@ -133,6 +135,32 @@ def fuse(frame: np.ndarray, prior: np.ndarray, plate: np.ndarray, reliable: np.n
     inner = cv2.erode(p8, k).astype(bool)
     ring = outer & ~inner
     out[box] = clean_mask(inner | (ring & sure & colour) | (ring & ~sure & p), params)
+    return out
+
+
+def moving_boxes(frames: np.ndarray, coarse: list[np.ndarray], step: int = 4,
+                 params: BgSubParams | None = None) -> list[list[tuple[float, float, float, float]]]:
+    """Per frame, the boxes (x0, y0, x1, y1, full-resolution pixels) of what differs from the
+    window's plate: frames (N, H, W, 3) uint8 subsampled by ``step``, the plate taken where the
+    whole-frame person maps ``coarse`` (N maps in [0, 1]) see nobody, and components of at least
+    ``MIN_MOVING_FRACTION`` of the image kept. They catch a person too small for the whole-frame
+    pass (the crops then find their body)."""
+    import cv2
+
+    params = params or BgSubParams()
+    small = np.ascontiguousarray(frames[:, ::step, ::step])
+    h, w = small.shape[1:3]
+    k = _disc(1)
+    exclude = np.stack([cv2.dilate((cv2.resize(c, (w, h)) > 0.5).astype(np.uint8), k).astype(bool) for c in coarse])
+    plate, reliable = temporal_plate(small, exclude)
+    tau = noise_threshold(small, plate, exclude, reliable)
+    out = []
+    for f in small:
+        m = cv2.morphologyEx((classify(f, plate, tau, params) & reliable).astype(np.uint8), cv2.MORPH_OPEN, k)
+        n, _lab, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        keep = [i for i in range(1, n) if st[i, cv2.CC_STAT_AREA] >= MIN_MOVING_FRACTION * h * w]
+        out.append([(st[i, 0] * step, st[i, 1] * step, (st[i, 0] + st[i, 2]) * step, (st[i, 1] + st[i, 3]) * step)
+                    for i in keep])
     return out
 
 
