@@ -123,17 +123,13 @@ def square_box(x0: float, y0: float, x1: float, y1: float, shape: tuple[int, int
             int(np.ceil(cx + side / 2)), int(np.ceil(cy + side / 2)))
 
 
-def add_boxes(boxes: list, extra, overlap: float = 0.5) -> list:
-    """``boxes`` and each box of ``extra`` that overlaps none of them by ``overlap`` (IoU)."""
-    def iou(a, b):
-        w = max(0, min(a[2], b[2]) - max(a[0], b[0]))
-        h = max(0, min(a[3], b[3]) - max(a[1], b[1]))
-        area = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - w * h
-        return w * h / area if area > 0 else 0.0
-
+def add_boxes(boxes: list, extra) -> list:
+    """``boxes`` and each box of ``extra`` whose centre lies in none of them (a crop that already
+    holds a moving region is not split into part-crops, on which BlazePose sees half a body)."""
     out = list(boxes)
     for b in extra:
-        if not any(iou(b, o) > overlap for o in out):
+        cx, cy = 0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3])
+        if not any(o[0] <= cx <= o[2] and o[1] <= cy <= o[3] for o in out):
             out.append(b)
     return out
 
