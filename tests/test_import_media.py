@@ -543,3 +543,38 @@ def test_per_camera_folders_with_one_video_or_named_images(truth, tmp_path):
             cv2.imwrite(str(d / f"{k:06d}_cam{i + 1}.png"), composite(take.mask(f, c.name), plate(1000, 1000, i)))
     media = scan_media(src)
     assert [m.frames for m in media] == [[0, 1, 2]] * 4
+
+
+# ---------------------------------------------------------------------------- the learned segmenter, end to end
+
+def test_colour_videos_without_masks_or_plate_import_with_the_segmenter(shared_data, tmp_path):
+    """Issue 23's plate-less route as a user runs it: colour videos of the synthetic body composited
+    over a real empty room (the Utrecht plate) + a Pose2Sim Calib.toml, imported with no --masks and
+    no --background: the shipped segmenter's masks match the exact ones and the hull covers them."""
+    from hullcap.segment import segmenter_available
+
+    ok, why = segmenter_available()
+    if not ok:
+        pytest.skip(why)
+    src_take = tmp_path / "take"
+    synthesize(shared_data / "motion/cmu/07_01.bvh", src_take, frames=(1, 49), fps=30, rig="ring4", seed=0,
+               images=True, background=shared_data / "real/utrecht-4cam/cam1/background.avi")
+    take = open_take(src_take)
+    root = tmp_path / "cap"
+    (root / "calibration").mkdir(parents=True)
+    (root / "videos").mkdir()
+    cams = [c.copy(name=f"cam{i + 1:02d}") for i, c in enumerate(take.cameras)]
+    write_calib_toml(root / "calibration" / "Calib.toml", cams)
+    for c, cc in zip(take.cameras, cams):
+        frames = [take.image(f, c.name) for f in take.frames]
+        # lossless frames so the comparison measures the segmenter, not the codec
+        d = root / "videos" / cc.name
+        d.mkdir()
+        for k, im in enumerate(frames):
+            cv2.imwrite(str(d / f"{k:06d}.png"), im)
+    imp = open_take(import_media(root, tmp_path / "out"))
+    assert len(imp.frames) == len(take.frames)
+    scores = [iou(take.mask(f0, c0.name), imp.mask(f1, c1.name))
+              for f0, f1 in zip(take.frames, imp.frames) for c0, c1 in zip(take.cameras, imp.cameras)]
+    assert np.mean(scores) >= 0.92, f"mean IoU {np.mean(scores):.3f}"
+    assert np.min(scores) >= 0.75, f"worst frame IoU {np.min(scores):.3f}"
