@@ -32,7 +32,8 @@ from hullcap.surface import (
     surface_distance,
     vertex_normals,
 )
-from hullcap.surface.deform import _closest_on_triangles
+from hullcap.surface.deform import closest_on_triangles_reference as _closest_on_triangles
+from hullcap.surface.deform import pcg_solve
 from hullcap.surface.rims import _bilinear_nb, _search_kernel, bilinear_reference, search_reference
 
 FRAMES = (0, 5, 10, 14)
@@ -111,6 +112,64 @@ def test_deformation_matches_silhouettes_on_walk(walk):
     # it does not grow over the frames
     assert err_a[-1] < np.median(err_a) + 1.5e-3
     assert after[-1] < np.median(after) + 0.01
+
+
+def test_factorization_reuse_keeps_the_exact_solves_quality(walk):
+    """Factorizing every other iteration with warm-started CG between (the default) fits the
+    silhouettes and the true surface as well as a factorization every iteration, on every frame."""
+    cams, V, F, tf, d = walk["cams"], walk["V"], walk["F"], walk["tf"], walk["deformer"]
+    exact = SilhouetteDeformer(walk["tv"], tf, refactor_every=1)
+    assert d.refactor_every == 2 and d.cg_steps == 3
+    for t, r in walk["rows"].items():
+        ve, ie = exact.deform(r["vs"], cams, r["masks"])
+        assert ie.factorizations == 8 and ie.cg_steps == 0
+        assert r["info"].factorizations == 4 and r["info"].cg_steps == 4 * d.cg_steps
+        m_fast = silhouette_mismatch(r["vd"], tf, cams, r["masks"])[1]
+        m_exact = silhouette_mismatch(ve, tf, cams, r["masks"])[1]
+        e_fast, e_exact = (surface_distance(x, V[t], F).mean() for x in (r["vd"], ve))
+        rev_fast, rev_exact = (surface_distance(V[t], x, tf).mean() for x in (r["vd"], ve))
+        # measured within 0.0003 of the mismatch and 0.04 mm of either error, either way
+        assert m_fast < m_exact + 0.0015
+        assert e_fast < e_exact + 1.5e-4 and rev_fast < rev_exact + 1.5e-4
+        # the meshes agree to 0.2 mm (median) and 5 mm (99th percentile: where a rim vertex
+        # was matched in one and not the other)
+        gap = np.linalg.norm(r["vd"] - ve, axis=1)
+        assert np.median(gap) < 1e-3 and np.percentile(gap, 99) < 8e-3
+
+
+def test_first_iteration_render_is_the_skinned_silhouettes(walk):
+    r = walk["rows"][FRAMES[1]]
+    cams, tf = walk["cams"], walk["tf"]
+    reused = silhouette_mismatch(r["vs"], tf, cams, r["masks"], rendered=r["info"].rendered_input)
+    fresh = silhouette_mismatch(r["vs"], tf, cams, r["masks"])
+    np.testing.assert_array_equal(reused[0], fresh[0])
+    with pytest.raises(HullcapError, match="rendered"):
+        silhouette_mismatch(r["vs"], tf, cams, r["masks"], rendered=r["info"].rendered_input[:2])
+
+
+def test_pcg_solve_reaches_the_solution():
+    """CG preconditioned by a nearby matrix's factorization converges to the new system's solution."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as sla
+
+    v, f = _sphere(0.3, subdivisions=3)
+    d = SilhouetteDeformer(v, f)
+    rng = np.random.default_rng(4)
+    diag0 = np.full(d.n, d.eps)
+    diag0[rng.choice(d.n, 200, replace=False)] += 0.02
+    diag1 = diag0.copy()
+    diag1[rng.choice(d.n, 40, replace=False)] += 0.01
+    rhs = rng.normal(size=(d.n, 3))
+    x_true = sla.spsolve((d.LtL + sp.diags(diag1)).tocsc(), rhs)
+    lu = d.factorize(diag0)
+    x0 = d.solve(lu, rhs)
+    err = [np.abs(pcg_solve(d.LtL, diag1, rhs, x0, lambda r: d.solve(lu, r), k) - x_true).max() for k in (1, 4, 12)]
+    err0 = np.abs(x0 - x_true).max()
+    assert err0 > 1e-3 and err[0] < err0 and err[1] < 1e-3 * err0 and err[2] < 1e-8 * err0
+    # with the exact factorization one step is the solution
+    lu1 = d.factorize(diag1)
+    np.testing.assert_allclose(pcg_solve(d.LtL, diag1, rhs, x0, lambda r: d.solve(lu1, r), 1), x_true,
+                               atol=1e-8 * np.abs(x_true).max())
 
 
 def test_mismatch_falls_over_the_iterations(walk):
@@ -301,6 +360,20 @@ def test_surface_distance_is_exact():
     brute = np.array([np.linalg.norm(_closest_on_triangles(np.repeat(q[None], len(f), 0), a, b, c) - q, axis=1).min()
                       for q in p])
     np.testing.assert_allclose(d, brute, atol=1e-12)
+    np.testing.assert_allclose(d, surface_distance(p, v, f, kernel="numpy"), rtol=0, atol=1e-15)
+
+
+def test_surface_distance_kernel_matches_numpy_reference(walk):
+    """The numba kernel against the numpy reference, both ways between the template and the truth."""
+    r = walk["rows"][FRAMES[1]]
+    t, V, F, tf = FRAMES[1], walk["V"], walk["F"], walk["tf"]
+    for p, v, f in ((r["vd"], V[t], F), (V[t], r["vd"], tf)):
+        a = surface_distance(p, v, f)
+        b = surface_distance(p, v, f, kernel="numpy")
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
+        assert 1e-3 < a.mean() < 1e-2
+    with pytest.raises(HullcapError, match="kernel"):
+        surface_distance(p, v, f, kernel="gpu")
 
 
 def test_deformer_input_errors():
@@ -310,6 +383,8 @@ def test_deformer_input_errors():
         SilhouetteDeformer(v, f, alpha=0)
     with pytest.raises(HullcapError, match="kernel"):
         SilhouetteDeformer(v, f, kernel="cuda")
+    with pytest.raises(HullcapError, match="refactor_every"):
+        SilhouetteDeformer(v, f, refactor_every=0)
     d = SilhouetteDeformer(v, f)
     with pytest.raises(HullcapError, match="vertices"):
         d.deform(v[:-1], cams, [None, None])

@@ -33,6 +33,13 @@ Choices where the paper is silent (the measurements behind them: docs/design-not
   by it, and each iteration only adds the diagonal and refactorizes numerically (no ordering,
   no equilibration, diagonal pivots: the matrix is symmetric positive definite), then solves the
   3 right-hand sides; reusing the ordering saves most of the factorization time.
+- **Factorizations per frame.** A factorization is the stage's dominant cost, and between two
+  iterations only the diagonal moves (the rims shift by a few vertices). So the system is
+  factorized exactly at iterations ``0, refactor_every, 2·refactor_every, …``; the iterations
+  between solve theirs by ``cg_steps`` steps of conjugate gradients started from the previous
+  iteration's vertices and preconditioned by the last factorization (:func:`pcg_solve`):
+  ``P⁻¹A − I`` has the rank of the diagonal change, so a few steps reach the new solution where
+  the rims moved little. ``refactor_every = 1`` is a factorization every iteration.
 
 Also here: the silhouette mismatch metric and point-to-surface distances.
 """
@@ -42,10 +49,12 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+from numba import njit
 
 from ..cameras import Camera
 from ..errors import HullcapError
@@ -58,8 +67,10 @@ __all__ = [
     "DeformInfo",
     "SilhouetteDeformer",
     "deform_to_silhouettes",
+    "pcg_solve",
     "silhouette_mismatch",
     "surface_distance",
+    "closest_on_triangles_reference",
 ]
 
 
@@ -106,7 +117,9 @@ class DeformInfo:
     constraints: per iteration, the (vertex, camera) constraint rows; mean_offset_px: their mean
     |offset| (px) before that iteration's solve; t_render, t_match, t_solve: seconds spent
     rendering silhouettes, finding correspondences (including the contour fields), and
-    building, factorizing and solving the system.
+    building, factorizing and solving the system; factorizations, cg_steps: how many of each;
+    rendered_input: the input mesh's silhouettes (H, W) bool per camera, None where unused or
+    with no iteration (rendered by the first iteration, closed: reusable for its mismatch).
     """
 
     constraints: list = field(default_factory=list)
@@ -114,6 +127,9 @@ class DeformInfo:
     t_render: float = 0.0
     t_match: float = 0.0
     t_solve: float = 0.0
+    factorizations: int = 0
+    cg_steps: int = 0
+    rendered_input: list | None = None
 
 
 class SilhouetteDeformer:
@@ -135,6 +151,9 @@ class SilhouetteDeformer:
         The mesh is closed and outward (the silhouettes render front faces only).
     kernel : str
         ``"numba"`` or ``"numpy"`` rim search.
+    refactor_every, cg_steps : int
+        Factorize the system every ``refactor_every`` iterations (1: every one) and solve the
+        iterations between by ``cg_steps`` warm-started, preconditioned CG steps (module docstring).
 
     References
     ----------
@@ -143,7 +162,8 @@ class SilhouetteDeformer:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, alpha: float = 0.01,
                  iterations: int = 8, max_distance_px: float = 12.0, step_px: float = 0.5,
-                 min_slope: float = 0.3, closed: bool = True, kernel: str = "numba"):
+                 min_slope: float = 0.3, closed: bool = True, kernel: str = "numba",
+                 refactor_every: int = 2, cg_steps: int = 3):
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
@@ -158,6 +178,11 @@ class SilhouetteDeformer:
             raise HullcapError("surface deformation: max_distance_px and step_px must be positive")
         if kernel not in ("numba", "numpy"):
             raise HullcapError(f"surface deformation: kernel must be 'numba' or 'numpy', got {kernel!r}")
+        if int(refactor_every) < 1 or int(cg_steps) < 1:
+            raise HullcapError(f"surface deformation: refactor_every and cg_steps must be >= 1, got "
+                               f"{refactor_every}, {cg_steps}")
+        self.refactor_every = int(refactor_every)
+        self.cg_steps = int(cg_steps)
         self.faces = np.ascontiguousarray(f)
         self.n = len(v)
         self.alpha = float(alpha)
@@ -172,6 +197,7 @@ class SilhouetteDeformer:
         self.Lt = self.L.T.tocsr()
         # (LᵀL)_ii = Σ_k L_ki² ≥ 1 (unit diagonal of L): every diagonal entry is stored
         LtL = (self.Lt @ self.L).tocsc()
+        self.LtL = LtL.tocsr()  # the products of the CG steps
         # the fill-reducing ordering depends on the pattern only: compute it once
         lu = sla.splu((LtL + sp.eye(self.n)).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                       options={"SymmetricMode": True})
@@ -229,6 +255,10 @@ class SilhouetteDeformer:
             out[i] = r
         info.t_render += t1 - t0
         info.t_match += time.perf_counter() - t1
+        if info.rendered_input is None:
+            info.rendered_input = [None] * len(cameras)
+            for i, r in zip(used, rendered):
+                info.rendered_input[i] = r
         return out
 
     def deform(self, vertices: np.ndarray, cameras: Sequence[Camera], masks: Sequence,
@@ -270,8 +300,8 @@ class SilhouetteDeformer:
         t0 = time.perf_counter()
         base_rhs = self.Lt @ (self.L @ vs) + self.eps * vs
         info.t_solve += time.perf_counter() - t0
-        v = vs.copy()
-        for _ in range(self.iterations if iterations is None else int(iterations)):
+        v, lu = vs.copy(), None
+        for it in range(self.iterations if iterations is None else int(iterations)):
             rims = [r for r in self.match(v, cameras, fields, info) if r is not None]
             t0 = time.perf_counter()
             ids = np.concatenate([r.vertex_ids for r in rims] + [np.zeros(0, np.int64)])
@@ -284,9 +314,46 @@ class SilhouetteDeformer:
             rhs = base_rhs.copy()
             for k in range(3):
                 rhs[:, k] += self.alpha * np.bincount(ids, weights=tg[:, k], minlength=self.n)
-            v = self.solve(self.factorize(diag), rhs)
+            if it % self.refactor_every == 0:
+                lu = self.factorize(diag)
+                v = self.solve(lu, rhs)
+                info.factorizations += 1
+            else:
+                v = pcg_solve(self.LtL, diag, rhs, v, partial(self.solve, lu), self.cg_steps)
+                info.cg_steps += self.cg_steps
             info.t_solve += time.perf_counter() - t0
         return v, info
+
+
+def pcg_solve(M, diag: np.ndarray, rhs: np.ndarray, x0: np.ndarray, precondition, steps: int) -> np.ndarray:
+    """``steps`` preconditioned conjugate-gradient steps on ``(M + diag(diag)) X = rhs`` from ``x0``.
+
+    M (n, n) sparse symmetric, diag (n,), rhs and x0 (n, k): the k columns are independent
+    systems run side by side (their own step lengths); precondition(r (n, k)) -> (n, k) applies
+    an SPD approximation of the inverse (a factorization of a nearby matrix). A column whose
+    residual vanishes stops where it is. Returns X (n, k).
+    """
+    x = np.array(x0, dtype=np.float64)
+    d = diag[:, None]
+    r = rhs - (M @ x + d * x)
+    z = precondition(r)
+    p = z.copy()
+    rz = np.einsum("ij,ij->j", r, z)
+    for _ in range(int(steps)):
+        Ap = M @ p + d * p
+        pAp = np.einsum("ij,ij->j", p, Ap)
+        live = (pAp > 0) & (rz > 0)
+        if not live.any():
+            break
+        a = np.where(live, rz / np.where(live, pAp, 1.0), 0.0)
+        x += a * p
+        r -= a * Ap
+        z = precondition(r)
+        rz_new = np.einsum("ij,ij->j", r, z)
+        beta = np.where(live, rz_new / np.where(rz > 0, rz, 1.0), 0.0)
+        p = z + beta * p
+        rz = rz_new
+    return x
 
 
 def deform_to_silhouettes(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera],
@@ -330,25 +397,31 @@ def deform_to_silhouettes(vertices: np.ndarray, faces: np.ndarray, cameras: Sequ
 
 
 def silhouette_mismatch(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera],
-                        masks: Sequence, *, closed: bool = False) -> tuple[np.ndarray, float]:
+                        masks: Sequence, *, closed: bool = False,
+                        rendered: Sequence | None = None) -> tuple[np.ndarray, float]:
     """``|projected XOR observed| / |observed|`` per camera (C,) and their mean.
 
     vertices (V, 3) m, faces (F, 3); masks: C observed masks (H, W) bool; a camera whose mask is
     None (or empty) gets NaN and is left out of the mean. closed: see
-    :func:`hullcap.render.render_silhouettes`.
+    :func:`hullcap.render.render_silhouettes`. rendered: the mesh's silhouettes already rendered
+    in these cameras (C masks, None where a mask is None; :attr:`DeformInfo.rendered_input`),
+    used instead of rendering again.
     """
     cameras = list(cameras)
     if len(masks) != len(cameras):
         raise HullcapError(f"silhouette_mismatch: {len(masks)} masks for {len(cameras)} cameras")
-    rendered = render_silhouettes(vertices, faces, cameras, closed=closed)
+    if rendered is None:
+        rendered = render_silhouettes(vertices, faces, cameras, closed=closed)
+    elif len(rendered) != len(cameras):
+        raise HullcapError(f"silhouette_mismatch: {len(rendered)} rendered silhouettes for {len(cameras)} cameras")
     out = np.full(len(cameras), np.nan)
     for i, (cam, m, r) in enumerate(zip(cameras, masks, rendered)):
         if m is None:
             continue
         m = np.asarray(m, dtype=bool)
-        if m.shape != r.shape:
-            raise HullcapError(f"camera {cam.name}: mask of shape {m.shape}, expected {r.shape}")
-        area = int(m.sum())
+        if r is None or m.shape != r.shape:
+            raise HullcapError(f"camera {cam.name}: mask of shape {m.shape}, expected {np.shape(r)}")
+        area = int(np.count_nonzero(m))
         if area:
             out[i] = np.count_nonzero(m ^ r) / area
     valid = np.isfinite(out)
@@ -356,8 +429,11 @@ def silhouette_mismatch(vertices: np.ndarray, faces: np.ndarray, cameras: Sequen
 
 
 # --------------------------------------------------------------------------------- distances
-def _closest_on_triangles(p, a, b, c):
-    """Closest points (N, 3) on triangles (a, b, c) (N, 3 each) to points p (N, 3) (Ericson, RTCD 5.1.5)."""
+def closest_on_triangles_reference(p, a, b, c):
+    """Closest points (N, 3) on triangles (a, b, c) (N, 3 each) to points p (N, 3) (Ericson, RTCD 5.1.5).
+
+    The numpy twin of :func:`_nearest_distance_kernel`: interior solution, then the edge cases
+    ab, ac, bc, then the vertices a, b, c, a later case overriding an earlier one."""
     ab, ac, ap = b - a, c - a, p - a
     d1 = np.einsum("ij,ij->i", ab, ap)
     d2 = np.einsum("ij,ij->i", ac, ap)
@@ -395,25 +471,84 @@ def _closest_on_triangles(p, a, b, c):
     return out
 
 
-def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, k: int = 16) -> np.ndarray:
+@njit(cache=True, nogil=True, error_model="numpy")
+def _nearest_distance_kernel(p, v, f, idx, best):
+    """Numba twin of :func:`closest_on_triangles_reference` over candidate lists: ``best[i]`` is
+    the least distance (m) from ``p[i]`` to the triangles ``f[idx[i, :]]`` of ``v``.
+
+    The same expressions in the same order as the reference (which overrides the interior
+    solution by the edge and vertex cases, in that order), so the distances agree to rounding.
+    """
+    n, k = idx.shape
+    for i in range(n):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        bi = np.inf
+        for j in range(k):
+            t0, t1, t2 = f[idx[i, j], 0], f[idx[i, j], 1], f[idx[i, j], 2]
+            ax, ay, az = v[t0, 0], v[t0, 1], v[t0, 2]
+            bx, by, bz = v[t1, 0], v[t1, 1], v[t1, 2]
+            cx, cy, cz = v[t2, 0], v[t2, 1], v[t2, 2]
+            abx, aby, abz = bx - ax, by - ay, bz - az
+            acx, acy, acz = cx - ax, cy - ay, cz - az
+            d1 = abx * (px - ax) + aby * (py - ay) + abz * (pz - az)
+            d2 = acx * (px - ax) + acy * (py - ay) + acz * (pz - az)
+            d3 = abx * (px - bx) + aby * (py - by) + abz * (pz - bz)
+            d4 = acx * (px - bx) + acy * (py - by) + acz * (pz - bz)
+            d5 = abx * (px - cx) + aby * (py - cy) + abz * (pz - cz)
+            d6 = acx * (px - cx) + acy * (py - cy) + acz * (pz - cz)
+            va = d3 * d6 - d5 * d4
+            vb = d5 * d2 - d1 * d6
+            vc = d1 * d4 - d3 * d2
+            den = va + vb + vc
+            sv, sw = vb / den, vc / den
+            qx, qy, qz = ax + abx * sv + acx * sw, ay + aby * sv + acy * sw, az + abz * sv + acz * sw
+            if vc <= 0 and d1 >= 0 and d3 <= 0:
+                t = d1 / (d1 - d3)
+                qx, qy, qz = ax + t * abx, ay + t * aby, az + t * abz
+            if vb <= 0 and d2 >= 0 and d6 <= 0:
+                t = d2 / (d2 - d6)
+                qx, qy, qz = ax + t * acx, ay + t * acy, az + t * acz
+            if va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:
+                t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+                qx, qy, qz = bx + t * (cx - bx), by + t * (cy - by), bz + t * (cz - bz)
+            if d1 <= 0 and d2 <= 0:
+                qx, qy, qz = ax, ay, az
+            if d3 >= 0 and d4 <= d3:
+                qx, qy, qz = bx, by, bz
+            if d6 >= 0 and d5 <= d6:
+                qx, qy, qz = cx, cy, cz
+            ex, ey, ez = px - qx, py - qy, pz - qz
+            dist = np.sqrt(ex * ex + ey * ey + ez * ez)
+            bi = min(bi, dist)
+        best[i] = bi
+
+
+def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, *, k: int = 16,
+                     kernel: str = "numba") -> np.ndarray:
     """(N,) distance (m) from each point (N, 3) to a triangle mesh (V, 3) / (F, 3).
 
     Exact point–triangle distances to the ``k`` triangles with the nearest centroids (a k-d
     tree); exact whenever the nearest triangle is among them, which for a mesh of
-    even-sized triangles (a body mesh) it is for any ``k`` above the valence.
+    even-sized triangles (a body mesh) it is for any ``k`` above the valence. kernel:
+    ``"numba"`` (:func:`_nearest_distance_kernel`) or ``"numpy"`` (the reference).
     """
     from pykdtree.kdtree import KDTree
 
+    if kernel not in ("numba", "numpy"):
+        raise HullcapError(f"surface_distance: kernel must be 'numba' or 'numpy', got {kernel!r}")
     p = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
+    v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64))
+    f = np.ascontiguousarray(np.asarray(faces, dtype=np.int64))
     cen = np.ascontiguousarray(v[f].mean(axis=1))
     k = int(min(k, len(f)))
     _, idx = KDTree(cen).query(p, k=k)
-    idx = np.asarray(idx, dtype=np.int64).reshape(len(p), k)
+    idx = np.ascontiguousarray(np.asarray(idx, dtype=np.int64).reshape(len(p), k))
     best = np.full(len(p), np.inf)
+    if kernel == "numba":
+        _nearest_distance_kernel(p, v, f, idx, best)
+        return best
     for j in range(k):
         tri = f[idx[:, j]]
-        q = _closest_on_triangles(p, v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]])
+        q = closest_on_triangles_reference(p, v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]])
         best = np.minimum(best, np.linalg.norm(p - q, axis=1))
     return best

@@ -7,7 +7,8 @@ normal is the image of its 3D normal. Along that normal, both ways up to ``max_d
 observed silhouette's signed distance (:class:`ContourField`, bilinear) is sampled every
 ``step_px`` for the nearest inside→outside zero crossing whose slope is at least ``min_slope``
 (the observed contour faces the same way); none found: no constraint. The per-camera work is
-numba (:func:`_rim_kernel` over all cameras and :func:`_search_kernel`, serial);
+numba (:func:`_rim_kernel` over all cameras and :func:`_search_kernel`, serial, releasing the
+GIL so that the surface stage's two frame threads run them side by side);
 :func:`rim_reference` and :func:`search_reference` are the numpy twins the tests compare with.
 These pairs are the constraints of eq. 11 (:mod:`hullcap.surface.deform`).
 """
@@ -162,7 +163,7 @@ def _crossing(sdf, u, v, a, b, x0, y0, s0, s1, v0, v1, min_slope, step):
     return np.nan
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _search_kernel(uv, n2, sdf, x0, y0, max_d, step, min_slope, found, off):
     """Numba twin of :func:`search_reference` (writes ``found`` and ``off``).
 
@@ -223,7 +224,7 @@ def _face_frame(v, faces):
     return fn, np.einsum("ij,ij->i", fn, cen)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _geometry_kernel(v, faces, fn, fnc, vn):
     """Numba twin of :func:`_face_frame` and :func:`vertex_normals` in one pass."""
     vn[:] = 0.0
@@ -294,7 +295,7 @@ def _covered_nb(masks, base, H, W, u, v):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rim_kernel(v, normals, faces, fn, fnc, centers, Rs, ts, Ks, ds, masks, moffs, sizes,
                 flags, uv_out, n2_out):
     """Numba twin of :func:`rim_reference` for every camera.

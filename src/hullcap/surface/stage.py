@@ -103,10 +103,11 @@ class FrameSurface:
         T = self.sk.fk(chi[None])[0][0]
         v_skin = pose_template(self.v0, self.W, T)
         t1 = time.perf_counter()
-        v_def, _ = self.deformer.deform(v_skin, cameras, masks)
+        v_def, info = self.deformer.deform(v_skin, cameras, masks)
         t2 = time.perf_counter()
         chi_ref, kept = chi, False
-        per_cam_skin, _ = silhouette_mismatch(v_skin, self.faces, cameras, masks)
+        # the first iteration rendered the skinned mesh (closed: the same silhouettes)
+        per_cam_skin, _ = silhouette_mismatch(v_skin, self.faces, cameras, masks, rendered=info.rendered_input)
         if self.options.refine:
             T_ref, _ = refine_pose(self.v0, v_def, self.labels, self.W, T_init=T)
             cand = self.sk.fit_points(_joint_points_from_segments(self.sk, T_ref), chi0=chi, robust=False)
