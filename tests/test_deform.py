@@ -115,25 +115,27 @@ def test_deformation_matches_silhouettes_on_walk(walk):
 
 
 def test_factorization_reuse_keeps_the_exact_solves_quality(walk):
-    """Factorizing every other iteration with warm-started CG between (the default) fits the
-    silhouettes and the true surface as well as a factorization every iteration, on every frame."""
+    """Factorizing every other iteration with warm-started CG between fits the silhouettes and
+    the true surface almost as well as a factorization every iteration (the default), on every
+    frame: a regression of either solver breaks it."""
     cams, V, F, tf, d = walk["cams"], walk["V"], walk["F"], walk["tf"], walk["deformer"]
-    exact = SilhouetteDeformer(walk["tv"], tf, refactor_every=1)
-    assert d.refactor_every == 2 and d.cg_steps == 3
+    assert d.refactor_every == 1  # the default: the fixture's rows are the exact solves
+    fast = SilhouetteDeformer(walk["tv"], tf, refactor_every=2, cg_steps=3)
     for t, r in walk["rows"].items():
-        ve, ie = exact.deform(r["vs"], cams, r["masks"])
-        assert ie.factorizations == 8 and ie.cg_steps == 0
-        assert r["info"].factorizations == 4 and r["info"].cg_steps == 4 * d.cg_steps
-        m_fast = silhouette_mismatch(r["vd"], tf, cams, r["masks"])[1]
+        assert r["info"].factorizations == 8 and r["info"].cg_steps == 0
+        ve = r["vd"]
+        vf, info = fast.deform(r["vs"], cams, r["masks"])
+        assert info.factorizations == 4 and info.cg_steps == 12
+        m_fast = silhouette_mismatch(vf, tf, cams, r["masks"])[1]
         m_exact = silhouette_mismatch(ve, tf, cams, r["masks"])[1]
-        e_fast, e_exact = (surface_distance(x, V[t], F).mean() for x in (r["vd"], ve))
-        rev_fast, rev_exact = (surface_distance(V[t], x, tf).mean() for x in (r["vd"], ve))
-        # measured within 0.0003 of the mismatch and 0.04 mm of either error, either way
+        e_fast, e_exact = (surface_distance(x, V[t], F).mean() for x in (vf, ve))
+        rev_fast, rev_exact = (surface_distance(V[t], x, tf).mean() for x in (vf, ve))
+        # measured: mismatch up to 0.0001 worse, errors within 0.04 mm either way
         assert m_fast < m_exact + 0.0015
         assert e_fast < e_exact + 1.5e-4 and rev_fast < rev_exact + 1.5e-4
         # the meshes agree to 0.2 mm (median) and 5 mm (99th percentile: where a rim vertex
         # was matched in one and not the other)
-        gap = np.linalg.norm(r["vd"] - ve, axis=1)
+        gap = np.linalg.norm(vf - ve, axis=1)
         assert np.median(gap) < 1e-3 and np.percentile(gap, 99) < 8e-3
 
 

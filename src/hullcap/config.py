@@ -126,6 +126,8 @@ RANGES: dict[str, dict[str, Rule | dict]] = {
     "surface": {
         "alpha": between(0.0, 1e6, lo_open=True),
         "iterations": between(0, 1000),  # 0: the skinned surface, no deformation
+        "refactor_every": between(1, 1000),
+        "cg_steps": between(1, 1000),
     },
 }
 

@@ -34,12 +34,13 @@ Choices where the paper is silent (the measurements behind them: docs/design-not
   no equilibration, diagonal pivots: the matrix is symmetric positive definite), then solves the
   3 right-hand sides; reusing the ordering saves most of the factorization time.
 - **Factorizations per frame.** A factorization is the stage's dominant cost, and between two
-  iterations only the diagonal moves (the rims shift by a few vertices). So the system is
-  factorized exactly at iterations ``0, refactor_every, 2·refactor_every, …``; the iterations
-  between solve theirs by ``cg_steps`` steps of conjugate gradients started from the previous
-  iteration's vertices and preconditioned by the last factorization (:func:`pcg_solve`):
-  ``P⁻¹A − I`` has the rank of the diagonal change, so a few steps reach the new solution where
-  the rims moved little. ``refactor_every = 1`` is a factorization every iteration.
+  iterations only the diagonal moves (the rims shift by a few vertices). With
+  ``refactor_every = k > 1`` the system is factorized exactly at iterations ``0, k, 2k, …`` and
+  the iterations between solve theirs by ``cg_steps`` steps of conjugate gradients started from
+  the previous iteration's vertices and preconditioned by the last factorization
+  (:func:`pcg_solve`: ``P⁻¹A − I`` has the rank of the diagonal change). That is faster but
+  leaves the silhouettes a little less well fitted (the solves lag behind, the next rims follow),
+  so the default, ``refactor_every = 1``, factorizes every iteration.
 
 Also here: the silhouette mismatch metric and point-to-surface distances.
 """
@@ -163,7 +164,7 @@ class SilhouetteDeformer:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, alpha: float = 0.01,
                  iterations: int = 8, max_distance_px: float = 12.0, step_px: float = 0.5,
                  min_slope: float = 0.3, closed: bool = True, kernel: str = "numba",
-                 refactor_every: int = 2, cg_steps: int = 3):
+                 refactor_every: int = 1, cg_steps: int = 3):
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:

@@ -25,10 +25,17 @@ from ..io_utils import load_npz
 
 @dataclass
 class SurfaceOptions:
-    """Parameters of the surface stage (paper defaults: alpha 0.01, 8 iterations)."""
+    """Parameters of the surface stage (paper defaults: alpha 0.01, 8 iterations).
+
+    ``refactor_every``, ``cg_steps``: eq. 11's system is factorized every ``refactor_every``
+    iterations, the ones between solved by ``cg_steps`` preconditioned CG steps (1: every
+    iteration factorized, exact; :class:`hullcap.surface.deform.SilhouetteDeformer`).
+    """
 
     alpha: float = 0.01
     iterations: int = 8
+    refactor_every: int = 1
+    cg_steps: int = 3
     refine: bool = True       # eq. 12 refinement and refined poses
     ply: bool = True          # one PLY per frame besides surfaces.npz
 
@@ -89,7 +96,8 @@ class FrameSurface:
         self.sk = Skeleton.from_points(template.points)
         self.v0, self.faces, self.labels = template.vertices, template.faces, template.vertex_labels
         self.W = skin_weights(self.v0, self.faces, self.labels, skeleton_bones(self.sk))
-        self.deformer = SilhouetteDeformer(self.v0, self.faces, alpha=opt.alpha, iterations=opt.iterations)
+        self.deformer = SilhouetteDeformer(self.v0, self.faces, alpha=opt.alpha, iterations=opt.iterations,
+                                           refactor_every=opt.refactor_every, cg_steps=opt.cg_steps)
 
     def __call__(self, chi: np.ndarray, cameras, masks) -> dict:
         """For pose ``chi`` (42,) and one frame's ``cameras`` and ``masks``: ``{"skinned" (V, 3),
