@@ -14,10 +14,13 @@ cache and nothing warm is carried between runs. One JSON line per run:
 ``ms_per_frame`` divides each stage's seconds (``run.json``: the tracker's ``seconds`` for carve
 and template, ``pipeline_seconds`` for the rest; ``track`` is the tracking stage less those two)
 by the run's frames; ``frames_per_s`` is frames over the child's wall time (imports included,
-as a user waits for them). ``cores_used`` is the child's CPU seconds over its wall time (2 on a
-quiet 2-core machine when both are busy); ``surface_parallelism`` the surface stage's summed
-per-frame seconds over its wall time (frames computed side by side). ``machine_cpu_shares``:
-the machine's busy / idle / steal shares over the run (``benchmarks/machine.py``).
+as a user waits for them; each stage's seconds include its one-off setup, so short runs read
+high). ``cores_used`` is the child's CPU seconds over its wall time (2 on a quiet 2-core
+machine when both are busy; less when neighbours take the cores); ``surface_parallelism`` the
+surface stage's summed per-frame wall seconds over its wall time: how many frames were in
+flight at once (its two frame threads), whether or not the cores were free to run them.
+``machine_cpu_shares``: the machine's busy / idle / steal shares over the run
+(``benchmarks/machine.py``).
 
 ``--cold``: the first run of each take uses a fresh ``NUMBA_CACHE_DIR`` (every kernel compiles on
 first use), then a warm run with the cache it filled; the ``"mode": "cold"`` line adds
