@@ -478,7 +478,9 @@ def _nearest_distance_kernel(p, v, f, idx, best):
     the least distance (m) from ``p[i]`` to the triangles ``f[idx[i, :]]`` of ``v``.
 
     The same expressions in the same order as the reference (which overrides the interior
-    solution by the edge and vertex cases, in that order), so the distances agree to rounding.
+    solution by the edge and vertex cases, in that order), so the distances agree to rounding;
+    a degenerate triangle whose distance is NaN is passed over (the reference's minimum would
+    be NaN).
     """
     n, k = idx.shape
     for i in range(n):
