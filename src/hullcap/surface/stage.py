@@ -25,10 +25,17 @@ from ..io_utils import load_npz
 
 @dataclass
 class SurfaceOptions:
-    """Parameters of the surface stage (paper defaults: alpha 0.01, 8 iterations)."""
+    """Parameters of the surface stage (paper defaults: alpha 0.01, 8 iterations).
+
+    ``refactor_every``, ``cg_steps``: eq. 11's system is factorized every ``refactor_every``
+    iterations, the ones between solved by ``cg_steps`` preconditioned CG steps (1: every
+    iteration factorized, exact; :class:`hullcap.surface.deform.SilhouetteDeformer`).
+    """
 
     alpha: float = 0.01
     iterations: int = 8
+    refactor_every: int = 1
+    cg_steps: int = 3
     refine: bool = True       # eq. 12 refinement and refined poses
     ply: bool = True          # one PLY per frame besides surfaces.npz
 
@@ -89,7 +96,8 @@ class FrameSurface:
         self.sk = Skeleton.from_points(template.points)
         self.v0, self.faces, self.labels = template.vertices, template.faces, template.vertex_labels
         self.W = skin_weights(self.v0, self.faces, self.labels, skeleton_bones(self.sk))
-        self.deformer = SilhouetteDeformer(self.v0, self.faces, alpha=opt.alpha, iterations=opt.iterations)
+        self.deformer = SilhouetteDeformer(self.v0, self.faces, alpha=opt.alpha, iterations=opt.iterations,
+                                           refactor_every=opt.refactor_every, cg_steps=opt.cg_steps)
 
     def __call__(self, chi: np.ndarray, cameras, masks) -> dict:
         """For pose ``chi`` (42,) and one frame's ``cameras`` and ``masks``: ``{"skinned" (V, 3),
@@ -103,10 +111,11 @@ class FrameSurface:
         T = self.sk.fk(chi[None])[0][0]
         v_skin = pose_template(self.v0, self.W, T)
         t1 = time.perf_counter()
-        v_def, _ = self.deformer.deform(v_skin, cameras, masks)
+        v_def, info = self.deformer.deform(v_skin, cameras, masks)
         t2 = time.perf_counter()
         chi_ref, kept = chi, False
-        per_cam_skin, _ = silhouette_mismatch(v_skin, self.faces, cameras, masks)
+        # the first iteration rendered the skinned mesh (closed: the same silhouettes)
+        per_cam_skin, _ = silhouette_mismatch(v_skin, self.faces, cameras, masks, rendered=info.rendered_input)
         if self.options.refine:
             T_ref, _ = refine_pose(self.v0, v_def, self.labels, self.W, T_init=T)
             cand = self.sk.fit_points(_joint_points_from_segments(self.sk, T_ref), chi0=chi, robust=False)
