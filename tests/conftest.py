@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # see hullcap/__init__.py
+os.environ.setdefault("HULLCAP_WARMUP", "0")  # no background compile per test run (hullcap/warmup.py)
 from pathlib import Path
 
 import pytest

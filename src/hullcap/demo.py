@@ -11,7 +11,6 @@ import time
 from importlib import resources
 from pathlib import Path
 
-
 DEMO_CLIP = "demo_walk.bvh"
 
 
@@ -37,12 +36,23 @@ def run_demo(out: str | Path = "hullcap-demo", *, frames: str | None = None, see
     ``out/run`` is resumed; one made with other parameters (another seed, another hullcap) is
     moved to ``out/run-<date-time>`` and the demo starts afresh, so a re-run after an upgrade
     works and loses nothing."""
+    from . import warmup
+
+    out = Path(out)
+    compiling = warmup.start()  # a first run: the second core compiles the pipeline's kernels
+    try:
+        return _render_and_run(out, frames, seed, progress)
+    finally:
+        warmup.stop(compiling)
+
+
+def _render_and_run(out: Path, frames: str | None, seed: int, progress: bool) -> dict:
+    """:func:`run_demo`'s take and run, a mismatched old run moved aside."""
     import sys
 
     from .errors import RunMismatchError
     from .pipeline import run_take
 
-    out = Path(out)
     take = make_demo_take(out / "take", seed=seed, progress=progress)
     try:
         return run_take(take, out / "run", frames=frames, seed=seed, progress=progress)

@@ -74,8 +74,15 @@ def run_take(take, out, *, frames: str | None = None, config: dict | str | Path 
     cfg = {**cfg, "run": r}  # what this run uses, overrides included: run.json records it
     search = APFConfig(**{**cfg.get("search", {}), "method": r["method"], "seed": r["seed"]})
     topt = TrackOptions(**cfg.get("tracking", {}))
+    from . import warmup
+
     with FolderLock(out, "run"):
-        return _run_locked(take_obj, out, cfg, search, topt, init, frames=frames, hulls=hulls, progress=progress)
+        compiling = warmup.start()  # a first run: the second core compiles the later stages' kernels
+        try:
+            return _run_locked(take_obj, out, cfg, search, topt, init, frames=frames, hulls=hulls,
+                               progress=progress)
+        finally:
+            warmup.stop(compiling)
 
 
 def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOptions, init, *, frames, hulls,

@@ -131,7 +131,9 @@ class KnnGrid:
     def _on_lattice(P, lo, h) -> bool:
         """Whether points P all lie on the nodes of the lattice of origin lo and spacing h (voxel
         centres of that spacing)."""
-        return off_lattice(np.ascontiguousarray(P, dtype=np.float64), np.asarray(lo, np.float64), float(h)) < 1e-4
+        P = np.ascontiguousarray(P, dtype=np.float64).view()
+        P.flags.writeable = False  # always read-only (hull points are): one kernel specialisation
+        return off_lattice(P, np.asarray(lo, np.float64), float(h)) < 1e-4
 
     @staticmethod
     def layout(points, spacing: float, margin: float):

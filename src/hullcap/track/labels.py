@@ -171,7 +171,8 @@ class GridLabeller:
         distances : ndarray, shape (N,)
             Metres to it.
         """
-        X = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        X = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3)).view()
+        X.flags.writeable = False  # always read-only (hull points are): one kernel specialisation
         lab = np.empty(len(X), np.int64)
         d = np.empty(len(X))
         _label_kernel(X, self.inverse(np.asarray(T, dtype=np.float64)), self.rec, self.off, self.shape,

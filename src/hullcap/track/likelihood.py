@@ -457,7 +457,8 @@ class Likelihood:
         that spacing (hull voxels of the same take), else measured (:func:`_lattice_spacing`)."""
         h = self._h_dense
         if h is not None and len(P):
-            P = np.ascontiguousarray(P, dtype=np.float64)
+            P = np.ascontiguousarray(P, dtype=np.float64).view()
+            P.flags.writeable = False  # always read-only (hull points are): one specialisation
             if off_lattice(P, P[0].copy(), float(h)) < 1e-4:
                 return h
         return _lattice_spacing(P)
