@@ -109,10 +109,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="scratch folder for the take and run")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-warmup", action="store_true", help="HULLCAP_WARMUP=0: compile in the run only")
+    ap.add_argument("--warmup", action="store_true", help="HULLCAP_WARMUP=1: the background compile "
+                    "whatever the load (by default only with a free core, as hullcap demo)")
     ap.add_argument("--manifest", default=None, help="write hullcap.warmup's kernel list here (implies --no-warmup)")
     args = ap.parse_args(argv)
     if args.no_warmup or args.manifest:
         os.environ["HULLCAP_WARMUP"] = "0"
+    elif args.warmup:
+        os.environ["HULLCAP_WARMUP"] = "1"
     out = Path(args.out or tempfile.mkdtemp(prefix="bench-compile-"))
     cache = args.cache or tempfile.mkdtemp(prefix="numba-cache-", dir=out)
     os.environ["NUMBA_CACHE_DIR"] = str(cache)  # read when numba is first imported, below
@@ -149,6 +153,7 @@ def main(argv=None) -> int:
     rec = json.loads((out / "run" / "run.json").read_text())
     stages.update(rec.get("pipeline_seconds", {}))
     wall, cpu = time.perf_counter() - t_all, _cpu() - c_all
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)
     ev.unregister("numba:compile", timer)
 
     disp = _dispatchers()
@@ -163,12 +168,13 @@ def main(argv=None) -> int:
     for k, v in stages.items():
         print(json.dumps({"stage": k, "seconds": round(v, 3)}))
     summary = {"summary": True, "frames": args.frames, "cache": str(cache),
-               "warmup": bool(warmup) and os.environ.get("HULLCAP_WARMUP", "1") != "0",
+               "warmup": compiling is not None,
                "kernels_compiled": len(timer.rows),
                "compiles": sum(r["compiles"] for r in timer.rows.values()),
                "compile_s": round(sum(r["compile_s"] for r in timer.rows.values()), 2),
                "compile_cpu_s": round(sum(r["compile_cpu_s"] for r in timer.rows.values()), 2),
-               "wall_s": round(wall, 2), "cpu_s": round(cpu, 2), "load1": os.getloadavg()[0],
+               "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+               "cpu_warmup_s": round(child.ru_utime + child.ru_stime, 2), "load1": os.getloadavg()[0],
                "machine": cpu_shares(ticks, cpu_ticks())}
     print(json.dumps(summary))
     return 0

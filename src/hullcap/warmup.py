@@ -7,7 +7,8 @@ one signature it is called with, in first-use order. When some are not yet in th
 :func:`start` launches ``python -m hullcap.warmup``, which compiles them from the last used to the
 first (``Dispatcher.compile``; numba saves each to the cache, written atomically); the run itself
 meets them from the other end, so each kernel it reaches already compiled is a cache load instead.
-A warm cache starts nothing. ``HULLCAP_WARMUP=0`` turns it off.
+A warm cache starts nothing, nor does a machine without a free core (load average at least the
+cores less one). ``HULLCAP_WARMUP=0`` turns it off, ``=1`` on whatever the load.
 
 Manifest lines: ``module qualname arg ...``; an argument is a numpy scalar type name (``int64``,
 ``float64``, ``bool``) or an array ``dtype:ndim:layout`` with ``:ro`` when read-only
@@ -98,9 +99,12 @@ def missing(entries=None) -> list[tuple[str, str, tuple]]:
 
 
 def compile_entries(entries) -> None:
-    """Compile each entry for its signature (numba saves it to the cache)."""
+    """Compile each entry for its signature (numba saves it to the cache), skipping those cached
+    meanwhile (by the run, which compiles what it reaches first itself)."""
     for module, qualname, sig in entries:
-        dispatcher(module, qualname).compile(sig)
+        disp = dispatcher(module, qualname)
+        if not is_cached(disp, sig):
+            disp.compile(sig)
 
 
 _RUNNING: list = []
@@ -109,7 +113,10 @@ _RUNNING: list = []
 def start() -> subprocess.Popen | None:
     """Launch the background compile when the cache lacks some of the manifest's kernels (and
     none is running from this process already); returns the process, or None."""
-    if os.environ.get("HULLCAP_WARMUP", "1") == "0" or any(p.poll() is None for p in _RUNNING):
+    mode = os.environ.get("HULLCAP_WARMUP", "auto")
+    if mode == "0" or any(p.poll() is None for p in _RUNNING):
+        return None
+    if mode != "1" and not _idle_core():
         return None
     try:
         todo = missing()
@@ -121,6 +128,16 @@ def start() -> subprocess.Popen | None:
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _RUNNING.append(proc)
     return proc
+
+
+def _idle_core() -> bool:
+    """Whether a core is free for the background compile: the 1-minute load average below this
+    process's cores less one (on a saturated machine a second process only adds work)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return cores > 1 and os.getloadavg()[0] < cores - 1
 
 
 def stop(proc: subprocess.Popen | None) -> None:
