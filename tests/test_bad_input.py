@@ -392,8 +392,9 @@ def test_template_that_lost_part_of_a_limb_warns(capsys, take, tmp_path):
     r = 0.9 * np.linalg.norm(uv[1] - uv[0]) + 12
     m[(xx - uv[2, 0]) ** 2 + (yy - uv[2, 1]) ** 2 < r ** 2] = False
     write_mask(path, m)
+    # the strict hull (no miss allowed): by default template, like run, sees the hole and allows one
     rc, err = run_cli(capsys, "template", take, "--out", tmp_path / "tpl", "--init-joints",
-                      take / "groundtruth" / "init_joints.json")
+                      take / "groundtruth" / "init_joints.json", "--max-misses", "0")
     assert rc == 0, err
     warn = [ln for ln in err.splitlines() if ln.startswith("hullcap template: warning: ")]
     assert len(warn) == 1, err
