@@ -49,6 +49,10 @@ SECTIONS = {"carve": CarveOptions, "search": APFConfig, "tracking": TrackOptions
 RUN_OWNED = ("method", "seed")
 #: [carve] keys that [run] holds too: there they win over [carve]'s when not the default (:func:`carving`)
 CARVE_IN_RUN = ("voxel_size", "tolerance_px")
+#: [carve] keys of the scene around the subject (:mod:`hullcap.carve.scene`) that ``run``, ``batch``
+#: and ``track`` read too (:func:`scene_options`)
+SCENE_KEYS = ("volume", "floor", "floor_margin", "single_subject", "subject_gap", "static", "static_fraction",
+              "static_frames")
 #: [template]'s keys: the :func:`hullcap.template.build_template` arguments a user sets (their
 #: defaults are that function's)
 TEMPLATE_KEYS = ("segmentation", "target_vertices")
@@ -58,7 +62,7 @@ _TEMPLATE_OWN = ("voxel_size", "max_misses", "tolerance_px")
 #: what ``hullcap run``, ``batch`` and ``track`` read of the sections of the stages they run inside
 #: with their own settings: a value there that differs from the default is named in a warning
 #: (:func:`warn_unread`)
-INNER_READS = {"carve": CARVE_IN_RUN, "template": ()}
+INNER_READS = {"carve": CARVE_IN_RUN + SCENE_KEYS, "template": ()}
 
 #: The accepted range of every parameter that is not a boolean (its type comes from the dataclass
 #: field's annotation, for [run] from its default): a :class:`hullcap.rules.Rule` or the keywords
@@ -82,6 +86,12 @@ RANGES: dict[str, dict[str, Rule | dict]] = {
         "levels": between(0, 12),
         "z_range": {"kind": "floats", "length": 2, "lo": -1000.0, "hi": 1000.0, "unit": "metres"},  # lo < hi below
         "tolerance_px": TOLERANCE_PX,
+        # x0 < x1, y0 < y1, z0 < z1 checked by CarveOptions (hullcap.carve.options.check_volume)
+        "volume": {"kind": "floats", "length": 6, "lo": -1e4, "hi": 1e4, "unit": "metres"},
+        "floor_margin": between(0.0, 100.0, unit="metres"),
+        "subject_gap": between(0.0, 100.0, lo_open=True, unit="metres"),
+        "static_fraction": between(0.0, 1.0, lo_open=True),
+        "static_frames": between(2, 100_000),
     },
     "template": {
         "segmentation": choice("auto", "bones", "geodesic", "planes"),
@@ -381,8 +391,19 @@ def carving(cfg: dict) -> dict:
 
 
 def _carve_fields(c: dict) -> dict:
-    """[carve] values as :class:`~hullcap.carve.options.CarveOptions` fields (``z_range`` a tuple)."""
-    return {k: tuple(v) if k == "z_range" else v for k, v in c.items()}
+    """[carve] values as :class:`~hullcap.carve.options.CarveOptions` fields (``z_range`` and
+    ``volume`` tuples)."""
+    return {k: tuple(v) if k in ("z_range", "volume") and v is not None else v for k, v in c.items()}
+
+
+def scene_options(cfg: dict) -> dict:
+    """The [carve] values of :data:`SCENE_KEYS` in ``cfg`` (the capture volume, floor, one subject
+    and static scenery) that differ from the default, as CarveOptions fields: what ``run``,
+    ``batch`` and ``track`` pass on to every carve (:func:`hullcap.track.run.track_take`'s
+    ``carve_options``)."""
+    default = default_config()["carve"]
+    c = _carve_fields(cfg.get("carve", {}))
+    return {k: c[k] for k in SCENE_KEYS if k in c and c[k] != default.get(k)}
 
 
 def _source(config) -> str:
@@ -440,7 +461,8 @@ TRACK_GIVEN = {"search": ("n_particles", "n_layers"), "tracking": ("icp", "recov
 
 def track_settings(config=None, **given) -> dict:
     """The keywords of :func:`hullcap.track.run.track_take` for ``hullcap track``: [run] method,
-    seed and init_joints, the carving's voxel size and tolerance (:func:`carving`), [search] as
+    seed and init_joints, the carving's voxel size and tolerance (:func:`carving`) and its scene
+    (``carve_options``, :func:`scene_options`; a given ``carve_options`` goes over it), [search] as
     ``config`` (an :class:`~hullcap.track.apf.APFConfig`) and [tracking] as ``options``, with
     ``given`` (the command line's: those keywords, and the fields of :data:`TRACK_GIVEN`) over them."""
     cfg = command_tree(config)
@@ -449,6 +471,7 @@ def track_settings(config=None, **given) -> dict:
     part = {sec: {k: given.pop(k) for k in keys if k in given} for sec, keys in TRACK_GIVEN.items()}
     r = cfg["run"]
     kw = {"method": r["method"], "seed": r["seed"], "init_joints": r["init_joints"], "voxel_size": c["voxel_size"],
-          "tolerance_px": c["tolerance_px"], **given}
+          "tolerance_px": c["tolerance_px"], "carve_options": {**scene_options(cfg), **given.pop("carve_options", {})},
+          **given}
     return {**kw, "config": APFConfig(**{**cfg["search"], **part["search"]}),
             "options": TrackOptions(**{**cfg["tracking"], **part["tracking"]})}

@@ -14,14 +14,15 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .config import config_tree, load_config, run_settings, warn_unread
+from .config import config_tree, load_config, run_settings, scene_options, warn_unread
 from .surface.stage import SurfaceOptions
 from .track.apf import APFConfig
 from .track.options import TrackOptions
 
 
 def run_take(take, out, *, frames: str | None = None, config: dict | str | Path | None = None, seed: int | None = None,
-             method: str | None = None, init_joints=None, hulls=None, progress: bool = True) -> dict:
+             method: str | None = None, init_joints=None, hulls=None, progress: bool = True,
+             volume=None) -> dict:
     """Run every stage on ``take`` into ``out`` (``hullcap run``): track, surface, metrics,
     exports, report.
 
@@ -46,6 +47,8 @@ def run_take(take, out, *, frames: str | None = None, config: dict | str | Path 
         A folder of pre-carved frames (:func:`hullcap.carve.carve_take`), used where present.
     progress : bool
         Progress bars and the closing summary.
+    volume : sequence of 6 floats, optional
+        The capture volume ``x0, y0, z0, x1, y1, z1`` (metres) over the config's [carve] volume.
 
     Returns
     -------
@@ -65,6 +68,10 @@ def run_take(take, out, *, frames: str | None = None, config: dict | str | Path 
     source = str(config) if isinstance(config, (str, Path)) else "config"
     cfg = load_config(config) if isinstance(config, (str, Path)) else config_tree(config, "config")
     warn_unread(cfg, "run", source)
+    if volume is not None:
+        from .carve import check_volume
+
+        cfg = {**cfg, "carve": {**cfg["carve"], "volume": list(check_volume(volume))}}
     r = run_settings(cfg, "run_take", seed=seed, method=method, init_joints=init_joints)
     init = r["init_joints"]
     r["init_joints"] = init if isinstance(init, str) or init is None else (
@@ -94,7 +101,8 @@ def _run_locked(take_obj, out: Path, cfg: dict, search: APFConfig, topt: TrackOp
     init = None if isinstance(init, str) and init == "auto" else init
     track_take(take_obj, out, frames=frames, method=r["method"], init_joints=init, config=search, options=topt,
                seed=r["seed"], voxel_size=r["voxel_size"], tolerance_px=r["tolerance_px"], hulls=hulls,
-               refine=surface_refiner(out) if topt.feedback else None, progress=progress)
+               refine=surface_refiner(out) if topt.feedback else None, progress=progress,
+               carve_options=scene_options(cfg))
     stages = {"track": time.perf_counter() - t0}
     if r["surface"]:
         t1 = time.perf_counter()

@@ -314,3 +314,21 @@ seed = SEED.argtype("seed")
 voxel_size = VOXEL_SIZE.argtype("voxel_size")
 tolerance_px = TOLERANCE_PX.argtype("tolerance_px")
 port = Rule("int", lo=1, hi=65535).argtype("port")
+
+#: the help of ``--volume`` (carve, track, run)
+VOLUME_HELP = ("the capture volume, a box in world metres: min corner X0,Y0,Z0 then max corner X1,Y1,Z1 "
+               "(default: where the cameras' cones meet)")
+
+
+def volume(text: str) -> tuple:
+    """argparse ``type=`` of ``--volume``: ``X0,Y0,Z0,X1,Y1,Z1`` metres, checked by
+    :func:`hullcap.carve.options.check_volume`."""
+    from .carve.options import check_volume
+    from .errors import HullcapError
+
+    try:
+        return check_volume([float(x) for x in text.replace(" ", "").split(",")])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected six numbers X0,Y0,Z0,X1,Y1,Z1 (metres), got {text!r}") from None
+    except HullcapError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -62,6 +62,7 @@ GLB = "animation.glb"
 TRC = "joints.trc"
 C3D = "joints.c3d"
 REPORT = "report.html"
+SCENE = "scene.npz"
 
 #: The two kinds of motion a run folder holds: the final one and the tracker's own.
 MOTION_KINDS = ("final", "tracking")
@@ -166,6 +167,11 @@ class RunFolder:
     @property
     def c3d_path(self) -> Path:
         return self.root / C3D
+
+    @property
+    def scene_path(self) -> Path:
+        """The static scenery removed from every hull (:class:`hullcap.carve.scene.StaticScene`)."""
+        return self.root / SCENE
 
     @property
     def report_path(self) -> Path:

@@ -364,7 +364,7 @@ def _check_segment_counts(counts: np.ndarray, where: str, tolerance_px: float) -
 def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, max_misses: int = 0,
                    joints=None, mesh=None, target_vertices: int = 15000, seed: int = 0,
                    segmentation: str = "auto", repair: bool = True, sample_rate: float = 0.02,
-                   carve_options: Mapping | None = None) -> Template:
+                   carve_options: Mapping | None = None, scene=None) -> Template:
     """Build the segmented template of ``take`` (the steps of the module docstring).
 
     Parameters
@@ -395,6 +395,8 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     carve_options : mapping, optional
         More :class:`hullcap.carve.CarveOptions` fields (e.g. ``{"tolerance_px": 1.0}``) over
         the template's strict centre rule (``tolerance_px`` 0).
+    scene : hullcap.carve.StaticScene, optional
+        Static scenery removed from the hull (:func:`hullcap.carve.static_scene`).
 
     Returns
     -------
@@ -427,7 +429,7 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     # the template keeps the strict centre rule unless carve_options asks for a tolerance
     options = CarveOptions.resolve(None, carve_options, voxel_size=voxel_size, max_misses=max_misses,
                                    tolerance_px=0.0)
-    hull = carve_frame(tk, frame, options=options)
+    hull = carve_frame(tk, frame, options=options, remove=scene)
     t_carve = time.perf_counter()
     # the joints first: given ones are checked against the hull, and a bad file fails before meshing
     points, joints_source = resolve_joints(joints, tk, frame, hull, seed=seed)

@@ -34,7 +34,13 @@ Where things are:
 - ``checks``: rig, ``max_misses``, memory, border and coverage checks;
 - ``reference``: the dense numpy twin of :func:`carve`;
 - ``frame``: :func:`carve`, :func:`carve_frame` and its policy (severed fallback, holes);
+- ``scene``: the capture volume, the floor, one subject, static scenery (:class:`StaticScene`);
 - ``take``: :func:`carve_take` (``hullcap carve``, :mod:`hullcap.cli.carve`).
+
+Around the rule (:mod:`~hullcap.carve.scene`): voxels outside the capture volume
+(``CarveOptions.volume``) or below the floor (z = 0 less ``floor_margin``) are dropped before
+blob removal, and so is static scenery found across the take; after it, only the subject (the
+largest component and those near it) is kept.
 """
 
 from .box import bounding_box_from_cameras, capture_box_from_cameras
@@ -48,13 +54,18 @@ from .frame import (
     masks_with_holes,
 )
 from .hull import Hull
-from .options import DEFAULT_TOLERANCE_PX, CarveOptions
+from .options import DEFAULT_TOLERANCE_PX, CarveOptions, check_volume
 from .reference import carve_reference
 from .render import coverage_estimate, render_hull_masks, silhouette_coverage
+from .scene import StaticScene, find_static, static_scene
 from .take import carve_take
 
 __all__ = [
     "CarveOptions",
+    "check_volume",
+    "StaticScene",
+    "find_static",
+    "static_scene",
     "DEFAULT_TOLERANCE_PX",
     "Hull",
     "carve",

@@ -145,12 +145,16 @@ def search_box(cameras, cams, mp, *, z_range, cell, max_misses, carve_unseen, mi
 def resolve_grid(cameras, cams, mp, bbox, options: CarveOptions) -> VoxelGrid:
     """The carving grid: ``bbox`` itself when it is a :class:`VoxelGrid`, else the grid of
     ``options.voxel_size`` covering ``bbox`` ((2, 3) metres) or, when None, the subject's box
-    (:func:`search_box` at twice the voxel size, 4 cm at least)."""
+    (:func:`search_box` at twice the voxel size, 4 cm at least) searched inside the capture
+    volume (``options.volume``, else :func:`capture_box_from_cameras`) and cut to it."""
     if isinstance(bbox, VoxelGrid):
         return bbox
     if bbox is None:
         # where all cones meet, up to max_misses (see bounding_box_from_cameras for why not "keep")
+        volume = options.volume_box
         bbox = search_box(cameras, cams, mp, z_range=options.z_range, cell=max(2 * options.voxel_size, 0.04),
                           max_misses=options.max_misses, carve_unseen=True, min_views=options.min_views,
-                          min_component_fraction=options.min_component_fraction, box=None, pad=0.0)
+                          min_component_fraction=options.min_component_fraction, box=volume, pad=0.0)
+        if volume is not None:  # the search snaps outwards to its cells
+            bbox = np.stack([np.maximum(bbox[0], volume[0]), np.minimum(bbox[1], volume[1])])
     return grid_covering(np.asarray(bbox, float), options.voxel_size)

@@ -21,7 +21,7 @@ from .hull import Hull
 from .render import coverage_estimate
 
 __all__ = ["check_max_misses", "BYTES_PER_VOXEL", "MEMORY_FRACTION", "check_grid_memory", "check_take_rig",
-           "border_cut_cameras", "COVERAGE_MIN", "COVERAGE_EVERY", "check_coverage"]
+           "border_cut_cameras", "COVERAGE_MIN", "COVERAGE_EVERY", "UNEXPLAINED_NOTE", "check_coverage"]
 
 
 def check_max_misses(max_misses: int, n_cameras: int, what: str = "cameras") -> None:
@@ -162,6 +162,10 @@ COVERAGE_MIN = 0.5
 #: :func:`carve_frame` measures the coverage on a take's first carved frame and every this many
 #: after (a bad calibration spoils every frame alike, and the estimate is not free).
 COVERAGE_EVERY = 10
+#: A camera whose silhouette the kept hull leaves more than this fraction of unexplained (but
+#: less than :data:`COVERAGE_MIN`) sees something the others do not: another person or an
+#: object seen by few views, dropped from the hull (a note, once per camera).
+UNEXPLAINED_NOTE = 0.1
 
 
 def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
@@ -183,7 +187,9 @@ def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
     -----
     HullcapWarning
         Once per camera and take, for each camera whose silhouette the hull covers less than
-        :data:`COVERAGE_MIN` of (:func:`hullcap.carve.render.coverage_estimate`).
+        :data:`COVERAGE_MIN` of (:func:`hullcap.carve.render.coverage_estimate`), and once per
+        take for the cameras that leave more than :data:`UNEXPLAINED_NOTE` of theirs
+        unexplained (``hull.info["unexplained"]`` then gives every camera's fraction).
 
     Raises
     ------
@@ -196,6 +202,7 @@ def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
         return
     cov = coverage_estimate(hull, cams, masks)
     low = [(c.name, float(v)) for c, v in zip(cams, cov) if v < COVERAGE_MIN]
+    _note_unexplained(take, hull, cams, cov, where)
     if not low:
         return
     if len(low) == len(cams):
@@ -212,3 +219,21 @@ def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
                       f"{which}: it lost most of what they see, probably a bad calibration of one of them or of a "
                       "camera whose cone cuts the others' (later frames are not reported)", HullcapWarning,
                       stacklevel=3)
+
+
+def _note_unexplained(take, hull: Hull, cams, cov: np.ndarray, where: str) -> None:
+    """The note of :func:`check_coverage` on the cameras whose silhouette the hull leaves more than
+    :data:`UNEXPLAINED_NOTE` (and under :data:`COVERAGE_MIN`) unexplained: a second person or
+    an object that few views see (the other views' silhouettes carve it away)."""
+    odd = [(c.name, 1.0 - float(v)) for c, v in zip(cams, cov) if COVERAGE_MIN <= v < 1.0 - UNEXPLAINED_NOTE]
+    if not odd:
+        return
+    hull.info["unexplained"] = {c.name: round(1.0 - float(v), 4) for c, v in zip(cams, cov)}
+    if take.__dict__.get("_unexplained_noted"):
+        return
+    take.__dict__["_unexplained_noted"] = True
+    which = ", ".join(f"{nm!r} ({100 * u:.0f} %)" for nm, u in odd)
+    warnings.warn(f"{where}: the hull leaves part of the silhouette of camera(s) {which} unexplained: those "
+                  "views see something the other cameras do not (another person, an object seen by few views), "
+                  "which the hull leaves out; the hull is the subject that every camera supports (later frames "
+                  "are not reported)", HullcapWarning, stacklevel=4)

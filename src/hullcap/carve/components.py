@@ -160,7 +160,7 @@ def blob_rule_active(min_component_fraction: float, min_component_voxels: int) -
 
 
 def remove_small_components(vol: np.ndarray, *, min_component_fraction: float = 0.05,
-                            min_component_voxels: int = 0) -> np.ndarray:
+                            min_component_voxels: int = 0, return_labels: bool = False):
     """The occupied voxels of ``vol`` without the small 26-connected components.
 
     A component survives when it has at least ``min_component_voxels`` voxels and at least
@@ -174,19 +174,29 @@ def remove_small_components(vol: np.ndarray, *, min_component_fraction: float = 
         (X, Y, Z) occupancy, bool or any number type (non-zero: occupied).
     min_component_fraction : float
     min_component_voxels : int
+    return_labels : bool
+        Also return each kept voxel's component.
 
     Returns
     -------
     ndarray
-        (N, 3) int64 voxel indices in C order.
+        (N, 3) int64 voxel indices in C order; with ``return_labels`` also (N,) int64 component
+        ids (any numbers, one per component).
     """
     v = np.ascontiguousarray(vol)
     v = v.view(np.uint8) if v.dtype == np.bool_ else (v != 0).view(np.uint8)
     X, Y, _ = v.shape
     row_start, runs = _runs(v)
+    root = None
     if not blob_rule_active(min_component_fraction, min_component_voxels):
         keep = np.ones(len(runs), np.bool_)
     else:
         root, size = _label_runs(row_start, runs, X, Y)
         keep = keep_sizes(size, min_component_fraction, min_component_voxels)[root]
-    return _collect_runs(row_start, runs, keep, Y)
+    ijk = _collect_runs(row_start, runs, keep, Y)
+    if not return_labels:
+        return ijk
+    if root is None:
+        root = _label_runs(row_start, runs, X, Y)[0]
+    # _collect_runs emits the kept runs in order, each run's voxels together
+    return ijk, np.repeat(root[keep], (runs[keep, 1] - runs[keep, 0]))

@@ -30,6 +30,7 @@ from .hull import Hull
 from .masks import MaskPack, check_masks
 from .options import DEFAULT_TOLERANCE_PX, CarveOptions
 from .render import render_hull_masks, uncovered_by
+from .scene import clip_volume, keep_subject
 
 __all__ = ["carve", "carve_frame", "masks_with_holes", "SEVERED_FRACTION", "SEVERED_MIN_CAMERAS",
            "SEVERED_UNCOVERED", "HOLES_UNCOVERED"]
@@ -82,8 +83,9 @@ def carve(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, options: Ca
     return _carve(cameras, masks, CarveOptions.resolve(options, settings), bbox=bbox, frame=frame)[0]
 
 
-def _carve(cameras, masks, opts: CarveOptions, *, bbox, frame) -> tuple[Hull, np.ndarray]:
-    """:func:`carve` and the occupancy (X, Y, Z) before blob removal."""
+def _carve(cameras, masks, opts: CarveOptions, *, bbox, frame, remove=None) -> tuple[Hull, np.ndarray]:
+    """:func:`carve` and the occupancy (X, Y, Z) before blob removal (after the capture volume,
+    the floor and ``remove``, a :class:`~hullcap.carve.scene.StaticScene`)."""
     t0 = time.perf_counter()
     masks = check_masks(cameras, masks, frame)
     check_max_misses(opts.max_misses, len(cameras))
@@ -97,8 +99,17 @@ def _carve(cameras, masks, opts: CarveOptions, *, bbox, frame) -> tuple[Hull, np
     vol = carve_volume(grid, cams, mp, levels=L, max_misses=opts.max_misses, min_views=opts.min_views,
                        carve_unseen=opts.carve_unseen, conservative=False, stats=stats)
     t2 = time.perf_counter()
-    ijk = remove_small_components(vol, min_component_fraction=opts.min_component_fraction,
-                                  min_component_voxels=opts.min_component_voxels)
+    scene = {"outside_volume_or_floor": clip_volume(vol, grid, opts.volume_box,
+                                                    opts.floor_margin if opts.floor else None)}
+    if remove is not None:
+        scene["static_removed"] = remove.remove_from(vol, grid)
+    found = remove_small_components(vol, min_component_fraction=opts.min_component_fraction,
+                                    min_component_voxels=opts.min_component_voxels, return_labels=opts.single_subject)
+    ijk = found
+    if opts.single_subject:
+        ijk, dropped = keep_subject(*found, grid, opts.subject_gap)
+        if dropped["components"]:
+            scene["other_subjects_dropped"] = dropped
     t3 = time.perf_counter()
     info = dict(method="hierarchical", voxel_size=grid.voxel_size, max_misses=opts.max_misses, unseen=opts.unseen,
                 min_views=opts.min_views, min_component_fraction=opts.min_component_fraction,
@@ -106,6 +117,8 @@ def _carve(cameras, masks, opts: CarveOptions, *, bbox, frame) -> tuple[Hull, np
                 tolerance_px=float(opts.tolerance_px), voxels_before_blob_removal=int(np.count_nonzero(vol)),
                 seconds={"prepare_and_bbox": t1 - t0, "carve": t2 - t1, "components": t3 - t2,
                          "total": t3 - t0}, **stats)
+    if any(scene.values()):
+        info["scene"] = scene
     if frame is not None:
         info["frame"] = frame
     return Hull(grid, ijk, info), vol
@@ -125,7 +138,7 @@ SEVERED_UNCOVERED = 0.002
 
 def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback: bool = True,
                 options: CarveOptions | None = None, bbox: np.ndarray | VoxelGrid | None = None,
-                **settings) -> Hull:
+                remove=None, **settings) -> Hull:
     """Visual hull of one frame of a take; cameras whose mask is declared missing for that frame
     are left out.
 
@@ -158,6 +171,9 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
         Default: ``CarveOptions(tolerance_px=DEFAULT_TOLERANCE_PX)``, the pipeline's tolerance.
     bbox : ndarray or VoxelGrid, optional
         As for :func:`carve`.
+    remove : hullcap.carve.scene.StaticScene, optional
+        Static scenery removed from the occupancy before blob removal
+        (:func:`hullcap.carve.scene.static_scene`).
     **settings
         :class:`CarveOptions` fields that override ``options``.
 
@@ -203,9 +219,9 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
                       "partly outside those views and the hull loses what they cannot see", HullcapWarning,
                       stacklevel=2)
     try:
-        hull, before = _carve(cams, ms, opts, bbox=bbox, frame=frame)
+        hull, before = _carve(cams, ms, opts, bbox=bbox, frame=frame, remove=remove)
         if severed_fallback and opts.max_misses == 0 and len(cams) >= SEVERED_MIN_CAMERAS:
-            hull = _severed_fallback(hull, before, cams, ms, opts, bbox=bbox, frame=frame)
+            hull = _severed_fallback(hull, before, cams, ms, opts, bbox=bbox, frame=frame, remove=remove)
     except HullcapError as exc:
         raise _frame_error(where, frame, exc) from None
     if hull.n_voxels == 0:
@@ -255,7 +271,8 @@ def _frame_error(where: str, frame: int, exc: HullcapError) -> TakeError:
     return TakeError(f"{where}: {msg}")
 
 
-def _severed_fallback(hull: Hull, before: np.ndarray, cams, masks, opts: CarveOptions, *, bbox, frame) -> Hull:
+def _severed_fallback(hull: Hull, before: np.ndarray, cams, masks, opts: CarveOptions, *, bbox, frame,
+                      remove=None) -> Hull:
     """The strict ``hull``, or the one-miss hull when blob removal severed subject from it (see
     :func:`carve_frame`); ``before``: the strict occupancy before blob removal."""
     lost = hull.info["voxels_before_blob_removal"] - hull.n_voxels
@@ -270,16 +287,16 @@ def _severed_fallback(hull: Hull, before: np.ndarray, cams, masks, opts: CarveOp
         # explain: a part cut off in one view, which the other views still see (a ghost,
         # a blob where the cones meet in empty space, projects onto the body's own
         # pixels and stays removed). One miss keeps it
-        hull = _carve(cams, masks, opts.replace(max_misses=1), bbox=bbox, frame=frame)[0]
+        hull = _carve(cams, masks, opts.replace(max_misses=1), bbox=bbox, frame=frame, remove=remove)[0]
         hull.info["severed_fallback"] = {"strict_voxels_removed": int(lost),
                                          "uncovered_fraction": [round(float(u), 5) for u in unc]}
     return hull
 
 
 def _faces_reached(hull: Hull, cams, opts: CarveOptions) -> list[str]:
-    """The faces of the searched box (:func:`capture_box_from_cameras`) that the hull reaches,
-    as ``"x = 1.00 m"``."""
-    box = capture_box_from_cameras(cams, z_range=opts.z_range)
+    """The faces of the searched box (:func:`capture_box_from_cameras`, or the capture volume) that
+    the hull reaches, as ``"x = 1.00 m"``."""
+    box = capture_box_from_cameras(cams, z_range=opts.z_range) if opts.volume is None else opts.volume_box
     lo, hi = hull.bounds()
     tol = 1.5 * hull.grid.voxel_size
     # the box search snaps outwards to coarse cells, so a cut hull can end a little beyond the box

@@ -8,7 +8,10 @@ from .checks import check_take_rig
 from .frame import carve_frame
 from .options import DEFAULT_TOLERANCE_PX, CarveOptions
 
-__all__ = ["carve_take"]
+__all__ = ["carve_take", "SCENE_FILE"]
+
+#: The static scenery removed from a folder of hulls (:class:`hullcap.carve.scene.StaticScene`).
+SCENE_FILE = "scene.npz"
 
 
 def carve_take(take_path, out, *, frames: str | None = None, progress: bool = False,
@@ -17,6 +20,9 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
     :class:`~hullcap.carve.hull.Hull` each, :func:`hullcap.carve.frame.carve_frame`).
 
     Frames already written are not recomputed (a re-run resumes); each file is written atomically.
+    With ``options.static`` the static scenery of the selected frames
+    (:func:`hullcap.carve.scene.static_scene`) is removed from every frame and saved as
+    ``out/scene.npz`` (when any is found).
 
     Parameters
     ----------
@@ -58,6 +64,15 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
         from rich.progress import track
 
         it = track(todo, description="carving")
+    scene = None
+    if opts.static and todo:
+        from .scene import static_scene
+
+        scene = static_scene(take, sel, opts)
+        if scene.n_voxels:
+            scene.save_npz(out / SCENE_FILE)
+        else:
+            scene = None
     for f, p in it:
-        carve_frame(take, f, options=opts).save_npz(p)
+        carve_frame(take, f, options=opts, remove=scene).save_npz(p)
     return paths

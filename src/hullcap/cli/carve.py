@@ -24,6 +24,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help=f"a voxel within this many pixels of a silhouette counts as inside (default {DEFAULT_TOLERANCE_PX})")
     p.add_argument("--unseen", choices=["keep", "carve"], default="keep", action=Given,
                    help="what a camera that does not see a voxel does to it (default keep)")
+    p.add_argument("--volume", type=rules.volume, default=None, action=Given, metavar="X0,Y0,Z0,X1,Y1,Z1",
+                   help=rules.VOLUME_HELP)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -35,7 +37,7 @@ def main(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     options = carve_settings(args.config, **given(args, voxel_size="voxel_size", max_misses="max_misses",
-                                                  unseen="unseen", tolerance_px="tolerance_px"))
+                                                  unseen="unseen", tolerance_px="tolerance_px", volume="volume"))
     paths = carve_take(args.take, args.out, frames=args.frames, progress=True, options=options)
     print(f"wrote {len(paths)} hulls to {args.out} in {time.perf_counter() - t0:.1f} s")
     return 0

@@ -22,6 +22,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("take", help="take folder (docs/take-format.md; real captures: hullcap import)")
     p.add_argument("--out", required=True, help="run folder (docs/outputs.md)")
     add_run_options(p)
+    p.add_argument("--volume", type=rules.volume, metavar="X0,Y0,Z0,X1,Y1,Z1",
+                   help=rules.VOLUME_HELP + " (over the config's [carve] volume)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -29,5 +31,5 @@ def main(args: argparse.Namespace) -> int:
     from ..pipeline import run_take
 
     run_take(args.take, args.out, frames=args.frames, config=args.config, seed=args.seed,
-             method=args.method, init_joints=args.init_joints, progress=not args.no_progress)
+             method=args.method, init_joints=args.init_joints, volume=args.volume, progress=not args.no_progress)
     return 0

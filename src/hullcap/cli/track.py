@@ -39,6 +39,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tolerance-px", type=rules.tolerance_px, default=None, action=Given,
                    help="carving tolerance in pixels (default 1; raise it when thin parts vanish from the hulls "
                         "because the calibration is off by a few pixels)")
+    p.add_argument("--volume", type=rules.volume, default=None, action=Given, metavar="X0,Y0,Z0,X1,Y1,Z1",
+                   help=rules.VOLUME_HELP)
     p.add_argument("--icp", choices=["segments", "articulated", "none"], default="segments", action=Given,
                    help="pose refinement after the search (default segments)")
     p.add_argument("--no-recover", action=GivenFlag,
@@ -65,6 +67,8 @@ def main(args: argparse.Namespace) -> int:
                 backward=("no_backward", False), feedback="feedback")
     if {"init_joints", "auto_init"} & getattr(args, "given", frozenset()):
         cli["init_joints"] = "auto" if args.auto_init or not args.init_joints else args.init_joints
+    if "volume" in getattr(args, "given", frozenset()):
+        cli["carve_options"] = {"volume": args.volume}
     settings = track_settings(args.config, **cli)
     res = track_and_write_bvh(args.take, args.out, frames=args.frames, template=args.template,
                               progress=not args.no_progress, **settings)

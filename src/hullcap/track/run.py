@@ -81,7 +81,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
                options: TrackOptions | None = None, template=None, hulls=None,
                tolerance_px: float | None = None, max_misses: int | None = None, refine=None,
-               progress: bool = True) -> TrackResult:
+               progress: bool = True, carve_options: dict | None = None) -> TrackResult:
     """Track the skeleton through ``take`` into ``out``.
 
     Parameters
@@ -122,6 +122,12 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         a tracked one (:func:`hullcap.pipeline.surface_refiner`).
     progress : bool
         A progress bar.
+    carve_options : dict, optional
+        More :class:`hullcap.carve.CarveOptions` fields for every carve of the run (the capture
+        volume, floor, one subject, static scenery: :func:`hullcap.config.scene_options`). With
+        ``static`` (the default) the take's static scenery
+        (:func:`hullcap.carve.scene.static_scene`) is removed from the template's and every
+        frame's hull and saved as ``scene.npz``.
 
     Returns
     -------
@@ -144,6 +150,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     # the settings are checked before the run folder is touched
     cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
     cfg.validate()
+    carve_opts = _carve_options(carve_options, voxel_size, tol)
     opts = TrackOptions() if options is None else options
     opts.validate()
     if bool(opts.feedback) != (refine is not None):
@@ -157,32 +164,72 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     with FolderLock(out, "track"):
         return _track_locked(tk, out, frames=frames, method=method, init_joints=init_joints, cfg=cfg, seed=seed,
                              voxel_size=voxel_size, opts=opts, template=template, hulls=hulls, tol=tol,
-                             max_misses=max_misses, refine=refine, progress=progress, t_start=t_start)
+                             max_misses=max_misses, refine=refine, progress=progress, t_start=t_start,
+                             carve_opts=carve_opts)
 
 
 def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig, seed, voxel_size,
                   opts: TrackOptions, template, hulls, tol: float, max_misses, refine, progress: bool,
-                  t_start: float) -> TrackResult:
+                  t_start: float, carve_opts: dict) -> TrackResult:
     """:func:`track_take` once its take is open, its folder checked and locked: the run's
     settings and template, then the forward and backward passes."""
     out.mkdir(parents=True, exist_ok=True)
     sel = _select_frames(tk, frames)
     max_misses, holes = _decide_max_misses(tk, sel, voxel_size, tol, max_misses)
     given, joints_arg, joints_desc = _given_template(template, sel, voxel_size, init_joints)
+    scene = _static_scene(tk, out, sel, carve_opts, voxel_size, tol, int(max_misses))
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
               "tolerance_px": tol, "max_misses": int(max_misses), "apf": _config_dict(cfg),
               "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}}
+    if carve_opts:  # the defaults leave the record (and resuming older runs) as it was
+        params["carve"] = carve_opts
+    if scene is not None:
+        params["static_scene"] = hashlib.sha256(np.ascontiguousarray(scene.world).tobytes()).hexdigest()[:16]
     fingerprint = _fingerprint(params)
     t0 = time.perf_counter()
     tpl, ckpt = _template_and_checkpoint(tk, out, sel, given, joints_arg, fingerprint, params, seed=seed,
-                                         voxel_size=voxel_size, max_misses=max_misses, tol=tol)
+                                         voxel_size=voxel_size, max_misses=max_misses, tol=tol,
+                                         carve=(carve_opts, scene))
     t_template = time.perf_counter() - t0
     run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed), tpl, params, fingerprint, ckpt,
                    seed=seed, voxel_size=voxel_size, hulls=hulls, tol=tol, max_misses=int(max_misses),
-                   holes=holes, t_template=t_template, refine=refine)
+                   holes=holes, t_template=t_template, refine=refine, carve=(carve_opts, scene))
     bw = run.track(progress)
     return run.finish(bw, t_start)
+
+
+def _carve_options(carve_options: dict | None, voxel_size: float, tol: float) -> dict:
+    """``carve_options`` checked (as CarveOptions fields over the run's voxels and tolerance) and
+    less the defaults; the run's own keys (voxels, tolerance, misses) are refused."""
+    from ..carve import CarveOptions
+
+    given = dict(carve_options or {})
+    own = sorted(set(given) & {"voxel_size", "tolerance_px", "max_misses"})
+    if own:
+        raise HullcapError(f"track: carve_options {own} are the run's own arguments")
+    try:
+        CarveOptions(voxel_size=voxel_size, tolerance_px=tol, **given)
+    except TypeError as exc:
+        raise HullcapError(f"track: carve_options: {exc}") from None
+    default = CarveOptions()
+    return {k: v for k, v in given.items() if v != getattr(default, k)}
+
+
+def _static_scene(tk, out: Path, sel: list[int], carve_opts: dict, voxel_size: float, tol: float, max_misses: int):
+    """The take's static scenery (:func:`hullcap.carve.scene.static_scene`) saved as the run's
+    ``scene.npz``, or None (``static`` off, or none found: a previous file is then removed)."""
+    from ..carve import CarveOptions, static_scene
+    from ..runfolder import RunFolder
+
+    opts = CarveOptions(voxel_size=voxel_size, tolerance_px=tol, max_misses=max_misses, **carve_opts)
+    path = RunFolder(out).scene_path
+    scene = static_scene(tk, sel, opts) if opts.static else None
+    if scene is None or not scene.n_voxels:
+        path.unlink(missing_ok=True)
+        return None
+    scene.save_npz(path)
+    return scene
 
 
 def _decide_max_misses(tk, sel: list[int], voxel_size: float, tol: float, max_misses):
@@ -229,7 +276,7 @@ def _given_template(template, sel: list[int], voxel_size: float, init_joints):
 
 
 def _template_and_checkpoint(tk, out: Path, sel: list[int], given, joints_arg, fingerprint: str, params: dict, *,
-                             seed, voxel_size: float, max_misses, tol: float):
+                             seed, voxel_size: float, max_misses, tol: float, carve=({}, None)):
     """``(template, checkpoint)``: the template (the given one, the one a previous run of these
     parameters left, or built and saved now) and the checkpoint it resumes (None: start over)."""
     from ..template import Template, build_template
@@ -246,7 +293,7 @@ def _template_and_checkpoint(tk, out: Path, sel: list[int], given, joints_arg, f
         tpl.save(tpl_dir)
     elif tpl is None:
         tpl = build_template(tk, frame=sel[0], voxel_size=voxel_size, max_misses=int(max_misses), joints=joints_arg,
-                             seed=seed, carve_options={"tolerance_px": tol})
+                             seed=seed, carve_options={"tolerance_px": tol, **carve[0]}, scene=carve[1])
         tpl.save(tpl_dir)
         ckpt = None
     return tpl, ckpt
@@ -257,10 +304,12 @@ class _TakeRun:
     checkpoint), the run record, the checkpoint and outputs, the forward and backward passes."""
 
     def __init__(self, tk, out: Path, sel: list[int], tracker: Tracker, tpl, params: dict, fingerprint: str, ckpt,
-                 *, seed, voxel_size: float, hulls, tol: float, max_misses: int, holes, t_template: float, refine):
+                 *, seed, voxel_size: float, hulls, tol: float, max_misses: int, holes, t_template: float, refine,
+                 carve=({}, None)):
         self.tk, self.out, self.sel, self.tracker, self.tpl, self.params = tk, out, sel, tracker, tpl, params
         self.fingerprint, self.ckpt, self.holes, self.t_template, self.refine = fingerprint, ckpt, holes, t_template, refine
         self.seed, self.voxel_size, self.hulls, self.tol, self.max_misses = seed, voxel_size, hulls, tol, max_misses
+        self.carve_opts, self.scene = carve
         self.opts, self.sk = tracker.options, tracker.sk
         S, nd = tracker.n_segments, self.sk.n_dofs
         F = self.F = len(sel)
@@ -276,7 +325,8 @@ class _TakeRun:
 
     def hull(self, k: int, masks=None):
         """The hull of the k-th selected frame (:func:`frame_hull`; ``masks``: already read)."""
-        return frame_hull(self.tk, self.sel[k], self.voxel_size, self.hulls, self.tol, masks, self.max_misses)
+        return frame_hull(self.tk, self.sel[k], self.voxel_size, self.hulls, self.tol, masks, self.max_misses,
+                          carve_options=self.carve_opts, remove=self.scene)
 
     def run_record(self, n_done: int, sec=None, D=None) -> dict:
         """run.json after ``n_done`` frames (``sec``, ``D``: the frames' seconds and distances,
@@ -552,7 +602,8 @@ def _precarved(hulls, frame: int) -> Path | None:
     return path if path is not None and path.is_file() else None
 
 
-def frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, masks=None, max_misses: int = 0):
+def frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, masks=None, max_misses: int = 0,
+               carve_options: dict | None = None, remove=None):
     """The visual hull of one frame of a run, pre-carved or carved here (the same rule either way).
 
     Parameters
@@ -570,6 +621,10 @@ def frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, ma
     max_misses : int
         1: one miss allowed (holed masks, :func:`hullcap.carve.masks_with_holes`), and a
         pre-carved strict hull is carved again.
+    carve_options : dict, optional
+        More CarveOptions fields (:func:`track_take`'s).
+    remove : hullcap.carve.scene.StaticScene, optional
+        Static scenery removed from the hull; a pre-carved hull is then carved again.
 
     Returns
     -------
@@ -578,7 +633,7 @@ def frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, ma
     from ..carve import Hull, carve_frame
 
     path = _precarved(hulls, frame)
-    hull = None if path is None else Hull.load_npz(path)
+    hull = None if path is None or remove is not None else Hull.load_npz(path)
     if hull is not None and max_misses and hull.info.get("max_misses", 0) != max_misses:
         hull = None
     if hull is not None:
@@ -588,6 +643,6 @@ def frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, ma
             raise HullcapError(f"{path}: carved with {hull.grid.voxel_size} m voxels and {tol} px tolerance, "
                                f"this run needs {voxel_size} m and {tolerance_px} px")
         return hull
-    return carve_frame(tk, frame, voxel_size=voxel_size, tolerance_px=tolerance_px, masks=masks,
-                       **({"max_misses": max_misses} if max_misses else {}))
+    return carve_frame(tk, frame, voxel_size=voxel_size, tolerance_px=tolerance_px, masks=masks, remove=remove,
+                       **({"max_misses": max_misses} if max_misses else {}), **(carve_options or {}))
 

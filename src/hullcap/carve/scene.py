@@ -1,0 +1,328 @@
+"""The scene around the subject: the capture volume, the floor, one subject, static scenery.
+
+Per frame (:func:`clip_volume`, :func:`keep_subject`, applied by :func:`hullcap.carve.carve`):
+
+- the capture volume (``CarveOptions.volume``): voxels whose centre lies outside it are dropped;
+- the floor: voxels whose centre lies more than ``floor_margin`` below the calibration's z = 0
+  are dropped (the cones below a foot on the floor meet there too);
+- one subject: the largest 26-connected component is the person every camera's silhouette
+  supports; components farther than ``subject_gap`` from it are dropped (another person, a
+  ghost where other silhouettes' cones cross).
+
+Per take (:func:`find_static`, :func:`static_scene`): static scenery (a chair, a stand) is what
+stays occupied in at least ``static_fraction`` of frames sampled across the take. A component
+of that static set is scenery only when, in at least :data:`APART_FRACTION` of the sampled
+frames, it is present and apart from the moving subject: the hull's components that hold it
+hold at most :data:`ATTACHED_MAX` of the frame's moving voxels (those not static), and at least
+:data:`MOVING_MIN_VOLUME` of moving volume lies elsewhere. A person who stands still has no
+moving part apart from their still body (nothing is removed), and one who stands still for a
+while is not occupied in most frames; a chair that a walker passes is apart whenever the walker
+is elsewhere. A seated person who barely moves stays attached to the chair, which is then kept
+(the report says so). The accepted voxels (:class:`StaticScene`, world lattice indices) are
+removed from every frame's occupancy before blob removal (:func:`hullcap.carve.carve_frame`'s
+``remove``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import HullcapError
+from ..volume import VoxelGrid
+
+__all__ = ["StaticScene", "clip_volume", "keep_subject", "find_static", "static_scene", "lattice",
+           "APART_FRACTION", "ATTACHED_MAX", "MOVING_MIN_VOLUME"]
+
+#: A static component is scenery when apart from the moving subject in at least this fraction of
+#: the sampled frames.
+APART_FRACTION = 0.5
+#: ...where "apart" allows the components that hold it this fraction of the frame's moving voxels
+#: (the walker's foot brushing the chair's leg).
+ATTACHED_MAX = 0.1
+#: ...and needs this much moving volume elsewhere, cubic metres (a sixth of an adult body): a
+#: subject that moves, not the flicker of a still one's outline.
+MOVING_MIN_VOLUME = 0.01
+
+
+def lattice(grid: VoxelGrid) -> np.ndarray:
+    """(3,) int64 world lattice index of ``grid``'s voxel (0, 0, 0): grids snapped to multiples of
+    the voxel size (:func:`hullcap.volume.grid_covering`) share one lattice."""
+    return np.rint(grid.origin / grid.voxel_size).astype(np.int64)
+
+
+# =========================================================================== per frame
+
+def clip_volume(vol: np.ndarray, grid: VoxelGrid, volume: np.ndarray | None, floor_margin: float | None) -> int:
+    """Drop in place the voxels of ``vol`` (X, Y, Z) whose centre lies outside ``volume`` ((2, 3)
+    metres, None: none) or below ``-floor_margin`` metres (None: no floor). Returns the count dropped."""
+    vs, o = grid.voxel_size, grid.origin
+    lo = np.zeros(3, np.int64)
+    hi = np.asarray(vol.shape, np.int64)
+    if volume is not None:
+        # voxel i's centre o + (i + 0.5) vs lies in [v0, v1] for ceil((v0 - o)/vs - 0.5) <= i <= floor((v1 - o)/vs - 0.5)
+        lo = np.maximum(lo, np.ceil((volume[0] - o) / vs - 0.5 - 1e-9).astype(np.int64))
+        hi = np.minimum(hi, np.floor((volume[1] - o) / vs - 0.5 + 1e-9).astype(np.int64) + 1)
+    if floor_margin is not None:
+        lo[2] = max(lo[2], int(np.ceil((-floor_margin - o[2]) / vs - 0.5 - 1e-9)))
+    lo = np.minimum(lo, hi)
+    if np.all(lo == 0) and np.all(hi == vol.shape):
+        return 0
+    before = int(np.count_nonzero(vol))
+    keep = vol[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]].copy()
+    vol[...] = False
+    vol[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = keep
+    return before - int(np.count_nonzero(keep))
+
+
+def keep_subject(ijk: np.ndarray, labels: np.ndarray, grid: VoxelGrid, gap: float) -> tuple[np.ndarray, dict]:
+    """The voxels of the subject: the largest component and those within ``gap`` metres of it.
+
+    Parameters
+    ----------
+    ijk : ndarray
+        (N, 3) int64 kept voxels.
+    labels : ndarray
+        (N,) int64 component of each (any ids).
+    grid : VoxelGrid
+    gap : float
+        Metres between voxel centres.
+
+    Returns
+    -------
+    ijk : ndarray
+        (M, 3) int64, a subsequence of ``ijk``.
+    dropped : dict
+        ``{"components": count, "voxels": count}`` dropped.
+    """
+    ids, inv, sizes = np.unique(labels, return_inverse=True, return_counts=True)
+    if len(ids) <= 1:
+        return ijk, {"components": 0, "voxels": 0}
+    from scipy.spatial import cKDTree
+
+    big = int(np.argmax(sizes))
+    tree = cKDTree(ijk[inv == big].astype(np.float64))
+    keep_comp = np.zeros(len(ids), bool)
+    keep_comp[big] = True
+    r = gap / grid.voxel_size
+    for c in np.flatnonzero(~keep_comp):
+        pts = ijk[inv == c].astype(np.float64)
+        d, _ = tree.query(pts[:: max(1, len(pts) // 2000)], distance_upper_bound=r + 1e-9)
+        keep_comp[c] = bool(np.isfinite(d).any())
+    keep = keep_comp[inv]
+    return ijk[keep], {"components": int(np.count_nonzero(~keep_comp)), "voxels": int(np.count_nonzero(~keep))}
+
+
+# =========================================================================== static scenery
+
+@dataclass
+class StaticScene:
+    """Static scenery found across a take: voxels to remove from every frame.
+
+    Attributes
+    ----------
+    voxel_size : float
+        Metres.
+    world : ndarray
+        (N, 3) int64 world lattice indices (:func:`lattice`) of the removed voxels.
+    frames : list of int
+        The sampled take frames.
+    components : list of dict
+        Every component of the static set: ``voxels``, ``apart`` (frames apart from the moving
+        subject), ``removed`` (bool), ``bounds`` ((2, 3) metres).
+    unexplained : dict
+        Per camera name, the mean fraction of its silhouette the cleaned hulls of the sampled
+        frames do not cover (another person or object seen by few views, or the removed
+        scenery's pixels).
+    """
+
+    voxel_size: float
+    world: np.ndarray
+    frames: list = field(default_factory=list)
+    components: list = field(default_factory=list)
+    unexplained: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.world = np.asarray(self.world, np.int64).reshape(-1, 3)
+
+    @property
+    def n_voxels(self) -> int:
+        return len(self.world)
+
+    @property
+    def centers(self) -> np.ndarray:
+        """(N, 3) world centres of the removed voxels, metres."""
+        return (self.world + 0.5) * self.voxel_size
+
+    def remove_from(self, vol: np.ndarray, grid: VoxelGrid) -> int:
+        """Clear the scene's voxels in ``vol`` (``grid``'s dense occupancy, in place); the count cleared."""
+        if not len(self.world):
+            return 0
+        if abs(grid.voxel_size - self.voxel_size) > 1e-12:
+            raise HullcapError(f"static scenery found at {self.voxel_size} m voxels cannot be removed from a "
+                               f"{grid.voxel_size} m grid")
+        ijk = self.world - lattice(grid)
+        ijk = ijk[np.all((ijk >= 0) & (ijk < vol.shape), axis=1)]
+        if not len(ijk):
+            return 0
+        idx = tuple(ijk.T)
+        n = int(np.count_nonzero(vol[idx]))
+        vol[idx] = False
+        return n
+
+    def save_npz(self, path) -> None:
+        """Write ``path`` atomically: ``format`` "hullcap-scene", ``voxel_size``, ``world`` (N, 3)
+        int32, ``frames``, ``components`` and ``unexplained`` as JSON."""
+        from ..io_utils import json_default, save_npz
+
+        save_npz(path, format=np.array("hullcap-scene"), voxel_size=np.array(self.voxel_size),
+                 world=self.world.astype(np.int32), frames=np.asarray(self.frames, np.int64),
+                 components=np.array(json.dumps(self.components, default=json_default)),
+                 unexplained=np.array(json.dumps(self.unexplained, default=json_default)))
+
+    @classmethod
+    def load_npz(cls, path) -> StaticScene:
+        """Read a file of :meth:`save_npz` (:class:`HullcapError` naming it when it is not one)."""
+        from ..io_utils import load_npz
+
+        z = load_npz(Path(path), "static scenery file", ["format", "voxel_size", "world", "frames"],
+                     optional=["components", "unexplained"])
+        if str(z["format"]) != "hullcap-scene":
+            raise HullcapError(f"{path}: not a hullcap scene file (format {str(z['format'])!r})")
+        try:
+            return cls(float(z["voxel_size"]), np.asarray(z["world"], np.int64), [int(f) for f in z["frames"]],
+                       json.loads(str(z["components"])) if "components" in z else [],
+                       json.loads(str(z["unexplained"])) if "unexplained" in z else {})
+        except (TypeError, ValueError) as exc:
+            raise HullcapError(f"{path}: cannot be read as a scene file ({exc})") from None
+
+
+def _union_box(hulls) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """``(lo, shape, keys)``: the world lattice box of all ``hulls`` and each hull's voxels in it."""
+    keys = [h.ijk + lattice(h.grid) for h in hulls]
+    allk = np.vstack(keys)
+    lo = allk.min(0)
+    return lo, allk.max(0) - lo + 1, [k - lo for k in keys]
+
+
+def find_static(hulls, *, fraction: float = 0.9, apart_fraction: float = APART_FRACTION,
+                attached_max: float = ATTACHED_MAX, moving_min_volume: float = MOVING_MIN_VOLUME,
+                frames=None) -> StaticScene:
+    """The static scenery of a take from the hulls of frames sampled across it (see the module).
+
+    Parameters
+    ----------
+    hulls : sequence of Hull
+        K >= 2 hulls of one voxel size (snapped grids), spread across the take.
+    fraction : float
+        Static: occupied in at least ``ceil(fraction * K)`` of them.
+    apart_fraction, attached_max, moving_min_volume : float
+        The guard (:data:`APART_FRACTION`, :data:`ATTACHED_MAX`, :data:`MOVING_MIN_VOLUME`).
+    frames : list of int, optional
+        The hulls' frame numbers (recorded).
+
+    Returns
+    -------
+    StaticScene
+    """
+    from scipy import ndimage
+
+    vs = hulls[0].grid.voxel_size
+    K = len(hulls)
+    if K < 2 or any(abs(h.grid.voxel_size - vs) > 1e-12 for h in hulls):
+        raise HullcapError("static scenery needs at least 2 hulls of one voxel size")
+    lo, shape, keys = _union_box(hulls)
+    count = np.zeros(tuple(shape), np.uint16)
+    for k in keys:
+        count[tuple(k.T)] += 1
+    static = count >= int(np.ceil(fraction * K - 1e-9))
+    lab, n = ndimage.label(static, np.ones((3, 3, 3), bool))
+    scene = StaticScene(vs, np.zeros((0, 3), np.int64), list(frames or []))
+    if n == 0:
+        return scene
+    size = np.bincount(lab.ravel(), minlength=n + 1)
+    apart = np.zeros(n + 1, np.int64)
+    min_moving = moving_min_volume / vs ** 3
+    for k in keys:
+        apart += _apart_in_frame(k, shape, static, lab, size, n, attached_max, min_moving)
+    removed = apart >= apart_fraction * K
+    removed[0] = False
+    scene.world = np.argwhere(removed[lab]) + lo
+    for c in range(1, n + 1):
+        w = np.argwhere(lab == c)
+        scene.components.append({"voxels": int(size[c]), "apart": int(apart[c]), "removed": bool(removed[c]),
+                                 "bounds": [((w.min(0) + lo) * vs).round(4).tolist(),
+                                            ((w.max(0) + lo + 1) * vs).round(4).tolist()]})
+    return scene
+
+
+def _apart_in_frame(k, shape, static, lab, size, n: int, attached_max: float, min_moving: float) -> np.ndarray:
+    """(n + 1,) 1 for each static component present and apart from the moving subject in the frame
+    of voxels ``k`` (union-box indices), else 0 (see the module)."""
+    from scipy import ndimage
+
+    occ = np.zeros(tuple(shape), bool)
+    occ[tuple(k.T)] = True
+    flab, m = ndimage.label(occ, np.ones((3, 3, 3), bool))
+    moving = occ & ~static
+    mov = np.bincount(flab[moving], minlength=m + 1)
+    total = int(mov.sum())
+    both = static & occ
+    present = np.bincount(lab[both], minlength=n + 1) >= 0.5 * size
+    # the frame components touching each static component, and their moving voxels
+    pairs = np.unique(np.stack([lab[both], flab[both]], 1), axis=0)
+    attached = np.zeros(n + 1, np.int64)
+    np.add.at(attached, pairs[:, 0], mov[pairs[:, 1]])
+    ok = present & (attached <= attached_max * total) & (total - attached >= min_moving)
+    ok[0] = False
+    return ok.astype(np.int64)
+
+
+def sample_frames(frames, n: int) -> list[int]:
+    """``n`` of ``frames`` spread evenly, the first and last included (all when fewer)."""
+    frames = list(frames)
+    if len(frames) <= n:
+        return frames
+    return sorted({frames[int(round(i))] for i in np.linspace(0, len(frames) - 1, n)})
+
+
+def static_scene(take, frames, options) -> StaticScene:
+    """The static scenery of ``take`` over ``frames``: :func:`find_static` of the hulls of
+    ``options.static_frames`` frames spread across them (carved with ``options``, every
+    component kept, nothing removed), with the per-camera silhouette fractions the cleaned hulls leave unexplained.
+
+    Parameters
+    ----------
+    take : hullcap.take.Take
+    frames : sequence of int
+        The take frames of the run.
+    options : CarveOptions
+        The run's carving (its ``static_fraction`` and ``static_frames``).
+
+    Returns
+    -------
+    StaticScene
+    """
+    from .frame import carve_frame
+    from .render import coverage_estimate
+
+    pick = sample_frames(frames, options.static_frames)
+    # every component: scenery apart from the subject, or larger than it, must be seen
+    hulls = [carve_frame(take, f, options=options.replace(single_subject=False)) for f in pick]
+    if len(hulls) < 2:
+        return StaticScene(options.voxel_size, np.zeros((0, 3), np.int64), pick)
+    scene = find_static(hulls, fraction=options.static_fraction, frames=pick)
+    miss = {c.name: [] for c in take.cameras}
+    for f in pick:
+        masks = take.masks(f)
+        keep = [i for i, m in enumerate(masks) if m is not None]
+        cams = [take.cameras[i] for i in keep]
+        hull = carve_frame(take, f, masks=masks, options=options, remove=scene) if scene.n_voxels else \
+            hulls[pick.index(f)]
+        for c, v in zip(cams, coverage_estimate(hull, cams, [masks[i] for i in keep])):
+            miss[c.name].append(1.0 - float(v))
+    scene.unexplained = {k: round(float(np.mean(v)), 5) for k, v in miss.items() if v}
+    return scene

@@ -1,0 +1,194 @@
+"""The scene around the subject (hullcap.carve.scene): the capture volume, the floor, one subject
+and static scenery, measured against the true voxels of a box added to a synthetic walk."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from hullcap.carve import CarveOptions, carve_frame, check_volume, static_scene
+from hullcap.carve.scene import lattice
+from hullcap.errors import HullcapError, HullcapWarning
+from hullcap.synth import synthesize
+from hullcap.take import mask_path, open_take, write_mask
+
+VS = 0.01
+OPTS = CarveOptions(voxel_size=VS, tolerance_px=1.0)
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory, shared_data):
+    out = tmp_path_factory.mktemp("scene") / "walk"
+    # 1 s of the 07_01 walk at 15 frames/s: the walker crosses about 1.3 m
+    synthesize(shared_data / "motion/cmu/07_01.bvh", out, frames=(1, 121), fps=15, rig="ring8", seed=0)
+    return out
+
+
+def _box_points(box: np.ndarray, step: float = 0.004) -> np.ndarray:
+    """Points on the surface of an axis-aligned box (2, 3), ``step`` metres apart."""
+    axes = [np.arange(box[0, a], box[1, a] + 1e-9, step) for a in range(3)]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    on = np.any(np.isclose(g, box[0]) | np.isclose(g, box[1]), axis=1)
+    return g[on]
+
+
+def _paint_box(mask: np.ndarray, cam, box: np.ndarray) -> np.ndarray:
+    """``mask`` with the box's silhouette in ``cam`` added (the convex hull of its surface points)."""
+    import cv2
+
+    uv = cam.project(_box_points(box))
+    hull = cv2.convexHull(np.round(uv).astype(np.int32))
+    out = mask.astype(np.uint8).copy()
+    cv2.fillConvexPoly(out, hull, 1)
+    return out.astype(bool)
+
+
+def _copy_take(src, dst, edit):
+    """A copy of take ``src`` at ``dst`` whose mask of (camera index, camera, frame) is ``edit(...)``."""
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("masks"))
+    tk = open_take(src)
+    for f in tk.frames:
+        for i, (cam, m) in enumerate(zip(tk.cameras, tk.masks(f))):
+            p = mask_path(dst, cam.name, f)
+            p.parent.mkdir(parents=True, exist_ok=True)
+            write_mask(p, edit(i, cam, f, m))
+    return open_take(dst)
+
+
+def _chair_box(take) -> np.ndarray:
+    """A chair-sized box on the floor 0.6 m beside the middle of the walker's path."""
+    from hullcap.runfolder import load_points
+
+    _, pts = load_points(take.root / "groundtruth/joints.npz")
+    path = pts[:, 0, :2]
+    mid, d = path.mean(0), path[-1] - path[0]
+    side = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+    c = mid + 0.6 * side
+    return np.array([[c[0] - 0.2, c[1] - 0.2, 0.0], [c[0] + 0.2, c[1] + 0.2, 0.45]])
+
+
+def _world(h) -> set:
+    return set(map(tuple, h.ijk + lattice(h.grid)))
+
+
+def _box_voxels(box: np.ndarray) -> set:
+    lo = np.ceil(box[0] / VS - 0.5).astype(int)
+    hi = np.floor(box[1] / VS - 0.5).astype(int)
+    g = np.stack(np.meshgrid(*[np.arange(lo[a], hi[a] + 1) for a in range(3)], indexing="ij"), -1).reshape(-1, 3)
+    return set(map(tuple, g))
+
+
+def test_a_static_box_beside_a_walker_is_found_and_removed(walk, tmp_path):
+    tk = open_take(walk)
+    box = _chair_box(tk)
+    boxed = _copy_take(walk, tmp_path / "boxed", lambda i, cam, f, m: _paint_box(m, cam, box))
+    scene = static_scene(boxed, boxed.frames, OPTS)
+    found, true = set(map(tuple, scene.world)), _box_voxels(box)
+    iou = len(found & true) / len(found | true)
+    assert iou >= 0.8, f"IoU of the removed voxels with the box's {iou:.3f}"
+    assert sum(c["removed"] for c in scene.components) == 1
+    for f in boxed.frames[::4]:
+        body = _world(carve_frame(tk, f, options=OPTS))
+        clean = _world(carve_frame(boxed, f, options=OPTS, remove=scene))
+        recall = len(body & clean) / len(body)
+        assert recall >= 0.99, f"frame {f}: body voxel recall {recall:.4f}"
+        assert len(clean & true) == 0, f"frame {f}: {len(clean & true)} box voxels left"
+        assert len(clean - body) < 0.02 * len(body), f"frame {f}: {len(clean - body)} voxels beyond the body's"
+    # and the removed region is saved by hullcap carve
+    from hullcap.carve import StaticScene, carve_take
+
+    carve_take(boxed.root, tmp_path / "hulls", frames="0:3", options=OPTS)
+    again = StaticScene.load_npz(tmp_path / "hulls/scene.npz")
+    assert again.n_voxels == scene.n_voxels  # sampled over the 3 frames carved, the box alone again
+
+
+def test_a_still_body_loses_nothing(walk, tmp_path):
+    tk = open_take(walk)
+    first = tk.masks(tk.frames[0])
+    still = _copy_take(walk, tmp_path / "still", lambda i, cam, f, m: first[i])
+    assert static_scene(still, still.frames, OPTS).n_voxels == 0
+    # nor beside a box: nothing moves apart from it, so neither is taken for scenery
+    box = _chair_box(tk)
+    both = _copy_take(walk, tmp_path / "both", lambda i, cam, f, m: _paint_box(first[i], cam, box))
+    assert static_scene(both, both.frames, OPTS).n_voxels == 0
+
+
+def test_a_walker_who_stands_still_for_a_while_loses_nothing(walk, tmp_path):
+    tk = open_take(walk)
+    F = len(tk.frames)
+    # frames 0..F/2 repeat the first one (standing), then the walk goes on
+    held = _copy_take(walk, tmp_path / "held", lambda i, cam, f, m: tk.masks(tk.frames[0])[i]
+                      if f < tk.frames[F // 2] else m)
+    assert static_scene(held, held.frames, OPTS).n_voxels == 0
+
+
+def test_a_second_person_in_two_views_is_dropped_and_named(walk, tmp_path):
+    tk = open_take(walk)
+    f = tk.frames[3]
+    stranger = np.array([[-2.6, 1.8, 0.0], [-2.2, 2.2, 1.7]])  # a person-sized box, seen by 2 views only
+
+    def edit(i, cam, fr, m):
+        return _paint_box(m, cam, stranger) if i in (1, 5) else m
+
+    two = _copy_take(walk, tmp_path / "two", edit)
+    alone = _world(carve_frame(tk, f, options=OPTS))
+    with pytest.warns(HullcapWarning, match=r"cam01.*cam05|unexplained"):
+        hull = carve_frame(two, f, options=OPTS)
+    got = _world(hull)
+    assert len(got ^ alone) <= 0.005 * len(alone), f"{len(got - alone)} extra, {len(alone - got)} lost"
+    assert set(hull.info["unexplained"]) == {c.name for c in tk.cameras}
+    assert {k for k, v in hull.info["unexplained"].items() if v > 0.1} == {"cam01", "cam05"}
+
+
+def test_a_second_person_every_camera_sees_is_dropped(walk, tmp_path):
+    tk = open_take(walk)
+    f = tk.frames[3]
+    h0 = carve_frame(tk, f, options=OPTS)
+    lo, hi = h0.bounds()
+    far = np.array([[hi[0] + 0.8, lo[1], 0.0], [hi[0] + 1.1, lo[1] + 0.3, 1.6]])
+    other = _copy_take(walk, tmp_path / "other", lambda i, cam, fr, m: _paint_box(m, cam, far))
+    hull = carve_frame(other, f, options=OPTS)
+    assert hull.info["scene"]["other_subjects_dropped"]["components"] >= 1
+    assert _world(hull) == _world(h0)
+    both = carve_frame(other, f, options=OPTS.replace(single_subject=False))
+    assert both.n_voxels > h0.n_voxels + 0.5 * len(_box_voxels(far))
+
+
+def test_floor_and_volume(walk):
+    tk = open_take(walk)
+    f = tk.frames[0]
+    h = carve_frame(tk, f, options=OPTS.replace(floor=False))
+    assert _world(carve_frame(tk, f, options=OPTS)) == _world(h)  # the body stands on z = 0
+    lo, hi = h.bounds()
+    # a floor 0.3 m up (a floor margin cannot be negative: the volume does it) drops the lower legs
+    cut = carve_frame(tk, f, options=OPTS.replace(volume=(*(lo - 0.1)[:2], 0.3, *(hi + 0.1))))
+    z = cut.centers[:, 2]
+    assert z.min() >= 0.3 and 0 < len(z) < h.n_voxels
+    assert _world(cut) == set(map(tuple, (h.ijk + lattice(h.grid))[h.centers[:, 2] >= 0.3]))
+    # a volume that holds the whole body changes nothing
+    same = carve_frame(tk, f, options=OPTS.replace(volume=(*(lo - 0.2), *(hi + 0.2))))
+    assert _world(same) == _world(h)
+
+
+@pytest.mark.parametrize("bad, msg", [((0, 0, 0, 1, 1), "six"), ((0, 0, 0, 1, -1, 2), "y0 = 0 >= y1 = -1"),
+                                      ((0, 0, 0, 1, 1, float("nan")), "finite"), ("a", "six")])
+def test_bad_volumes(bad, msg):
+    with pytest.raises(HullcapError, match=msg):
+        check_volume(bad)
+
+
+def test_volume_on_the_command_line(walk, tmp_path, capsys):
+    from hullcap.cli import main
+
+    assert main(["carve", str(walk), "--out", str(tmp_path / "h"), "--frames", "0:1", "--volume", "0,0,0,1,1"]) == 2
+    assert "six numbers" in capsys.readouterr().err
+    assert main(["carve", str(walk), "--out", str(tmp_path / "h"), "--frames", "0:1",
+                 "--volume", "1,0,0,0,1,2"]) == 2
+    assert "x0 = 1 >= x1 = 0" in capsys.readouterr().err
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[carve]\nvolume = [0, 0, 2, 1, 1, 1]\n")
+    assert main(["carve", str(walk), "--out", str(tmp_path / "h"), "--config", str(cfg)]) == 2
+    assert "z0 = 2 >= z1 = 1" in capsys.readouterr().err
+    info = json.loads(json.dumps(check_volume([0, 0, 0, 1, 1, 1])))
+    assert info == [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]
