@@ -2,7 +2,6 @@
 and static scenery, measured against the true voxels of a box added to a synthetic walk."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -11,7 +10,7 @@ from hullcap.carve import CarveOptions, carve_frame, check_volume, static_scene
 from hullcap.carve.scene import lattice
 from hullcap.errors import HullcapError, HullcapWarning
 from hullcap.synth import synthesize
-from hullcap.take import mask_path, open_take, write_mask
+from hullcap.take import open_take
 
 VS = 0.01
 OPTS = CarveOptions(voxel_size=VS, tolerance_px=1.0)
@@ -44,16 +43,12 @@ def _paint_box(mask: np.ndarray, cam, box: np.ndarray) -> np.ndarray:
     return out.astype(bool)
 
 
-def _copy_take(src, dst, edit):
-    """A copy of take ``src`` at ``dst`` whose mask of (camera index, camera, frame) is ``edit(...)``."""
-    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("masks"))
+def _edited(src, edit):
+    """Take ``src`` opened anew, its masks of (camera index, camera, frame) ``edit(...)`` of the files'."""
     tk = open_take(src)
-    for f in tk.frames:
-        for i, (cam, m) in enumerate(zip(tk.cameras, tk.masks(f))):
-            p = mask_path(dst, cam.name, f)
-            p.parent.mkdir(parents=True, exist_ok=True)
-            write_mask(p, edit(i, cam, f, m))
-    return open_take(dst)
+    read = tk.masks
+    tk.masks = lambda f: [edit(i, cam, f, m) for i, (cam, m) in enumerate(zip(tk.cameras, read(f)))]
+    return tk
 
 
 def _chair_box(take) -> np.ndarray:
@@ -82,8 +77,8 @@ def _box_voxels(box: np.ndarray) -> set:
 def test_a_static_box_beside_a_walker_is_found_and_removed(walk, tmp_path):
     tk = open_take(walk)
     box = _chair_box(tk)
-    boxed = _copy_take(walk, tmp_path / "boxed", lambda i, cam, f, m: _paint_box(m, cam, box))
-    scene = static_scene(boxed, boxed.frames, OPTS)
+    boxed = _edited(walk, lambda i, cam, f, m: _paint_box(m, cam, box))
+    scene = static_scene(boxed, boxed.frames, OPTS.replace(static_frames=8))
     found, true = set(map(tuple, scene.world)), _box_voxels(box)
     iou = len(found & true) / len(found | true)
     assert iou >= 0.8, f"IoU of the removed voxels with the box's {iou:.3f}"
@@ -94,23 +89,29 @@ def test_a_static_box_beside_a_walker_is_found_and_removed(walk, tmp_path):
         recall = len(body & clean) / len(body)
         assert recall >= 0.99, f"frame {f}: body voxel recall {recall:.4f}"
         assert len(clean & true) == 0, f"frame {f}: {len(clean & true)} box voxels left"
-        assert len(clean - body) < 0.02 * len(body), f"frame {f}: {len(clean - body)} voxels beyond the body's"
+        # what the box's pixels hide of the body in some views stays (a fatter body), nothing apart from it
+        extra = np.array(sorted(clean - body))
+        if len(extra):
+            from scipy.spatial import cKDTree
+
+            gap = cKDTree(np.array(sorted(body))).query(extra)[0]
+            assert gap.max() <= 12, f"frame {f}: a kept voxel {gap.max():.0f} voxels from the body"
     # and the removed region is saved by hullcap carve
     from hullcap.carve import StaticScene, carve_take
 
-    carve_take(boxed.root, tmp_path / "hulls", frames="0:3", options=OPTS)
+    carve_take(boxed, tmp_path / "hulls", frames="0:15:7", options=OPTS)
     again = StaticScene.load_npz(tmp_path / "hulls/scene.npz")
-    assert again.n_voxels == scene.n_voxels  # sampled over the 3 frames carved, the box alone again
+    assert len(set(map(tuple, again.world)) ^ found) < 0.05 * len(found)  # from 3 frames, the box again
 
 
 def test_a_still_body_loses_nothing(walk, tmp_path):
     tk = open_take(walk)
     first = tk.masks(tk.frames[0])
-    still = _copy_take(walk, tmp_path / "still", lambda i, cam, f, m: first[i])
+    still = _edited(walk, lambda i, cam, f, m: first[i])
     assert static_scene(still, still.frames, OPTS).n_voxels == 0
     # nor beside a box: nothing moves apart from it, so neither is taken for scenery
     box = _chair_box(tk)
-    both = _copy_take(walk, tmp_path / "both", lambda i, cam, f, m: _paint_box(first[i], cam, box))
+    both = _edited(walk, lambda i, cam, f, m: _paint_box(first[i], cam, box))
     assert static_scene(both, both.frames, OPTS).n_voxels == 0
 
 
@@ -118,22 +119,24 @@ def test_a_walker_who_stands_still_for_a_while_loses_nothing(walk, tmp_path):
     tk = open_take(walk)
     F = len(tk.frames)
     # frames 0..F/2 repeat the first one (standing), then the walk goes on
-    held = _copy_take(walk, tmp_path / "held", lambda i, cam, f, m: tk.masks(tk.frames[0])[i]
-                      if f < tk.frames[F // 2] else m)
+    first = tk.masks(tk.frames[0])
+    held = _edited(walk, lambda i, cam, f, m: first[i] if f < tk.frames[F // 2] else m)
     assert static_scene(held, held.frames, OPTS).n_voxels == 0
 
 
 def test_a_second_person_in_two_views_is_dropped_and_named(walk, tmp_path):
     tk = open_take(walk)
     f = tk.frames[3]
-    stranger = np.array([[-2.6, 1.8, 0.0], [-2.2, 2.2, 1.7]])  # a person-sized box, seen by 2 views only
+    lo, hi = carve_frame(tk, f, options=OPTS).bounds()
+    # a person-sized box 1 m away, in the masks of 2 views only
+    stranger = np.array([[lo[0] - 0.4, hi[1] + 1.0, 0.0], [lo[0], hi[1] + 1.4, 1.7]])
 
     def edit(i, cam, fr, m):
         return _paint_box(m, cam, stranger) if i in (1, 5) else m
 
-    two = _copy_take(walk, tmp_path / "two", edit)
+    two = _edited(walk, edit)
     alone = _world(carve_frame(tk, f, options=OPTS))
-    with pytest.warns(HullcapWarning, match=r"cam01.*cam05|unexplained"):
+    with pytest.warns(HullcapWarning, match=r"camera\(s\) 'cam01' \(\d+ %\), 'cam05' \(\d+ %\) unexplained"):
         hull = carve_frame(two, f, options=OPTS)
     got = _world(hull)
     assert len(got ^ alone) <= 0.005 * len(alone), f"{len(got - alone)} extra, {len(alone - got)} lost"
@@ -146,13 +149,17 @@ def test_a_second_person_every_camera_sees_is_dropped(walk, tmp_path):
     f = tk.frames[3]
     h0 = carve_frame(tk, f, options=OPTS)
     lo, hi = h0.bounds()
-    far = np.array([[hi[0] + 0.8, lo[1], 0.0], [hi[0] + 1.1, lo[1] + 0.3, 1.6]])
-    other = _copy_take(walk, tmp_path / "other", lambda i, cam, fr, m: _paint_box(m, cam, far))
+    # a smaller person (the subject is the largest component) 0.8 m away, seen by every camera
+    far = np.array([[hi[0] + 0.8, lo[1], 0.0], [hi[0] + 0.95, lo[1] + 0.2, 1.0]])
+    other = _edited(walk, lambda i, cam, fr, m: _paint_box(m, cam, far))
     hull = carve_frame(other, f, options=OPTS)
     assert hull.info["scene"]["other_subjects_dropped"]["components"] >= 1
-    assert _world(hull) == _world(h0)
+    # where its pixels overlap the subject's in some views, the subject is a little fatter
+    got, alone = _world(hull), _world(h0)
+    assert alone <= got and len(got - alone) <= 0.01 * len(alone)
+    assert np.all(hull.bounds()[1] <= h0.bounds()[1] + 0.02)
     both = carve_frame(other, f, options=OPTS.replace(single_subject=False))
-    assert both.n_voxels > h0.n_voxels + 0.5 * len(_box_voxels(far))
+    assert both.n_voxels > h0.n_voxels + 0.9 * len(_box_voxels(far))
 
 
 def test_floor_and_volume(walk):
@@ -181,11 +188,10 @@ def test_bad_volumes(bad, msg):
 def test_volume_on_the_command_line(walk, tmp_path, capsys):
     from hullcap.cli import main
 
-    assert main(["carve", str(walk), "--out", str(tmp_path / "h"), "--frames", "0:1", "--volume", "0,0,0,1,1"]) == 2
-    assert "six numbers" in capsys.readouterr().err
-    assert main(["carve", str(walk), "--out", str(tmp_path / "h"), "--frames", "0:1",
-                 "--volume", "1,0,0,0,1,2"]) == 2
-    assert "x0 = 1 >= x1 = 0" in capsys.readouterr().err
+    for bad, msg in (("0,0,0,1,1", "six finite numbers"), ("1,0,0,0,1,2", "x0 = 1 >= x1 = 0"), ("a", "six numbers")):
+        with pytest.raises(SystemExit) as exc:
+            main(["carve", str(walk), "--out", str(tmp_path / "h"), "--frames", "0:1", "--volume", bad])
+        assert exc.value.code == 2 and msg in capsys.readouterr().err
     cfg = tmp_path / "c.toml"
     cfg.write_text("[carve]\nvolume = [0, 0, 2, 1, 1, 1]\n")
     assert main(["carve", str(walk), "--out", str(tmp_path / "h"), "--config", str(cfg)]) == 2

@@ -162,9 +162,9 @@ COVERAGE_MIN = 0.5
 #: :func:`carve_frame` measures the coverage on a take's first carved frame and every this many
 #: after (a bad calibration spoils every frame alike, and the estimate is not free).
 COVERAGE_EVERY = 10
-#: A camera whose silhouette the kept hull leaves more than this fraction of unexplained (but
-#: less than :data:`COVERAGE_MIN`) sees something the others do not: another person or an
-#: object seen by few views, dropped from the hull (a note, once per camera).
+#: A camera whose silhouette the kept hull leaves more than this fraction of unexplained sees
+#: something the others do not: another person or an object seen by few views, left out of the
+#: hull (a note, once per take; under :data:`COVERAGE_MIN` the warning of a bad calibration too).
 UNEXPLAINED_NOTE = 0.1
 
 
@@ -223,9 +223,9 @@ def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
 
 def _note_unexplained(take, hull: Hull, cams, cov: np.ndarray, where: str) -> None:
     """The note of :func:`check_coverage` on the cameras whose silhouette the hull leaves more than
-    :data:`UNEXPLAINED_NOTE` (and under :data:`COVERAGE_MIN`) unexplained: a second person or
-    an object that few views see (the other views' silhouettes carve it away)."""
-    odd = [(c.name, 1.0 - float(v)) for c, v in zip(cams, cov) if COVERAGE_MIN <= v < 1.0 - UNEXPLAINED_NOTE]
+    :data:`UNEXPLAINED_NOTE` unexplained: a second person or an object that few views see (the
+    other views' silhouettes carve it away)."""
+    odd = [(c.name, 1.0 - float(v)) for c, v in zip(cams, cov) if v < 1.0 - UNEXPLAINED_NOTE]
     if not odd:
         return
     hull.info["unexplained"] = {c.name: round(1.0 - float(v), 4) for c, v in zip(cams, cov)}

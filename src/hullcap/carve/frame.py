@@ -107,9 +107,11 @@ def _carve(cameras, masks, opts: CarveOptions, *, bbox, frame, remove=None) -> t
                                     min_component_voxels=opts.min_component_voxels, return_labels=opts.single_subject)
     ijk = found
     if opts.single_subject:
-        ijk, dropped = keep_subject(*found, grid, opts.subject_gap)
+        ijk, dropped, gone = keep_subject(*found, grid, opts.subject_gap)
         if dropped["components"]:
             scene["other_subjects_dropped"] = dropped
+            # not blob removal's: the severed-part fallback looks at what blob removal took
+            vol[tuple(gone.T)] = False
     t3 = time.perf_counter()
     info = dict(method="hierarchical", voxel_size=grid.voxel_size, max_misses=opts.max_misses, unseen=opts.unseen,
                 min_views=opts.min_views, min_component_fraction=opts.min_component_fraction,

@@ -78,7 +78,7 @@ def clip_volume(vol: np.ndarray, grid: VoxelGrid, volume: np.ndarray | None, flo
     return before - int(np.count_nonzero(keep))
 
 
-def keep_subject(ijk: np.ndarray, labels: np.ndarray, grid: VoxelGrid, gap: float) -> tuple[np.ndarray, dict]:
+def keep_subject(ijk: np.ndarray, labels: np.ndarray, grid: VoxelGrid, gap: float) -> tuple[np.ndarray, dict, np.ndarray]:
     """The voxels of the subject: the largest component and those within ``gap`` metres of it.
 
     Parameters
@@ -97,10 +97,12 @@ def keep_subject(ijk: np.ndarray, labels: np.ndarray, grid: VoxelGrid, gap: floa
         (M, 3) int64, a subsequence of ``ijk``.
     dropped : dict
         ``{"components": count, "voxels": count}`` dropped.
+    gone : ndarray
+        (K, 3) int64 the dropped voxels.
     """
     ids, inv, sizes = np.unique(labels, return_inverse=True, return_counts=True)
     if len(ids) <= 1:
-        return ijk, {"components": 0, "voxels": 0}
+        return ijk, {"components": 0, "voxels": 0}, ijk[:0]
     from scipy.spatial import cKDTree
 
     big = int(np.argmax(sizes))
@@ -113,7 +115,8 @@ def keep_subject(ijk: np.ndarray, labels: np.ndarray, grid: VoxelGrid, gap: floa
         d, _ = tree.query(pts[:: max(1, len(pts) // 2000)], distance_upper_bound=r + 1e-9)
         keep_comp[c] = bool(np.isfinite(d).any())
     keep = keep_comp[inv]
-    return ijk[keep], {"components": int(np.count_nonzero(~keep_comp)), "voxels": int(np.count_nonzero(~keep))}
+    return (ijk[keep], {"components": int(np.count_nonzero(~keep_comp)), "voxels": int(np.count_nonzero(~keep))},
+            ijk[~keep])
 
 
 # =========================================================================== static scenery
@@ -316,7 +319,7 @@ def static_scene(take, frames, options) -> StaticScene:
         return StaticScene(options.voxel_size, np.zeros((0, 3), np.int64), pick)
     scene = find_static(hulls, fraction=options.static_fraction, frames=pick)
     miss = {c.name: [] for c in take.cameras}
-    for f in pick:
+    for f in sample_frames(pick, 3):
         masks = take.masks(f)
         keep = [i for i, m in enumerate(masks) if m is not None]
         cams = [take.cameras[i] for i in keep]

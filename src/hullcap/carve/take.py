@@ -26,8 +26,8 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
 
     Parameters
     ----------
-    take_path : str or Path
-        The take folder (docs/take-format.md).
+    take_path : str, Path or hullcap.take.Take
+        The take folder (docs/take-format.md), or the take.
     out : str or Path
         The output folder (:func:`hullcap.folders.check_output_folder`).
     frames : str, optional
@@ -49,10 +49,10 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
     The volumetric models of the paper's Section 2, one per frame.
     """
     from ..folders import check_output_folder
-    from ..take import open_take, parse_frames
+    from ..take import Take, open_take, parse_frames
 
     opts = CarveOptions.resolve(options, settings, tolerance_px=DEFAULT_TOLERANCE_PX)
-    take = open_take(take_path)
+    take = take_path if isinstance(take_path, Take) else open_take(take_path)
     out = check_output_folder(out, inputs=[take.root])
     check_take_rig(take, opts.max_misses)
     sel = parse_frames(frames, take.frames)
