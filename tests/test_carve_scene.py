@@ -32,12 +32,17 @@ def _box_points(box: np.ndarray, step: float = 0.004) -> np.ndarray:
     return g[on]
 
 
+_OUTLINES: dict = {}
+
+
 def _paint_box(mask: np.ndarray, cam, box: np.ndarray) -> np.ndarray:
     """``mask`` with the box's silhouette in ``cam`` added (the convex hull of its surface points)."""
     import cv2
 
-    uv = cam.project(_box_points(box))
-    hull = cv2.convexHull(np.round(uv).astype(np.int32))
+    key = (box.tobytes(), cam.name)
+    if key not in _OUTLINES:
+        _OUTLINES[key] = cv2.convexHull(np.round(cam.project(_box_points(box))).astype(np.int32))
+    hull = _OUTLINES[key]
     out = mask.astype(np.uint8).copy()
     cv2.fillConvexPoly(out, hull, 1)
     return out.astype(bool)
@@ -51,16 +56,16 @@ def _edited(src, edit):
     return tk
 
 
-def _chair_box(take) -> np.ndarray:
-    """A chair-sized box on the floor 0.6 m beside the middle of the walker's path."""
+def _chair_box(take, half: float = 0.2, height: float = 0.45, offset: float = 0.6) -> np.ndarray:
+    """A box (chair-sized by default) on the floor ``offset`` metres beside the middle of the walker's path."""
     from hullcap.runfolder import load_points
 
     _, pts = load_points(take.root / "groundtruth/joints.npz")
     path = pts[:, 0, :2]
     mid, d = path.mean(0), path[-1] - path[0]
     side = np.array([-d[1], d[0]]) / np.linalg.norm(d)
-    c = mid + 0.6 * side
-    return np.array([[c[0] - 0.2, c[1] - 0.2, 0.0], [c[0] + 0.2, c[1] + 0.2, 0.45]])
+    c = mid + offset * side
+    return np.array([[c[0] - half, c[1] - half, 0.0], [c[0] + half, c[1] + half, height]])
 
 
 def _world(h) -> set:
@@ -108,11 +113,11 @@ def test_a_still_body_loses_nothing(walk, tmp_path):
     tk = open_take(walk)
     first = tk.masks(tk.frames[0])
     still = _edited(walk, lambda i, cam, f, m: first[i])
-    assert static_scene(still, still.frames, OPTS).n_voxels == 0
+    assert static_scene(still, still.frames, OPTS.replace(static_frames=6)).n_voxels == 0
     # nor beside a box: nothing moves apart from it, so neither is taken for scenery
     box = _chair_box(tk)
     both = _edited(walk, lambda i, cam, f, m: _paint_box(first[i], cam, box))
-    assert static_scene(both, both.frames, OPTS).n_voxels == 0
+    assert static_scene(both, both.frames, OPTS.replace(static_frames=6)).n_voxels == 0
 
 
 def test_a_walker_who_stands_still_for_a_while_loses_nothing(walk, tmp_path):
@@ -192,9 +197,46 @@ def test_volume_on_the_command_line(walk, tmp_path, capsys):
         with pytest.raises(SystemExit) as exc:
             main(["carve", str(walk), "--out", str(tmp_path / "h"), "--frames", "0:1", "--volume", bad])
         assert exc.value.code == 2 and msg in capsys.readouterr().err
+    assert main(["carve", str(walk), "--out", str(tmp_path / "far"), "--frames", "0:1", "--volume", "3,3,0,4,4,2"]) == 2
+    assert "the capture volume [3.0, 3.0, 0.0, 4.0, 4.0, 2.0] m (--volume, [carve] volume) holds no part" in \
+        capsys.readouterr().err
+    assert main(["carve", str(walk), "--out", str(tmp_path / "cut"), "--frames", "0:1",
+                 "--volume=-1,-1,0,1,1,1"]) == 0
+    err = capsys.readouterr().err
+    assert "edge of the carving volume at z = 1.00 m: the subject" in err and "z = 0.00" not in err  # not the floor
     cfg = tmp_path / "c.toml"
     cfg.write_text("[carve]\nvolume = [0, 0, 2, 1, 1, 1]\n")
     assert main(["carve", str(walk), "--out", str(tmp_path / "h"), "--config", str(cfg)]) == 2
     assert "z0 = 2 >= z1 = 1" in capsys.readouterr().err
     info = json.loads(json.dumps(check_volume([0, 0, 0, 1, 1, 1])))
     assert info == [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]
+
+
+def test_a_tracked_run_removes_the_box_before_the_template_and_reports_it(walk, tmp_path):
+    from dataclasses import replace
+
+    from hullcap.report import write_report
+    from hullcap.template import Template
+    from hullcap.track.apf import APFConfig
+    from hullcap.track.options import TrackOptions
+    from hullcap.track.run import track_take
+
+    tk = open_take(walk)
+    # a wardrobe larger than the subject: without its removal the one-subject rule would keep it
+    box = _chair_box(tk, half=0.3, height=1.2, offset=0.9)
+    boxed = _edited(walk, lambda i, cam, f, m: _paint_box(m, cam, box))
+    assert carve_frame(boxed, 0, options=OPTS.replace(single_subject=False)).n_voxels > \
+        2 * carve_frame(tk, 0, options=OPTS).n_voxels
+    out = tmp_path / "run"
+    track_take(boxed, out, frames=[0, 7, 14], init_joints="truth", config=APFConfig(n_particles=12, n_layers=2),
+               options=replace(TrackOptions(), backward=False), progress=False)
+    tpl = Template.load(out / "template")
+    inside = np.all((tpl.voxel_centers >= box[0]) & (tpl.voxel_centers <= box[1]), axis=1)
+    assert not inside.any(), f"{inside.sum()} template voxels in the box"
+    lo, hi = carve_frame(tk, 0, options=OPTS).bounds()
+    assert np.all(tpl.voxel_centers.min(0) >= lo - 0.02) and np.all(tpl.voxel_centers.max(0) <= hi + 0.02)
+    assert (out / "scene.npz").is_file()
+    assert json.loads((out / "run.json").read_text())["params"]["static_scene"]
+    text = write_report(out, boxed).read_text()
+    sec = text[text.index('<section id="scene"'):]
+    assert "Static scenery removed from every frame" in sec[:sec.index("</section>")]

@@ -317,7 +317,7 @@ port = Rule("int", lo=1, hi=65535).argtype("port")
 
 #: the help of ``--volume`` (carve, track, run)
 VOLUME_HELP = ("the capture volume, a box in world metres: min corner X0,Y0,Z0 then max corner X1,Y1,Z1 "
-               "(default: where the cameras' cones meet)")
+               "(default: where the cameras' cones meet); write --volume=-1,... when it starts with a minus")
 
 
 def volume(text: str) -> tuple:

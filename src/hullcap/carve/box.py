@@ -152,9 +152,16 @@ def resolve_grid(cameras, cams, mp, bbox, options: CarveOptions) -> VoxelGrid:
     if bbox is None:
         # where all cones meet, up to max_misses (see bounding_box_from_cameras for why not "keep")
         volume = options.volume_box
-        bbox = search_box(cameras, cams, mp, z_range=options.z_range, cell=max(2 * options.voxel_size, 0.04),
-                          max_misses=options.max_misses, carve_unseen=True, min_views=options.min_views,
-                          min_component_fraction=options.min_component_fraction, box=volume, pad=0.0)
+        try:
+            bbox = search_box(cameras, cams, mp, z_range=options.z_range, cell=max(2 * options.voxel_size, 0.04),
+                              max_misses=options.max_misses, carve_unseen=True, min_views=options.min_views,
+                              min_component_fraction=options.min_component_fraction, box=volume, pad=0.0)
+        except HullcapError as exc:
+            if volume is None or "no volume" not in str(exc):
+                raise
+            raise HullcapError(f"the capture volume {list(options.volume)} m (--volume, [carve] volume) holds "
+                               f"no part of the subject: the silhouettes of the {len(cameras)} cameras meet "
+                               "nowhere inside it; check its corners (world metres, z up)") from None
         if volume is not None:  # the search snaps outwards to its cells
             bbox = np.stack([np.maximum(bbox[0], volume[0]), np.minimum(bbox[1], volume[1])])
     return grid_covering(np.asarray(bbox, float), options.voxel_size)

@@ -128,6 +128,9 @@ def _carve(cameras, masks, opts: CarveOptions, *, bbox, frame, remove=None) -> t
 
 # =========================================================================== a take's frame
 
+#: A capture volume whose bottom lies at most this high (metres) stands on the floor: a hull that
+#: reaches it is not named as cut there.
+FLOOR_FACE = 0.05
 #: :func:`carve_frame` checks for a severed part when the strict hull's blob removal drops more
 #: than this fraction of its voxels (about half a hand; measurements: docs/design-notes/carve.md).
 SEVERED_FRACTION = 0.006
@@ -234,7 +237,8 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
         warnings.warn(f"{where}: the hull reaches the edge of the carving volume at {', '.join(faces)}: the "
                       "subject leaves it and is cut there", HullcapWarning, stacklevel=2)
     if not cut and not faces:  # a subject cut by a border or the box loses coverage for that reason
-        check_coverage(take, hull, cams, ms, where)
+        # the removed scenery is in the silhouettes too
+        check_coverage(take, hull if remove is None else remove.joined(hull), cams, ms, where)
     return hull
 
 
@@ -302,7 +306,10 @@ def _faces_reached(hull: Hull, cams, opts: CarveOptions) -> list[str]:
     lo, hi = hull.bounds()
     tol = 1.5 * hull.grid.voxel_size
     # the box search snaps outwards to coarse cells, so a cut hull can end a little beyond the box
-    faces = [f"{'xyz'[a]} = {box[0, a]:.2f} m" for a in range(3) if lo[a] < box[0, a] + tol]
+    # a volume whose bottom is the floor: feet on the floor are not cut by it
+    floor = opts.volume is not None and box[0, 2] <= FLOOR_FACE
+    faces = [f"{'xyz'[a]} = {box[0, a]:.2f} m" for a in range(3) if lo[a] < box[0, a] + tol
+             and not (a == 2 and floor)]
     faces += [f"{'xyz'[a]} = {box[1, a]:.2f} m" for a in range(3) if hi[a] > box[1, a] - tol]
     return faces
 

@@ -34,8 +34,8 @@ import numpy as np
 from ..errors import HullcapError
 from ..volume import VoxelGrid
 
-__all__ = ["StaticScene", "clip_volume", "keep_subject", "find_static", "static_scene", "lattice",
-           "APART_FRACTION", "ATTACHED_MAX", "MOVING_MIN_VOLUME"]
+__all__ = ["APART_FRACTION", "ATTACHED_MAX", "MOVING_MIN_VOLUME", "StaticScene", "clip_volume", "find_static",
+           "keep_subject", "lattice", "sample_frames", "static_scene"]
 
 #: A static component is scenery when apart from the moving subject in at least this fraction of
 #: the sampled frames.
@@ -137,9 +137,8 @@ class StaticScene:
         Every component of the static set: ``voxels``, ``apart`` (frames apart from the moving
         subject), ``removed`` (bool), ``bounds`` ((2, 3) metres).
     unexplained : dict
-        Per camera name, the mean fraction of its silhouette the cleaned hulls of the sampled
-        frames do not cover (another person or object seen by few views, or the removed
-        scenery's pixels).
+        Per camera name, the mean fraction of its silhouette that the cleaned hulls of the
+        sampled frames and the scenery do not cover (another person or object seen by few views).
     """
 
     voxel_size: float
@@ -175,6 +174,17 @@ class StaticScene:
         n = int(np.count_nonzero(vol[idx]))
         vol[idx] = False
         return n
+
+    def joined(self, hull):
+        """``hull`` with the scene's voxels inside its grid added (what the silhouettes show: the
+        coverage checks measure this, not the cleaned hull)."""
+        from .hull import Hull
+
+        ijk = self.world - lattice(hull.grid)
+        ijk = ijk[np.all((ijk >= 0) & (ijk < hull.grid.shape), axis=1)]
+        if not len(ijk):
+            return hull
+        return Hull(hull.grid, np.unique(np.vstack([hull.ijk, ijk]), axis=0), hull.info)
 
     def save_npz(self, path) -> None:
         """Write ``path`` atomically: ``format`` "hullcap-scene", ``voxel_size``, ``world`` (N, 3)
@@ -289,7 +299,7 @@ def sample_frames(frames, n: int) -> list[int]:
     frames = list(frames)
     if len(frames) <= n:
         return frames
-    return sorted({frames[int(round(i))] for i in np.linspace(0, len(frames) - 1, n)})
+    return sorted({frames[int(np.rint(i))] for i in np.linspace(0, len(frames) - 1, n)})
 
 
 def static_scene(take, frames, options) -> StaticScene:
@@ -325,7 +335,7 @@ def static_scene(take, frames, options) -> StaticScene:
         cams = [take.cameras[i] for i in keep]
         hull = carve_frame(take, f, masks=masks, options=options, remove=scene) if scene.n_voxels else \
             hulls[pick.index(f)]
-        for c, v in zip(cams, coverage_estimate(hull, cams, [masks[i] for i in keep])):
+        for c, v in zip(cams, coverage_estimate(scene.joined(hull), cams, [masks[i] for i in keep])):
             miss[c.name].append(1.0 - float(v))
     scene.unexplained = {k: round(float(np.mean(v)), 5) for k, v in miss.items() if v}
     return scene

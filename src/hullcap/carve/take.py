@@ -8,7 +8,7 @@ from .checks import check_take_rig
 from .frame import carve_frame
 from .options import DEFAULT_TOLERANCE_PX, CarveOptions
 
-__all__ = ["carve_take", "SCENE_FILE"]
+__all__ = ["SCENE_FILE", "carve_take"]
 
 #: The static scenery removed from a folder of hulls (:class:`hullcap.carve.scene.StaticScene`).
 SCENE_FILE = "scene.npz"
@@ -21,8 +21,8 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
 
     Frames already written are not recomputed (a re-run resumes); each file is written atomically.
     With ``options.static`` the static scenery of the selected frames
-    (:func:`hullcap.carve.scene.static_scene`) is removed from every frame and saved as
-    ``out/scene.npz`` (when any is found).
+    (:func:`hullcap.carve.scene.static_scene`) is removed from every frame and saved, with the
+    static components kept, as ``out/scene.npz`` (when anything stayed static).
 
     Parameters
     ----------
@@ -69,10 +69,9 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
         from .scene import static_scene
 
         scene = static_scene(take, sel, opts)
-        if scene.n_voxels:
+        if scene.components:
             scene.save_npz(out / SCENE_FILE)
-        else:
-            scene = None
+        scene = scene if scene.n_voxels else None
     for f, p in it:
         carve_frame(take, f, options=opts, remove=scene).save_npz(p)
     return paths

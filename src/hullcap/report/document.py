@@ -18,6 +18,7 @@ from .rundata import (
 from .sections.files import files_section
 from .sections.joint_error import joint_error_section
 from .sections.overlays import overlays_section
+from .sections.scene import scene_section
 from .sections.silhouettes import silhouettes_section
 from .sections.summary import summary_section
 from .sections.surfaces import surfaces_section
@@ -89,6 +90,7 @@ def write_report(run_dir, take=None, out=None, *, overlay_frames: int = 3, misma
     body["overlays"] = overlays_section(run, tk, est, picks, frames, tile_height, cache)
     body["surfaces"] = surfaces_section(run, tk, est, picks, picture_height)
     body["template"] = template_section(run, picture_height)
+    body["scene"] = scene_section(run, tk, tile_height)
     body["files"] = files_section(root, out_path)
 
     doc = html_document(f"hullcap report: {root.resolve().name}", __version__, body)

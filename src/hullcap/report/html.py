@@ -35,7 +35,7 @@ summary { cursor: pointer; color: #345; font-weight: 600; }
 SECTIONS = [("summary", "Summary"), ("tracking", "Tracking: per-segment distance"),
              ("silhouettes", "Silhouette mismatch"), ("joint-error", "Joint error (ground truth)"),
              ("overlays", "Overlays"), ("surfaces", "Surfaces"), ("template", "Template, hull, segmentation"),
-             ("files", "Files")]
+             ("scene", "Scene: what the carving removed"), ("files", "Files")]
 
 
 def data_uri(png: bytes) -> str:

@@ -217,19 +217,19 @@ def _carve_options(carve_options: dict | None, voxel_size: float, tol: float) ->
 
 
 def _static_scene(tk, out: Path, sel: list[int], carve_opts: dict, voxel_size: float, tol: float, max_misses: int):
-    """The take's static scenery (:func:`hullcap.carve.scene.static_scene`) saved as the run's
-    ``scene.npz``, or None (``static`` off, or none found: a previous file is then removed)."""
+    """The take's static scenery (:func:`hullcap.carve.scene.static_scene`), saved as the run's
+    ``scene.npz`` when anything stayed static (removed or kept, for the report), or None
+    (``static`` off, or nothing removed); a previous run's file is removed first."""
     from ..carve import CarveOptions, static_scene
     from ..runfolder import RunFolder
 
     opts = CarveOptions(voxel_size=voxel_size, tolerance_px=tol, max_misses=max_misses, **carve_opts)
     path = RunFolder(out).scene_path
+    path.unlink(missing_ok=True)
     scene = static_scene(tk, sel, opts) if opts.static else None
-    if scene is None or not scene.n_voxels:
-        path.unlink(missing_ok=True)
-        return None
-    scene.save_npz(path)
-    return scene
+    if scene is not None and scene.components:
+        scene.save_npz(path)
+    return scene if scene is not None and scene.n_voxels else None
 
 
 def _decide_max_misses(tk, sel: list[int], voxel_size: float, tol: float, max_misses):
