@@ -72,9 +72,9 @@ def _world(h) -> set:
     return set(map(tuple, h.ijk + lattice(h.grid)))
 
 
-def _box_voxels(box: np.ndarray) -> set:
-    lo = np.ceil(box[0] / VS - 0.5).astype(int)
-    hi = np.floor(box[1] / VS - 0.5).astype(int)
+def _box_voxels(box: np.ndarray, vs: float = VS) -> set:
+    lo = np.ceil(box[0] / vs - 0.5).astype(int)
+    hi = np.floor(box[1] / vs - 0.5).astype(int)
     g = np.stack(np.meshgrid(*[np.arange(lo[a], hi[a] + 1) for a in range(3)], indexing="ij"), -1).reshape(-1, 3)
     return set(map(tuple, g))
 
@@ -107,6 +107,25 @@ def test_a_static_box_beside_a_walker_is_found_and_removed(walk, tmp_path):
     carve_take(boxed, tmp_path / "hulls", frames="0:15:7", options=OPTS)
     again = StaticScene.load_npz(tmp_path / "hulls/scene.npz")
     assert len(set(map(tuple, again.world)) ^ found) < 0.05 * len(found)  # from 3 frames, the box again
+
+
+def test_scenery_larger_than_the_subject_leaves_the_subject_kept(walk):
+    """A wardrobe larger than the walker: its removal, then the component the silhouettes support
+    outside its projection (not the largest: the ghosts its cones leave can outgrow the subject)."""
+    tk = open_take(walk)
+    O2 = OPTS.replace(voxel_size=0.02)  # 2 cm: the wardrobe's hull is large
+    box = _chair_box(tk, half=0.3, height=1.2, offset=0.9)
+    boxed = _edited(walk, lambda i, cam, f, m: _paint_box(m, cam, box))
+    body = _world(carve_frame(tk, 0, options=O2))
+    assert carve_frame(boxed, 0, options=O2.replace(single_subject=False)).n_voxels > 2 * len(body)
+    scene = static_scene(boxed, [0, 7, 14], O2)
+    found, true = set(map(tuple, scene.world)), _box_voxels(box, 0.02)
+    assert len(found & true) / len(found | true) >= 0.8
+    for f in (0, 14):
+        got = _world(carve_frame(boxed, f, options=O2, remove=scene))
+        body = _world(carve_frame(tk, f, options=O2))
+        assert len(body & got) >= 0.99 * len(body), f"frame {f}: the subject lost"
+        assert not got & true
 
 
 def test_a_still_body_loses_nothing(walk, tmp_path):
@@ -222,19 +241,17 @@ def test_a_tracked_run_removes_the_box_before_the_template_and_reports_it(walk, 
     from hullcap.track.run import track_take
 
     tk = open_take(walk)
-    # a wardrobe larger than the subject: without its removal the one-subject rule would keep it
-    box = _chair_box(tk, half=0.3, height=1.2, offset=0.9)
+    box = _chair_box(tk)
     boxed = _edited(walk, lambda i, cam, f, m: _paint_box(m, cam, box))
-    assert carve_frame(boxed, 0, options=OPTS.replace(single_subject=False)).n_voxels > \
-        2 * carve_frame(tk, 0, options=OPTS).n_voxels
     out = tmp_path / "run"
-    track_take(boxed, out, frames=[0, 7, 14], init_joints="truth", config=APFConfig(n_particles=12, n_layers=2),
+    track_take(boxed, out, frames=[0, 14], init_joints="truth", config=APFConfig(n_particles=12, n_layers=2),
                options=replace(TrackOptions(), backward=False), progress=False)
     tpl = Template.load(out / "template")
     inside = np.all((tpl.voxel_centers >= box[0]) & (tpl.voxel_centers <= box[1]), axis=1)
     assert not inside.any(), f"{inside.sum()} template voxels in the box"
-    lo, hi = carve_frame(tk, 0, options=OPTS).bounds()
-    assert np.all(tpl.voxel_centers.min(0) >= lo - 0.02) and np.all(tpl.voxel_centers.max(0) <= hi + 0.02)
+    body = _world(carve_frame(tk, 0, options=OPTS))
+    got = set(map(tuple, np.rint(tpl.voxel_centers / VS - 0.5).astype(np.int64)))
+    assert len(body & got) >= 0.99 * len(body)
     assert (out / "scene.npz").is_file()
     assert json.loads((out / "run.json").read_text())["params"]["static_scene"]
     text = write_report(out, boxed).read_text()

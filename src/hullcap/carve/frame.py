@@ -107,7 +107,8 @@ def _carve(cameras, masks, opts: CarveOptions, *, bbox, frame, remove=None) -> t
                                     min_component_voxels=opts.min_component_voxels, return_labels=opts.single_subject)
     ijk = found
     if opts.single_subject:
-        ijk, dropped, gone = keep_subject(*found, grid, opts.subject_gap)
+        support = remove.support(grid, cameras, masks) if remove is not None and remove.n_voxels else None
+        ijk, dropped, gone = keep_subject(*found, grid, opts.subject_gap, support)
         if dropped["components"]:
             scene["other_subjects_dropped"] = dropped
             # not blob removal's: the severed-part fallback looks at what blob removal took

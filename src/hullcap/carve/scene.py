@@ -78,8 +78,10 @@ def clip_volume(vol: np.ndarray, grid: VoxelGrid, volume: np.ndarray | None, flo
     return before - int(np.count_nonzero(keep))
 
 
-def keep_subject(ijk: np.ndarray, labels: np.ndarray, grid: VoxelGrid, gap: float) -> tuple[np.ndarray, dict, np.ndarray]:
-    """The voxels of the subject: the largest component and those within ``gap`` metres of it.
+def keep_subject(ijk: np.ndarray, labels: np.ndarray, grid: VoxelGrid, gap: float,
+                 support=None) -> tuple[np.ndarray, dict, np.ndarray]:
+    """The voxels of the subject: the largest component (or the best supported, below) and those
+    within ``gap`` metres of it.
 
     Parameters
     ----------
@@ -90,6 +92,10 @@ def keep_subject(ijk: np.ndarray, labels: np.ndarray, grid: VoxelGrid, gap: floa
     grid : VoxelGrid
     gap : float
         Metres between voxel centres.
+    support : callable, optional
+        ``support(ijk of a component) -> float``: the subject is the component of most support
+        (:meth:`StaticScene.support`, after scenery removal: the ghosts a large piece of scenery
+        leaves where its cones cross the subject's can outgrow the subject), else the largest.
 
     Returns
     -------
@@ -106,6 +112,11 @@ def keep_subject(ijk: np.ndarray, labels: np.ndarray, grid: VoxelGrid, gap: floa
     from scipy.spatial import cKDTree
 
     big = int(np.argmax(sizes))
+    if support is not None:
+        # the candidates: components of at least a quarter of the largest
+        cand = np.flatnonzero(sizes >= 0.25 * sizes.max())
+        if len(cand) > 1:
+            big = int(cand[np.argmax([support(ijk[inv == c]) for c in cand])])
     tree = cKDTree(ijk[inv == big].astype(np.float64))
     keep_comp = np.zeros(len(ids), bool)
     keep_comp[big] = True
@@ -149,6 +160,7 @@ class StaticScene:
 
     def __post_init__(self) -> None:
         self.world = np.asarray(self.world, np.int64).reshape(-1, 3)
+        self._projections: dict = {}
 
     @property
     def n_voxels(self) -> int:
@@ -185,6 +197,33 @@ class StaticScene:
         if not len(ijk):
             return hull
         return Hull(hull.grid, np.unique(np.vstack([hull.ijk, ijk]), axis=0), hull.info)
+
+    def support(self, grid: VoxelGrid, cameras, masks):
+        """``support(ijk) -> float``: the silhouette pixels, summed over the cameras, that the voxels
+        ``ijk`` of ``grid`` cover outside the scenery's projection (the evidence for a subject
+        that the scenery cannot give; a ghost of the scenery's cones has little)."""
+        from .hull import Hull
+        from .render import render_hull_masks
+
+        key = tuple(c.name for c in cameras)
+        proj = self._projections.get(key)
+        if proj is None:
+            lo = self.world.min(0)
+            own = VoxelGrid(lo * self.voxel_size, self.voxel_size, self.world.max(0) - lo + 1)
+            proj = self._projections[key] = render_hull_masks(Hull(own, self.world - lo), cameras)
+        free = [np.asarray(m, bool) & ~p for m, p in zip(masks, proj)]
+
+        def count(ijk: np.ndarray) -> float:
+            pts = grid.centers(ijk[:: max(1, len(ijk) // 20000)])
+            n = 0
+            for cam, fr in zip(cameras, free):
+                uv = np.round(cam.project(pts)).astype(np.int64)
+                ok = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+                px = np.unique(uv[ok, 1] * cam.width + uv[ok, 0])
+                n += int(np.count_nonzero(fr.ravel()[px]))
+            return float(n)
+
+        return count
 
     def save_npz(self, path) -> None:
         """Write ``path`` atomically: ``format`` "hullcap-scene", ``voxel_size``, ``world`` (N, 3)
