@@ -35,7 +35,8 @@ from ..errors import HullcapError
 from ..volume import VoxelGrid
 
 __all__ = ["APART_FRACTION", "ATTACHED_MAX", "MOVING_MIN_VOLUME", "StaticScene", "clip_volume", "find_static",
-           "keep_subject", "lattice", "sample_frames", "static_scene"]
+           "checked_carve_options", "keep_subject", "lattice", "run_scene", "sample_frames", "scene_params",
+           "static_scene"]
 
 #: A static component is scenery when apart from the moving subject in at least this fraction of
 #: the sampled frames.
@@ -378,3 +379,53 @@ def static_scene(take, frames, options) -> StaticScene:
             miss[c.name].append(1.0 - float(v))
     scene.unexplained = {k: round(float(np.mean(v)), 5) for k, v in miss.items() if v}
     return scene
+
+
+# =========================================================================== a run's scene
+
+def checked_carve_options(carve_options: dict | None, voxel_size: float, tolerance_px: float,
+                          who: str = "track") -> dict:
+    """A run's ``carve_options`` (CarveOptions fields beside its own voxels, tolerance and misses,
+    which it refuses) checked, less the defaults (so that a default run records nothing new)."""
+    from .options import CarveOptions
+
+    given = dict(carve_options or {})
+    own = sorted(set(given) & {"voxel_size", "tolerance_px", "max_misses"})
+    if own:
+        raise HullcapError(f"{who}: carve_options {own} are the run's own arguments")
+    try:
+        CarveOptions(voxel_size=voxel_size, tolerance_px=tolerance_px, **given)
+    except TypeError as exc:
+        raise HullcapError(f"{who}: carve_options: {exc}") from None
+    default = CarveOptions()
+    return {k: v for k, v in given.items() if v != getattr(default, k)}
+
+
+def run_scene(take, out, frames, carve_options: dict, voxel_size: float, tolerance_px: float,
+              max_misses: int) -> StaticScene | None:
+    """A run's static scenery (:func:`static_scene` over its ``frames``, carved as the run carves),
+    saved as the run folder ``out``'s ``scene.npz`` (a previous one removed first) when anything
+    stayed static, removed or kept (the report shows both); None when ``static`` is off or
+    nothing is removed."""
+    from ..runfolder import RunFolder
+    from .options import CarveOptions
+
+    opts = CarveOptions(voxel_size=voxel_size, tolerance_px=tolerance_px, max_misses=max_misses, **carve_options)
+    path = RunFolder(out).scene_path
+    path.unlink(missing_ok=True)
+    scene = static_scene(take, frames, opts) if opts.static else None
+    if scene is not None and scene.components:
+        scene.save_npz(path)
+    return scene if scene is not None and scene.n_voxels else None
+
+
+def scene_params(carve_options: dict, scene: StaticScene | None) -> dict:
+    """What a run's parameters (its checkpoint's fingerprint) record of its scene: the non-default
+    ``carve_options`` and a digest of the removed voxels; nothing for a default run that removed
+    nothing (its record stays as before)."""
+    import hashlib
+
+    out: dict = {"carve": dict(carve_options)} if carve_options else {}
+    if scene is not None:
+        out["static_scene"] = hashlib.sha256(np.ascontiguousarray(scene.world).tobytes()).hexdigest()[:16]
+    return out

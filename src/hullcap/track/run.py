@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..carve.scene import checked_carve_options, run_scene, scene_params
 from ..errors import HullcapError, RunMismatchError
 from ..rules import SEED, TOLERANCE_PX, VOXEL_SIZE
 from .apf import APFConfig
@@ -122,12 +123,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         a tracked one (:func:`hullcap.pipeline.surface_refiner`).
     progress : bool
         A progress bar.
-    carve_options : dict, optional
-        More :class:`hullcap.carve.CarveOptions` fields for every carve of the run (the capture
-        volume, floor, one subject, static scenery: :func:`hullcap.config.scene_options`). With
-        ``static`` (the default) the take's static scenery
-        (:func:`hullcap.carve.scene.static_scene`) is removed from the template's and every
-        frame's hull and saved as ``scene.npz``.
+    carve_options : dict, optional — more CarveOptions fields, static scenery included (:func:`hullcap.carve.scene.run_scene`)
 
     Returns
     -------
@@ -150,7 +146,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     # the settings are checked before the run folder is touched
     cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
     cfg.validate()
-    carve_opts = _carve_options(carve_options, voxel_size, tol)
+    carve = checked_carve_options(carve_options, voxel_size, tol, "track")
     opts = TrackOptions() if options is None else options
     opts.validate()
     if bool(opts.feedback) != (refine is not None):
@@ -164,72 +160,33 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     with FolderLock(out, "track"):
         return _track_locked(tk, out, frames=frames, method=method, init_joints=init_joints, cfg=cfg, seed=seed,
                              voxel_size=voxel_size, opts=opts, template=template, hulls=hulls, tol=tol,
-                             max_misses=max_misses, refine=refine, progress=progress, t_start=t_start,
-                             carve_opts=carve_opts)
+                             max_misses=max_misses, refine=refine, progress=progress, t_start=t_start, carve=carve)
 
 
 def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig, seed, voxel_size,
                   opts: TrackOptions, template, hulls, tol: float, max_misses, refine, progress: bool,
-                  t_start: float, carve_opts: dict) -> TrackResult:
+                  t_start: float, carve: dict) -> TrackResult:
     """:func:`track_take` once its take is open, its folder checked and locked: the run's
     settings and template, then the forward and backward passes."""
     out.mkdir(parents=True, exist_ok=True)
     sel = _select_frames(tk, frames)
     max_misses, holes = _decide_max_misses(tk, sel, voxel_size, tol, max_misses)
     given, joints_arg, joints_desc = _given_template(template, sel, voxel_size, init_joints)
-    scene = _static_scene(tk, out, sel, carve_opts, voxel_size, tol, int(max_misses))
+    carve = (carve, run_scene(tk, out, sel, carve, voxel_size, tol, int(max_misses)))  # (options, StaticScene)
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
               "tolerance_px": tol, "max_misses": int(max_misses), "apf": _config_dict(cfg),
-              "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}}
-    if carve_opts:  # the defaults leave the record (and resuming older runs) as it was
-        params["carve"] = carve_opts
-    if scene is not None:
-        params["static_scene"] = hashlib.sha256(np.ascontiguousarray(scene.world).tobytes()).hexdigest()[:16]
+              "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}, **scene_params(*carve)}
     fingerprint = _fingerprint(params)
     t0 = time.perf_counter()
     tpl, ckpt = _template_and_checkpoint(tk, out, sel, given, joints_arg, fingerprint, params, seed=seed,
-                                         voxel_size=voxel_size, max_misses=max_misses, tol=tol,
-                                         carve=(carve_opts, scene))
+                                         voxel_size=voxel_size, max_misses=max_misses, tol=tol, carve=carve)
     t_template = time.perf_counter() - t0
     run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed), tpl, params, fingerprint, ckpt,
                    seed=seed, voxel_size=voxel_size, hulls=hulls, tol=tol, max_misses=int(max_misses),
-                   holes=holes, t_template=t_template, refine=refine, carve=(carve_opts, scene))
+                   holes=holes, t_template=t_template, refine=refine, carve=carve)
     bw = run.track(progress)
     return run.finish(bw, t_start)
-
-
-def _carve_options(carve_options: dict | None, voxel_size: float, tol: float) -> dict:
-    """``carve_options`` checked (as CarveOptions fields over the run's voxels and tolerance) and
-    less the defaults; the run's own keys (voxels, tolerance, misses) are refused."""
-    from ..carve import CarveOptions
-
-    given = dict(carve_options or {})
-    own = sorted(set(given) & {"voxel_size", "tolerance_px", "max_misses"})
-    if own:
-        raise HullcapError(f"track: carve_options {own} are the run's own arguments")
-    try:
-        CarveOptions(voxel_size=voxel_size, tolerance_px=tol, **given)
-    except TypeError as exc:
-        raise HullcapError(f"track: carve_options: {exc}") from None
-    default = CarveOptions()
-    return {k: v for k, v in given.items() if v != getattr(default, k)}
-
-
-def _static_scene(tk, out: Path, sel: list[int], carve_opts: dict, voxel_size: float, tol: float, max_misses: int):
-    """The take's static scenery (:func:`hullcap.carve.scene.static_scene`), saved as the run's
-    ``scene.npz`` when anything stayed static (removed or kept, for the report), or None
-    (``static`` off, or nothing removed); a previous run's file is removed first."""
-    from ..carve import CarveOptions, static_scene
-    from ..runfolder import RunFolder
-
-    opts = CarveOptions(voxel_size=voxel_size, tolerance_px=tol, max_misses=max_misses, **carve_opts)
-    path = RunFolder(out).scene_path
-    path.unlink(missing_ok=True)
-    scene = static_scene(tk, sel, opts) if opts.static else None
-    if scene is not None and scene.components:
-        scene.save_npz(path)
-    return scene if scene is not None and scene.n_voxels else None
 
 
 def _decide_max_misses(tk, sel: list[int], voxel_size: float, tol: float, max_misses):
@@ -304,12 +261,11 @@ class _TakeRun:
     checkpoint), the run record, the checkpoint and outputs, the forward and backward passes."""
 
     def __init__(self, tk, out: Path, sel: list[int], tracker: Tracker, tpl, params: dict, fingerprint: str, ckpt,
-                 *, seed, voxel_size: float, hulls, tol: float, max_misses: int, holes, t_template: float, refine,
-                 carve=({}, None)):
+                 *, seed, voxel_size: float, hulls, tol: float, max_misses: int, holes, t_template: float, refine, carve):
         self.tk, self.out, self.sel, self.tracker, self.tpl, self.params = tk, out, sel, tracker, tpl, params
         self.fingerprint, self.ckpt, self.holes, self.t_template, self.refine = fingerprint, ckpt, holes, t_template, refine
         self.seed, self.voxel_size, self.hulls, self.tol, self.max_misses = seed, voxel_size, hulls, tol, max_misses
-        self.carve_opts, self.scene = carve
+        self.carve = carve  # (CarveOptions fields, StaticScene or None)
         self.opts, self.sk = tracker.options, tracker.sk
         S, nd = tracker.n_segments, self.sk.n_dofs
         F = self.F = len(sel)
@@ -325,8 +281,7 @@ class _TakeRun:
 
     def hull(self, k: int, masks=None):
         """The hull of the k-th selected frame (:func:`frame_hull`; ``masks``: already read)."""
-        return frame_hull(self.tk, self.sel[k], self.voxel_size, self.hulls, self.tol, masks, self.max_misses,
-                          carve_options=self.carve_opts, remove=self.scene)
+        return frame_hull(self.tk, self.sel[k], self.voxel_size, self.hulls, self.tol, masks, self.max_misses, *self.carve)
 
     def run_record(self, n_done: int, sec=None, D=None) -> dict:
         """run.json after ``n_done`` frames (``sec``, ``D``: the frames' seconds and distances,
@@ -621,10 +576,7 @@ def frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, ma
     max_misses : int
         1: one miss allowed (holed masks, :func:`hullcap.carve.masks_with_holes`), and a
         pre-carved strict hull is carved again.
-    carve_options : dict, optional
-        More CarveOptions fields (:func:`track_take`'s).
-    remove : hullcap.carve.scene.StaticScene, optional
-        Static scenery removed from the hull; a pre-carved hull is then carved again.
+    carve_options, remove : :func:`track_take`'s, and its StaticScene (a pre-carved hull is then carved again)
 
     Returns
     -------
