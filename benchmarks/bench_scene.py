@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hullcap.carve import CarveOptions, carve_frame, static_scene
+from hullcap.carve import SCENE_DEFAULTS, CarveOptions, carve_frame, static_scene
 from hullcap.take import open_take
 
 #: an adult's volume, m³ (65 kg at about 1 kg/l)
@@ -57,7 +57,7 @@ def main() -> None:
     warnings.simplefilter("ignore")
     tk = open_take(args.take)
     vs = args.voxel_size
-    opts = CarveOptions(voxel_size=vs, tolerance_px=1.0)
+    opts = CarveOptions(voxel_size=vs, tolerance_px=1.0, **SCENE_DEFAULTS)
     f = tk.frames[0]
     raw = carve_frame(tk, f, options=opts.replace(floor=False, single_subject=False))
     floored = carve_frame(tk, f, options=opts)

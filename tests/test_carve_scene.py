@@ -6,14 +6,14 @@ import json
 import numpy as np
 import pytest
 
-from hullcap.carve import CarveOptions, carve_frame, check_volume, static_scene
+from hullcap.carve import SCENE_DEFAULTS, CarveOptions, carve_frame, check_volume, static_scene
 from hullcap.carve.scene import lattice
 from hullcap.errors import HullcapError, HullcapWarning
 from hullcap.synth import synthesize
 from hullcap.take import open_take
 
 VS = 0.01
-OPTS = CarveOptions(voxel_size=VS, tolerance_px=1.0)
+OPTS = CarveOptions(voxel_size=VS, tolerance_px=1.0, **SCENE_DEFAULTS)  # as the take-level callers carve
 
 
 @pytest.fixture(scope="module")

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .carve import DEFAULT_TOLERANCE_PX, CarveOptions
+from .carve import DEFAULT_TOLERANCE_PX, SCENE_DEFAULTS, CarveOptions
 from .errors import HullcapError, HullcapWarning
 from .rules import JOINTS, SEED, TOLERANCE_PX, VOXEL_SIZE, Invalid, Rule, between, choice, key_name, numbers_list, show
 from .surface.stage import SurfaceOptions
@@ -154,7 +154,7 @@ def default_config() -> dict:
 
     cfg = {"run": {"method": "apf-lm", "seed": 0, "voxel_size": 0.01, "tolerance_px": DEFAULT_TOLERANCE_PX, "init_joints": "auto",
                    "surface": True, "report": True, "exports": True}}
-    carve = asdict(CarveOptions(tolerance_px=DEFAULT_TOLERANCE_PX))
+    carve = asdict(CarveOptions(tolerance_px=DEFAULT_TOLERANCE_PX, **SCENE_DEFAULTS))
     cfg["carve"] = {k: list(v) if isinstance(v, tuple) else v for k, v in carve.items() if v is not None}
     params = inspect.signature(build_template).parameters
     cfg["template"] = {k: params[k].default for k in TEMPLATE_KEYS}

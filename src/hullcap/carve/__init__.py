@@ -40,7 +40,8 @@ Where things are:
 Around the rule (:mod:`~hullcap.carve.scene`): voxels outside the capture volume
 (``CarveOptions.volume``) or below the floor (z = 0 less ``floor_margin``) are dropped before
 blob removal, and so is static scenery found across the take; after it, only the subject (the
-largest component and those near it) is kept.
+largest component and those near it) is kept. :func:`carve` leaves them off (the bare rule);
+the take-level callers turn them on (``SCENE_DEFAULTS``).
 """
 
 from .box import bounding_box_from_cameras, capture_box_from_cameras
@@ -54,7 +55,7 @@ from .frame import (
     masks_with_holes,
 )
 from .hull import Hull
-from .options import DEFAULT_TOLERANCE_PX, CarveOptions, check_volume
+from .options import DEFAULT_TOLERANCE_PX, SCENE_DEFAULTS, CarveOptions, check_volume
 from .reference import carve_reference
 from .render import coverage_estimate, render_hull_masks, silhouette_coverage
 from .scene import StaticScene, find_static, static_scene
@@ -67,6 +68,7 @@ __all__ = [
     "find_static",
     "static_scene",
     "DEFAULT_TOLERANCE_PX",
+    "SCENE_DEFAULTS",
     "Hull",
     "carve",
     "carve_frame",

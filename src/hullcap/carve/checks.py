@@ -164,7 +164,8 @@ COVERAGE_MIN = 0.5
 COVERAGE_EVERY = 10
 #: A camera whose silhouette the kept hull leaves more than this fraction of unexplained sees
 #: something the others do not: another person or an object seen by few views, left out of the
-#: hull (a note, once per take; under :data:`COVERAGE_MIN` the warning of a bad calibration too).
+#: hull (a note, once per take; when a camera is under :data:`COVERAGE_MIN`, the warning of a
+#: bad calibration instead).
 UNEXPLAINED_NOTE = 0.1
 
 
@@ -201,8 +202,9 @@ def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
     if n % COVERAGE_EVERY:
         return
     cov = coverage_estimate(hull, cams, masks)
-    low = [(c.name, float(v)) for c, v in zip(cams, cov) if v < COVERAGE_MIN]
-    _note_unexplained(take, hull, cams, cov, where)
+    other = _apart_cameras(hull, cams, masks, cov)
+    low = [(c.name, float(v)) for c, v in zip(cams, cov) if v < COVERAGE_MIN and c.name not in other]
+    _note_unexplained(take, hull, cams, cov, where, other)
     if not low:
         return
     if len(low) == len(cams):
@@ -221,15 +223,41 @@ def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
                       stacklevel=3)
 
 
-def _note_unexplained(take, hull: Hull, cams, cov: np.ndarray, where: str) -> None:
+def _apart_cameras(hull: Hull, cams, masks, cov: np.ndarray) -> set:
+    """The cameras whose silhouette the hull leaves more than :data:`UNEXPLAINED_NOTE` unexplained,
+    mostly (half of it or more) in 8-connected blobs that the hull's projection does not touch:
+    something beside the subject (another person, an object), not a miscalibrated subject."""
+    import cv2
+
+    out = set()
+    pts = hull.centers[:: max(1, hull.n_voxels // 20000)]
+    for cam, m, v in zip(cams, masks, cov):
+        if not v < 1.0 - UNEXPLAINED_NOTE:
+            continue
+        n, lab = cv2.connectedComponents(np.asarray(m, np.uint8), connectivity=8)
+        uv = np.round(cam.project(pts)).astype(np.int64)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        touched = np.zeros(n, bool)
+        touched[lab[uv[ok, 1], uv[ok, 0]]] = True
+        touched[0] = True
+        area = np.bincount(lab.ravel(), minlength=n)
+        apart = area[~touched].sum() / max(int(area[1:].sum()), 1)
+        if apart >= 0.5 * (1.0 - v):
+            out.add(cam.name)
+    return out
+
+
+def _note_unexplained(take, hull: Hull, cams, cov: np.ndarray, where: str, other: set) -> None:
     """The note of :func:`check_coverage` on the cameras whose silhouette the hull leaves more than
-    :data:`UNEXPLAINED_NOTE` unexplained: a second person or an object that few views see (the
-    other views' silhouettes carve it away)."""
-    odd = [(c.name, 1.0 - float(v)) for c, v in zip(cams, cov) if v < 1.0 - UNEXPLAINED_NOTE]
-    if not odd:
+    :data:`UNEXPLAINED_NOTE` unexplained, mostly apart from the subject (``other``,
+    :func:`_apart_cameras`): a second person or an object that few views see (the
+    other views' silhouettes carve it away); every camera's share in ``hull.info["unexplained"]``."""
+    if not (cov < 1.0 - UNEXPLAINED_NOTE).any():
         return
     hull.info["unexplained"] = {c.name: round(1.0 - float(v), 4) for c, v in zip(cams, cov)}
-    if take.__dict__.get("_unexplained_noted"):
+    # a loss that is not apart from the subject is the calibration's (check_coverage's warning)
+    odd = [(c.name, 1.0 - float(v)) for c, v in zip(cams, cov) if c.name in other]
+    if not odd or take.__dict__.get("_unexplained_noted"):
         return
     take.__dict__["_unexplained_noted"] = True
     which = ", ".join(f"{nm!r} ({100 * u:.0f} %)" for nm, u in odd)

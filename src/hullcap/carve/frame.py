@@ -28,7 +28,7 @@ from .components import remove_small_components
 from .hierarchy import CamPack, auto_levels, carve_volume
 from .hull import Hull
 from .masks import MaskPack, check_masks
-from .options import DEFAULT_TOLERANCE_PX, CarveOptions
+from .options import DEFAULT_TOLERANCE_PX, SCENE_DEFAULTS, CarveOptions
 from .render import render_hull_masks, uncovered_by
 from .scene import clip_volume, keep_subject
 
@@ -174,7 +174,8 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
     severed_fallback : bool
         See above.
     options : CarveOptions, optional
-        Default: ``CarveOptions(tolerance_px=DEFAULT_TOLERANCE_PX)``, the pipeline's tolerance.
+        Default: ``CarveOptions(tolerance_px=DEFAULT_TOLERANCE_PX, **SCENE_DEFAULTS)``, the
+        pipeline's tolerance and scene.
     bbox : ndarray or VoxelGrid, optional
         As for :func:`carve`.
     remove : hullcap.carve.scene.StaticScene, optional
@@ -211,7 +212,7 @@ def carve_frame(take, frame: int, *, masks: list | None = None, severed_fallback
     """
     where = f"{take.root}: frame {frame}"
     try:
-        opts = CarveOptions.resolve(options, settings, tolerance_px=DEFAULT_TOLERANCE_PX)
+        opts = CarveOptions.resolve(options, settings, tolerance_px=DEFAULT_TOLERANCE_PX, **SCENE_DEFAULTS)
     except HullcapError as exc:
         raise _frame_error(where, frame, exc) from None
     check_take_rig(take, opts.max_misses)
@@ -363,7 +364,7 @@ def masks_with_holes(take, frames=None, *, options: CarveOptions | None = None, 
     """
     import cv2
 
-    opts = CarveOptions.resolve(options, settings, tolerance_px=DEFAULT_TOLERANCE_PX)
+    opts = CarveOptions.resolve(options, settings, tolerance_px=DEFAULT_TOLERANCE_PX, **SCENE_DEFAULTS)
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
     sel = list(take.frames if frames is None else frames)
     pick = sorted({sel[int(round(k))] for k in np.linspace(0, len(sel) - 1, max(1, min(n_check, len(sel))))})

@@ -10,10 +10,14 @@ import numpy as np
 
 from ..errors import HullcapError
 
-__all__ = ["CarveOptions", "DEFAULT_TOLERANCE_PX", "check_volume"]
+__all__ = ["CarveOptions", "DEFAULT_TOLERANCE_PX", "SCENE_DEFAULTS", "check_volume"]
 
 #: The pipeline's silhouette tolerance (see :func:`hullcap.carve.masks.dilate_masks`): one pixel.
 DEFAULT_TOLERANCE_PX = 1.0
+#: The take-level callers' scene around the subject (:mod:`hullcap.carve.scene`): the floor, one
+#: subject and static scenery removal, which :func:`hullcap.carve.carve` (the bare rule, the
+#: dense reference's) leaves off.
+SCENE_DEFAULTS = {"floor": True, "single_subject": True, "static": True}
 
 
 def check_volume(volume) -> tuple:
@@ -72,7 +76,8 @@ class CarveOptions:
         cameras' cones meet, :func:`hullcap.carve.box.capture_box_from_cameras`).
     floor : bool
         Drop voxels whose centre lies more than ``floor_margin`` below the calibration's z = 0
-        (the cones below a foot on the floor meet there too).
+        (the cones below a foot on the floor meet there too). This and ``single_subject`` and
+        ``static`` are off here and on for the take-level callers (:data:`SCENE_DEFAULTS`).
     floor_margin : float
         Metres below z = 0 still kept (>= 0; calibration error and the voxel staircase).
     single_subject : bool
@@ -112,11 +117,11 @@ class CarveOptions:
     z_range: tuple = (-0.5, 3.0)
     tolerance_px: float = 0.0
     volume: tuple | None = None
-    floor: bool = True
+    floor: bool = False
     floor_margin: float = 0.02
-    single_subject: bool = True
+    single_subject: bool = False
     subject_gap: float = 0.1
-    static: bool = True
+    static: bool = False
     static_fraction: float = 0.9
     static_frames: int = 12
 

@@ -386,10 +386,10 @@ def static_scene(take, frames, options) -> StaticScene:
 def checked_carve_options(carve_options: dict | None, voxel_size: float, tolerance_px: float,
                           who: str = "track") -> dict:
     """A run's ``carve_options`` (CarveOptions fields beside its own voxels, tolerance and misses,
-    which it refuses) checked, less the defaults (so that a default run records nothing new)."""
-    from .options import CarveOptions
+    which it refuses) over :data:`~hullcap.carve.options.SCENE_DEFAULTS`, checked."""
+    from .options import SCENE_DEFAULTS, CarveOptions
 
-    given = dict(carve_options or {})
+    given = {**SCENE_DEFAULTS, **dict(carve_options or {})}
     own = sorted(set(given) & {"voxel_size", "tolerance_px", "max_misses"})
     if own:
         raise HullcapError(f"{who}: carve_options {own} are the run's own arguments")
@@ -397,8 +397,7 @@ def checked_carve_options(carve_options: dict | None, voxel_size: float, toleran
         CarveOptions(voxel_size=voxel_size, tolerance_px=tolerance_px, **given)
     except TypeError as exc:
         raise HullcapError(f"{who}: carve_options: {exc}") from None
-    default = CarveOptions()
-    return {k: v for k, v in given.items() if v != getattr(default, k)}
+    return given
 
 
 def run_scene(take, out, frames, carve_options: dict, voxel_size: float, tolerance_px: float,
@@ -420,12 +419,16 @@ def run_scene(take, out, frames, carve_options: dict, voxel_size: float, toleran
 
 
 def scene_params(carve_options: dict, scene: StaticScene | None) -> dict:
-    """What a run's parameters (its checkpoint's fingerprint) record of its scene: the non-default
-    ``carve_options`` and a digest of the removed voxels; nothing for a default run that removed
-    nothing (its record stays as before)."""
+    """What a run's parameters (its checkpoint's fingerprint) record of its scene: the
+    ``carve_options`` that differ from the take-level defaults and a digest of the removed voxels;
+    nothing for a default run that removed nothing (its record stays as before)."""
     import hashlib
 
-    out: dict = {"carve": dict(carve_options)} if carve_options else {}
+    from .options import SCENE_DEFAULTS, CarveOptions
+
+    default = CarveOptions(**SCENE_DEFAULTS)
+    given = {k: v for k, v in carve_options.items() if v != getattr(default, k)}
+    out: dict = {"carve": given} if given else {}
     if scene is not None:
         out["static_scene"] = hashlib.sha256(np.ascontiguousarray(scene.world).tobytes()).hexdigest()[:16]
     return out

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from .checks import check_take_rig
 from .frame import carve_frame
-from .options import DEFAULT_TOLERANCE_PX, CarveOptions
+from .options import DEFAULT_TOLERANCE_PX, SCENE_DEFAULTS, CarveOptions
 
 __all__ = ["SCENE_FILE", "carve_take"]
 
@@ -22,7 +22,8 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
     Frames already written are not recomputed (a re-run resumes); each file is written atomically.
     With ``options.static`` the static scenery of the selected frames
     (:func:`hullcap.carve.scene.static_scene`) is removed from every frame and saved, with the
-    static components kept, as ``out/scene.npz`` (when anything stayed static).
+    static components kept, as ``out/scene.npz`` (only when some is removed; a resumed carve
+    reuses it).
 
     Parameters
     ----------
@@ -35,7 +36,7 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
     progress : bool
         Show a progress bar.
     options : CarveOptions, optional
-        Default: ``CarveOptions(tolerance_px=DEFAULT_TOLERANCE_PX)``.
+        Default: ``CarveOptions(tolerance_px=DEFAULT_TOLERANCE_PX, **SCENE_DEFAULTS)``.
     **settings
         :class:`CarveOptions` fields that override ``options``.
 
@@ -51,7 +52,7 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
     from ..folders import check_output_folder
     from ..take import Take, open_take, parse_frames
 
-    opts = CarveOptions.resolve(options, settings, tolerance_px=DEFAULT_TOLERANCE_PX)
+    opts = CarveOptions.resolve(options, settings, tolerance_px=DEFAULT_TOLERANCE_PX, **SCENE_DEFAULTS)
     take = take_path if isinstance(take_path, Take) else open_take(take_path)
     out = check_output_folder(out, inputs=[take.root])
     check_take_rig(take, opts.max_misses)
@@ -66,12 +67,15 @@ def carve_take(take_path, out, *, frames: str | None = None, progress: bool = Fa
         it = track(todo, description="carving")
     scene = None
     if opts.static and todo:
-        from .scene import static_scene
+        from .scene import StaticScene, static_scene
 
-        scene = static_scene(take, sel, opts)
-        if scene.components:
-            scene.save_npz(out / SCENE_FILE)
-        scene = scene if scene.n_voxels else None
+        if (out / SCENE_FILE).is_file():  # a resumed carve keeps its scenery
+            scene = StaticScene.load_npz(out / SCENE_FILE)
+        elif len(todo) == len(sel):  # (resumed without one: it removed nothing)
+            scene = static_scene(take, sel, opts)
+            scene = scene if scene.n_voxels else None
+            if scene is not None:
+                scene.save_npz(out / SCENE_FILE)
     for f, p in it:
         carve_frame(take, f, options=opts, remove=scene).save_npz(p)
     return paths

@@ -19,10 +19,10 @@ SHOWN_VOLUME = 0.001
 
 def _settings(run) -> str:
     """The run's capture volume, floor and one-subject settings, as a sentence."""
-    from ...carve import CarveOptions
+    from ...carve import SCENE_DEFAULTS, CarveOptions
 
     given = ((run.run or {}).get("params") or {}).get("carve") or {}
-    o = CarveOptions(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
+    o = CarveOptions(**SCENE_DEFAULTS, **{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
     vol = "where the cameras' cones meet" if o.volume is None else f"the box {list(o.volume)} m"
     floor = f"voxels more than {o.floor_margin * 100:g} cm below z = 0 dropped" if o.floor else "no floor"
     subj = (f"one subject (components farther than {o.subject_gap * 100:g} cm from the largest dropped)"
