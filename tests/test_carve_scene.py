@@ -6,7 +6,13 @@ import json
 import numpy as np
 import pytest
 
-from hullcap.carve import SCENE_DEFAULTS, CarveOptions, carve_frame, check_volume, static_scene
+from hullcap.carve import (
+    SCENE_DEFAULTS,
+    CarveOptions,
+    carve_frame,
+    check_volume,
+    static_scene,
+)
 from hullcap.carve.scene import lattice
 from hullcap.errors import HullcapError, HullcapWarning
 from hullcap.synth import synthesize

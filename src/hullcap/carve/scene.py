@@ -34,9 +34,21 @@ import numpy as np
 from ..errors import HullcapError
 from ..volume import VoxelGrid
 
-__all__ = ["APART_FRACTION", "ATTACHED_MAX", "MOVING_MIN_VOLUME", "StaticScene", "clip_volume", "find_static",
-           "checked_carve_options", "keep_subject", "lattice", "run_scene", "sample_frames", "scene_params",
-           "static_scene"]
+__all__ = [
+    "APART_FRACTION",
+    "ATTACHED_MAX",
+    "MOVING_MIN_VOLUME",
+    "StaticScene",
+    "checked_carve_options",
+    "clip_volume",
+    "find_static",
+    "keep_subject",
+    "lattice",
+    "run_scene",
+    "sample_frames",
+    "scene_params",
+    "static_scene",
+]
 
 #: A static component is scenery when apart from the moving subject in at least this fraction of
 #: the sampled frames.

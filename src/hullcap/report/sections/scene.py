@@ -56,7 +56,7 @@ def _picture(scene, take, height: int) -> np.ndarray | None:
         hit = cv2.dilate(hit.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         img[hit] = (0.35 * img[hit] + 0.65 * np.array(REMOVED_RGB)).astype(np.uint8)
         scale = height / img.shape[0]
-        tiles.append(cv2.resize(img, (max(1, int(round(img.shape[1] * scale))), height)))
+        tiles.append(cv2.resize(img, (max(1, round(img.shape[1] * scale)), height)))
     return tile_grid(tiles, cols=min(4, len(tiles)))
 
 
