@@ -397,11 +397,12 @@ def decide_max_misses(tk, frames: list[int], voxel_size: float, tolerance_px: fl
     return max_misses, holes
 
 
-def _template_hull(tk, frame: int, voxel_size: float, max_misses, tolerance_px, carve_options):
+def _template_hull(tk, frame: int, voxel_size: float, max_misses, tolerance_px, carve_options, scene=None):
     """``(hull, options)`` of the template frame, carved by the run's rule (one for ``hullcap
     template`` and ``hullcap run``): its tolerance (None: the default) and misses (None: from the
-    masks' holes over the frames from ``frame`` on), ``carve_options`` over them. carve_frame
-    leaves out cameras whose mask is declared missing and names empty silhouettes."""
+    masks' holes over the frames from ``frame`` on), ``carve_options`` over them, ``scene``'s
+    static scenery removed. carve_frame leaves out cameras whose mask is declared missing and
+    names empty silhouettes."""
     from .carve import DEFAULT_TOLERANCE_PX, CarveOptions, carve_frame
 
     tol = DEFAULT_TOLERANCE_PX if tolerance_px is None else float(tolerance_px)
@@ -409,14 +410,14 @@ def _template_hull(tk, frame: int, voxel_size: float, max_misses, tolerance_px, 
         max_misses, _ = decide_max_misses(tk, [f for f in tk.frames if f >= frame], voxel_size, tol, None)
     options = CarveOptions.resolve(None, carve_options, voxel_size=voxel_size, max_misses=max_misses,
                                    tolerance_px=tol)
-    return carve_frame(tk, frame, options=options), options
+    return carve_frame(tk, frame, options=options, remove=scene), options
 
 
 def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, max_misses: int | None = 0,
                    joints=None, mesh=None, target_vertices: int = 15000, seed: int = 0,
                    segmentation: str = "auto", repair: bool = True, sample_rate: float = 0.02,
                    tolerance_px: float | None = None, subject_height: float = 0.0,
-                   carve_options: Mapping | None = None) -> Template:
+                   carve_options: Mapping | None = None, scene=None) -> Template:
     """Build the segmented template of ``take`` (the steps of the module docstring).
 
     Parameters
@@ -455,6 +456,8 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     carve_options : mapping, optional
         More :class:`hullcap.carve.CarveOptions` fields (e.g. ``{"unseen": "carve"}``) over
         these.
+    scene : hullcap.carve.StaticScene, optional
+        Static scenery removed from the hull (:func:`hullcap.carve.static_scene`).
 
     Returns
     -------
@@ -482,7 +485,7 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
     frame = tk.frames[0] if frame is None else int(frame)
     if frame not in tk.frames:
         raise HullcapError(f"{tk.root}: frame {frame} is not in the take ({tk.frames[0]}..{tk.frames[-1]})")
-    hull, options = _template_hull(tk, frame, voxel_size, max_misses, tolerance_px, carve_options)
+    hull, options = _template_hull(tk, frame, voxel_size, max_misses, tolerance_px, carve_options, scene)
     t_carve = time.perf_counter()
     # the joints first: given ones are checked against the hull, and a bad file fails before meshing
     points, joints_source = resolve_joints(joints, tk, frame, hull, seed=seed, subject_height=subject_height)

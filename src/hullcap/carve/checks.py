@@ -21,7 +21,7 @@ from .hull import Hull
 from .render import coverage_estimate
 
 __all__ = ["check_max_misses", "BYTES_PER_VOXEL", "MEMORY_FRACTION", "check_grid_memory", "check_take_rig",
-           "border_cut_cameras", "COVERAGE_MIN", "COVERAGE_EVERY", "check_coverage"]
+           "border_cut_cameras", "COVERAGE_MIN", "COVERAGE_EVERY", "UNEXPLAINED_NOTE", "check_coverage"]
 
 
 def check_max_misses(max_misses: int, n_cameras: int, what: str = "cameras") -> None:
@@ -162,6 +162,11 @@ COVERAGE_MIN = 0.5
 #: :func:`carve_frame` measures the coverage on a take's first carved frame and every this many
 #: after (a bad calibration spoils every frame alike, and the estimate is not free).
 COVERAGE_EVERY = 10
+#: A camera whose silhouette the kept hull leaves more than this fraction of unexplained sees
+#: something the others do not: another person or an object seen by few views, left out of the
+#: hull (a note, once per take; when a camera is under :data:`COVERAGE_MIN`, the warning of a
+#: bad calibration instead).
+UNEXPLAINED_NOTE = 0.1
 
 
 def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
@@ -183,7 +188,9 @@ def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
     -----
     HullcapWarning
         Once per camera and take, for each camera whose silhouette the hull covers less than
-        :data:`COVERAGE_MIN` of (:func:`hullcap.carve.render.coverage_estimate`).
+        :data:`COVERAGE_MIN` of (:func:`hullcap.carve.render.coverage_estimate`), and once per
+        take for the cameras that leave more than :data:`UNEXPLAINED_NOTE` of theirs
+        unexplained (``hull.info["unexplained"]`` then gives every camera's fraction).
 
     Raises
     ------
@@ -195,7 +202,9 @@ def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
     if n % COVERAGE_EVERY:
         return
     cov = coverage_estimate(hull, cams, masks)
-    low = [(c.name, float(v)) for c, v in zip(cams, cov) if v < COVERAGE_MIN]
+    other = _apart_cameras(hull, cams, masks, cov)
+    low = [(c.name, float(v)) for c, v in zip(cams, cov) if v < COVERAGE_MIN and c.name not in other]
+    _note_unexplained(take, hull, cams, cov, where, other)
     if not low:
         return
     if len(low) == len(cams):
@@ -212,3 +221,47 @@ def check_coverage(take, hull: Hull, cams, masks, where: str) -> None:
                       f"{which}: it lost most of what they see, probably a bad calibration of one of them or of a "
                       "camera whose cone cuts the others' (later frames are not reported)", HullcapWarning,
                       stacklevel=3)
+
+
+def _apart_cameras(hull: Hull, cams, masks, cov: np.ndarray) -> set:
+    """The cameras whose silhouette the hull leaves more than :data:`UNEXPLAINED_NOTE` unexplained,
+    mostly (half of it or more) in 8-connected blobs that the hull's projection does not touch:
+    something beside the subject (another person, an object), not a miscalibrated subject."""
+    import cv2
+
+    out = set()
+    pts = hull.centers[:: max(1, hull.n_voxels // 20000)]
+    for cam, m, v in zip(cams, masks, cov):
+        if not v < 1.0 - UNEXPLAINED_NOTE:
+            continue
+        n, lab = cv2.connectedComponents(np.asarray(m, np.uint8), connectivity=8)
+        uv = np.round(cam.project(pts)).astype(np.int64)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        touched = np.zeros(n, bool)
+        touched[lab[uv[ok, 1], uv[ok, 0]]] = True
+        touched[0] = True
+        area = np.bincount(lab.ravel(), minlength=n)
+        apart = area[~touched].sum() / max(int(area[1:].sum()), 1)
+        if apart >= 0.5 * (1.0 - v):
+            out.add(cam.name)
+    return out
+
+
+def _note_unexplained(take, hull: Hull, cams, cov: np.ndarray, where: str, other: set) -> None:
+    """The note of :func:`check_coverage` on the cameras whose silhouette the hull leaves more than
+    :data:`UNEXPLAINED_NOTE` unexplained, mostly apart from the subject (``other``,
+    :func:`_apart_cameras`): a second person or an object that few views see (the
+    other views' silhouettes carve it away); every camera's share in ``hull.info["unexplained"]``."""
+    if not (cov < 1.0 - UNEXPLAINED_NOTE).any():
+        return
+    hull.info["unexplained"] = {c.name: round(1.0 - float(v), 4) for c, v in zip(cams, cov)}
+    # a loss that is not apart from the subject is the calibration's (check_coverage's warning)
+    odd = [(c.name, 1.0 - float(v)) for c, v in zip(cams, cov) if c.name in other]
+    if not odd or take.__dict__.get("_unexplained_noted"):
+        return
+    take.__dict__["_unexplained_noted"] = True
+    which = ", ".join(f"{nm!r} ({100 * u:.0f} %)" for nm, u in odd)
+    warnings.warn(f"{where}: the hull leaves part of the silhouette of camera(s) {which} unexplained: those "
+                  "views see something the other cameras do not (another person, an object seen by few views), "
+                  "which the hull leaves out; the hull is the subject that every camera supports (later frames "
+                  "are not reported)", HullcapWarning, stacklevel=4)

@@ -28,6 +28,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--subject-height", type=rules.subject_height, metavar="METRES",
                    help="the subject's standing height for the automatic skeleton (default: [template] "
                         "subject_height, 0: the hull's height, which assumes the subject stands upright)")
+    p.add_argument("--volume", type=rules.volume, metavar="X0,Y0,Z0,X1,Y1,Z1",
+                   help=rules.VOLUME_HELP + " (over the config's [carve] volume)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -35,6 +37,6 @@ def main(args: argparse.Namespace) -> int:
     from ..pipeline import run_take
 
     run_take(args.take, args.out, frames=args.frames, config=args.config, seed=args.seed,
-             method=args.method, init_joints=args.init_joints, progress=not args.no_progress,
+             method=args.method, init_joints=args.init_joints, volume=args.volume, progress=not args.no_progress,
              subject_height=args.subject_height, init_frame=args.init_frame)
     return 0

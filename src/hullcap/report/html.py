@@ -34,7 +34,8 @@ summary { cursor: pointer; color: #345; font-weight: 600; }
 
 SECTIONS = [("summary", "Summary"), ("tracking", "Tracking: per-segment distance"),
              ("silhouettes", "Silhouette mismatch"), ("joint-error", "Joint error (ground truth)"),
-             ("overlays", "Overlays"), ("skeleton", "Skeleton over the cameras"), ("surfaces", "Surfaces"), ("template", "Template, hull, segmentation"),
+             ("overlays", "Overlays"), ("skeleton", "Skeleton over the cameras"), ("surfaces", "Surfaces"),
+             ("template", "Template, hull, segmentation"), ("scene", "Scene: what the carving removed"),
              ("files", "Files")]
 
 

@@ -24,12 +24,12 @@ import hashlib
 import json
 import platform
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from ..carve.scene import checked_carve_options, run_scene, scene_params
 from ..errors import HullcapError, RunMismatchError
 from ..rules import SEED, SUBJECT_HEIGHT, TOLERANCE_PX, VOXEL_SIZE
 from ..template import decide_max_misses
@@ -38,6 +38,7 @@ from .backward import apply_backward, backward_arrays, track_backward
 from .confidence import confidence, is_lost
 from .modelcheck import RunChecks
 from .options import TrackOptions
+from .framehulls import ReadAhead, frame_hull
 from .order import directions, in_time, n_forward, previous, tracking_order
 from .tracker import STAGES, Tracker
 
@@ -84,7 +85,8 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
                config: APFConfig | None = None, seed: int = 0, voxel_size: float = 0.01,
                options: TrackOptions | None = None, template=None, hulls=None,
                tolerance_px: float | None = None, max_misses: int | None = None, refine=None,
-               subject_height: float = 0.0, init_frame: int | None = None, progress: bool = True) -> TrackResult:
+               subject_height: float = 0.0, init_frame: int | None = None, progress: bool = True,
+               carve_options: dict | None = None) -> TrackResult:
     """Track the skeleton through ``take`` into ``out``.
 
     Parameters
@@ -130,6 +132,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         then those before it backwards (:mod:`hullcap.track.order`); the outputs are in time order.
     progress : bool
         A progress bar.
+    carve_options : dict, optional — more CarveOptions fields, static scenery included (:func:`hullcap.carve.scene.run_scene`)
 
     Returns
     -------
@@ -153,6 +156,7 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
     # the settings are checked before the run folder is touched
     cfg = replace(APFConfig() if config is None else config, method=method, seed=int(seed))
     cfg.validate()
+    carve = checked_carve_options(carve_options, voxel_size, tol, "track")
     opts = TrackOptions() if options is None else options
     opts.validate()
     if bool(opts.feedback) != (refine is not None):
@@ -167,12 +171,12 @@ def track_take(take, out, *, frames=None, method: str = "apf-lm", init_joints=No
         return _track_locked(tk, out, frames=frames, method=method, init_joints=init_joints, cfg=cfg, seed=seed,
                              voxel_size=voxel_size, opts=opts, template=template, hulls=hulls, tol=tol,
                              max_misses=max_misses, refine=refine, progress=progress, t_start=t_start,
-                             subject_height=height, init_frame=init_frame)
+                             subject_height=height, init_frame=init_frame, carve=carve)
 
 
 def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig, seed, voxel_size,
                   opts: TrackOptions, template, hulls, tol: float, max_misses, refine, progress: bool,
-                  t_start: float, subject_height: float, init_frame) -> TrackResult:
+                  t_start: float, subject_height: float, init_frame, carve: dict) -> TrackResult:
     """:func:`track_take` once its take is open, its folder checked and locked: the run's
     settings and template, then the forward and backward passes."""
     out.mkdir(parents=True, exist_ok=True)
@@ -180,10 +184,11 @@ def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig,
     max_misses, holes = decide_max_misses(tk, times, voxel_size, tol, max_misses)
     sel = tracking_order(times, init_frame)
     given, joints_arg, joints_desc = _given_template(template, sel, voxel_size, init_joints)
+    carve = (carve, run_scene(tk, out, times, carve, voxel_size, tol, int(max_misses)))  # (options, StaticScene)
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
               "tolerance_px": tol, "max_misses": int(max_misses), "apf": _config_dict(cfg),
-              "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}}
+              "options": {k: v for k, v in asdict(opts).items() if k != "checkpoint_every"}, **scene_params(*carve)}
     # only when set: older runs' fingerprints stand
     params.update({"subject_height": subject_height} if subject_height and given is None else {},
                   **({"init_frame": sel[0]} if sel != times else {}))
@@ -191,11 +196,11 @@ def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig,
     t0 = time.perf_counter()
     tpl, ckpt = _template_and_checkpoint(tk, out, sel, given, joints_arg, fingerprint, params, seed=seed,
                                          voxel_size=voxel_size, max_misses=max_misses, tol=tol,
-                                         subject_height=subject_height)
+                                         subject_height=subject_height, carve=carve)
     t_template = time.perf_counter() - t0
     run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed), tpl, params, fingerprint, ckpt,
                    seed=seed, voxel_size=voxel_size, hulls=hulls, tol=tol, max_misses=int(max_misses),
-                   holes=holes, t_template=t_template, refine=refine)
+                   holes=holes, t_template=t_template, refine=refine, carve=carve)
     bw = run.track(progress)
     return run.finish(bw, t_start)
 
@@ -221,7 +226,8 @@ def _given_template(template, sel: list[int], voxel_size: float, init_joints):
 
 
 def _template_and_checkpoint(tk, out: Path, sel: list[int], given, joints_arg, fingerprint: str, params: dict, *,
-                             seed, voxel_size: float, max_misses, tol: float, subject_height: float = 0.0):
+                             seed, voxel_size: float, max_misses, tol: float, subject_height: float = 0.0,
+                             carve=({}, None)):
     """``(template, checkpoint)``: the template (the given one, the one a previous run of these
     parameters left, or built and saved now) and the checkpoint it resumes (None: start over)."""
     from ..template import Template, build_template
@@ -238,7 +244,8 @@ def _template_and_checkpoint(tk, out: Path, sel: list[int], given, joints_arg, f
         tpl.save(tpl_dir)
     elif tpl is None:
         tpl = build_template(tk, frame=sel[0], voxel_size=voxel_size, max_misses=int(max_misses), joints=joints_arg,
-                             seed=seed, tolerance_px=tol, subject_height=subject_height)
+                             seed=seed, tolerance_px=tol, subject_height=subject_height, carve_options=carve[0],
+                             scene=carve[1])
         tpl.save(tpl_dir)
         ckpt = None
     return tpl, ckpt
@@ -249,10 +256,11 @@ class _TakeRun:
     checkpoint), the run record, the checkpoint and outputs, the forward and backward passes."""
 
     def __init__(self, tk, out: Path, sel: list[int], tracker: Tracker, tpl, params: dict, fingerprint: str, ckpt,
-                 *, seed, voxel_size: float, hulls, tol: float, max_misses: int, holes, t_template: float, refine):
+                 *, seed, voxel_size: float, hulls, tol: float, max_misses: int, holes, t_template: float, refine, carve):
         self.tk, self.out, self.sel, self.tracker, self.tpl, self.params = tk, out, sel, tracker, tpl, params
         self.fingerprint, self.ckpt, self.holes, self.t_template, self.refine = fingerprint, ckpt, holes, t_template, refine
         self.seed, self.voxel_size, self.hulls, self.tol, self.max_misses = seed, voxel_size, hulls, tol, max_misses
+        self.carve = carve  # (CarveOptions fields, StaticScene or None)
         self.opts, self.sk = tracker.options, tracker.sk
         S, nd = tracker.n_segments, self.sk.n_dofs
         F = self.F = len(sel)
@@ -270,7 +278,7 @@ class _TakeRun:
 
     def hull(self, k: int, masks=None):
         """The hull of the k-th selected frame (:func:`frame_hull`; ``masks``: already read)."""
-        return frame_hull(self.tk, self.sel[k], self.voxel_size, self.hulls, self.tol, masks, self.max_misses)
+        return frame_hull(self.tk, self.sel[k], self.voxel_size, self.hulls, self.tol, masks, self.max_misses, *self.carve)
 
     def run_record(self, n_done: int, sec=None, D=None) -> dict:
         """run.json after ``n_done`` frames (``sec``, ``D``: the frames' seconds and distances,
@@ -334,7 +342,7 @@ class _TakeRun:
             bar = Progress(transient=False)
             bar.start()
             task = bar.add_task("tracking", total=self.F, completed=self.n0)
-        reader = _ReadAhead(self.tk, self.sel, self.hulls)
+        reader = ReadAhead(self.tk, self.sel, self.hulls)
         try:
             self.forward(reader, bar, task)
             return self.backward(bar)
@@ -343,7 +351,7 @@ class _TakeRun:
             if bar is not None:
                 bar.stop()
 
-    def forward(self, reader: _ReadAhead, bar=None, task=None) -> None:
+    def forward(self, reader: ReadAhead, bar=None, task=None) -> None:
         """Track the frames after the checkpoint's in order, checkpointing every ``checkpoint_every``."""
         tk, sel, tracker, chi, D = self.tk, self.sel, self.tracker, self.chi, self.D
         n_checkpointed = self.n0
@@ -419,27 +427,6 @@ class _TakeRun:
         return TrackResult(out=self.out, frames=[self.sel[k] for k in t], chi=chi_f, joints=self.sk.points(chi_f),
                            D=D_f, Dst=Dst_f, seconds=sec_f, computed=self.F - self.n0, fps=rec["fps"], run=rec,
                            confidence=confidence(out_f, unex_f, self.model[t]))
-
-
-class _ReadAhead:
-    """The next frame's masks read in a worker thread (PNG decoding releases the GIL) while this
-    frame is tracked; frames with a pre-carved hull are not read."""
-
-    def __init__(self, tk, sel: list[int], hulls):
-        self.tk, self.sel, self.hulls = tk, sel, hulls
-        self.pool = ThreadPoolExecutor(1)
-        self.ahead: dict = {}
-
-    def request(self, k: int) -> None:
-        if k < len(self.sel) and k not in self.ahead and not _precarved(self.hulls, self.sel[k]):
-            self.ahead[k] = self.pool.submit(self.tk.masks, self.sel[k])
-
-    def take(self, i: int):
-        """Frame i's masks when they were requested (None: not read ahead)."""
-        return self.ahead.pop(i).result() if i in self.ahead else None
-
-    def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _versions() -> dict:
@@ -553,50 +540,3 @@ def _write_outputs(out: Path, sk, frames, chi, D, Dst, seconds, outside, unexpla
     conf = confidence(outside, unexplained, model) if len(D) else np.zeros(0)
     RunFolder(out).write_tracking_outputs(sk, frames, chi, D, Dst, seconds, STAGES, outside, unexplained, conf,
                                           is_lost(conf), severed, run, model=model)
-
-
-def _precarved(hulls, frame: int) -> Path | None:
-    """The pre-carved file of ``frame`` in the folder ``hulls`` (None: no folder or no file)."""
-    path = None if hulls is None else Path(hulls) / f"{int(frame):06d}.npz"
-    return path if path is not None and path.is_file() else None
-
-
-def frame_hull(tk, frame: int, voxel_size: float, hulls, tolerance_px: float, masks=None, max_misses: int = 0):
-    """The visual hull of one frame of a run, pre-carved or carved here (the same rule either way).
-
-    Parameters
-    ----------
-    tk, frame : hullcap.take.Take, int
-        The take and the frame number.
-    voxel_size, tolerance_px : float
-        The run's voxels (metres) and silhouette tolerance (pixels).
-    hulls : path, optional
-        A folder of pre-carved frames (:func:`hullcap.carve.carve_take`, e.g. spread over
-        workers by ``hullcap batch``): ``hulls/<frame:06d>.npz`` is used when it has this run's
-        voxel size and tolerance (an error when not).
-    masks : optional
-        The frame's masks, already read (None: read from the take's files).
-    max_misses : int
-        1: one miss allowed (holed masks, :func:`hullcap.carve.masks_with_holes`), and a
-        pre-carved strict hull is carved again.
-
-    Returns
-    -------
-    hullcap.carve.Hull
-    """
-    from ..carve import Hull, carve_frame
-
-    path = _precarved(hulls, frame)
-    hull = None if path is None else Hull.load_npz(path)
-    if hull is not None and max_misses and hull.info.get("max_misses", 0) != max_misses:
-        hull = None
-    if hull is not None:
-        tol = hull.info.get("tolerance_px")
-        if (abs(hull.grid.voxel_size - voxel_size) > 1e-12 or tol is None
-                or abs(float(tol) - tolerance_px) > 1e-12):
-            raise HullcapError(f"{path}: carved with {hull.grid.voxel_size} m voxels and {tol} px tolerance, "
-                               f"this run needs {voxel_size} m and {tolerance_px} px")
-        return hull
-    return carve_frame(tk, frame, voxel_size=voxel_size, tolerance_px=tolerance_px, masks=masks,
-                       **({"max_misses": max_misses} if max_misses else {}))
-
