@@ -121,6 +121,7 @@ RANGES: dict[str, dict[str, Rule | dict]] = {
         "recover_outside": between(0.0, 1.0),  # fractions of a segment / of the hull
         "recover_unexplained": between(0.0, 1.0),
         "recover_skip_below": between(0.0, 1.0, unit="metres"),
+        "phantom_m": between(0.0, 1.0, lo_open=True, unit="metres"),
         "checkpoint_every": between(1, 1_000_000_000),
     },
     "surface": {

@@ -54,7 +54,7 @@ def low_confidence_stretches(conf, below: float) -> list[tuple[int, int]]:
 
 
 def track_backward(tracker, hull_of, frames, chi, D, outside, unexplained, *, seed: int,
-                   below: float = 0.9, lead: int = 3, feed_back=None, progress=None) -> dict:
+                   below: float = 0.9, lead: int = 3, feed_back=None, progress=None, views_of=None) -> dict:
     """Re-track each stretch of low-confidence frames backwards in time and keep the better poses.
 
     Each stretch (those at most ``lead`` frames apart taken as one) is tracked again from the
@@ -90,6 +90,10 @@ def track_backward(tracker, hull_of, frames, chi, D, outside, unexplained, *, se
         ``feed_back(r, hull, i)``: the surface stage's loop, as in the forward pass (None: off).
     progress : callable, optional
         ``progress(done, total)``, called after each re-tracked frame.
+    views_of : callable, optional
+        ``views_of(i, hull)``: the i-th frame's per-camera evidence for
+        :meth:`~hullcap.track.tracker.Tracker.step` (:class:`hullcap.track.views.ViewCoverage`;
+        None: none).
 
     Returns
     -------
@@ -123,7 +127,8 @@ def track_backward(tracker, hull_of, frames, chi, D, outside, unexplained, *, se
             hull = hull_of(i)
             t_carve = time.perf_counter() - t0
             nxt2 = chi[i + 2] if i + 2 < F else chi[i + 1]
-            r = tracker.step(hull, chi[i + 1], nxt2, rng, D_recent=D[i + 1:][::-1])
+            r = tracker.step(hull, chi[i + 1], nxt2, rng, D_recent=D[i + 1:][::-1],
+                             views=None if views_of is None else views_of(i, hull))
             r.seconds["carve"] = t_carve
             if feed_back is not None:
                 t0 = time.perf_counter()

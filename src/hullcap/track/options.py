@@ -65,6 +65,12 @@ class TrackOptions:
         Recovery is tried for a frame with more than this share of its hull unexplained.
     recover_skip_below : float
         Metres: no recovery for a limb whose recovery score is already below it (:class:`hullcap.track.recover.RecoveryOptions`).
+    views : bool
+        Per-camera evidence (:mod:`hullcap.track.views`) where the caller gives the frame's masks: hull voxels far from the model count as unexplained (the confidence, the recovery's trigger and its coverage set) only where some camera shows mask pixels the posed model leaves uncovered.
+    phantom : bool
+        With ``views``: the labelled target leaves out hull voxels farther than ``phantom_m`` from the label pose that every camera shows covered by the posed model (the phantom volume of a sparse rig).
+    phantom_m : float
+        Metres: the distance from the posed template beyond which a covered hull voxel is phantom.
     feedback : bool
         The paper's loop (section 6): every tracked pose refined by the surface stage (the ``refine`` step of :func:`hullcap.track.run.track_take`), kept where the hull agrees no worse.
     checkpoint_every : int
@@ -94,6 +100,9 @@ class TrackOptions:
     recover_outside: float = 0.10
     recover_unexplained: float = 0.01
     recover_skip_below: float = 0.03
+    views: bool = True
+    phantom: bool = True
+    phantom_m: float = 0.04
     feedback: bool = False
     checkpoint_every: int = 10
 
@@ -116,5 +125,7 @@ class TrackOptions:
             raise HullcapError("track: rescue_jump must be 0 (off) or > 1, rescue_std > 0, rescue_window ≥ 3")
         if not 0.0 < self.backward_below <= 1.0 or self.backward_lead < 0:
             raise HullcapError("track: backward_below must be in (0, 1] and backward_lead ≥ 0")
+        if not self.phantom_m > 0:
+            raise HullcapError(f"track: phantom_m must be > 0 metres, got {self.phantom_m}")
         if self.checkpoint_every < 1:
             raise HullcapError(f"track: checkpoint_every must be ≥ 1, got {self.checkpoint_every}")

@@ -248,9 +248,14 @@ class LimbRecovery:
             return list(range(len(self.limbs)))
         return [k for k, lb in enumerate(self.limbs) if np.max(outside[lb["segments"]]) > o.trigger_outside]
 
-    def recover(self, hull, chi, outside, unexplained, rng) -> tuple[np.ndarray, dict]:
+    def recover(self, hull, chi, outside, unexplained, rng, views=None, evidence=None) -> tuple[np.ndarray, dict]:
         """The pose (42,) after trying the triggered limbs of a frame (its hull, pose ``chi``,
-        agreement ``outside`` (S,) and ``unexplained``) and ``{limb: [score before, after, kept]}``."""
+        agreement ``outside`` (S,) and ``unexplained``) and ``{limb: [score before, after, kept]}``.
+
+        With ``views`` (:class:`hullcap.track.views.ViewCoverage`) and ``evidence(T, segments)``
+        (the mask cells the model posed by ``T`` without ``segments`` leaves uncovered, (C, h, w)),
+        ``U`` keeps only the voxels on such cells in some camera: phantom volume, which every
+        camera shows covered by the body, does not draw a limb into it."""
         from .apf import APFConfig, annealed_search
 
         o = self.options
@@ -266,7 +271,10 @@ class LimbRecovery:
             T0 = self.sk.fk(chi)[0]
             T = T0.copy()
             T[lb["segments"], :3, 3] += 1e3  # the limb out of the way: what the rest explains
-            U = np.ascontiguousarray(H[self.labeller.label(H, T)[1] > UNEXPLAINED_M])
+            U = H[self.labeller.label(H, T)[1] > UNEXPLAINED_M]
+            if views is not None and evidence is not None and len(U):
+                U = U[views.uncovered(U, evidence(T0, lb["segments"]))]
+            U = np.ascontiguousarray(U)
             scorer = _Scorer(lb["seg"], lb["P"], field, origin, vs, U, o.cap, len(self.sk.segment_names), lb["grids"])
             before = float(scorer(T0[None])[0][0])
             if before <= o.skip_below:

@@ -37,6 +37,7 @@ from .backward import apply_backward, backward_arrays, track_backward
 from .confidence import confidence, is_lost
 from .options import TrackOptions
 from .tracker import STAGES, Tracker
+from .views import frame_views, template_views
 
 __all__ = ["CHECKPOINT", "RUN_FORMAT", "TrackResult", "frame_hull", "track_take"]
 
@@ -178,7 +179,8 @@ def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig,
     tpl, ckpt = _template_and_checkpoint(tk, out, sel, given, joints_arg, fingerprint, params, seed=seed,
                                          voxel_size=voxel_size, max_misses=max_misses, tol=tol)
     t_template = time.perf_counter() - t0
-    run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed), tpl, params, fingerprint, ckpt,
+    views0 = template_views(tk, tpl, voxel_size) if opts.views else None
+    run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed, views=views0), tpl, params, fingerprint, ckpt,
                    seed=seed, voxel_size=voxel_size, hulls=hulls, tol=tol, max_misses=int(max_misses),
                    holes=holes, t_template=t_template, refine=refine)
     bw = run.track(progress)
@@ -358,15 +360,17 @@ class _TakeRun:
             reader.request(i + 1)
             hull = self.hull(i, masks)
             t_carve = time.perf_counter() - t0
+            views = frame_views(tk, f, hull, self.voxel_size, masks) if self.opts.views else None
             if i == 0:
-                r = tracker.first(hull, rng)
+                r = tracker.first(hull, rng, views=views)
             else:
-                r = tracker.step(hull, chi[i - 1], chi[i - 2] if i >= 2 else chi[i - 1], rng, D_recent=D[1:i])
+                r = tracker.step(hull, chi[i - 1], chi[i - 2] if i >= 2 else chi[i - 1], rng, D_recent=D[1:i],
+                                 views=views)
             r.seconds["carve"] = t_carve
             if self.refine is not None and i > 0:
                 t0 = time.perf_counter()
                 seen = tk.masks(f) if masks is None else masks
-                r = tracker.feed_back(r, hull, self.refine(r.chi, tk.cameras, seen))
+                r = tracker.feed_back(r, hull, self.refine(r.chi, tk.cameras, seen), views=views)
                 r.seconds["icp"] += time.perf_counter() - t0
             chi[i], D[i], self.Dst[i] = r.chi, r.D, r.Dst
             self.outside[i], self.unexplained[i] = r.info["outside"], r.info["unexplained"]
@@ -390,10 +394,13 @@ class _TakeRun:
         if bar is not None:
             back_task = bar.add_task("re-tracking low-confidence frames backwards", total=None)
         refine = self.refine
+        views_of = lambda k, hull: frame_views(tk, sel[k], hull, self.voxel_size)
         res = track_backward(tracker, self.hull, sel, self.chi, self.D, self.outside, self.unexplained,
                              seed=self.seed, below=opts.backward_below, lead=opts.backward_lead,
                              feed_back=None if refine is None else
-                             (lambda r, hull, k: tracker.feed_back(r, hull, refine(r.chi, tk.cameras, tk.masks(sel[k])))),
+                             (lambda r, hull, k: tracker.feed_back(r, hull, refine(r.chi, tk.cameras, tk.masks(sel[k])),
+                                                                   views=views_of(k, hull))),
+                             views_of=views_of if opts.views else None,
                              progress=None if back_task is None else
                              (lambda k, n: bar.update(back_task, completed=k, total=n)))
         return backward_arrays(res, F, self.sk.n_dofs, tracker.n_segments)

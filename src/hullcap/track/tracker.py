@@ -51,6 +51,9 @@ from .options import TrackOptions
 
 __all__ = ["STAGES", "FrameResult", "Tracker", "diffusion_scaled"]
 
+#: The unexplained hull fraction above which :meth:`Tracker.agreement` asks the cameras.
+VIEWS_ABOVE = 0.005
+
 #: The timed stages of a frame, in order.
 STAGES = ("carve", "label", "sample", "target", "search", "icp")
 
@@ -96,8 +99,8 @@ class _Frame:
     """The work on one frame: its hull and generator, the estimate so far (``chi``, ``D``,
     ``Dst``, ``outside``, ``unexplained``), the diagnostics ``info`` and the per-stage clock."""
 
-    def __init__(self, hull, rng: np.random.Generator):
-        self.hull, self.rng = hull, rng
+    def __init__(self, hull, rng: np.random.Generator, views=None):
+        self.hull, self.rng, self.views = hull, rng, views
         self.info: dict = {}
         self.seconds = dict.fromkeys(STAGES, 0.0)
         self._last = time.perf_counter()
@@ -127,19 +130,26 @@ class Tracker:
         The per-frame choices (default :class:`~hullcap.track.options.TrackOptions`).
     seed : int
         The run's seed (the collision sample's generator is seeded by ``(seed, 0)``).
+    views : hullcap.track.views.ViewCoverage, optional
+        The template frame's cameras and masks: with ``options.views`` the template's phantom
+        voxels (:func:`~hullcap.track.views.template_phantom`) are left out of the model.
     """
 
     def __init__(self, template, config: APFConfig | None = None, options: TrackOptions | None = None,
-                 seed: int = 0):
+                 seed: int = 0, views=None):
         from ..sampling import octree_sample
         from .collision import SelfIntersection
         from .icp import SegmentICP
         from .likelihood import Likelihood
 
-        self.template = template
         self.config = APFConfig() if config is None else config
         self.options = TrackOptions() if options is None else options
         self.options.validate()
+        if views is not None and self.options.views:
+            from .views import without_phantom
+
+            template = without_phantom(template, views)
+        self.template = template
         self.sk = template.skeleton()
         self.config.validate(self.sk.n_dofs)
         self.n_segments = len(self.sk.segment_names)
@@ -198,11 +208,13 @@ class Tracker:
         D, Dst = self.likelihood(self.sk.fk(chi)[0][None])
         return float(D[0]), Dst[0]
 
-    def agreement(self, hull, chi: np.ndarray, n_hull: int = 6000) -> tuple[np.ndarray, float]:
+    def agreement(self, hull, chi: np.ndarray, n_hull: int = 6000, views=None) -> tuple[np.ndarray, float]:
         """Label-free agreement of pose ``chi`` (42,) with the hull
         (:mod:`hullcap.track.confidence`): ``(outside (S,), unexplained)``, the fraction of each
         segment's template sample more than 2 cm outside the hull and of (up to ``n_hull``)
-        hull voxels more than 4 cm from every posed template voxel."""
+        hull voxels more than 4 cm from every posed template voxel; with ``views``
+        (:class:`~hullcap.track.views.ViewCoverage`) only those that fall on mask pixels the
+        posed model leaves uncovered in some camera count (phantom volume is not unexplained)."""
         from ..distance import capped_distance
         from .confidence import OUTSIDE_M, UNEXPLAINED_M
 
@@ -219,8 +231,38 @@ class Tracker:
         n = np.bincount(tl, minlength=S)
         outside = np.bincount(tl, weights=out_pt, minlength=S) / np.maximum(n, 1)
         step = max(1, len(ijk) // n_hull)
-        far = self.labeller.label(hull.centers[::step], T)[1] > UNEXPLAINED_M
+        hp = hull.centers[::step]
+        far = self.labeller.label(hp, T)[1] > UNEXPLAINED_M
+        # below VIEWS_ABOVE the filter could move the confidence by at most 0.05: not worth a frame's
+        # splatting on a dense rig, where that is all the phantom volume there is
+        if views is not None and views.n_cameras and far.mean() > VIEWS_ABOVE:
+            far[far] = views.uncovered(hp[far], self.view_evidence(views, T))
         return outside, float(far.mean())
+
+    def silhouette_miss(self, views, chi: np.ndarray) -> float:
+        """The share of the frame's mask cells (all cameras together) that the template posed at
+        ``chi`` (42,) leaves uncovered (:meth:`view_evidence`): 0 for a pose that explains every
+        silhouette, which phantom volume cannot tell from the hull alone."""
+        ev = self.view_evidence(views, self.sk.fk(chi)[0])
+        return float(ev.sum() / max(1, int(views.masks.sum())))
+
+    def better(self, fr: _Frame, cand, ref) -> bool:
+        """Whether hypothesis ``cand = (chi, outside (S,), unexplained)`` agrees with the frame
+        better than ``ref``: with the frame's views, it leaves fewer mask cells uncovered
+        (:meth:`silhouette_miss`, by over 1e-4) and its mean outside share is at most 0.02 higher
+        (a template segment that took phantom volume lies outside the hull even at the true pose,
+        so the worst segment misleads); without, its confidence (:mod:`.confidence`) is higher."""
+        if fr.views is not None and fr.views.n_cameras:
+            return bool(self.silhouette_miss(fr.views, cand[0]) < self.silhouette_miss(fr.views, ref[0]) - 1e-4
+                        and np.mean(cand[1]) <= np.mean(ref[1]) + 0.02)
+        return bool(confidence(cand[1], cand[2])[0] > confidence(ref[1], ref[2])[0] + 1e-9)
+
+    def view_evidence(self, views, T: np.ndarray, without=()) -> np.ndarray:
+        """The mask cells (C, h, w) the template posed by segment transforms ``T`` (S, 4, 4)
+        leaves uncovered in each camera (:meth:`~hullcap.track.views.ViewCoverage.evidence`),
+        the segments ``without`` left out of the model."""
+        keep = ~np.isin(self.labels, np.asarray(without, dtype=np.int64))
+        return views.evidence(pose_points(T, self.labels[keep], self.centres[keep]))
 
     def hull_fit(self, hull, chis: np.ndarray, cap: float = 0.05, n_hull: int = 3000) -> np.ndarray:
         """Label-free distance (K,) metres between the template posed by each pose ``chis`` (K, 42)
@@ -246,7 +288,7 @@ class Tracker:
             out[k] = cov + d.mean()
         return out
 
-    def first(self, hull, rng: np.random.Generator) -> FrameResult:
+    def first(self, hull, rng: np.random.Generator, views=None) -> FrameResult:
         """The template frame: ``chi = 0`` by construction; its D against the frame's target."""
         t0 = time.perf_counter()
         chi = np.zeros(self.sk.n_dofs)
@@ -256,13 +298,13 @@ class Tracker:
         t2 = time.perf_counter()
         D, Dst = self.evaluate(chi)
         sec = {"carve": 0.0, "label": t1 - t0, "sample": 0.0, "target": t2 - t1, "search": 0.0, "icp": 0.0}
-        outside, unexplained = self.agreement(hull, chi)
+        outside, unexplained = self.agreement(hull, chi, views=views if self.options.views else None)
         return FrameResult(chi, self.sk.points(chi), D, Dst, sec,
                            {"template_frame": True, "outside": outside, "unexplained": unexplained})
 
 
     def step(self, hull, chi_prev: np.ndarray, chi_prev2: np.ndarray, rng: np.random.Generator,
-             D_recent=None) -> FrameResult:
+             D_recent=None, views=None) -> FrameResult:
         """Track one frame from its hull and the two previous poses, pass by pass (module docstring).
 
         Parameters
@@ -276,6 +318,10 @@ class Tracker:
         D_recent : array_like, optional
             The tracked frames' ``D`` so far (metres, oldest first), for the rescue's jump test
             (None: no rescue).
+        views : hullcap.track.views.ViewCoverage, optional
+            The frame's cameras and masks: the agreement counts only the hull voxels some camera
+            shows uncovered, and (``options.phantom``) the labelled target leaves out the hull
+            voxels far from the label pose that every camera shows covered (phantom volume).
 
         Returns
         -------
@@ -291,7 +337,7 @@ class Tracker:
         :meth:`_relabel_pass`, :meth:`_recover_pass`, :meth:`_rescue_pass`.
         """
         o = self.options
-        fr = _Frame(hull, rng)
+        fr = _Frame(hull, rng, views if o.views else None)
         pred = predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.prediction_damping)
         label_at = self._choose_label_pose(fr, chi_prev, chi_prev2, pred)
         fr.estimate(*self._labelled_pass(fr, label_at, chi_prev, pred, self.config, ""))
@@ -299,7 +345,7 @@ class Tracker:
         cfg2 = diffusion_scaled(self.config, o.relabel_std, n_layers=o.relabel_layers)
         if o.relabel:
             self._relabel_pass(fr, cfg2)
-        fr.outside, fr.unexplained = self.agreement(hull, fr.chi)
+        fr.outside, fr.unexplained = self.agreement(hull, fr.chi, views=fr.views)
         fr.lap("icp")
         if self.recovery is not None and self.recovery.triggered(fr.outside, fr.unexplained):
             self._recover_pass(fr, cfg2)
@@ -338,6 +384,9 @@ class Tracker:
         # velocity extrapolates the last frame's error, no velocity lags behind the motion
         cands = np.array([chi_prev, pred, predict_constant_velocity(chi_prev, chi_prev2, self.sk, 1.0)])
         scores = self.hull_fit(fr.hull, cands)
+        if fr.views is not None and fr.views.n_cameras:
+            # a metre per unit of uncovered mask: the hull's phantom volume fits a wrong limb as well
+            scores = scores + np.array([self.silhouette_miss(fr.views, c) for c in cands])
         fr.info["label_candidate"] = int(np.argmin(scores))
         return cands[int(np.argmin(scores))]
 
@@ -374,10 +423,15 @@ class Tracker:
         from .icp import refine_pose
 
         o, hull, info = self.options, fr.hull, fr.info
-        centres = hull.centers
+        centres, ijk = hull.centers, hull.ijk
         lab = self.label(centres, label_pose)
+        if o.phantom and fr.views is not None and fr.views.n_cameras:
+            keep = self.not_phantom(centres, label_pose, fr.views)
+            info[f"phantom{tag}"] = float(1.0 - keep.mean())
+            if keep.sum() >= 0.5 * len(keep):  # a pose that far off: the hull as it is
+                centres, ijk, lab = centres[keep], ijk[keep], lab[keep]
         fr.lap("label")
-        pick = octree_sample(hull.ijk, lab, fr.rng, rate=o.sample_rate, n_segments=self.n_segments)
+        pick = octree_sample(ijk, lab, fr.rng, rate=o.sample_rate, n_segments=self.n_segments)
         fr.lap("sample")
         self.likelihood.set_target(centres[pick], lab[pick], (centres, lab))
         fr.lap("target")
@@ -398,6 +452,18 @@ class Tracker:
                 D, Dst = self.evaluate(chi)
         fr.lap("icp")
         return chi, D, Dst
+
+    def not_phantom(self, centres: np.ndarray, chi: np.ndarray, views) -> np.ndarray:
+        """bool (N,): the hull voxels (centres (N, 3)) kept in the labelled target of pose ``chi``:
+        within ``options.phantom_m`` of the posed template, or beyond it and on mask pixels the
+        posed model leaves uncovered in some camera (:class:`~hullcap.track.views.ViewCoverage`);
+        the others are taken for phantom volume, which the silhouettes explain without them."""
+        T = self.sk.fk(chi)[0]
+        far = self.labeller.label(centres, T)[1] > self.options.phantom_m
+        keep = ~far
+        if far.any():
+            keep[far] = views.uncovered(centres[far], self.view_evidence(views, T))
+        return keep
 
     def _relabel_pass(self, fr: _Frame, cfg2: APFConfig) -> None:
         """A second pass labelled by this frame's own estimate, kept when its ``D`` is no higher
@@ -436,24 +502,26 @@ class Tracker:
             The polishing pass's search settings.
         """
         hull, info = fr.hull, fr.info
-        chi_r, rinfo = self.recovery.recover(hull, fr.chi, fr.outside, fr.unexplained, fr.rng)
+        evidence = None
+        if fr.views is not None and fr.views.n_cameras:
+            evidence = lambda T, segs: self.view_evidence(fr.views, T, without=segs)
+        chi_r, rinfo = self.recovery.recover(hull, fr.chi, fr.outside, fr.unexplained, fr.rng,
+                                             views=fr.views, evidence=evidence)
         info["recover"] = rinfo
         if any(v[2] for v in rinfo.values()):
             chi3, D3, Dst3 = self._labelled_pass(fr, chi_r, chi_r, chi_r, cfg2, "_recover")
-            conf0 = confidence(fr.outside, fr.unexplained)[0]
-            best = None
+            best = (fr.chi, fr.outside, fr.unexplained)
             for cand in (chi3, chi_r):
-                oc, uc = self.agreement(hull, cand)
-                cc = confidence(oc, uc)[0]
-                if cc > conf0 + 1e-9 and (best is None or cc > best[0]):
-                    best = (cc, cand, oc, uc)
-            if best is not None:
-                _, chi, fr.outside, fr.unexplained = best
+                hyp = (cand, *self.agreement(hull, cand, views=fr.views))
+                if self.better(fr, hyp, best):
+                    best = hyp
+            if best[0] is not fr.chi:
+                chi, fr.outside, fr.unexplained = best
                 if chi is chi3:
                     fr.estimate(chi, D3, Dst3)
                 else:
                     fr.estimate(chi, *self.evaluate(chi))
-            info["recovered"] = best is not None
+            info["recovered"] = best[0] is not fr.chi
         fr.lap("search")
 
     def _rescue_pass(self, fr: _Frame, chi_prev, cfg2: APFConfig) -> None:
@@ -478,14 +546,14 @@ class Tracker:
         if D_b < fr.D:
             # and the hull agrees no worse: under its own labels a lost arm can hide in the
             # torso's voxels and still score well
-            o_b, u_b = self.agreement(fr.hull, chi_b)
-            if confidence(o_b[None], [u_b])[0] >= confidence(fr.outside[None], [fr.unexplained])[0] - 1e-9:
+            o_b, u_b = self.agreement(fr.hull, chi_b, views=fr.views)
+            if not self.better(fr, (fr.chi, fr.outside, fr.unexplained), (chi_b, o_b, u_b)):
                 fr.estimate(chi_b, D_b, Dst_b)
                 fr.outside, fr.unexplained = o_b, u_b
                 fr.info["rescued"] = True
         fr.lap("search")
 
-    def feed_back(self, r: FrameResult, hull, chi_refined: np.ndarray) -> FrameResult:
+    def feed_back(self, r: FrameResult, hull, chi_refined: np.ndarray, views=None) -> FrameResult:
         """Frame result ``r`` with the surface stage's refined pose in place of its own when the
         hull agrees with that pose no worse (confidence, :mod:`.confidence`) and D against the
         frame's labels grows by no more than 10 %; ``info["feedback"]`` says which was kept.
@@ -507,7 +575,7 @@ class Tracker:
         ----------
         Paper section 6.2: the refined pose starts the next frame (eqs. 10-12).
         """
-        o, u = self.agreement(hull, chi_refined)
+        o, u = self.agreement(hull, chi_refined, views=views if self.options.views else None)
         c_new = confidence(o[None], [u])[0]
         c_old = confidence(np.asarray(r.info["outside"])[None], [r.info["unexplained"]])[0]
         D, Dst = self.evaluate(chi_refined)
