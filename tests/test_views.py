@@ -71,3 +71,43 @@ def test_the_phantom_filter_keeps_the_body(ring4):
     d = tr.labeller.label(hull.centers, tr.sk.fk(chi)[0])[1]
     assert keep[d <= 0.01].all()
     assert (~keep).sum() > 0.5 * (d > 0.06).sum() > 0
+
+
+N_FRAMES = 10
+#: The median over seeds 0-2 of the 10-frame 4-camera walk's MPJPE must stay under this (mm);
+#: without the per-camera evidence (``views = false``, the hull-only tracker) it is far above.
+RING4_MPJPE_MM = 30.0
+
+
+def test_a_four_camera_walk_tracks(tmp_path, shared_data):
+    """CMU 07_01 on the ring4 rig, ground-truth init, 10 frames: the median MPJPE over three
+    seeds under :data:`RING4_MPJPE_MM`, no frame lost."""
+    from hullcap.metrics import evaluate_run
+    from hullcap.track.run import track_take
+
+    take = synthesize(shared_data / "motion" / "cmu" / "07_01.bvh", tmp_path / "take",
+                      frames=(1, 1 + 4 * N_FRAMES), fps=30.0, rig="ring4").out
+    tk = open_take(take)
+    with pytest.warns(Warning):  # the 4-camera template's lopsided hands are reported
+        tpl = build_template(tk, joints="groundtruth", carve_options={"tolerance_px": 1.0})
+    mpjpe, lost = [], 0
+    for seed in range(3):
+        track_take(tk, tmp_path / f"run{seed}", seed=seed, template=tpl, progress=False)
+        m = evaluate_run(tmp_path / f"run{seed}", tk.root)
+        mpjpe.append(m["mpjpe_mm"])
+        lost += len(m["lost_frames"])
+    assert float(np.median(mpjpe)) < RING4_MPJPE_MM, mpjpe
+    assert lost == 0, (mpjpe, lost)
+
+
+def test_posed_splat_matches_numpy(ring4):
+    tr, _, views, chi = ring4
+    from hullcap.track.views import _splat_posed_kernel, splat_posed_reference
+
+    T = tr.sk.fk(chi)[0]
+    ref = splat_posed_reference(T, tr.labels, tr.centres, views.cams, views.pool, views.h, views.w)
+    img = np.zeros_like(ref)
+    Rs, ts, Ks, ds = (np.stack([getattr(c, k) for c in views.cams]) for k in ("R", "t", "K", "dist"))
+    _splat_posed_kernel(T, tr.labels, tr.centres, Rs, ts, Ks, ds, views.pool, img)
+    assert ref.sum() > 1000
+    assert np.mean(img != ref) < 1e-4  # a cell boundary's rounding at most

@@ -66,7 +66,7 @@ class TrackOptions:
     recover_skip_below : float
         Metres: no recovery for a limb whose recovery score is already below it (:class:`hullcap.track.recover.RecoveryOptions`).
     views : bool
-        Per-camera evidence (:mod:`hullcap.track.views`) where the caller gives the frame's masks: hull voxels far from the model count as unexplained (the confidence, the recovery's trigger and its coverage set) only where some camera shows mask pixels the posed model leaves uncovered.
+        Per-camera evidence (:mod:`hullcap.track.views`) where the take's masks are at hand (:func:`hullcap.track.run.track_take`): the template's phantom voxels (beyond their segment's core and covered by the core in every camera) left out of the model; hull voxels far from the model counted as unexplained (the confidence, the recovery's trigger and its coverage set) only where some camera shows mask pixels the posed model leaves uncovered; the label pose, the recovery and the rescue chosen by the uncovered mask share.
     phantom : bool
         With ``views``: the labelled target leaves out hull voxels farther than ``phantom_m`` from the label pose that every camera shows covered by the posed model (the phantom volume of a sparse rig).
     phantom_m : float

@@ -30,6 +30,13 @@ hull and the poses of ``t−1`` and ``t−2``, as its passes in the paper's orde
    recent median, a second label hypothesis labelled by ``χ_{t−1}``, kept when its ``D`` under
    its own labels is lower and the hull agrees no worse.
 
+With the frame's cameras and masks (``views``, :mod:`hullcap.track.views`) the passes use
+per-camera evidence, which a sparse rig's phantom volume cannot fake: the template's phantom voxels
+are left out of the model, the agreement counts only hull voxels some camera shows uncovered,
+the label pose, the recovery and the rescue are judged by the share of mask cells the
+pose leaves uncovered (:meth:`Tracker.silhouette_miss`), and (``phantom``) the target leaves out
+the voxels every camera shows covered.
+
 :meth:`Tracker.feed_back` is the paper's loop (section 6): the surface stage's refined pose
 replaces the tracked one where the hull agrees no worse. Every pass draws from the frame's
 generator in this order, so a frame is reproducible from its seed. Why each pass (measured):
@@ -183,8 +190,9 @@ class Tracker:
         from ..labelling import repair_extremities
 
         T, P = self.sk.fk(chi)
+        self._last_distance = None  # the labeller's distances of this labelling (not_phantom reuses them)
         if self.options.labels_from == "voxels":
-            lab = self.labeller.label(centres, T)[0]
+            lab, self._last_distance = self.labeller.label(centres, T)[:2]
         else:
             src, src_lab = self.template.vertices, self.template.vertex_labels
             posed = pose_points(T, src_lab, src)
@@ -261,8 +269,11 @@ class Tracker:
         """The mask cells (C, h, w) the template posed by segment transforms ``T`` (S, 4, 4)
         leaves uncovered in each camera (:meth:`~hullcap.track.views.ViewCoverage.evidence`),
         the segments ``without`` left out of the model."""
-        keep = ~np.isin(self.labels, np.asarray(without, dtype=np.int64))
-        return views.evidence(pose_points(T, self.labels[keep], self.centres[keep]))
+        key = (T.tobytes(), tuple(without))
+        if key not in views.cache:  # a frame asks again for the same pose (relabel, agreement)
+            keep = ~np.isin(self.labels, np.asarray(without, dtype=np.int64))
+            views.cache[key] = views.evidence_posed(T, self.labels[keep], self.centres[keep])
+        return views.cache[key]
 
     def hull_fit(self, hull, chis: np.ndarray, cap: float = 0.05, n_hull: int = 3000) -> np.ndarray:
         """Label-free distance (K,) metres between the template posed by each pose ``chis`` (K, 42)
@@ -426,7 +437,7 @@ class Tracker:
         centres, ijk = hull.centers, hull.ijk
         lab = self.label(centres, label_pose)
         if o.phantom and fr.views is not None and fr.views.n_cameras:
-            keep = self.not_phantom(centres, label_pose, fr.views)
+            keep = self.not_phantom(centres, label_pose, fr.views, dist=self._last_distance)
             info[f"phantom{tag}"] = float(1.0 - keep.mean())
             if keep.sum() >= 0.5 * len(keep):  # a pose that far off: the hull as it is
                 centres, ijk, lab = centres[keep], ijk[keep], lab[keep]
@@ -453,13 +464,14 @@ class Tracker:
         fr.lap("icp")
         return chi, D, Dst
 
-    def not_phantom(self, centres: np.ndarray, chi: np.ndarray, views) -> np.ndarray:
+    def not_phantom(self, centres: np.ndarray, chi: np.ndarray, views, dist=None) -> np.ndarray:
         """bool (N,): the hull voxels (centres (N, 3)) kept in the labelled target of pose ``chi``:
         within ``options.phantom_m`` of the posed template, or beyond it and on mask pixels the
         posed model leaves uncovered in some camera (:class:`~hullcap.track.views.ViewCoverage`);
-        the others are taken for phantom volume, which the silhouettes explain without them."""
+        the others are taken for phantom volume, which the silhouettes explain without them
+        (``dist``: the centres' distances to the posed template voxels, when already known)."""
         T = self.sk.fk(chi)[0]
-        far = self.labeller.label(centres, T)[1] > self.options.phantom_m
+        far = (self.labeller.label(centres, T)[1] if dist is None else dist) > self.options.phantom_m
         keep = ~far
         if far.any():
             keep[far] = views.uncovered(centres[far], self.view_evidence(views, T))

@@ -18,8 +18,12 @@ rendered by splatting its posed template voxels and dilated by ``margin_cells`` 
 model's own boundary error is not evidence. ``M_c`` is the pooled mask's majority, so that mask
 noise of a pixel or two (erosion, specks) is not evidence either.
 
-Used for the recovery trigger and the recovery's coverage set (:mod:`hullcap.track.recover`) and
-to drop phantom voxels from the labelled target (:class:`hullcap.track.tracker.Tracker`).
+Used by the tracker (:class:`hullcap.track.tracker.Tracker`, ``[tracking] views``): to leave the
+template's own phantom voxels out of the model (:func:`template_phantom`: voxels beyond their
+segment's core that the core already covers in every camera of the template frame), for the
+agreement behind the confidence and the recovery trigger, the recovery's coverage set
+(:mod:`hullcap.track.recover`), the choice between a frame's hypotheses by the share of mask
+cells they leave uncovered, and (``phantom``) to drop phantom voxels from the labelled target.
 :func:`uncovered_reference` is the plain numpy twin of the numba kernel.
 """
 
@@ -28,8 +32,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["ViewCoverage", "frame_views", "template_phantom", "template_views", "uncovered_reference",
-           "without_phantom"]
+from ..cameras import project_point_nb
+
+__all__ = ["ViewCoverage", "frame_views", "splat_posed_reference", "template_phantom", "template_views",
+           "uncovered_reference", "without_phantom"]
 
 
 @njit(cache=True)
@@ -42,6 +48,38 @@ def _splat(uv, pool, h, w, img):
         iu, iv = int(u) // pool, int(v) // pool
         if iu < w and iv < h:
             img[iv, iu] = True
+
+
+@njit(cache=True)
+def _splat_posed_kernel(T, lab, P, Rs, ts, Ks, ds, pool, img):
+    """img[c, v // pool, u // pool] = True for each rest point P[i] (N, 3) posed by T[lab[i]]
+    (S, 4, 4) and projected into camera c (Rs, ts, Ks, ds: (C, 3, 3), (C, 3), (C, 3, 3), (C, 5));
+    points behind a camera are skipped."""
+    C, h, w = img.shape
+    for i in range(P.shape[0]):
+        M = T[lab[i]]
+        X = M[0, 0] * P[i, 0] + M[0, 1] * P[i, 1] + M[0, 2] * P[i, 2] + M[0, 3]
+        Y = M[1, 0] * P[i, 0] + M[1, 1] * P[i, 1] + M[1, 2] * P[i, 2] + M[1, 3]
+        Z = M[2, 0] * P[i, 0] + M[2, 1] * P[i, 1] + M[2, 2] * P[i, 2] + M[2, 3]
+        for c in range(C):
+            u, v, zc = project_point_nb(X, Y, Z, Rs[c], ts[c], Ks[c], ds[c])
+            if zc <= 0.0 or not (u >= 0.0 and v >= 0.0):
+                continue
+            iu, iv = int(u) // pool, int(v) // pool
+            if iu < w and iv < h:
+                img[c, iv, iu] = True
+
+
+def splat_posed_reference(T, lab, P, cams, pool: int, h: int, w: int) -> np.ndarray:
+    """Plain numpy twin of the posed splat: bool (C, h, w), the cells under the rest points P
+    (N, 3) posed by T[lab] (S, 4, 4) in each camera of ``cams``."""
+    from ..rigid import pose_points
+
+    X = pose_points(T, lab, P)
+    img = np.zeros((len(cams), h, w), np.bool_)
+    for c, cam in enumerate(cams):
+        _splat(np.ascontiguousarray(cam.project(X)), pool, h, w, img[c])
+    return img
 
 
 @njit(cache=True)
@@ -105,6 +143,7 @@ class ViewCoverage:
         import cv2
 
         self.cams = [c for c, m in zip(cameras, masks) if m is not None]
+        self.cache: dict = {}  # the callers' evidence of poses already splatted this frame
         ms = [m for m in masks if m is not None]
         self.margin = int(margin_cells)
         self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * self.margin + 1,) * 2)
@@ -148,6 +187,22 @@ class ViewCoverage:
             _splat(np.ascontiguousarray(uvs[c]), self.pool, self.h, self.w, img)
             cover = cv2.dilate(img.view(np.uint8), self._kernel).astype(bool)
             ev[c] = self.masks[c] & ~cover
+        return ev
+
+    def evidence_posed(self, T: np.ndarray, labels: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """:meth:`evidence` of the rest points (N, 3) posed by segment transforms T (S, 4, 4)
+        by their labels (N,), posed, projected and splatted in one kernel."""
+        import cv2
+
+        img = np.zeros((len(self.cams), self.h, self.w), np.bool_)
+        if len(self.cams):
+            Rs, ts, Ks, ds = (np.ascontiguousarray(np.stack([getattr(c, k) for c in self.cams]), dtype=np.float64)
+                              for k in ("R", "t", "K", "dist"))
+            _splat_posed_kernel(np.ascontiguousarray(T, dtype=np.float64), np.ascontiguousarray(labels, dtype=np.int64),
+                                np.ascontiguousarray(points, dtype=np.float64), Rs, ts, Ks, ds, self.pool, img)
+        ev = np.empty_like(self.masks)
+        for c in range(len(self.cams)):
+            ev[c] = self.masks[c] & ~cv2.dilate(img[c].view(np.uint8), self._kernel).astype(bool)
         return ev
 
     def uncovered(self, points: np.ndarray, evidence: np.ndarray) -> np.ndarray:
