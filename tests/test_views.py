@@ -76,7 +76,7 @@ def test_the_phantom_filter_keeps_the_body(ring4):
 N_FRAMES = 10
 #: The median over seeds 0-2 of the 10-frame 4-camera walk's MPJPE must stay under this (mm);
 #: without the per-camera evidence (``views = false``, the hull-only tracker) it is far above.
-RING4_MPJPE_MM = 30.0
+RING4_MPJPE_MM = 26.0
 
 
 def test_a_four_camera_walk_tracks(tmp_path, shared_data):

@@ -67,6 +67,8 @@ class TrackOptions:
         Metres: no recovery for a limb whose recovery score is already below it (:class:`hullcap.track.recover.RecoveryOptions`).
     views : bool
         Per-camera evidence (:mod:`hullcap.track.views`) where the take's masks are at hand (:func:`hullcap.track.run.track_take`): the template's phantom voxels (beyond their segment's core and covered by the core in every camera) left out of the model; hull voxels far from the model counted as unexplained (the confidence, the recovery's trigger and its coverage set) only where some camera shows mask pixels the posed model leaves uncovered; the label pose, the recovery and the rescue chosen by the uncovered mask share.
+    views_min_phantom : float
+        The share of the template that must be phantom (:func:`hullcap.track.views.template_phantom`) for ``views`` to apply: a dense rig's hull holds little phantom volume, and the rules cost time there.
     phantom : bool
         With ``views``: the labelled target leaves out hull voxels farther than ``phantom_m`` from the label pose that every camera shows covered by the posed model (the phantom volume of a sparse rig).
     phantom_m : float
@@ -101,6 +103,7 @@ class TrackOptions:
     recover_unexplained: float = 0.01
     recover_skip_below: float = 0.03
     views: bool = True
+    views_min_phantom: float = 0.12
     phantom: bool = True
     phantom_m: float = 0.04
     feedback: bool = False
@@ -125,6 +128,8 @@ class TrackOptions:
             raise HullcapError("track: rescue_jump must be 0 (off) or > 1, rescue_std > 0, rescue_window ≥ 3")
         if not 0.0 < self.backward_below <= 1.0 or self.backward_lead < 0:
             raise HullcapError("track: backward_below must be in (0, 1] and backward_lead ≥ 0")
+        if not 0.0 <= self.views_min_phantom <= 1.0:
+            raise HullcapError(f"track: views_min_phantom must be in [0, 1], got {self.views_min_phantom}")
         if not self.phantom_m > 0:
             raise HullcapError(f"track: phantom_m must be > 0 metres, got {self.phantom_m}")
         if self.checkpoint_every < 1:

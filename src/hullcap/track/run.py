@@ -360,7 +360,7 @@ class _TakeRun:
             reader.request(i + 1)
             hull = self.hull(i, masks)
             t_carve = time.perf_counter() - t0
-            views = frame_views(tk, f, hull, self.voxel_size, masks) if self.opts.views else None
+            views = frame_views(tk, f, hull, self.voxel_size, masks) if tracker.use_views else None
             if i == 0:
                 r = tracker.first(hull, rng, views=views)
             else:
@@ -400,7 +400,7 @@ class _TakeRun:
                              feed_back=None if refine is None else
                              (lambda r, hull, k: tracker.feed_back(r, hull, refine(r.chi, tk.cameras, tk.masks(sel[k])),
                                                                    views=views_of(k, hull))),
-                             views_of=views_of if opts.views else None,
+                             views_of=views_of if tracker.use_views else None,
                              progress=None if back_task is None else
                              (lambda k, n: bar.update(back_task, completed=k, total=n)))
         return backward_arrays(res, F, self.sk.n_dofs, tracker.n_segments)

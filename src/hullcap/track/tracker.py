@@ -138,8 +138,8 @@ class Tracker:
     seed : int
         The run's seed (the collision sample's generator is seeded by ``(seed, 0)``).
     views : hullcap.track.views.ViewCoverage, optional
-        The template frame's cameras and masks: with ``options.views`` the template's phantom
-        voxels (:func:`~hullcap.track.views.template_phantom`) are left out of the model.
+        The template frame's: with ``options.views``, where ``options.views_min_phantom`` of the
+        template is phantom (:func:`~hullcap.track.views.template_phantom`), that is dropped and ``use_views`` set.
     """
 
     def __init__(self, template, config: APFConfig | None = None, options: TrackOptions | None = None,
@@ -152,10 +152,12 @@ class Tracker:
         self.config = APFConfig() if config is None else config
         self.options = TrackOptions() if options is None else options
         self.options.validate()
+        self.use_views = False  # per-camera evidence: on a rig whose hull holds phantom volume
         if views is not None and self.options.views:
-            from .views import without_phantom
-
-            template = without_phantom(template, views)
+            from .views import template_phantom, without_phantom
+            ph = template_phantom(template, views)
+            if ph.mean() >= self.options.views_min_phantom:
+                template, self.use_views = without_phantom(template, ph), True
         self.template = template
         self.sk = template.skeleton()
         self.config.validate(self.sk.n_dofs)
@@ -190,7 +192,7 @@ class Tracker:
         from ..labelling import repair_extremities
 
         T, P = self.sk.fk(chi)
-        self._last_distance = None  # the labeller's distances of this labelling (not_phantom reuses them)
+        self._last_distance = None  # this labelling's distances (not_phantom reuses them)
         if self.options.labels_from == "voxels":
             lab, self._last_distance = self.labeller.label(centres, T)[:2]
         else:
@@ -211,8 +213,7 @@ class Tracker:
         self.likelihood.set_target(centres[pick], labels[pick], (centres, labels))
 
     def evaluate(self, chi: np.ndarray) -> tuple[float, np.ndarray]:
-        """``(D, Dst (15,))`` of pose ``chi`` (42,) against the current target, metres (eqs. 7
-        and 5, :class:`~hullcap.track.likelihood.Likelihood`)."""
+        """``(D, Dst (15,))`` of ``chi`` (42,) against the current target, metres (eqs. 7, 5)."""
         D, Dst = self.likelihood(self.sk.fk(chi)[0][None])
         return float(D[0]), Dst[0]
 
@@ -248,9 +249,8 @@ class Tracker:
         return outside, float(far.mean())
 
     def silhouette_miss(self, views, chi: np.ndarray) -> float:
-        """The share of the frame's mask cells (all cameras together) that the template posed at
-        ``chi`` (42,) leaves uncovered (:meth:`view_evidence`): 0 for a pose that explains every
-        silhouette, which phantom volume cannot tell from the hull alone."""
+        """The share of the frame's mask cells (all cameras) that the template posed at ``chi``
+        (42,) leaves uncovered (:meth:`view_evidence`): 0 for a pose explaining every silhouette."""
         ev = self.view_evidence(views, self.sk.fk(chi)[0])
         return float(ev.sum() / max(1, int(views.masks.sum())))
 
@@ -258,8 +258,7 @@ class Tracker:
         """Whether hypothesis ``cand = (chi, outside (S,), unexplained)`` agrees with the frame
         better than ``ref``: with the frame's views, it leaves fewer mask cells uncovered
         (:meth:`silhouette_miss`, by over 1e-4) and its mean outside share is at most 0.02 higher
-        (a template segment that took phantom volume lies outside the hull even at the true pose,
-        so the worst segment misleads); without, its confidence (:mod:`.confidence`) is higher."""
+        (the mean: one bad template segment misleads the worst); else a higher confidence."""
         if fr.views is not None and fr.views.n_cameras:
             return bool(self.silhouette_miss(fr.views, cand[0]) < self.silhouette_miss(fr.views, ref[0]) - 1e-4
                         and np.mean(cand[1]) <= np.mean(ref[1]) + 0.02)
@@ -271,8 +270,9 @@ class Tracker:
         the segments ``without`` left out of the model."""
         key = (T.tobytes(), tuple(without))
         if key not in views.cache:  # a frame asks again for the same pose (relabel, agreement)
-            keep = ~np.isin(self.labels, np.asarray(without, dtype=np.int64))
-            views.cache[key] = views.evidence_posed(T, self.labels[keep], self.centres[keep])
+            lab, pts = self.labels[::4], self.centres[::4]  # a cell sees a column of voxels in depth
+            keep = ~np.isin(lab, np.asarray(without, dtype=np.int64))
+            views.cache[key] = views.evidence_posed(T, lab[keep], pts[keep])
         return views.cache[key]
 
     def hull_fit(self, hull, chis: np.ndarray, cap: float = 0.05, n_hull: int = 3000) -> np.ndarray:
@@ -309,7 +309,7 @@ class Tracker:
         t2 = time.perf_counter()
         D, Dst = self.evaluate(chi)
         sec = {"carve": 0.0, "label": t1 - t0, "sample": 0.0, "target": t2 - t1, "search": 0.0, "icp": 0.0}
-        outside, unexplained = self.agreement(hull, chi, views=views if self.options.views else None)
+        outside, unexplained = self.agreement(hull, chi, views=views if self.use_views else None)
         return FrameResult(chi, self.sk.points(chi), D, Dst, sec,
                            {"template_frame": True, "outside": outside, "unexplained": unexplained})
 
@@ -348,7 +348,7 @@ class Tracker:
         :meth:`_relabel_pass`, :meth:`_recover_pass`, :meth:`_rescue_pass`.
         """
         o = self.options
-        fr = _Frame(hull, rng, views if o.views else None)
+        fr = _Frame(hull, rng, views if self.use_views else None)
         pred = predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.prediction_damping)
         label_at = self._choose_label_pose(fr, chi_prev, chi_prev2, pred)
         fr.estimate(*self._labelled_pass(fr, label_at, chi_prev, pred, self.config, ""))
@@ -480,7 +480,6 @@ class Tracker:
     def _relabel_pass(self, fr: _Frame, cfg2: APFConfig) -> None:
         """A second pass labelled by this frame's own estimate, kept when its ``D`` is no higher
         than the first estimate's under the new labels (``info["relabel_kept"]``).
-
         Parameters
         ----------
         fr : _Frame
@@ -587,7 +586,7 @@ class Tracker:
         ----------
         Paper section 6.2: the refined pose starts the next frame (eqs. 10-12).
         """
-        o, u = self.agreement(hull, chi_refined, views=views if self.options.views else None)
+        o, u = self.agreement(hull, chi_refined, views=views if self.use_views else None)
         c_new = confidence(o[None], [u])[0]
         c_old = confidence(np.asarray(r.info["outside"])[None], [r.info["unexplained"]])[0]
         D, Dst = self.evaluate(chi_refined)

@@ -116,11 +116,14 @@ def uncovered_reference(uvs: np.ndarray, pool: int, evidence: np.ndarray) -> np.
 
 
 def _pool_mask(mask: np.ndarray, pool: int, h: int, w: int) -> np.ndarray:
-    """Majority of each pool × pool cell of a bool mask (H, W) -> bool (h, w)."""
+    """Majority of each pool × pool cell of a bool mask (H, W) -> bool (h, w) (a cell's mean × 255
+    by area resampling, rounded: above 128 is above one half for any pool up to 11)."""
+    import cv2
+
     H, W = mask.shape
-    m = np.zeros((h * pool, w * pool), np.float32)
-    m[:H, :W] = mask
-    return m.reshape(h, pool, w, pool).mean(axis=(1, 3)) > 0.5
+    m = np.zeros((h * pool, w * pool), np.uint8)
+    m[:H, :W] = np.asarray(mask, bool).view(np.uint8) * np.uint8(255)
+    return cv2.resize(m, (w, h), interpolation=cv2.INTER_AREA) > 128
 
 
 class ViewCoverage:
@@ -250,12 +253,12 @@ def template_phantom(template, views: ViewCoverage, core_factor: float = 1.2) ->
     return phantom
 
 
-def without_phantom(template, views: ViewCoverage):
-    """``template`` without its phantom voxels (:func:`template_phantom`),
-    its tracking sample remapped; the template itself when none is phantom."""
+def without_phantom(template, phantom: np.ndarray):
+    """``template`` without its voxels ``phantom`` (N,) bool (:func:`template_phantom`), its
+    tracking sample remapped; the template itself when none is phantom."""
     from dataclasses import replace as dc_replace
 
-    keep = ~template_phantom(template, views)
+    keep = ~np.asarray(phantom, bool)
     if keep.all():
         return template
     new_index = np.cumsum(keep) - 1
