@@ -270,9 +270,8 @@ class Tracker:
         the segments ``without`` left out of the model."""
         key = (T.tobytes(), tuple(without))
         if key not in views.cache:  # a frame asks again for the same pose (relabel, agreement)
-            lab, pts = self.labels[::4], self.centres[::4]  # a cell sees a column of voxels in depth
-            keep = ~np.isin(lab, np.asarray(without, dtype=np.int64))
-            views.cache[key] = views.evidence_posed(T, lab[keep], pts[keep])
+            keep = ~np.isin(self.labels, np.asarray(without, dtype=np.int64))
+            views.cache[key] = views.evidence_posed(T, self.labels[keep], self.centres[keep])
         return views.cache[key]
 
     def hull_fit(self, hull, chis: np.ndarray, cap: float = 0.05, n_hull: int = 3000) -> np.ndarray:
