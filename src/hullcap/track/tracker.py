@@ -525,13 +525,13 @@ class Tracker:
                 hyp = (cand, *self.agreement(hull, cand, views=fr.views))
                 if self.better(fr, hyp, best):
                     best = hyp
-            if best[0] is not fr.chi:
+            info["recovered"] = best[0] is not fr.chi
+            if info["recovered"]:
                 chi, fr.outside, fr.unexplained = best
                 if chi is chi3:
                     fr.estimate(chi, D3, Dst3)
                 else:
                     fr.estimate(chi, *self.evaluate(chi))
-            info["recovered"] = best[0] is not fr.chi
         fr.lap("search")
 
     def _rescue_pass(self, fr: _Frame, chi_prev, cfg2: APFConfig) -> None:
