@@ -41,6 +41,7 @@ from .options import TrackOptions
 from .framehulls import ReadAhead, frame_hull
 from .order import directions, in_time, n_forward, previous, tracking_order
 from .tracker import STAGES, Tracker
+from .views import frame_views, template_views
 
 __all__ = ["CHECKPOINT", "RUN_FORMAT", "TrackResult", "frame_hull", "track_take"]
 
@@ -198,7 +199,8 @@ def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig,
                                          voxel_size=voxel_size, max_misses=max_misses, tol=tol,
                                          subject_height=subject_height, carve=carve)
     t_template = time.perf_counter() - t0
-    run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed), tpl, params, fingerprint, ckpt,
+    views0 = template_views(tk, tpl, voxel_size) if opts.views else None
+    run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed, views=views0), tpl, params, fingerprint, ckpt,
                    seed=seed, voxel_size=voxel_size, hulls=hulls, tol=tol, max_misses=int(max_misses),
                    holes=holes, t_template=t_template, refine=refine, carve=carve)
     bw = run.track(progress)
@@ -364,16 +366,17 @@ class _TakeRun:
             reader.request(i + 1)
             hull = self.hull(i, masks)
             t_carve = time.perf_counter() - t0
+            views = frame_views(tk, f, hull, self.voxel_size, masks) if tracker.use_views else None
             if i == 0:
-                r = tracker.first(hull, rng)
+                r = tracker.first(hull, rng, views=views)
             else:
                 p1, p2 = previous(i, self.n_forward)
-                r = tracker.step(hull, chi[p1], chi[p2], rng, D_recent=D[1:i])
+                r = tracker.step(hull, chi[p1], chi[p2], rng, D_recent=D[1:i], views=views)
             r.seconds["carve"] = t_carve
             if self.refine is not None and i > 0:
                 t0 = time.perf_counter()
                 seen = tk.masks(f) if masks is None else masks
-                r = tracker.feed_back(r, hull, self.refine(r.chi, tk.cameras, seen))
+                r = tracker.feed_back(r, hull, self.refine(r.chi, tk.cameras, seen), views=views)
                 r.seconds["icp"] += time.perf_counter() - t0
             chi[i], D[i], self.Dst[i] = r.chi, r.D, r.Dst
             self.outside[i], self.unexplained[i] = r.info["outside"], r.info["unexplained"]
@@ -401,11 +404,15 @@ class _TakeRun:
         refine = self.refine
         res = {"stretches": [], "index": [], "kept": [], "results": []}
         for idx in directions(self.n_forward, F):  # each direction on its own, from the template frame out
-            fb = None if refine is None else (lambda r, hull, j, idx=idx: tracker.feed_back(
-                r, hull, refine(r.chi, tk.cameras, tk.masks(sel[int(idx[j])]))))
+            def views_of(j, hull, idx=idx):
+                return frame_views(tk, sel[int(idx[j])], hull, self.voxel_size)
+
+            fb = None if refine is None else (lambda r, hull, j, idx=idx, views_of=views_of: tracker.feed_back(
+                r, hull, refine(r.chi, tk.cameras, tk.masks(sel[int(idx[j])])), views=views_of(j, hull)))
             part = track_backward(tracker, lambda j, idx=idx: self.hull(int(idx[j])), [sel[k] for k in idx],
                                   self.chi[idx], self.D[idx], self.outside[idx], self.unexplained[idx], seed=self.seed,
                                   below=opts.backward_below, lead=opts.backward_lead, feed_back=fb,
+                                  views_of=views_of if tracker.use_views else None,
                                   progress=None if back_task is None else
                                   (lambda k, n: bar.update(back_task, completed=k, total=n)))
             res["stretches"] += [(int(idx[a]), int(idx[b])) for a, b in part["stretches"]]
