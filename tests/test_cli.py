@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from hullcap.carve import CarveOptions, Hull
+from hullcap.carve.options import SCENE_DEFAULTS
 from hullcap.cli import COMMANDS, build_parser, main
 from hullcap.config import (
     carve_settings,
@@ -92,7 +93,9 @@ def test_without_a_config_the_settings_are_the_old_defaults():
     """The command-line defaults and the config's defaults agree, so that a command given no file
     builds exactly what it built before."""
     a = _parsed("carve", "T", "--out", "O")
-    old = CarveOptions(voxel_size=a.voxel_size, max_misses=a.max_misses, unseen=a.unseen, tolerance_px=a.tolerance_px)
+    # a take's carving applies the scene rules (floor, one subject, static scenery) by default
+    old = CarveOptions(voxel_size=a.voxel_size, max_misses=a.max_misses, unseen=a.unseen, tolerance_px=a.tolerance_px,
+                       **SCENE_DEFAULTS)
     assert carve_settings(None) == old
     assert carve_settings(None, voxel_size=0.02) == old.replace(voxel_size=0.02)
     a = _parsed("template", "T", "--out", "O")
@@ -100,7 +103,7 @@ def test_without_a_config_the_settings_are_the_old_defaults():
     assert (kw["voxel_size"], kw["max_misses"], kw["seed"], kw["segmentation"]) == (
         a.voxel_size, a.max_misses, a.seed, a.segmentation)
     assert CarveOptions.resolve(None, kw["carve_options"], voxel_size=0.01, max_misses=0, tolerance_px=0.0) == \
-        CarveOptions(voxel_size=0.01, max_misses=0, tolerance_px=0.0)
+        CarveOptions(voxel_size=0.01, max_misses=0, tolerance_px=0.0, **SCENE_DEFAULTS)
     # the template is carved as hullcap run carves it: the run's tolerance, misses from the masks
     assert (kw["tolerance_px"], kw["max_misses"], kw["subject_height"]) == (track_settings(None)["tolerance_px"], None, 0.0)
     a = _parsed("track", "T", "--out", "O")

@@ -436,14 +436,10 @@ def build_template(take, *, frame: int | None = None, voxel_size: float = 0.01, 
         (20, 3) array, metres (see :func:`resolve_joints`).
     mesh : str or Path, optional
         A user's closed PLY/OBJ template (metres, the take's world frame) instead of the hull's.
-    target_vertices : int
-        The hull mesh's size after decimation.
-    seed : int
-        The auto-fit's and the sample's randomness.
-    segmentation : str
-        See :func:`segment_mesh`.
-    repair : bool
-        Apply :func:`hullcap.labelling.repair_extremities` to the voxel labels.
+    target_vertices, seed : int
+        The hull mesh's size after decimation; the auto-fit's and the sample's randomness.
+    segmentation, repair : str, bool
+        See :func:`segment_mesh`; apply :func:`hullcap.labelling.repair_extremities` to the voxel labels.
     sample_rate : float
         Fraction of the voxels in the octree sample (:func:`hullcap.sampling.octree_sample`).
     tolerance_px : float, optional

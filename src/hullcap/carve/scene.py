@@ -45,6 +45,7 @@ __all__ = [
     "keep_subject",
     "lattice",
     "run_scene",
+    "save_run_scene",
     "sample_frames",
     "scene_params",
     "static_scene",
@@ -412,22 +413,29 @@ def checked_carve_options(carve_options: dict | None, voxel_size: float, toleran
     return given
 
 
-def run_scene(take, out, frames, carve_options: dict, voxel_size: float, tolerance_px: float,
+def run_scene(take, frames, carve_options: dict, voxel_size: float, tolerance_px: float,
               max_misses: int) -> StaticScene | None:
-    """A run's static scenery (:func:`static_scene` over its ``frames``, carved as the run carves),
-    saved as the run folder ``out``'s ``scene.npz`` (a previous one removed first) when anything
-    stayed static, removed or kept (the report shows both); None when ``static`` is off or
-    nothing is removed."""
-    from ..runfolder import RunFolder
+    """A run's static scenery (:func:`static_scene` over its ``frames``, carved as the run
+    carves); None when ``static`` is off. Nothing is written here: :func:`save_run_scene` does
+    that once the run's template stands, so a run that stops at its checks leaves no file."""
     from .options import CarveOptions
 
     opts = CarveOptions(voxel_size=voxel_size, tolerance_px=tolerance_px, max_misses=max_misses, **carve_options)
+    return static_scene(take, frames, opts) if opts.static else None
+
+
+def save_run_scene(out, scene: StaticScene | None) -> StaticScene | None:
+    """``scene`` saved as the run folder ``out``'s ``scene.npz`` when it removes anything (with
+    the components it kept, which the report shows beside them), a stale one removed otherwise;
+    returns the scene when it removes voxels, else None."""
+    from ..runfolder import RunFolder
+
     path = RunFolder(out).scene_path
-    path.unlink(missing_ok=True)
-    scene = static_scene(take, frames, opts) if opts.static else None
-    if scene is not None and scene.components:
+    if scene is not None and scene.n_voxels:
         scene.save_npz(path)
-    return scene if scene is not None and scene.n_voxels else None
+        return scene
+    path.unlink(missing_ok=True)
+    return None
 
 
 def scene_params(carve_options: dict, scene: StaticScene | None) -> dict:

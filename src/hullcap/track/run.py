@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..carve.scene import checked_carve_options, run_scene, scene_params
+from ..carve.scene import checked_carve_options, run_scene, save_run_scene, scene_params
 from ..errors import HullcapError, RunMismatchError
 from ..rules import SEED, SUBJECT_HEIGHT, TOLERANCE_PX, VOXEL_SIZE
 from ..template import decide_max_misses
@@ -185,7 +185,8 @@ def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig,
     max_misses, holes = decide_max_misses(tk, times, voxel_size, tol, max_misses)
     sel = tracking_order(times, init_frame)
     given, joints_arg, joints_desc = _given_template(template, sel, voxel_size, init_joints)
-    carve = (carve, run_scene(tk, out, times, carve, voxel_size, tol, int(max_misses)))  # (options, StaticScene)
+    scene = run_scene(tk, times, carve, voxel_size, tol, int(max_misses))
+    carve = (carve, scene if scene is not None and scene.n_voxels else None)  # (options, the scenery removed)
     params = {"take": str(Path(tk.root).resolve()), "first_frame": sel[0], "method": method,
               "init_joints": joints_desc, "seed": int(seed), "voxel_size": float(voxel_size),
               "tolerance_px": tol, "max_misses": int(max_misses), "apf": _config_dict(cfg),
@@ -198,6 +199,7 @@ def _track_locked(tk, out: Path, *, frames, method, init_joints, cfg: APFConfig,
     tpl, ckpt = _template_and_checkpoint(tk, out, sel, given, joints_arg, fingerprint, params, seed=seed,
                                          voxel_size=voxel_size, max_misses=max_misses, tol=tol,
                                          subject_height=subject_height, carve=carve)
+    save_run_scene(out, scene)  # once the template (and the checks) stand
     t_template = time.perf_counter() - t0
     views0 = template_views(tk, tpl, voxel_size) if opts.views else None
     run = _TakeRun(tk, out, sel, Tracker(tpl, cfg, opts, seed, views=views0), tpl, params, fingerprint, ckpt,
