@@ -288,3 +288,25 @@ def test_reader_file_problems(tmp_path):
         (tmp_path / "big.json").write_text(json.dumps({"points": {n: [10 ** 400, 0, 0] for n in point_names()}}))
         with pytest.raises(TakeError, match="non-finite"):
             read_joints_json(tmp_path / "big.json")
+
+
+@pytest.mark.parametrize("clip, seed", [("09_11", 0), ("07_01", 1), ("09_11", 2), ("55_01", 0)])
+def test_true_joints_pass_over_eroded_and_holed_masks(shared_data, tmp_path, clip, seed):
+    """Eroded and holed masks lose the hull's hand and toe tips (an end point on the surface
+    misses the silhouettes of several cameras): the true joints are still not a joints error,
+    since the ends' bones show where they are."""
+    from hullcap.initcheck import check_init_joints
+    from hullcap.synth import Noise
+    from hullcap.take import open_take
+    from hullcap.track.framehulls import frame_hull
+
+    take = tmp_path / "take"
+    synthesize(shared_data / "motion" / "cmu" / f"{clip}.bvh", take, frames=(1, 161), fps=30, rig="ring8",
+               noise=Noise.parse(["erode=2,blobs=3,holes=2"]), seed=seed, progress=False)
+    tk = open_take(take)
+    names, gt = tk.groundtruth_joints()
+    hull = frame_hull(tk, tk.frames[0], 0.01, None, 1.0)
+    views = [(c, tk.mask(tk.frames[0], c.name)) for c in tk.cameras]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_init_joints(gt[0], hull, "truth", names, views=views)

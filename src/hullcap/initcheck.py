@@ -169,6 +169,8 @@ _ENDS = ("head_top",)
 #: A point outside the silhouettes of at least this many cameras (or of all, with fewer) is not
 #: the subject's: a hole in one mask removes a part from the hull while its joints stay right.
 MISSES = 2
+#: where along an end point's bone (from its joint) :func:`_end_bones_seen` looks
+END_BONE_AT = 0.5
 
 
 def _vec(v: np.ndarray) -> str:
@@ -255,13 +257,26 @@ def _silhouettes(views):
     return seen
 
 
+def _end_bones_seen(points, names, which, seen) -> np.ndarray:
+    """(K,) bool: for the end points among ``which`` (hand and toe tips, the head top), whether
+    their bone is seen: the point :data:`END_BONE_AT` of the way from its joint to it lies in the
+    silhouettes as :func:`_silhouettes` asks. An end sits on the body's surface, where an eroded
+    or holed mask loses it first, and the hull with it; its bone still shows where it is."""
+    out = np.zeros(len(names), dtype=bool)
+    ends = [(a, b) for a, b in _bones(names) if which[b] and _is_end(names[b])]
+    if ends:
+        a, b = np.array(ends).T
+        out[b] = seen(points[a] + END_BONE_AT * (points[b] - points[a]))
+    return out
+
+
 def _check_placement(points, centers, voxel_size, names, where, tree, seen):
     d = outside_distance(points, centers, voxel_size, tree)
     far = d > FAR
     off = (d > OFF) & ~np.array([_is_end(n) for n in names])
     if (far | off).any():
         ok = seen(points)
-        far &= ~ok
+        far &= ~ok & ~_end_bones_seen(points, names, far & ~ok, seen)
         off &= ~ok
     n_joints = sum(not _is_end(n) for n in names)
     order = [names[k] for k in np.argsort(-d) if far[k] or off[k]]
@@ -302,6 +317,10 @@ def _check_bones(points, centers, voxel_size, names, where, tree, seen):
     a, b = points[[p for p, _ in bones]], points[[q for _, q in bones]]
     S = (a + t * (b - a)).reshape(-1, 3)
     d = outside_distance(S, centers, voxel_size, tree)
+    # an end bone's outer part is thin and at the surface, where an eroded or holed mask loses it
+    # first (see _end_bones_seen): only its inner part is asked to lie in the body
+    tip = (t[:, :, 0] > END_BONE_AT) & np.array([_is_end(names[q]) for _, q in bones])[None, :]
+    d[tip.reshape(-1)] = 0.0
     if (d > FAR).any():
         d[d > FAR] *= ~seen(S[d > FAR])
     d = d.reshape(len(t), -1).max(axis=0)
