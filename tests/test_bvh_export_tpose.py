@@ -170,10 +170,10 @@ def test_synth_reads_hullcap_bvh_back(stride, tmp_path):
 def test_synth_defaults_tell_hullcap_bvh_from_cmu(stride, tmp_path, shared_data):
     """The CLI's clip defaults: a CMU clip skips its T-pose frame and is resampled to 30 fps; a
     hullcap motion.bvh starts at frame 0 at its own rate."""
-    from hullcap.cli.synth import clip_defaults
+    from hullcap.synth import TAKE_FPS, clip_defaults
 
     export_bvh(tmp_path / "motion.bvh", stride, _poses(stride, 3), 25.0)
     assert clip_defaults(tmp_path / "motion.bvh", None, None) == ("0:", 25.0)
     cmu = shared_data / "motion" / "cmu" / "07_01.bvh"
-    assert clip_defaults(cmu, None, None) == ("1:", 30.0)
+    assert clip_defaults(cmu, None, None) == ("1:", TAKE_FPS) and TAKE_FPS == 30.0
     assert clip_defaults(cmu, "5:9", 60.0) == ("5:9", 60.0)

@@ -18,6 +18,9 @@ import numpy as np
 from .cameras import Camera
 from .errors import HullcapError, TakeError
 
+#: The take frame rate a clip is resampled to unless asked otherwise (frames per second).
+TAKE_FPS = 30.0
+
 # --------------------------------------------------------------------------- camera rigs
 
 #: Built-in rigs. A ring looks at the centre of the action from ``radius`` metres; heights
@@ -176,7 +179,29 @@ def parse_shape(items: list[str] | None) -> dict[str, float]:
     return out
 
 
-def pose_clip(motion_path: str | Path, frames: tuple[int | None, int | None] = (1, None), fps: float | None = 30.0,
+def clip_defaults(motion_path, frames: str | None, fps: float | None) -> tuple[str, float]:
+    """``(frames, fps)`` with the defaults filled in for the clip at ``motion_path``.
+
+    A CMU-style clip starts with a T-pose frame (``"1:"`` skips it) and is resampled to
+    :data:`TAKE_FPS`; a ``motion.bvh`` that hullcap wrote (:func:`hullcap.export_bvh.is_skeleton_bvh`)
+    keeps its rest pose in the offsets, so its frame 0 is motion, and its own rate keeps the take
+    frame for frame with the run.
+    """
+    if frames is not None and fps is not None:
+        return frames, fps
+    from .bvh import read_bvh
+    from .export_bvh import is_skeleton_bvh
+
+    motion = read_bvh(motion_path)
+    own = is_skeleton_bvh(motion)
+    if frames is None:
+        frames = "0:" if own else "1:"
+    if fps is None:
+        fps = motion.fps if own else TAKE_FPS
+    return frames, fps
+
+
+def pose_clip(motion_path: str | Path, frames: tuple[int | None, int | None] = (1, None), fps: float | None = TAKE_FPS,
               shape: dict | None = None, name_map: dict | None = None):
     """Retarget a clip onto the (shaped) body and skin it.
 
@@ -335,7 +360,7 @@ def _render_frames(stage: Path, verts: np.ndarray, faces: np.ndarray, cameras, n
 
 
 def synthesize(motion: str | Path, out: str | Path, *, frames: tuple[int | None, int | None] = (1, None),
-               fps: float | None = 30.0, rig: str = "ring8", shape: dict | None = None, noise: Noise | None = None,
+               fps: float | None = TAKE_FPS, rig: str = "ring8", shape: dict | None = None, noise: Noise | None = None,
                seed: int = 0, images: bool = False, background: str | Path | None = None,
                name_map: dict | None = None, overwrite: bool = False, progress: bool = False,
                units: str | None = None) -> SynthResult:

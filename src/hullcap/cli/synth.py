@@ -9,14 +9,15 @@ from .. import rules
 
 def configure(p: argparse.ArgumentParser) -> None:
     """The options of ``hullcap synth``."""
-    from ..synth import RIGS
+    from ..synth import RIGS, TAKE_FPS
 
     p.add_argument("--motion", required=True, help="BVH clip (CMU or any skeleton the name map knows)")
     p.add_argument("--frames", default=None,
                    help="clip frames START:STOP at the clip's rate, STOP excluded (default 1:, skipping the "
                         "T-pose; 0: for a motion.bvh hullcap wrote, whose rest pose is in its offsets)")
     p.add_argument("--fps", type=rules.positive_float, default=None,
-                   help="take frame rate; the clip is resampled (default 30; a hullcap motion.bvh's own rate)")
+                   help=f"take frame rate; the clip is resampled (default {TAKE_FPS:g}; a hullcap motion.bvh's own "
+                        "rate: hullcap.synth.clip_defaults)")
     p.add_argument("--rig", default="ring8", help=f"camera rig: {', '.join(RIGS)} or a calibration file")
     p.add_argument("--units", choices=("m", "mm", "cm"), default=None,
                    help="unit of the --rig calibration file's translations (anipose/FreeMoCap TOML: mm)")
@@ -30,30 +31,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace a take already in --out (once the new one is complete)")
 
 
-def clip_defaults(motion_path, frames: str | None, fps: float | None) -> tuple[str, float]:
-    """``(frames, fps)`` with the defaults filled in for the clip at ``motion_path``.
-
-    A CMU-style clip starts with a T-pose frame and is resampled to 30 fps; a ``motion.bvh``
-    that hullcap wrote (:func:`hullcap.export_bvh.is_skeleton_bvh`) keeps its rest pose in the
-    offsets, so its frame 0 is motion and its own rate keeps the take frame-for-frame with the run.
-    """
-    if frames is not None and fps is not None:
-        return frames, fps
-    from ..bvh import read_bvh
-    from ..export_bvh import is_skeleton_bvh
-
-    motion = read_bvh(motion_path)
-    own = is_skeleton_bvh(motion)
-    if frames is None:
-        frames = "0:" if own else "1:"
-    if fps is None:
-        fps = motion.fps if own else 30.0
-    return frames, fps
-
-
 def main(args: argparse.Namespace) -> int:
     """Render the take (the arguments' text parsed by the library's parsers); print what was written."""
-    from ..synth import Noise, parse_shape, synthesize
+    from ..synth import Noise, clip_defaults, parse_shape, synthesize
     from ..take import parse_frames
 
     frames, fps = clip_defaults(args.motion, args.frames, args.fps)

@@ -19,20 +19,21 @@ def precarved(hulls, frame: int) -> Path | None:
 
 class ReadAhead:
     """The next frame's masks read in a worker thread (PNG decoding releases the GIL) while this
-    frame is tracked; frames with a pre-carved hull are not read."""
+    frame is tracked. Every frame's are read, pre-carved hull or not: the frame's model check
+    and per-camera evidence need them."""
 
-    def __init__(self, tk, sel: list[int], hulls):
-        self.tk, self.sel, self.hulls = tk, sel, hulls
+    def __init__(self, tk, sel: list[int]):
+        self.tk, self.sel = tk, sel
         self.pool = ThreadPoolExecutor(1)
         self.ahead: dict = {}
 
     def request(self, k: int) -> None:
-        if k < len(self.sel) and k not in self.ahead and not precarved(self.hulls, self.sel[k]):
+        if k < len(self.sel) and k not in self.ahead:
             self.ahead[k] = self.pool.submit(self.tk.masks, self.sel[k])
 
     def take(self, i: int):
-        """Frame i's masks when they were requested (None: not read ahead)."""
-        return self.ahead.pop(i).result() if i in self.ahead else None
+        """Frame i's masks (read now when they were not requested)."""
+        return self.ahead.pop(i).result() if i in self.ahead else self.tk.masks(self.sel[i])
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)

@@ -346,7 +346,7 @@ class _TakeRun:
             bar = Progress(transient=False)
             bar.start()
             task = bar.add_task("tracking", total=self.F, completed=self.n0)
-        reader = ReadAhead(self.tk, self.sel, self.hulls)
+        reader = ReadAhead(self.tk, self.sel)
         try:
             self.forward(reader, bar, task)
             return self.backward(bar)
@@ -364,7 +364,7 @@ class _TakeRun:
             f = sel[i]
             rng = np.random.default_rng([int(self.seed) % 2**32, 1, int(f) % 2**32])
             t0 = time.perf_counter()
-            masks = reader.take(i)
+            masks = reader.take(i)  # every frame's: the model check, the views and the feedback read them
             reader.request(i + 1)
             hull = self.hull(i, masks)
             t_carve = time.perf_counter() - t0
@@ -377,13 +377,12 @@ class _TakeRun:
             r.seconds["carve"] = t_carve
             if self.refine is not None and i > 0:
                 t0 = time.perf_counter()
-                seen = tk.masks(f) if masks is None else masks
-                r = tracker.feed_back(r, hull, self.refine(r.chi, tk.cameras, seen), views=views)
+                r = tracker.feed_back(r, hull, self.refine(r.chi, tk.cameras, masks), views=views)
                 r.seconds["icp"] += time.perf_counter() - t0
             chi[i], D[i], self.Dst[i] = r.chi, r.D, r.Dst
             self.outside[i], self.unexplained[i] = r.info["outside"], r.info["unexplained"]
             self.severed[i] = "severed_fallback" in hull.info
-            self.checks.check(i, r.points, tk.cameras, tk.masks(f) if masks is None else masks, hull if i == 0 else None,
+            self.checks.check(i, r.points, tk.cameras, masks, hull if i == 0 else None,
                               str(self.tpl.info.get("joints", "auto")), f"{tk.root} frame {f}")
             self.sec[i] = [r.seconds[s] for s in STAGES]
             if (i + 1 - n_checkpointed) >= self.opts.checkpoint_every:
