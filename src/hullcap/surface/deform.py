@@ -29,10 +29,11 @@ Choices where the paper is silent (the measurements behind them: docs/design-not
 - **Solving.** ``C`` selects vertices, so ``CᵀC`` is diagonal (constraint counts) and only the
   diagonal of the normal equations ``(LᵀL + α CᵀC + ε I) V = Lᵀδ + α Cᵀq + ε V_s`` changes with
   the rims: the sparsity pattern never changes. :class:`SilhouetteDeformer` computes a
-  fill-reducing ordering (SuperLU's symmetric minimum degree) once, keeps the matrix permuted
-  by it, and each iteration only adds the diagonal and refactorizes numerically (no ordering,
-  no equilibration, diagonal pivots: the matrix is symmetric positive definite), then solves the
-  3 right-hand sides; reusing the ordering saves most of the factorization time.
+  fill-reducing ordering (SuperLU's symmetric minimum degree) and the symbolic analysis of a
+  supernodal Cholesky factorization (:mod:`hullcap.surface.cholesky`) once; each iteration only
+  adds the diagonal and refactorizes numerically (the matrix is symmetric positive definite),
+  then solves the 3 right-hand sides. ``solver="superlu"`` keeps SuperLU's LU in the same
+  ordering (numeric refactorization, diagonal pivots), the reference path.
 - **Factorizations per frame.** A factorization is the stage's dominant cost, and between two
   iterations only the diagonal moves (the rims shift by a few vertices). With
   ``refactor_every = k > 1`` the system is factorized exactly at iterations ``0, k, 2k, …`` and
@@ -61,6 +62,7 @@ from ..cameras import Camera
 from ..errors import HullcapError
 from ..render import render_silhouettes
 from ..skinning import lbs
+from .cholesky import CholeskyFactor, SupernodalCholesky
 from .rims import Rims, as_field, rims_all
 
 __all__ = [
@@ -155,6 +157,9 @@ class SilhouetteDeformer:
     refactor_every, cg_steps : int
         Factorize the system every ``refactor_every`` iterations (1: every one) and solve the
         iterations between by ``cg_steps`` warm-started, preconditioned CG steps (module docstring).
+    solver : str
+        ``"cholesky"`` (supernodal, :mod:`hullcap.surface.cholesky`) or ``"superlu"`` (the
+        reference): how :meth:`factorize` factorizes.
 
     References
     ----------
@@ -164,7 +169,7 @@ class SilhouetteDeformer:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, alpha: float = 0.01,
                  iterations: int = 8, max_distance_px: float = 12.0, step_px: float = 0.5,
                  min_slope: float = 0.3, closed: bool = True, kernel: str = "numba",
-                 refactor_every: int = 1, cg_steps: int = 3):
+                 refactor_every: int = 1, cg_steps: int = 3, solver: str = "cholesky"):
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
@@ -179,6 +184,9 @@ class SilhouetteDeformer:
             raise HullcapError("surface deformation: max_distance_px and step_px must be positive")
         if kernel not in ("numba", "numpy"):
             raise HullcapError(f"surface deformation: kernel must be 'numba' or 'numpy', got {kernel!r}")
+        if solver not in ("cholesky", "superlu"):
+            raise HullcapError(f"surface deformation: solver must be 'cholesky' or 'superlu', got {solver!r}")
+        self.solver = solver
         if int(refactor_every) < 1 or int(cg_steps) < 1:
             raise HullcapError(f"surface deformation: refactor_every and cg_steps must be >= 1, got "
                                f"{refactor_every}, {cg_steps}")
@@ -213,9 +221,18 @@ class SilhouetteDeformer:
         if len(dpos) != self.n:
             raise HullcapError("surface deformation: Laplacian without a full diagonal")
         self._diag_pos = dpos[np.argsort(cols[dpos])]
+        LtL.sort_indices()
+        self._LtLc = LtL
+        lcols = np.repeat(np.arange(self.n), np.diff(LtL.indptr))
+        self._cdiag = np.flatnonzero(LtL.indices == lcols)  # the diagonal in LtL's own order, by column
+        self._chol = SupernodalCholesky(LtL, self.perm) if solver == "cholesky" else None
 
     def factorize(self, diag: np.ndarray):
-        """LU of ``LᵀL + diag(diag)`` in the kept ordering (solve with :meth:`solve`)."""
+        """Factor of ``LᵀL + diag(diag)`` in the kept ordering (solve with :meth:`solve`)."""
+        if self._chol is not None:
+            data = self._LtLc.data.copy()
+            data[self._cdiag] += diag
+            return self._chol.factorize(data)
         data = self._Ap.data.copy()
         data[self._diag_pos] += diag[self.perm]
         A = sp.csc_matrix((data, self._Ap.indices, self._Ap.indptr), shape=self._Ap.shape)
@@ -223,6 +240,9 @@ class SilhouetteDeformer:
                         options={"SymmetricMode": True, "Equil": False})
 
     def solve(self, lu, rhs: np.ndarray) -> np.ndarray:
+        """``(LᵀL + diag)⁻¹ rhs`` (n, 3) by a factor of :meth:`factorize`."""
+        if isinstance(lu, CholeskyFactor):
+            return lu.solve(rhs)
         x = np.empty_like(rhs)
         x[self.perm] = lu.solve(np.ascontiguousarray(rhs[self.perm]))
         return x
