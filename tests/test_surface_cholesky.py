@@ -23,7 +23,7 @@ from hullcap.errors import HullcapError
 from hullcap.surface import SilhouetteDeformer
 from hullcap.surface.cholesky import SupernodalCholesky, cholesky_reference, solve_reference
 
-RELAX = [dict(), dict(relax=(1, 1, 1), zeros=(0.0, 0.0, 0.0)), dict(relax=(16, 48, 96), zeros=(0.6, 0.1, 0.05))]
+RELAX = [{}, {"relax": (1, 1, 1), "zeros": (0.0, 0.0, 0.0)}, {"relax": (16, 48, 96), "zeros": (0.6, 0.1, 0.05)}]
 
 
 def _random_spd(n=400, density=0.01, seed=0):

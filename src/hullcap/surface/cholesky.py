@@ -282,6 +282,86 @@ def _layout_kernel(n, indptr, indices, origin, sup, rowptr, rows, sparent, nnz):
 
 # ------------------------------------------------------------------------------ numeric
 @njit(cache=True, nogil=True, fastmath=_FM)
+def _extend_add(blk, W, k, r, Uc):
+    """Add a child's update Uc (uc, uc) (lower triangle) to the block (m, k) and the front's
+    update part W (u, u): child row i is row r[i] of the parent's rows (increasing)."""
+    uc = len(r)
+    nk = 0
+    while nk < uc and r[nk] < k:
+        nk += 1
+    for i in range(uc):
+        ri = r[i]
+        for j in range(min(i + 1, nk)):
+            blk[ri, r[j]] += Uc[i, j]
+        for j in range(nk, i + 1):
+            W[ri - k, r[j] - k] += Uc[i, j]
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _dense_block(blk, k):
+    """Cholesky of the block's top (k, k) and the triangular solve of the rows below, in place,
+    column by column (rows four at a time: one load of the pivot row serves four dot products).
+    Returns −1, or the first column whose pivot is not positive (−2 − column: not finite)."""
+    m = blk.shape[0]
+    for j in range(k):
+        bj = blk[j]
+        d = bj[j]
+        for p in range(j):
+            d -= bj[p] * bj[p]
+        if not d > 0.0:
+            return j if d <= 0.0 else -2 - j
+        d = np.sqrt(d)
+        bj[j] = d
+        inv = 1.0 / d
+        i = j + 1
+        while i + 4 <= m:
+            b0, b1, b2, b3 = blk[i], blk[i + 1], blk[i + 2], blk[i + 3]
+            t0, t1, t2, t3 = b0[j], b1[j], b2[j], b3[j]
+            for p in range(j):
+                q = bj[p]
+                t0 -= b0[p] * q
+                t1 -= b1[p] * q
+                t2 -= b2[p] * q
+                t3 -= b3[p] * q
+            b0[j], b1[j], b2[j], b3[j] = t0 * inv, t1 * inv, t2 * inv, t3 * inv
+            i += 4
+        for ii in range(i, m):
+            bi = blk[ii]
+            t = bi[j]
+            for p in range(j):
+                t -= bi[p] * bj[p]
+            bi[j] = t * inv
+    return -1
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _update(blk, k, W, U):
+    """U = W − L21 L21ᵀ (lower triangle; L21 the block's rows below k), four columns at a time."""
+    u = U.shape[0]
+    for i in range(u):
+        a = blk[k + i]
+        Ui, Wi = U[i], W[i]
+        j = 0
+        while j + 4 <= i + 1:
+            b0, b1, b2, b3 = blk[k + j], blk[k + j + 1], blk[k + j + 2], blk[k + j + 3]
+            t0, t1, t2, t3 = Wi[j], Wi[j + 1], Wi[j + 2], Wi[j + 3]
+            for p in range(k):
+                q = a[p]
+                t0 -= q * b0[p]
+                t1 -= q * b1[p]
+                t2 -= q * b2[p]
+                t3 -= q * b3[p]
+            Ui[j], Ui[j + 1], Ui[j + 2], Ui[j + 3] = t0, t1, t2, t3
+            j += 4
+        for jj in range(j, i + 1):
+            b = blk[k + jj]
+            t = Wi[jj]
+            for p in range(k):
+                t -= a[p] * b[p]
+            Ui[jj] = t
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
 def _factor_kernel(data, apos, sup, rowptr, rel, lxptr, cptr, child, ustart, stack, w, lx):
     """Multifrontal numeric Cholesky into lx (the blocks of :func:`_layout_kernel`); stack and
     w are scratch (the peak stack and the largest (u, u) front). Returns −1, or the (permuted)
@@ -303,48 +383,16 @@ def _factor_kernel(data, apos, sup, rowptr, rel, lxptr, cptr, child, ustart, sta
         for i in range(u):
             for j in range(i + 1):
                 W[i, j] = 0.0
-        for cc in range(cptr[s], cptr[s + 1]):  # extend-add the children's updates
+        for cc in range(cptr[s], cptr[s + 1]):
             c = child[cc]
             kc = sup[c + 1] - sup[c]
             uc = rowptr[c + 1] - rowptr[c] - kc
-            r = rel[rowptr[c] + kc:rowptr[c + 1]]
-            Uc = stack[ustart[c]:ustart[c] + uc * uc].reshape((uc, uc))
-            nk = 0
-            while nk < uc and r[nk] < k:
-                nk += 1
-            for i in range(uc):
-                ri = r[i]
-                for j in range(min(i + 1, nk)):
-                    blk[ri, r[j]] += Uc[i, j]
-                for j in range(nk, i + 1):
-                    W[ri - k, r[j] - k] += Uc[i, j]
-        for j in range(k):  # dense Cholesky of the (m, k) block, column by column
-            bj = blk[j]
-            d = bj[j]
-            for p in range(j):
-                d -= bj[p] * bj[p]
-            if not d > 0.0:
-                return c0 + j if d <= 0.0 else -2 - (c0 + j)
-            d = np.sqrt(d)
-            bj[j] = d
-            inv = 1.0 / d
-            for i in range(j + 1, m):
-                bi = blk[i]
-                t = bi[j]
-                for p in range(j):
-                    t -= bi[p] * bj[p]
-                bi[j] = t * inv
-        U = stack[ustart[s]:ustart[s] + u * u].reshape((u, u))
-        for i in range(u):  # the update for the parent: W − L21 L21ᵀ, lower triangle
-            a = blk[k + i]
-            Ui = U[i]
-            Wi = W[i]
-            for j in range(i + 1):
-                b = blk[k + j]
-                t = Wi[j]
-                for p in range(k):
-                    t -= a[p] * b[p]
-                Ui[j] = t
+            _extend_add(blk, W, k, rel[rowptr[c] + kc:rowptr[c + 1]],
+                        stack[ustart[c]:ustart[c] + uc * uc].reshape((uc, uc)))
+        bad = _dense_block(blk, k)
+        if bad != -1:
+            return c0 + bad if bad >= 0 else -2 - (c0 - 2 - bad)
+        _update(blk, k, W, stack[ustart[s]:ustart[s] + u * u].reshape((u, u)))
     return -1
 
 
