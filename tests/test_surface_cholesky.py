@@ -41,7 +41,7 @@ def body_deformer():
     b = load_body()
     occ, origin = voxelize_mesh(np.asarray(b.vertices, float), np.asarray(b.faces, np.int64), 0.006)
     tv, tf = mesh_from_occupancy(occ, origin, 0.006, target_vertices=15000)
-    return SilhouetteDeformer(tv, tf)
+    return SilhouetteDeformer(tv, tf), SilhouetteDeformer(tv, tf, solver="superlu")
 
 
 @pytest.mark.parametrize("relax", RELAX)
@@ -104,10 +104,10 @@ def _diag(d, seed):
 
 
 def test_template_factor_reproduces_the_matrix(body_deformer):
-    d = body_deformer
+    d = body_deformer[0]
     diag, _ = _diag(d, 3)
     F = d.factorize(diag)
-    C = d._chol
+    C = d.cholesky
     L = C.L(F)
     A = (d.LtL + sp.diags(diag)).tocsc()
     PAP = A[C.perm][:, C.perm]
@@ -118,9 +118,7 @@ def test_template_factor_reproduces_the_matrix(body_deformer):
 
 
 def test_template_solves_match_superlu(body_deformer):
-    d = body_deformer
-    ref = SilhouetteDeformer.__new__(SilhouetteDeformer)
-    ref.__dict__.update(d.__dict__, _chol=None)  # the same operator, SuperLU's path
+    d, ref = body_deformer  # the same operator and ordering; SuperLU's LU the reference
     for seed in (4, 5):
         diag, rng = _diag(d, seed)
         rhs = rng.normal(size=(d.n, 3))
@@ -133,7 +131,7 @@ def test_template_solves_match_superlu(body_deformer):
 
 def test_factorizations_in_two_threads_agree(body_deformer):
     """The kernels release the GIL and share only the read-only analysis (the stage's two frames)."""
-    d = body_deformer
+    d = body_deformer[0]
     diags = [_diag(d, s)[0] for s in (6, 7)]
     rhs = np.random.default_rng(8).normal(size=(d.n, 3))
     serial = [d.solve(d.factorize(g), rhs) for g in diags]

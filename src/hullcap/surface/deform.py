@@ -159,7 +159,8 @@ class SilhouetteDeformer:
         iterations between by ``cg_steps`` warm-started, preconditioned CG steps (module docstring).
     solver : str
         ``"cholesky"`` (supernodal, :mod:`hullcap.surface.cholesky`) or ``"superlu"`` (the
-        reference): how :meth:`factorize` factorizes.
+        reference): how :meth:`factorize` factorizes. :attr:`cholesky` holds the Cholesky's
+        symbolic analysis (:class:`~hullcap.surface.cholesky.SupernodalCholesky`; None for SuperLU).
 
     References
     ----------
@@ -225,14 +226,14 @@ class SilhouetteDeformer:
         self._LtLc = LtL
         lcols = np.repeat(np.arange(self.n), np.diff(LtL.indptr))
         self._cdiag = np.flatnonzero(LtL.indices == lcols)  # the diagonal in LtL's own order, by column
-        self._chol = SupernodalCholesky(LtL, self.perm) if solver == "cholesky" else None
+        self.cholesky = SupernodalCholesky(LtL, self.perm) if solver == "cholesky" else None
 
     def factorize(self, diag: np.ndarray):
         """Factor of ``LᵀL + diag(diag)`` in the kept ordering (solve with :meth:`solve`)."""
-        if self._chol is not None:
+        if self.cholesky is not None:
             data = self._LtLc.data.copy()
             data[self._cdiag] += diag
-            return self._chol.factorize(data)
+            return self.cholesky.factorize(data)
         data = self._Ap.data.copy()
         data[self._diag_pos] += diag[self.perm]
         A = sp.csc_matrix((data, self._Ap.indices, self._Ap.indptr), shape=self._Ap.shape)
