@@ -398,43 +398,51 @@ def _factor_kernel(data, apos, sup, rowptr, rel, lxptr, cptr, child, ustart, sta
 
 @njit(cache=True, nogil=True, fastmath=_FM)
 def _solve_kernel(sup, rowptr, rows, lxptr, lx, x):
-    """In place, x (r, n) in the factor's order: x ← L⁻ᵀ L⁻¹ x (forward, then back substitution)."""
+    """In place, x (r, n) in the factor's order: x ← L⁻ᵀ L⁻¹ x (forward, then back substitution).
+
+    All right-hand sides per block row, so the factor is read once each way (it is larger than
+    the caches; the solve is bound by reading it)."""
     ns = len(sup) - 1
-    for q in range(x.shape[0]):
-        xq = x[q]
-        for s in range(ns):
-            c0 = sup[s]
-            k = sup[s + 1] - c0
-            m = rowptr[s + 1] - rowptr[s]
-            blk = lx[lxptr[s]:lxptr[s + 1]].reshape((m, k))
-            rs = rows[rowptr[s]:rowptr[s + 1]]
-            y = xq[c0:c0 + k]
-            for j in range(k):
-                bj = blk[j]
+    nr = x.shape[0]
+    for s in range(ns):
+        c0 = sup[s]
+        k = sup[s + 1] - c0
+        m = rowptr[s + 1] - rowptr[s]
+        blk = lx[lxptr[s]:lxptr[s + 1]].reshape((m, k))
+        rs = rows[rowptr[s]:rowptr[s + 1]]
+        for j in range(k):
+            bj = blk[j]
+            for q in range(nr):
+                y = x[q, c0:c0 + k]
                 t = y[j]
                 for p in range(j):
                     t -= bj[p] * y[p]
                 y[j] = t / bj[j]
-            for i in range(k, m):
-                bi = blk[i]
+        for i in range(k, m):
+            bi = blk[i]
+            for q in range(nr):
+                y = x[q, c0:c0 + k]
                 t = 0.0
                 for p in range(k):
                     t += bi[p] * y[p]
-                xq[rs[i]] -= t
-        for s in range(ns - 1, -1, -1):
-            c0 = sup[s]
-            k = sup[s + 1] - c0
-            m = rowptr[s + 1] - rowptr[s]
-            blk = lx[lxptr[s]:lxptr[s + 1]].reshape((m, k))
-            rs = rows[rowptr[s]:rowptr[s + 1]]
-            y = xq[c0:c0 + k]
-            for i in range(k, m):
-                bi = blk[i]
-                xi = xq[rs[i]]
+                x[q, rs[i]] -= t
+    for s in range(ns - 1, -1, -1):
+        c0 = sup[s]
+        k = sup[s + 1] - c0
+        m = rowptr[s + 1] - rowptr[s]
+        blk = lx[lxptr[s]:lxptr[s + 1]].reshape((m, k))
+        rs = rows[rowptr[s]:rowptr[s + 1]]
+        for i in range(k, m):
+            bi = blk[i]
+            for q in range(nr):
+                y = x[q, c0:c0 + k]
+                xi = x[q, rs[i]]
                 for p in range(k):
                     y[p] -= bi[p] * xi
-            for i in range(k - 1, -1, -1):
-                bi = blk[i]
+        for i in range(k - 1, -1, -1):
+            bi = blk[i]
+            for q in range(nr):
+                y = x[q, c0:c0 + k]
                 xi = y[i] / bi[i]
                 y[i] = xi
                 for p in range(i):
