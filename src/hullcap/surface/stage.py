@@ -221,7 +221,7 @@ def _run_frames(one_frame, todo: list[int], progress: bool) -> tuple[dict, float
         task = bar.add_task("surfaces", total=len(todo))
     try:
         # frames are independent given their poses: two at a time where numba's threading layer
-        # allows kernels to be entered from several threads (SuperLU releases the GIL too)
+        # allows kernels to be entered from several threads (the solver releases the GIL too)
         workers = _frame_workers(len(todo))
         t_wall = time.perf_counter()
         if workers > 1:
