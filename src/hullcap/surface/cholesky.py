@@ -336,24 +336,45 @@ def _dense_block(blk, k):
 
 @njit(cache=True, nogil=True, fastmath=_FM)
 def _update(blk, k, W, U):
-    """U = W − L21 L21ᵀ (lower triangle; L21 the block's rows below k), four columns at a time."""
+    """U = W − L21 L21ᵀ (lower triangle; L21 the block's rows below k), two rows by four columns
+    at a time (each row loaded serves several dot products)."""
     u = U.shape[0]
-    for i in range(u):
-        a = blk[k + i]
-        Ui, Wi = U[i], W[i]
+    for i in range(0, u - 1, 2):
+        a0, a1 = blk[k + i], blk[k + i + 1]
+        U0, U1, W0, W1 = U[i], U[i + 1], W[i], W[i + 1]
         j = 0
         while j + 4 <= i + 1:
             b0, b1, b2, b3 = blk[k + j], blk[k + j + 1], blk[k + j + 2], blk[k + j + 3]
-            t0, t1, t2, t3 = Wi[j], Wi[j + 1], Wi[j + 2], Wi[j + 3]
+            t0, t1, t2, t3 = W0[j], W0[j + 1], W0[j + 2], W0[j + 3]
+            s0, s1, s2, s3 = W1[j], W1[j + 1], W1[j + 2], W1[j + 3]
             for p in range(k):
-                q = a[p]
+                q, r = a0[p], a1[p]
                 t0 -= q * b0[p]
                 t1 -= q * b1[p]
                 t2 -= q * b2[p]
                 t3 -= q * b3[p]
-            Ui[j], Ui[j + 1], Ui[j + 2], Ui[j + 3] = t0, t1, t2, t3
+                s0 -= r * b0[p]
+                s1 -= r * b1[p]
+                s2 -= r * b2[p]
+                s3 -= r * b3[p]
+            U0[j], U0[j + 1], U0[j + 2], U0[j + 3] = t0, t1, t2, t3
+            U1[j], U1[j + 1], U1[j + 2], U1[j + 3] = s0, s1, s2, s3
             j += 4
         for jj in range(j, i + 1):
+            b = blk[k + jj]
+            t, t1 = W0[jj], W1[jj]
+            for p in range(k):
+                t -= a0[p] * b[p]
+                t1 -= a1[p] * b[p]
+            U0[jj], U1[jj] = t, t1
+        t = W1[i + 1]
+        for p in range(k):
+            t -= a1[p] * a1[p]
+        U1[i + 1] = t
+    if u % 2 == 1:
+        i = u - 1
+        a, Ui, Wi = blk[k + i], U[i], W[i]
+        for jj in range(i + 1):
             b = blk[k + jj]
             t = Wi[jj]
             for p in range(k):
