@@ -18,8 +18,9 @@ work splits in two (the measurements behind it: docs/design-notes/surface.md):
 - **Numeric factorization per call** (:meth:`SupernodalCholesky.factorize`), multifrontal in
   postorder: a block's columns get ``A``'s values and its children's update matrices
   (extend-add), are factorized densely (Cholesky of the diagonal block and the triangular solve
-  of the rows below, column by column), and the block leaves its own update
-  ``−L₂₁ L₂₁ᵀ`` (lower triangle) on a stack for its parent. The dense loops are plain numba loops
+  of the rows below, column by column), and the block leaves its update for the ancestors
+  (what its children passed on below its columns, minus ``L₂₁ L₂₁ᵀ``; lower triangle) on a
+  stack for its parent. The dense loops are plain numba loops
   with reassociation allowed (vectorized dot products): the blocks are small (tens of columns),
   where a BLAS call costs more than it saves and a threaded BLAS stalls on a busy machine.
   The kernels release the GIL (the stage deforms two frames on two threads).
