@@ -396,9 +396,7 @@ def _factor_kernel(data, apos, sup, rowptr, rel, lxptr, cptr, child, ustart, sta
         if apos[p] >= 0:
             lx[apos[p]] += data[p]
     for s in range(len(sup) - 1):
-        c0 = sup[s]
-        k = sup[s + 1] - c0
-        m = rowptr[s + 1] - rowptr[s]
+        c0, k, m = sup[s], sup[s + 1] - sup[s], rowptr[s + 1] - rowptr[s]
         u = m - k
         blk = lx[lxptr[s]:lxptr[s + 1]].reshape((m, k))
         W = w[:u * u].reshape((u, u))
@@ -427,9 +425,7 @@ def _solve_kernel(sup, rowptr, rows, lxptr, lx, x):
     ns = len(sup) - 1
     nr = x.shape[0]
     for s in range(ns):
-        c0 = sup[s]
-        k = sup[s + 1] - c0
-        m = rowptr[s + 1] - rowptr[s]
+        c0, k, m = sup[s], sup[s + 1] - sup[s], rowptr[s + 1] - rowptr[s]
         blk = lx[lxptr[s]:lxptr[s + 1]].reshape((m, k))
         rs = rows[rowptr[s]:rowptr[s + 1]]
         for j in range(k):
@@ -449,9 +445,7 @@ def _solve_kernel(sup, rowptr, rows, lxptr, lx, x):
                     t += bi[p] * y[p]
                 x[q, rs[i]] -= t
     for s in range(ns - 1, -1, -1):
-        c0 = sup[s]
-        k = sup[s + 1] - c0
-        m = rowptr[s + 1] - rowptr[s]
+        c0, k, m = sup[s], sup[s + 1] - sup[s], rowptr[s + 1] - rowptr[s]
         blk = lx[lxptr[s]:lxptr[s + 1]].reshape((m, k))
         rs = rows[rowptr[s]:rowptr[s + 1]]
         for i in range(k, m):
@@ -529,8 +523,7 @@ class SupernodalCholesky:
         self.lxptr, self.apos, self.ustart, self.stack_size = _layout_kernel(
             n, bp, bi, B.data.astype(np.int64), self.sup, self.rowptr, self.rows, self.sparent, A.nnz)
         ns = len(self.sup) - 1
-        has = self.sparent >= 0
-        kids = np.flatnonzero(has)
+        kids = np.flatnonzero(self.sparent >= 0)
         self.child = kids[np.argsort(self.sparent[kids], kind="stable")]
         self.cptr = np.concatenate(([0], np.cumsum(np.bincount(self.sparent[kids], minlength=ns))))
         u = np.diff(self.rowptr) - np.diff(self.sup)
