@@ -134,6 +134,7 @@ RANGES: dict[str, dict[str, Rule | dict]] = {
         "recover_skip_below": between(0.0, 1.0, unit="metres"),
         "phantom_m": between(0.0, 1.0, lo_open=True, unit="metres"),
         "views_min_phantom": between(0.0, 1.0),
+        "silhouette": between(0.0, 1000.0, unit="metres"),
         "checkpoint_every": between(1, 1_000_000_000),
     },
     "surface": {

@@ -73,6 +73,8 @@ class TrackOptions:
         With ``views``: the labelled target leaves out hull voxels farther than ``phantom_m`` from the label pose that every camera shows covered by the posed model (the phantom volume of a sparse rig).
     phantom_m : float
         Metres: the distance from the posed template beyond which a covered hull voxel is phantom.
+    silhouette : float
+        With ``views``: λ of the silhouette term every pass ranks poses by, ``D + λ m`` with ``m`` the share of the frame's mask cells the posed tracking sample leaves uncovered (:mod:`hullcap.track.silhouette`), metres per unit share; 0 turns it off. The run's ``D`` stays eq. 7's.
     feedback : bool
         The paper's loop (section 6): every tracked pose refined by the surface stage (the ``refine`` step of :func:`hullcap.track.run.track_take`), kept where the hull agrees no worse.
     checkpoint_every : int
@@ -106,6 +108,7 @@ class TrackOptions:
     views_min_phantom: float = 0.12
     phantom: bool = True
     phantom_m: float = 0.04
+    silhouette: float = 10.0
     feedback: bool = False
     checkpoint_every: int = 10
 
@@ -130,6 +133,8 @@ class TrackOptions:
             raise HullcapError("track: backward_below must be in (0, 1] and backward_lead ≥ 0")
         if not 0.0 <= self.views_min_phantom <= 1.0:
             raise HullcapError(f"track: views_min_phantom must be in [0, 1], got {self.views_min_phantom}")
+        if not 0.0 <= self.silhouette < float("inf"):
+            raise HullcapError(f"track: silhouette must be a finite weight >= 0 (metres), got {self.silhouette}")
         if not self.phantom_m > 0:
             raise HullcapError(f"track: phantom_m must be > 0 metres, got {self.phantom_m}")
         if self.checkpoint_every < 1:

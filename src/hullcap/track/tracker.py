@@ -34,8 +34,11 @@ With the frame's cameras and masks (``views``, :mod:`hullcap.track.views`) the p
 per-camera evidence, which a sparse rig's phantom volume cannot fake: the template's phantom voxels
 are left out of the model, the agreement counts only hull voxels some camera shows uncovered,
 the label pose, the recovery and the rescue are judged by the share of mask cells the
-pose leaves uncovered (:meth:`Tracker.silhouette_miss`), and (``phantom``) the target leaves out
-the voxels every camera shows covered.
+pose leaves uncovered (:meth:`Tracker.silhouette_miss`), (``phantom``) the target leaves out
+the voxels every camera shows covered, and (``silhouette``) every pass ranks poses by
+``D + λ m``, ``m`` the share of mask cells the posed sample leaves uncovered
+(:mod:`hullcap.track.silhouette`): a body yawed or a limb laid into the phantom volume fits the
+hull as well as the true pose but leaves silhouette uncovered.
 
 :meth:`Tracker.feed_back` is the paper's loop (section 6): the surface stage's refined pose
 replaces the tracked one where the hull agrees no worse. Every pass draws from the frame's
@@ -46,82 +49,21 @@ docs/design-notes/track.md.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..rigid import pose_points
 from .apf import APFConfig, annealed_search, predict_constant_velocity
 from .confidence import confidence
+from .frame import STAGES, FrameResult, FrameWork, diffusion_scaled
 from .labels import GridLabeller
 from .options import TrackOptions
+from .silhouette import SilhouetteLikelihood
 
 __all__ = ["STAGES", "FrameResult", "Tracker", "diffusion_scaled"]
 
 #: The unexplained hull fraction above which :meth:`Tracker.agreement` asks the cameras.
 VIEWS_ABOVE = 0.005
-
-#: The timed stages of a frame, in order.
-STAGES = ("carve", "label", "sample", "target", "search", "icp")
-
-
-@dataclass
-class FrameResult:
-    """One tracked frame.
-
-    Attributes
-    ----------
-    chi : ndarray, shape (42,)
-        The pose.
-    points : ndarray, shape (20, 3)
-        Its named points, metres.
-    D : float
-        Its distance to the frame's labelled hull (eq. 7), metres.
-    Dst : ndarray, shape (15,)
-        Its per-segment distances (eq. 5), metres.
-    seconds : dict
-        ``{stage: s}`` over :data:`STAGES`.
-    info : dict
-        Search, ICP and pass diagnostics; ``outside`` (15,) and ``unexplained`` its agreement
-        with the hull (:mod:`hullcap.track.confidence`).
-    """
-
-    chi: np.ndarray
-    points: np.ndarray
-    D: float
-    Dst: np.ndarray
-    seconds: dict
-    info: dict = field(default_factory=dict)
-
-
-def diffusion_scaled(cfg: APFConfig, factor: float, **changes) -> APFConfig:
-    """``cfg`` with its layer-0 diffusion (translation, root rotation, joints) times ``factor``
-    (and ``changes`` applied)."""
-    return replace(cfg, std_translation=cfg.std_translation * factor,
-                   std_root_rotation=cfg.std_root_rotation * factor, std_joint=cfg.std_joint * factor,
-                   **changes)
-
-
-class _Frame:
-    """The work on one frame: its hull and generator, the estimate so far (``chi``, ``D``,
-    ``Dst``, ``outside``, ``unexplained``), the diagnostics ``info`` and the per-stage clock."""
-
-    def __init__(self, hull, rng: np.random.Generator, views=None):
-        self.hull, self.rng, self.views = hull, rng, views
-        self.info: dict = {}
-        self.seconds = dict.fromkeys(STAGES, 0.0)
-        self._last = time.perf_counter()
-        self.chi = self.D = self.Dst = self.outside = self.unexplained = None
-
-    def lap(self, stage: str) -> None:
-        """Add the time since the last lap to ``stage``."""
-        now = time.perf_counter()
-        self.seconds[stage] += now - self._last
-        self._last = now
-
-    def estimate(self, chi, D, Dst) -> None:
-        self.chi, self.D, self.Dst = chi, D, Dst
-
 
 class Tracker:
     """The per-take tracking state, built from a :class:`hullcap.template.Template`;
@@ -153,6 +95,7 @@ class Tracker:
         self.options = TrackOptions() if options is None else options
         self.options.validate()
         self.use_views = False  # per-camera evidence: on a rig whose hull holds phantom volume
+        self._sample_spacing = None  # metres, the silhouette term's cell (on first use)
         if views is not None and self.options.views:
             from .views import template_phantom, without_phantom
             ph = template_phantom(template, views)
@@ -254,7 +197,7 @@ class Tracker:
         ev = self.view_evidence(views, self.sk.fk(chi)[0])
         return float(ev.sum() / max(1, int(views.masks.sum())))
 
-    def better(self, fr: _Frame, cand, ref) -> bool:
+    def better(self, fr: FrameWork, cand, ref) -> bool:
         """Whether hypothesis ``cand = (chi, outside (S,), unexplained)`` agrees with the frame
         better than ``ref``: with the frame's views, it leaves fewer mask cells uncovered
         (:meth:`silhouette_miss`, by over 1e-4) and its mean outside share is at most 0.02 higher
@@ -346,8 +289,43 @@ class Tracker:
         the weights), each pass: :meth:`_choose_label_pose`, :meth:`_labelled_pass`,
         :meth:`_relabel_pass`, :meth:`_recover_pass`, :meth:`_rescue_pass`.
         """
-        o = self.options
-        fr = _Frame(hull, rng, views if self.use_views else None)
+        fr = FrameWork(hull, rng, views if self.use_views else None)
+        base, term = self.likelihood, self.silhouette_term(fr)
+        if term is not None:  # every pass of this frame ranks poses by D + λ m (module docstring)
+            self.likelihood = SilhouetteLikelihood(base, term, self.options.silhouette)
+        try:
+            self._passes(fr, chi_prev, chi_prev2, D_recent)
+        finally:
+            self.likelihood = base
+        D, Dst = float(fr.D), np.asarray(fr.Dst, dtype=np.float64)
+        if term is not None:  # the run's D stays eq. 7's
+            miss = float(term(self.sk.fk(fr.chi)[0][None])[0])
+            fr.info["silhouette_miss"] = miss
+            D, Dst = D - self.options.silhouette * miss, Dst - self.options.silhouette * miss
+        return FrameResult(fr.chi, self.sk.points(fr.chi), D, Dst, fr.seconds, fr.info)
+
+    def silhouette_term(self, fr: FrameWork):
+        """The frame's :class:`~hullcap.track.silhouette.SilhouetteTerm` where ``views`` apply and
+        ``options.silhouette`` > 0 (None elsewhere): its cells about the sample's spacing."""
+        if not (self.options.silhouette > 0 and fr.views is not None and fr.views.n_cameras
+                and len(fr.hull.centers)):
+            return None
+        from .silhouette import SilhouetteTerm, sample_spacing
+
+        if self._sample_spacing is None:
+            self._sample_spacing = sample_spacing(self.sample[0])
+        return SilhouetteTerm(fr.views.cams, fr.views.raw_masks, *self.sample, self._sample_spacing,
+                              fr.hull.centers.mean(axis=0))
+
+    def _hull_D(self, fr: FrameWork) -> float:
+        """Eq. 7's D of the frame's estimate, without the silhouette term the passes rank by."""
+        if not isinstance(self.likelihood, SilhouetteLikelihood):
+            return float(fr.D)
+        return float(fr.D) - self.likelihood.weight * float(self.likelihood.term(self.sk.fk(fr.chi)[0][None])[0])
+
+    def _passes(self, fr: FrameWork, chi_prev: np.ndarray, chi_prev2: np.ndarray, D_recent) -> None:
+        """The passes of :meth:`step` on ``fr``, in order; its estimate and info updated in place."""
+        o, hull = self.options, fr.hull
         pred = predict_constant_velocity(chi_prev, chi_prev2, self.sk, o.prediction_damping)
         label_at = self._choose_label_pose(fr, chi_prev, chi_prev2, pred)
         fr.estimate(*self._labelled_pass(fr, label_at, chi_prev, pred, self.config, ""))
@@ -360,18 +338,16 @@ class Tracker:
         if self.recovery is not None and self.recovery.triggered(fr.outside, fr.unexplained):
             self._recover_pass(fr, cfg2)
         if (o.rescue_jump > 0 and D_recent is not None and len(D_recent) >= 3
-                and fr.D > o.rescue_jump * float(np.median(D_recent[-o.rescue_window:]))):
+                and self._hull_D(fr) > o.rescue_jump * float(np.median(D_recent[-o.rescue_window:]))):
             self._rescue_pass(fr, chi_prev, cfg2)
         fr.info["outside"], fr.info["unexplained"] = fr.outside, fr.unexplained
-        return FrameResult(fr.chi, self.sk.points(fr.chi), float(fr.D), np.asarray(fr.Dst, dtype=np.float64),
-                           fr.seconds, fr.info)
 
-    def _choose_label_pose(self, fr: _Frame, chi_prev, chi_prev2, pred) -> np.ndarray:
+    def _choose_label_pose(self, fr: FrameWork, chi_prev, chi_prev2, pred) -> np.ndarray:
         """The pose that labels the hull (``options.label_pose``).
 
         Parameters
         ----------
-        fr : _Frame
+        fr : FrameWork
             The frame's work (``info["label_candidate"]``: the index of the chosen candidate).
         chi_prev, chi_prev2 : (42,) ndarray
             The poses of t−1 and t−2.
@@ -400,12 +376,12 @@ class Tracker:
         fr.info["label_candidate"] = int(np.argmin(scores))
         return cands[int(np.argmin(scores))]
 
-    def _labelled_pass(self, fr: _Frame, label_pose, start, prediction, config: APFConfig, tag: str):
+    def _labelled_pass(self, fr: FrameWork, label_pose, start, prediction, config: APFConfig, tag: str):
         """Label, sample, target, search and refine once.
 
         Parameters
         ----------
-        fr : _Frame
+        fr : FrameWork
             The frame's work (its hull, generator, ``info`` and clock).
         label_pose : (42,) ndarray
             The pose whose posed template labels the hull (section 2.2).
@@ -476,12 +452,12 @@ class Tracker:
             keep[far] = views.uncovered(centres[far], self.view_evidence(views, T))
         return keep
 
-    def _relabel_pass(self, fr: _Frame, cfg2: APFConfig) -> None:
+    def _relabel_pass(self, fr: FrameWork, cfg2: APFConfig) -> None:
         """A second pass labelled by this frame's own estimate, kept when its ``D`` is no higher
         than the first estimate's under the new labels (``info["relabel_kept"]``).
         Parameters
         ----------
-        fr : _Frame
+        fr : FrameWork
             The frame's work; its estimate is updated in place.
         cfg2 : APFConfig
             The shorter search with less diffusion.
@@ -498,7 +474,7 @@ class Tracker:
             fr.estimate(chi1, D1, Dst1)
         fr.info["relabel_kept"] = bool(D2 <= D1)
 
-    def _recover_pass(self, fr: _Frame, cfg2: APFConfig) -> None:
+    def _recover_pass(self, fr: FrameWork, cfg2: APFConfig) -> None:
         """A limb away from its data: searched against the hull alone
         (:class:`~hullcap.track.recover.LimbRecovery`), the recovered pose polished by a pass
         labelled by it; kept only when the hull agrees better (``info["recover"]``,
@@ -506,7 +482,7 @@ class Tracker:
 
         Parameters
         ----------
-        fr : _Frame
+        fr : FrameWork
             The frame's work; its estimate and agreement are updated in place.
         cfg2 : APFConfig
             The polishing pass's search settings.
@@ -534,7 +510,7 @@ class Tracker:
                     fr.estimate(chi, *self.evaluate(chi))
         fr.lap("search")
 
-    def _rescue_pass(self, fr: _Frame, chi_prev, cfg2: APFConfig) -> None:
+    def _rescue_pass(self, fr: FrameWork, chi_prev, cfg2: APFConfig) -> None:
         """``D`` jumped: a second label hypothesis, the hull labelled by ``chi_prev``, a full
         search from it with ``rescue_std`` × the diffusion and a relabel pass from its estimate;
         kept when its ``D`` is lower and the hull agrees no worse (``info["rescue"]``,
@@ -542,7 +518,7 @@ class Tracker:
 
         Parameters
         ----------
-        fr : _Frame
+        fr : FrameWork
             The frame's work; its estimate and agreement are updated in place.
         chi_prev : (42,) ndarray
             The pose of t−1, which labels the hull here.

@@ -34,7 +34,7 @@ from numba import njit
 
 from ..cameras import project_point_nb
 
-__all__ = ["ViewCoverage", "frame_views", "splat_posed_reference", "template_phantom", "template_views",
+__all__ = ["ViewCoverage", "frame_views", "pool_mask", "pose_point_nb", "splat_posed_reference", "template_phantom", "template_views",
            "uncovered_reference", "without_phantom"]
 
 
@@ -51,16 +51,22 @@ def _splat(uv, pool, h, w, img):
 
 
 @njit(cache=True)
+def pose_point_nb(A, P, i):
+    """(X, Y, Z): the rest point P[i] (P (N, 3)) moved by the rigid transform A (4, 4)."""
+    X = A[0, 0] * P[i, 0] + A[0, 1] * P[i, 1] + A[0, 2] * P[i, 2] + A[0, 3]
+    Y = A[1, 0] * P[i, 0] + A[1, 1] * P[i, 1] + A[1, 2] * P[i, 2] + A[1, 3]
+    Z = A[2, 0] * P[i, 0] + A[2, 1] * P[i, 1] + A[2, 2] * P[i, 2] + A[2, 3]
+    return X, Y, Z
+
+
+@njit(cache=True)
 def _splat_posed_kernel(T, lab, P, Rs, ts, Ks, ds, pool, img):
     """img[c, v // pool, u // pool] = True for each rest point P[i] (N, 3) posed by T[lab[i]]
     (S, 4, 4) and projected into camera c (Rs, ts, Ks, ds: (C, 3, 3), (C, 3), (C, 3, 3), (C, 5));
     points behind a camera are skipped."""
     C, h, w = img.shape
     for i in range(P.shape[0]):
-        M = T[lab[i]]
-        X = M[0, 0] * P[i, 0] + M[0, 1] * P[i, 1] + M[0, 2] * P[i, 2] + M[0, 3]
-        Y = M[1, 0] * P[i, 0] + M[1, 1] * P[i, 1] + M[1, 2] * P[i, 2] + M[1, 3]
-        Z = M[2, 0] * P[i, 0] + M[2, 1] * P[i, 1] + M[2, 2] * P[i, 2] + M[2, 3]
+        X, Y, Z = pose_point_nb(T[lab[i]], P, i)
         for c in range(C):
             u, v, zc = project_point_nb(X, Y, Z, Rs[c], ts[c], Ks[c], ds[c])
             if zc <= 0.0 or not (u >= 0.0 and v >= 0.0):
@@ -115,7 +121,7 @@ def uncovered_reference(uvs: np.ndarray, pool: int, evidence: np.ndarray) -> np.
     return out
 
 
-def _pool_mask(mask: np.ndarray, pool: int, h: int, w: int) -> np.ndarray:
+def pool_mask(mask: np.ndarray, pool: int, h: int, w: int) -> np.ndarray:
     """Majority of each pool × pool cell of a bool mask (H, W) -> bool (h, w) (a cell's mean × 255
     by area resampling, rounded: above 128 is above one half for any pool up to 11)."""
     import cv2
@@ -167,10 +173,15 @@ class ViewCoverage:
         return len(self.cams)
 
     @property
+    def raw_masks(self) -> list:
+        """The frame's masks (H, W) bool of the cameras with one, in camera order (as given)."""
+        return list(self._raw) if self.cams else []
+
+    @property
     def masks(self) -> np.ndarray:
         """bool (C, h, w): the pooled masks (pooled on first use: most frames of a dense rig need none)."""
         if self._pooled is None:
-            self._pooled = np.stack([_pool_mask(np.asarray(m, bool), self.pool, self.h, self.w) for m in self._raw])
+            self._pooled = np.stack([pool_mask(np.asarray(m, bool), self.pool, self.h, self.w) for m in self._raw])
         return self._pooled
 
     def project(self, X: np.ndarray) -> np.ndarray:
