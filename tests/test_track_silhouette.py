@@ -1,6 +1,6 @@
 """The silhouette term of a sparse rig's likelihood (hullcap.track.silhouette): the kernel equals
 its numpy twin, the true pose leaves almost no mask cell uncovered where a yawed body or a swung
-limb leaves many, and the tracker ranks by it on a 4-camera rig unless turned off."""
+limb leaves many, and the tracker ranks by it on a 4-camera rig when it is turned on."""
 
 from __future__ import annotations
 
@@ -85,15 +85,15 @@ def test_the_wrapped_likelihood_adds_the_weighted_term(ring4):
 
 def test_the_tracker_uses_it_on_a_sparse_rig_only(ring4):
     """On the 4-camera rig a step from the true pose ends with little of the masks uncovered and
-    reports it; with ``silhouette = 0`` the term is not used."""
+    reports it; with ``silhouette = 0`` (the default) the term is not used."""
     tk, tpl, _, hull, _, chi = ring4
     f = tk.frames[-1]
     views = ViewCoverage(tk.cameras, tk.masks(f), 0.01, centre=hull.centers.mean(axis=0))
-    tr = Tracker(tpl, views=template_views(tk, tpl, 0.01))
+    tr = Tracker(tpl, options=TrackOptions(silhouette=10.0), views=template_views(tk, tpl, 0.01))
     assert tr.use_views
     r = tr.step(hull, chi, chi, np.random.default_rng(0), views=views)
     assert 0 <= r.info["silhouette_miss"] < 0.02, r.info["silhouette_miss"]
     assert 0 < r.D < 0.05
-    off = Tracker(tpl, options=TrackOptions(silhouette=0.0), views=template_views(tk, tpl, 0.01))
+    off = Tracker(tpl, views=template_views(tk, tpl, 0.01))  # the default: off
     assert "silhouette_miss" not in off.step(hull, chi, chi, np.random.default_rng(0), views=views).info
     assert not isinstance(off.likelihood, SilhouetteLikelihood)

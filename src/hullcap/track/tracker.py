@@ -35,8 +35,8 @@ per-camera evidence, which a sparse rig's phantom volume cannot fake: the templa
 are left out of the model, the agreement counts only hull voxels some camera shows uncovered,
 the label pose, the recovery and the rescue are judged by the share of mask cells the
 pose leaves uncovered (:meth:`Tracker.silhouette_miss`), (``phantom``) the target leaves out
-the voxels every camera shows covered, and (``silhouette``) every pass ranks poses by
-``D + λ m``, ``m`` the share of mask cells the posed sample leaves uncovered
+the voxels every camera shows covered, and (``silhouette`` > 0, off by default) every pass
+ranks poses by ``D + λ m``, ``m`` the share of mask cells the posed sample leaves uncovered
 (:mod:`hullcap.track.silhouette`): a body yawed or a limb laid into the phantom volume fits the
 hull as well as the true pose but leaves silhouette uncovered.
 
