@@ -27,6 +27,17 @@ RAISED_ABOVE = 0.05
 #: A model point farther than this outside the hull (m, two coarse voxels) counts as outside in
 #: ``info["outside"]``: a fitted body lies inside its hull, which holds the subject.
 OUTSIDE_BY = 0.04
+#: The last polish (:func:`fit_skeleton_to_hull`): the hull side of the chamfer weighted by this
+#: (against 1 in the search), its correspondences capped at :data:`POLISH_CAP` m, no prior, up to
+#: :data:`POLISH_ITERS` steps. Why: the hull holds phantom volume around the body (the cones'
+#: intersection is larger than the body), and a full-weight pull of every hull voxel onto the
+#: model biases the optimum (a larger scale, limbs and ends dragged into the phantom volume);
+#: the model-inside-hull side has no such bias. The full weight stays for the search, whose
+#: wider basin finds the pose; the polish then settles it near the lower-bias optimum, to
+#: convergence (the search's prior and step cap stop it early).
+POLISH_HULL_WEIGHT = 0.25
+POLISH_CAP = 0.05
+POLISH_ITERS = 60
 
 
 def _hull_frame(hull, height):
@@ -359,6 +370,8 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
         if best is None or res[1] < best[1]:
             best = res
     q, cost, fw, init_pts, tg = best
+    q, cost = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS,
+                     w_hull=POLISH_HULL_WEIGHT, cap=POLISH_CAP)
     info.update(init_points=init_pts, targets=tg,
                 tip_points={"head": None if head is None else centers[head].tolist(),
                             "arms": [centers[t].tolist() for t in arms],

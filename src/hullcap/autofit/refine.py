@@ -46,14 +46,16 @@ def normal_equations_reference(J, r):
 
 def refine(model: BodyModel, q0: np.ndarray, field: HullField, hull_pts: np.ndarray, *,
             targets=None, w_target: float = 0.2, iters: int = 25, cap: float = 0.12,
-            prior: float = 0.02, free: np.ndarray | None = None, scale: tuple = SCALE_RANGE):
+            prior: float = 0.02, free: np.ndarray | None = None, scale: tuple = SCALE_RANGE,
+            w_hull: float = 1.0):
     """Damped Gauss–Newton (Levenberg–Marquardt, bounds by projection) on
 
-    ``mean_i D(y_i)^2 + mean_j min(|x_j - y_c(j)|, cap)^2 + w_target^2 sum_k w_k |P_k - X_k|^2
-    + prior^2 |θ - θ0|^2``: model points ``y`` outside the hull, hull points ``x`` far from
-    their nearest model point, named points ``P`` far from their targets ``(idx, X, w)``.
-    ``free``: (43,) bool, the parameters to move (default all); ``scale``: the global scale's
-    bounds. Returns ``(q, cost)``.
+    ``mean_i D(y_i)^2 + w_hull^2 mean_j min(|x_j - y_c(j)|, cap)^2 + w_target^2 sum_k w_k
+    |P_k - X_k|^2 + prior^2 |θ - θ0|^2``: model points ``y`` outside the hull, hull points ``x``
+    far from their nearest model point, named points ``P`` far from their targets ``(idx, X,
+    w)``. ``free``: (43,) bool, the parameters to move (default all); ``scale``: the global
+    scale's bounds; ``w_hull``: the hull side's weight (below 1: less pull from the hull's
+    phantom volume, see :data:`hullcap.autofit.fit.POLISH_HULL_WEIGHT`). Returns ``(q, cost)``.
     """
     # scipy's tree on one thread: these trees are small and rebuilt every step, where
     # pykdtree's OpenMP threads cost more than they give on a busy machine
@@ -63,7 +65,7 @@ def refine(model: BodyModel, q0: np.ndarray, field: HullField, hull_pts: np.ndar
     lo = np.r_[skel.lower, scale[0]]
     hi = np.r_[skel.upper, scale[1]]
     na, nb = len(model.p), len(hull_pts)
-    wa, wb = np.sqrt(1.0 / na), np.sqrt(1.0 / nb)
+    wa, wb = np.sqrt(1.0 / na), w_hull * np.sqrt(1.0 / nb)
     x = np.ascontiguousarray(hull_pts)
     cols = np.flatnonzero(np.ones(43, bool) if free is None else free)
     if targets is not None:
