@@ -370,13 +370,19 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
         if best is None or res[1] < best[1]:
             best = res
     q, cost, fw, init_pts, tg = best
-    q, cost = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS,
-                     w_hull=POLISH_HULL_WEIGHT, cap=POLISH_CAP)
+    chamfer = dict(w_hull=POLISH_HULL_WEIGHT, cap=POLISH_CAP)
+    q, cost = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS, **chamfer)
+    # the arms' restarts once more under the polish's chamfer, whose minima differ
+    targets.for_heading(fw)
+    q, cost = arm_restarts(model, q, field, hull_pts, rng, lambda flip: targets.for_heading(fw, flip),
+                           dict(targets.arm_tip), n_starts, scale=scale, **chamfer)
+    q, cost = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS, **chamfer)
     info.update(init_points=init_pts, targets=tg,
                 tip_points={"head": None if head is None else centers[head].tolist(),
                             "arms": [centers[t].tolist() for t in arms],
                             "legs": [centers[t].tolist() for t in legs]})
     pts = model.points(q)
+    info["_debug"] = (model, field, hull_pts, scale, q)
     info.update(_agreement(model, q, field, float(occ.sum()) * vs ** 3, body_volume))
     info.update(cost=float(cost), scale=float(q[42]), forward=np.r_[fw, 0.0].tolist(),
                 chi=q[:42].tolist())

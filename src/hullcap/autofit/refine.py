@@ -127,20 +127,22 @@ def refine(model: BodyModel, q0: np.ndarray, field: HullField, hull_pts: np.ndar
     return q, cost
 
 
-def data_cost(model, q, field, hull_pts, scale: tuple = SCALE_RANGE) -> float:
-    """The two-sided chamfer of :func:`refine` at ``q``, without the prior or targets."""
-    return refine(model, q, field, hull_pts, iters=0, prior=0.0, scale=scale)[1]
+def data_cost(model, q, field, hull_pts, scale: tuple = SCALE_RANGE, **chamfer) -> float:
+    """The two-sided chamfer of :func:`refine` at ``q``, without the prior or targets
+    (``chamfer``: its ``w_hull`` and ``cap``, default :func:`refine`'s)."""
+    return refine(model, q, field, hull_pts, iters=0, prior=0.0, scale=scale, **chamfer)[1]
 
 
 def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np.ndarray,
                   rng: np.random.Generator, targets_for, arm_tip: dict, n_starts: int,
-                  scale: tuple = SCALE_RANGE):
+                  scale: tuple = SCALE_RANGE, **chamfer):
     """Arms fall into local minima most (a hand on the body leaves no tip; a forearm in front
     of the chest gives a short path): per arm, refit its DOFs from the other reading of its tip
     (hand <-> elbow) and from ``n_starts`` random in-limit starts, keep the lowest data cost,
-    then polish everything; ``scale``: the global scale's bounds (:func:`refine`)."""
+    then polish everything; ``scale``: the global scale's bounds, ``chamfer``: the cost's
+    ``w_hull`` and ``cap`` (:func:`refine`)."""
     skel = model.skel
-    best_cost = data_cost(model, q, field, hull_pts, scale)
+    best_cost = data_cost(model, q, field, hull_pts, scale, **chamfer)
     for side in ("left", "right"):
         segs = [skel.segment_index[f"{side}_{n}"] for n in ("upper_arm", "forearm", "hand")]
         cols = np.concatenate([skel.segment_dofs(sg) for sg in segs])
@@ -153,7 +155,7 @@ def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np
             sel = np.isin(idx, [skel.point_index[f"{side}_{n}"] for n in ("elbow", "wrist", "hand_end")])
             if sel.any():
                 qa, _ = refine(model, q, field, hull_pts, targets=(idx[sel], X[sel], w[sel]),
-                                free=free, iters=15, scale=scale)
+                                free=free, iters=15, scale=scale, **chamfer)
                 cands.append(qa)
         lo = np.maximum(skel.lower[cols], np.radians(-100.0))
         hi = np.minimum(skel.upper[cols], np.radians(100.0))
@@ -162,8 +164,8 @@ def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np
             qr[cols] = rng.uniform(lo, hi)
             cands.append(qr)
         for qc in cands:
-            qc, _ = refine(model, qc, field, hull_pts, free=free, iters=15, prior=0.0, scale=scale)
-            c = data_cost(model, qc, field, hull_pts, scale)
+            qc, _ = refine(model, qc, field, hull_pts, free=free, iters=15, prior=0.0, scale=scale, **chamfer)
+            c = data_cost(model, qc, field, hull_pts, scale, **chamfer)
             if c < best_cost:
                 q, best_cost = qc, c
-    return refine(model, q, field, hull_pts, scale=scale)
+    return refine(model, q, field, hull_pts, scale=scale, **chamfer)
