@@ -16,7 +16,7 @@ from .hull import (
     tree_path,
     voxel_graph,
 )
-from .refine import SCALE_RANGE, arm_restarts, data_cost, refine
+from .refine import SCALE_RANGE, arm_restarts, chain_restarts, data_cost, refine
 
 #: With the subject's height given, the body's global scale stays within this fraction of 1 (the
 #: hull is a little taller than its subject: hair, shoes, the voxels).
@@ -38,6 +38,8 @@ OUTSIDE_BY = 0.04
 POLISH_HULL_WEIGHT = 0.25
 POLISH_CAP = 0.05
 POLISH_ITERS = 60
+#: Random restarts per trunk/head chain after the polish (:func:`~.refine.chain_restarts`).
+CHAIN_STARTS = 3
 
 
 def _hull_frame(hull, height):
@@ -270,6 +272,21 @@ def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0
     return q, cost, fw, model.points(q0), (idx, X)
 
 
+def _polish(q, fw, targets: _Targets, model, field, hull_pts, rng, n_starts: int, scale):
+    """The last stage (after the best heading's fit): the polish under the lower-bias chamfer
+    (:data:`POLISH_HULL_WEIGHT`, :data:`POLISH_CAP`, no prior, to convergence), the arms'
+    restarts once more under it (its minima are not the search's: an arm folded the wrong way
+    shows only there), a second polish, then the trunk's and head's restarts
+    (:func:`~.refine.chain_restarts`). Returns ``(q (43,), cost)``."""
+    chamfer = dict(w_hull=POLISH_HULL_WEIGHT, cap=POLISH_CAP)
+    q, _ = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS, **chamfer)
+    targets.for_heading(fw)  # the arm tips of this heading
+    q, _ = arm_restarts(model, q, field, hull_pts, rng, lambda flip: targets.for_heading(fw, flip),
+                        dict(targets.arm_tip), n_starts, scale=scale, **chamfer)
+    q, _ = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS, **chamfer)
+    return chain_restarts(model, q, field, hull_pts, rng, CHAIN_STARTS, scale=scale, **chamfer)
+
+
 def _agreement(model, q, field, hull_volume: float, body_volume: float) -> dict:
     """The fitted body against its hull: ``outside``, the fraction of its sample farther than
     :data:`OUTSIDE_BY` outside the hull, and ``volume_ratio``, how many bodies of the fitted size
@@ -370,19 +387,12 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
         if best is None or res[1] < best[1]:
             best = res
     q, cost, fw, init_pts, tg = best
-    chamfer = dict(w_hull=POLISH_HULL_WEIGHT, cap=POLISH_CAP)
-    q, cost = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS, **chamfer)
-    # the arms' restarts once more under the polish's chamfer, whose minima differ
-    targets.for_heading(fw)
-    q, cost = arm_restarts(model, q, field, hull_pts, rng, lambda flip: targets.for_heading(fw, flip),
-                           dict(targets.arm_tip), n_starts, scale=scale, **chamfer)
-    q, cost = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS, **chamfer)
+    q, cost = _polish(q, fw, targets, model, field, hull_pts, rng, n_starts, scale)
     info.update(init_points=init_pts, targets=tg,
                 tip_points={"head": None if head is None else centers[head].tolist(),
                             "arms": [centers[t].tolist() for t in arms],
                             "legs": [centers[t].tolist() for t in legs]})
     pts = model.points(q)
-    info["_debug"] = (model, field, hull_pts, scale, q)
     info.update(_agreement(model, q, field, float(occ.sum()) * vs ** 3, body_volume))
     info.update(cost=float(cost), scale=float(q[42]), forward=np.r_[fw, 0.0].tolist(),
                 chi=q[:42].tolist())

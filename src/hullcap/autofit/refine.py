@@ -169,3 +169,29 @@ def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np
             if c < best_cost:
                 q, best_cost = qc, c
     return refine(model, q, field, hull_pts, scale=scale, **chamfer)
+
+
+#: The chains :func:`chain_restarts` perturbs (segments whose rotation DOFs are perturbed); every
+#: DOF is refined from each perturbed start, so that what hangs below the chain follows it.
+CHAINS = (("upper_torso",), ("head",), ("lower_torso",))
+
+
+def chain_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np.ndarray,
+                   rng: np.random.Generator, n_starts: int, scale: tuple = SCALE_RANGE,
+                   spread: float = np.radians(15.0), iters: int = 20, **chamfer):
+    """Basin hopping over the trunk and head (:data:`CHAINS`): ``n_starts`` times per chain, its
+    rotation DOFs perturbed by a normal of ``spread`` rad about the current fit (within the
+    limits), all DOFs refined, kept when the chamfer (:func:`data_cost`) drops. Why: a torso
+    rolled a few degrees with the head tilted back against it is a minimum of its own."""
+    skel = model.skel
+    best = data_cost(model, q, field, hull_pts, scale, **chamfer)
+    for segs in CHAINS:
+        cols = np.concatenate([skel.segment_dofs(skel.segment_index[s]) for s in segs])
+        cols = cols[cols >= 3]
+        for _ in range(n_starts):
+            qc = q.copy()
+            qc[cols] = np.clip(q[cols] + rng.normal(0.0, spread, len(cols)), skel.lower[cols], skel.upper[cols])
+            qc, c = refine(model, qc, field, hull_pts, iters=iters, prior=0.0, scale=scale, **chamfer)
+            if c < best:
+                q, best = qc, c
+    return q, best
