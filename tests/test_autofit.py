@@ -59,9 +59,10 @@ def _errors(pts, gt):
     return np.linalg.norm(pts - gt, axis=1)
 
 
-# Measured (cm, mean / max over the 20 points, seed 0): 13_26 2.5 / 5.5 (head top), 07_01 on
-# the tall body 3.7 / 7.7 (head top); the bounds leave about 50 % margin.
-@pytest.mark.parametrize("case, mean_cm, max_cm", [("traffic", 4.0, 9.0), ("tall_walker", 5.5, 12.0)])
+# Measured (cm, mean / max over the 20 points, seed 0): 13_26 1.5 / 2.9 (left hand end), 07_01 on
+# the tall body 2.5 / 5.0 (right hand end); before the fit's lower-bias polish 2.5 / 5.5 and
+# 2.9 / 5.7, which the 13_26 bound fails; the bounds leave about 40-60 % margin.
+@pytest.mark.parametrize("case, mean_cm, max_cm", [("traffic", 2.2, 4.5), ("tall_walker", 3.6, 8.0)])
 def test_fit_matches_ground_truth(request, case, mean_cm, max_cm):
     hull, gt = request.getfixturevalue(case)
     pts, info = fit_skeleton_to_hull(hull, rng=np.random.default_rng(0), return_info=True)

@@ -62,12 +62,45 @@ def test_template_and_track_build_the_same_automatic_skeleton(walk, walk4, tmp_p
     a, b = Template.load(tmp_path / "tpl"), Template.load(tmp_path / "run" / "template")
     assert np.array_equal(a.points, b.points)
     assert np.array_equal(a.voxel_ijk, b.voxel_ijk) and a.info["tolerance_px"] == b.info["tolerance_px"] == 1.0
-    # and that skeleton is the right one: measured 36.9 mm mean over the 20 points (07_01 frame 0)
-    assert _mpjpe_mm(a.points, _truth(walk)) < 45.0
+    # and that skeleton is the right one: measured 13.9 mm mean over the 20 points (07_01 frame 0;
+    # 36.9 mm before the fit's lower-bias polish)
+    assert _mpjpe_mm(a.points, _truth(walk)) < 20.0
     # a template of frame 0 does not start a run at frame 1
     rc, err = run_cli(capsys, "track", walk4.root, "--out", tmp_path / "run1", "--frames", "1:2", "--template",
                       tmp_path / "tpl", "--no-progress")
     assert_error(rc, err, "track", "built at frame 0, but tracking starts at frame 1", "and --init-frame 0")
+
+
+# The bones of the spec's tree (parent point, child point), ends included.
+BONES = [("pelvis", "waist"), ("waist", "neck"), ("neck", "head_top")] + [
+    (a.format(s), b.format(s)) for s in ("left", "right") for a, b in (
+        ("waist", "{}_shoulder"), ("{}_shoulder", "{}_elbow"), ("{}_elbow", "{}_wrist"), ("{}_wrist", "{}_hand_end"),
+        ("pelvis", "{}_hip"), ("{}_hip", "{}_knee"), ("{}_knee", "{}_ankle"), ("{}_ankle", "{}_toe_end"))]
+ENDS = ["head_top", "left_hand_end", "right_hand_end", "left_toe_end", "right_toe_end"]
+
+
+def _bone_lengths(pts):
+    return np.array([np.linalg.norm(pts[NAMES.index(b)] - pts[NAMES.index(a)]) for a, b in BONES])
+
+
+def test_the_automatic_skeleton_is_near_the_truth_at_frame_0(walk):
+    """The run's automatic skeleton (the template's, as ``hullcap run`` builds it) against the
+    synthetic truth of 07_01's frame 0. Measured (seed 0): joints 13.9 mm mean, 11.2 mm over the
+    15 inner joints, 22.1 mm over the 5 ends, 42 mm worst; bones 4.8 mm mean, the worst 8.2 %
+    off. Before the lower-bias polish: 36.9 / 28.3 / 62.7 / 115 mm (the bones about as now:
+    4.5 mm, 8.7 %), which the joint bounds fail; the bone bounds hold the sizes."""
+    from hullcap.template import build_template
+
+    tpl = build_template(walk, max_misses=None)
+    gt = _truth(walk)
+    e = 1000.0 * np.linalg.norm(tpl.points - gt, axis=1)
+    ends = np.isin(NAMES, ENDS)
+    per = dict(zip(NAMES, np.round(e, 1)))
+    assert e.mean() < 20.0 and e[~ends].mean() < 16.0, per
+    assert e[ends].mean() < 32.0 and e.max() < 60.0, per
+    bl, bt = _bone_lengths(tpl.points), _bone_lengths(gt)
+    off = dict(zip([f"{a}-{b}" for a, b in BONES], np.round(100.0 * (bl / bt - 1.0), 1)))
+    assert 1000.0 * np.mean(np.abs(bl - bt)) < 8.0 and np.max(np.abs(bl / bt - 1.0)) < 0.12, off
 
 
 def test_a_given_height_bounds_the_scale(walk):

@@ -35,7 +35,14 @@ the hull of a subject standing roughly upright (arms anywhere they do not merge 
    with the targets as soft constraints, then without. Arms are where it falls into local
    minima (a forearm merged with the chest, a hand on the hip), so each arm is then refitted
    alone from the other reading of its tip (hand <-> elbow) and from a few random in-limit
-   starts, keeping the lowest cost, and everything is polished once more.
+   starts, keeping the lowest cost, and everything is polished once more;
+7. *polish*: the best heading's fit refined to convergence (no prior) under a chamfer whose hull
+   side weighs a quarter and is capped at 5 cm: the hull holds phantom volume around the body,
+   and pulling every hull voxel onto the model at full weight biases the optimum (a larger body,
+   limbs and ends dragged into that volume), while the model-inside-hull side has no such bias.
+   The arms' restarts are run once more under this chamfer, then basin hopping over the trunk
+   and head (random turns of the lower torso, upper torso and head, everything refined, kept
+   when the chamfer drops). The bone lengths stay the default body's at the fitted scale.
 
 The result is the skeleton's 20 points for the fitted pose (its accuracy against ground truth:
 docs/design-notes/template.md; tests/test_autofit.py holds the bounds). What it cannot see: a hand pressed
@@ -43,13 +50,13 @@ against the body is placed where the volume allows; a crouch is not "standing" (
 from the hull is then too small; pass ``height``).
 
 Modules: :mod:`.hull` (steps 1 and 3: coarse volume, graph, extremities), :mod:`.body` (the
-default body and its sample), :mod:`.fit` (steps 2-5 and the driver), :mod:`.refine` (step 6),
+default body and its sample), :mod:`.fit` (steps 2-5, 7 and the driver), :mod:`.refine` (steps 6-7),
 :mod:`.plausible` (the result's bones against an adult's of the subject's height).
 """
 
-from .hull import coarse_volume, find_extremities
 from .body import default_body_points
 from .fit import fit_skeleton_to_hull
+from .hull import coarse_volume, find_extremities
 from .plausible import ImplausibleSkeletonError, check_auto_skeleton, plausibility
 
 __all__ = [

@@ -278,7 +278,7 @@ def _polish(q, fw, targets: _Targets, model, field, hull_pts, rng, n_starts: int
     restarts once more under it (its minima are not the search's: an arm folded the wrong way
     shows only there), a second polish, then the trunk's and head's restarts
     (:func:`~.refine.chain_restarts`). Returns ``(q (43,), cost)``."""
-    chamfer = dict(w_hull=POLISH_HULL_WEIGHT, cap=POLISH_CAP)
+    chamfer = {"w_hull": POLISH_HULL_WEIGHT, "cap": POLISH_CAP}
     q, _ = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS, **chamfer)
     targets.for_heading(fw)  # the arm tips of this heading
     q, _ = arm_restarts(model, q, field, hull_pts, rng, lambda flip: targets.for_heading(fw, flip),
@@ -376,8 +376,7 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     skel = Skeleton.from_points(P0, load_spec())
     model = BodyModel(skel, mpts, mlab)
     field = HullField(occ, origin, vs)
-    nh = min(len(centers), 4000)
-    hull_pts = centers[rng.choice(len(centers), size=nh, replace=False)]
+    hull_pts = centers[rng.choice(len(centers), size=min(len(centers), 4000), replace=False)]
 
     headings = [fwd] if sure else [fwd, -fwd]
     scale = SCALE_RANGE if height is None else (1.0 - GIVEN_HEIGHT_SCALE, 1.0 + GIVEN_HEIGHT_SCALE)
