@@ -38,6 +38,9 @@ OUTSIDE_BY = 0.04
 POLISH_HULL_WEIGHT = 0.25
 POLISH_CAP = 0.05
 POLISH_ITERS = 60
+#: The fitted scale's distance from 1 beyond which the body is rebuilt at the fitted stature
+#: (:func:`fit_skeleton_to_hull`).
+RESTATURE = 0.05
 #: Random restarts per trunk/head chain after the polish (:func:`~.refine.chain_restarts`).
 CHAIN_STARTS = 3
 
@@ -300,6 +303,12 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
                          w_target: float = 0.2, n_starts: int = 6, return_info: bool = False):
     """The default skeleton fitted to a frame-0 visual hull (see the module docstring).
 
+    With the height read from the hull and the fitted scale more than :data:`RESTATURE` from 1,
+    the fit is done again with the body built at the stature it found (height x scale, as a given
+    height). Why: the default body's proportions are those of its height (a short MakeHuman
+    body's legs are shorter for its height), and the hull's extent is not the stature of a
+    subject who does not stand upright, which the scale corrects only as a whole.
+
     Parameters
     ----------
     hull : hullcap.carve.Hull
@@ -320,13 +329,27 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     points : (20, 3) float
         Metres, in the skeleton spec's point order.
     info : dict
-        Only with ``return_info``: heading, height, scale, tips found, fit cost.
+        Only with ``return_info``: heading, height (read from the hull or given), scale, tips
+        found, fit cost; after a second fit at the fitted stature also ``stature`` (m) and
+        ``first_scale``.
     """
+    if not isinstance(rng, np.random.Generator):
+        raise HullcapError("fit_skeleton_to_hull: rng must be a numpy Generator")
+    pts, info = _fit(hull, height, rng, w_target, n_starts)
+    if height is None and abs(info["scale"] - 1.0) > RESTATURE:
+        read, first_scale = info["height"], info["scale"]
+        pts, info = _fit(hull, read * first_scale, rng, w_target, n_starts)
+        # the height stays the one read from the hull: the plausibility check compares the
+        # bones with an adult of that height, as without the second fit
+        info.update(stature=info["height"] * info["scale"], first_scale=first_scale, height=read)
+    return (pts, info) if return_info else pts
+
+
+def _fit(hull, height, rng, w_target: float, n_starts: int):
+    """:func:`fit_skeleton_to_hull` once: ``(points (20, 3), info)``."""
     from ..skeleton import Skeleton
     from ..skeleton_spec import load_spec, point_names
 
-    if not isinstance(rng, np.random.Generator):
-        raise HullcapError("fit_skeleton_to_hull: rng must be a numpy Generator")
     names = point_names()
     P = {n: i for i, n in enumerate(names)}
     occ, origin, vs, g, ijk, centers, zmin, H_hull, H = _hull_frame(hull, height)
@@ -395,4 +418,4 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     info.update(_agreement(model, q, field, float(occ.sum()) * vs ** 3, body_volume))
     info.update(cost=float(cost), scale=float(q[42]), forward=np.r_[fw, 0.0].tolist(),
                 chi=q[:42].tolist())
-    return (pts, info) if return_info else pts
+    return pts, info
