@@ -103,6 +103,24 @@ def test_the_automatic_skeleton_is_near_the_truth_at_frame_0(walk):
     assert 1000.0 * np.mean(np.abs(bl - bt)) < 8.0 and np.max(np.abs(bl / bt - 1.0)) < 0.12, off
 
 
+def test_a_bent_subject_gets_the_bones_of_its_stature(tmp_path_factory, shared_data):
+    """55_01's first frame (arms raised, knees bent) reads 1.52 m from its hull; the fit's scale
+    (1.07) says the dancer is taller, and the second fit at that stature gives the default
+    body's proportions back. Measured (seed 0): bones 4.7 mm mean error (10.2 mm without the
+    second fit, the legs 5 % short; main 9.0 mm), joints 15.3 mm mean (20.7 without; main 31.5)."""
+    from hullcap.synth import synthesize
+    from hullcap.template import build_template
+
+    out = tmp_path_factory.mktemp("init_dance") / "take"
+    synthesize(shared_data / "motion" / "cmu" / "55_01.bvh", out, frames=(1, 3))
+    take = open_take(out)
+    tpl, gt = build_template(take, max_misses=None), _truth(take)
+    bl, bt = _bone_lengths(tpl.points), _bone_lengths(gt)
+    off = dict(zip([f"{a}-{b}" for a, b in BONES], np.round(100.0 * (bl / bt - 1.0), 1)))
+    assert 1000.0 * np.mean(np.abs(bl - bt)) < 7.0, off
+    assert _mpjpe_mm(tpl.points, gt) < 19.0
+
+
 def test_a_given_height_bounds_the_scale(walk):
     """With the subject's height the body keeps its size (scale 1 +- 0.05) and the fit stays close
     to the one from the hull's height (measured 43.2 mm against 36.9 mm on this frame)."""
