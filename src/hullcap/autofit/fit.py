@@ -16,7 +16,7 @@ from .hull import (
     tree_path,
     voxel_graph,
 )
-from .refine import SCALE_RANGE, arm_restarts, data_cost, refine
+from .refine import SCALE_RANGE, arm_restarts, chain_restarts, data_cost, refine
 
 #: With the subject's height given, the body's global scale stays within this fraction of 1 (the
 #: hull is a little taller than its subject: hair, shoes, the voxels).
@@ -27,6 +27,22 @@ RAISED_ABOVE = 0.05
 #: A model point farther than this outside the hull (m, two coarse voxels) counts as outside in
 #: ``info["outside"]``: a fitted body lies inside its hull, which holds the subject.
 OUTSIDE_BY = 0.04
+#: The last polish (:func:`fit_skeleton_to_hull`): the hull side of the chamfer weighted by this
+#: (against 1 in the search), its correspondences capped at :data:`POLISH_CAP` m, no prior, up to
+#: :data:`POLISH_ITERS` steps. Why: the hull holds phantom volume around the body (the cones'
+#: intersection is larger than the body), and a full-weight pull of every hull voxel onto the
+#: model biases the optimum (a larger scale, limbs and ends dragged into the phantom volume);
+#: the model-inside-hull side has no such bias. The full weight stays for the search, whose
+#: wider basin finds the pose; the polish then settles it near the lower-bias optimum, to
+#: convergence (the search's prior and step cap stop it early).
+POLISH_HULL_WEIGHT = 0.25
+POLISH_CAP = 0.05
+POLISH_ITERS = 60
+#: The fitted scale's distance from 1 beyond which the body is rebuilt at the fitted stature
+#: (:func:`fit_skeleton_to_hull`).
+RESTATURE = 0.05
+#: Random restarts per trunk/head chain after the polish (:func:`~.refine.chain_restarts`).
+CHAIN_STARTS = 3
 
 
 def _hull_frame(hull, height):
@@ -259,6 +275,21 @@ def _fit_heading(fw, targets: _Targets, skel, model, field, hull_pts, rng, P, P0
     return q, cost, fw, model.points(q0), (idx, X)
 
 
+def _polish(q, fw, targets: _Targets, model, field, hull_pts, rng, n_starts: int, scale):
+    """The last stage (after the best heading's fit): the polish under the lower-bias chamfer
+    (:data:`POLISH_HULL_WEIGHT`, :data:`POLISH_CAP`, no prior, to convergence), the arms'
+    restarts once more under it (its minima are not the search's: an arm folded the wrong way
+    shows only there), a second polish, then the trunk's and head's restarts
+    (:func:`~.refine.chain_restarts`). Returns ``(q (43,), cost)``."""
+    chamfer = {"w_hull": POLISH_HULL_WEIGHT, "cap": POLISH_CAP}
+    q, _ = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS, **chamfer)
+    targets.for_heading(fw)  # the arm tips of this heading
+    q, _ = arm_restarts(model, q, field, hull_pts, rng, lambda flip: targets.for_heading(fw, flip),
+                        dict(targets.arm_tip), n_starts, scale=scale, **chamfer)
+    q, _ = refine(model, q, field, hull_pts, scale=scale, prior=0.0, iters=POLISH_ITERS, **chamfer)
+    return chain_restarts(model, q, field, hull_pts, rng, CHAIN_STARTS, scale=scale, **chamfer)
+
+
 def _agreement(model, q, field, hull_volume: float, body_volume: float) -> dict:
     """The fitted body against its hull: ``outside``, the fraction of its sample farther than
     :data:`OUTSIDE_BY` outside the hull, and ``volume_ratio``, how many bodies of the fitted size
@@ -271,6 +302,12 @@ def _agreement(model, q, field, hull_volume: float, body_volume: float) -> dict:
 def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Generator,
                          w_target: float = 0.2, n_starts: int = 6, return_info: bool = False):
     """The default skeleton fitted to a frame-0 visual hull (see the module docstring).
+
+    With the height read from the hull and the fitted scale more than :data:`RESTATURE` from 1,
+    the fit is done again with the body built at the stature it found (height x scale, as a given
+    height). Why: the default body's proportions are those of its height (a short MakeHuman
+    body's legs are shorter for its height), and the hull's extent is not the stature of a
+    subject who does not stand upright, which the scale corrects only as a whole.
 
     Parameters
     ----------
@@ -292,13 +329,27 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     points : (20, 3) float
         Metres, in the skeleton spec's point order.
     info : dict
-        Only with ``return_info``: heading, height, scale, tips found, fit cost.
+        Only with ``return_info``: heading, height (read from the hull or given), scale, tips
+        found, fit cost; after a second fit at the fitted stature also ``stature`` (m) and
+        ``first_scale``.
     """
+    if not isinstance(rng, np.random.Generator):
+        raise HullcapError("fit_skeleton_to_hull: rng must be a numpy Generator")
+    pts, info = _fit(hull, height, rng, w_target, n_starts)
+    if height is None and abs(info["scale"] - 1.0) > RESTATURE:
+        read, first_scale = info["height"], info["scale"]
+        pts, info = _fit(hull, read * first_scale, rng, w_target, n_starts)
+        # the height stays the one read from the hull: the plausibility check compares the
+        # bones with an adult of that height, as without the second fit
+        info.update(stature=info["height"] * info["scale"], first_scale=first_scale, height=read)
+    return (pts, info) if return_info else pts
+
+
+def _fit(hull, height, rng, w_target: float, n_starts: int):
+    """:func:`fit_skeleton_to_hull` once: ``(points (20, 3), info)``."""
     from ..skeleton import Skeleton
     from ..skeleton_spec import load_spec, point_names
 
-    if not isinstance(rng, np.random.Generator):
-        raise HullcapError("fit_skeleton_to_hull: rng must be a numpy Generator")
     names = point_names()
     P = {n: i for i, n in enumerate(names)}
     occ, origin, vs, g, ijk, centers, zmin, H_hull, H = _hull_frame(hull, height)
@@ -348,8 +399,7 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     skel = Skeleton.from_points(P0, load_spec())
     model = BodyModel(skel, mpts, mlab)
     field = HullField(occ, origin, vs)
-    nh = min(len(centers), 4000)
-    hull_pts = centers[rng.choice(len(centers), size=nh, replace=False)]
+    hull_pts = centers[rng.choice(len(centers), size=min(len(centers), 4000), replace=False)]
 
     headings = [fwd] if sure else [fwd, -fwd]
     scale = SCALE_RANGE if height is None else (1.0 - GIVEN_HEIGHT_SCALE, 1.0 + GIVEN_HEIGHT_SCALE)
@@ -359,6 +409,7 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
         if best is None or res[1] < best[1]:
             best = res
     q, cost, fw, init_pts, tg = best
+    q, cost = _polish(q, fw, targets, model, field, hull_pts, rng, n_starts, scale)
     info.update(init_points=init_pts, targets=tg,
                 tip_points={"head": None if head is None else centers[head].tolist(),
                             "arms": [centers[t].tolist() for t in arms],
@@ -367,4 +418,4 @@ def fit_skeleton_to_hull(hull, *, height: float | None = None, rng: np.random.Ge
     info.update(_agreement(model, q, field, float(occ.sum()) * vs ** 3, body_volume))
     info.update(cost=float(cost), scale=float(q[42]), forward=np.r_[fw, 0.0].tolist(),
                 chi=q[:42].tolist())
-    return (pts, info) if return_info else pts
+    return pts, info

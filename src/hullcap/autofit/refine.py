@@ -46,14 +46,16 @@ def normal_equations_reference(J, r):
 
 def refine(model: BodyModel, q0: np.ndarray, field: HullField, hull_pts: np.ndarray, *,
             targets=None, w_target: float = 0.2, iters: int = 25, cap: float = 0.12,
-            prior: float = 0.02, free: np.ndarray | None = None, scale: tuple = SCALE_RANGE):
+            prior: float = 0.02, free: np.ndarray | None = None, scale: tuple = SCALE_RANGE,
+            w_hull: float = 1.0):
     """Damped Gauss–Newton (Levenberg–Marquardt, bounds by projection) on
 
-    ``mean_i D(y_i)^2 + mean_j min(|x_j - y_c(j)|, cap)^2 + w_target^2 sum_k w_k |P_k - X_k|^2
-    + prior^2 |θ - θ0|^2``: model points ``y`` outside the hull, hull points ``x`` far from
-    their nearest model point, named points ``P`` far from their targets ``(idx, X, w)``.
-    ``free``: (43,) bool, the parameters to move (default all); ``scale``: the global scale's
-    bounds. Returns ``(q, cost)``.
+    ``mean_i D(y_i)^2 + w_hull^2 mean_j min(|x_j - y_c(j)|, cap)^2 + w_target^2 sum_k w_k
+    |P_k - X_k|^2 + prior^2 |θ - θ0|^2``: model points ``y`` outside the hull, hull points ``x``
+    far from their nearest model point, named points ``P`` far from their targets ``(idx, X,
+    w)``. ``free``: (43,) bool, the parameters to move (default all); ``scale``: the global
+    scale's bounds; ``w_hull``: the hull side's weight (below 1: less pull from the hull's
+    phantom volume, see :data:`hullcap.autofit.fit.POLISH_HULL_WEIGHT`). Returns ``(q, cost)``.
     """
     # scipy's tree on one thread: these trees are small and rebuilt every step, where
     # pykdtree's OpenMP threads cost more than they give on a busy machine
@@ -63,7 +65,7 @@ def refine(model: BodyModel, q0: np.ndarray, field: HullField, hull_pts: np.ndar
     lo = np.r_[skel.lower, scale[0]]
     hi = np.r_[skel.upper, scale[1]]
     na, nb = len(model.p), len(hull_pts)
-    wa, wb = np.sqrt(1.0 / na), np.sqrt(1.0 / nb)
+    wa, wb = np.sqrt(1.0 / na), w_hull * np.sqrt(1.0 / nb)
     x = np.ascontiguousarray(hull_pts)
     cols = np.flatnonzero(np.ones(43, bool) if free is None else free)
     if targets is not None:
@@ -125,20 +127,22 @@ def refine(model: BodyModel, q0: np.ndarray, field: HullField, hull_pts: np.ndar
     return q, cost
 
 
-def data_cost(model, q, field, hull_pts, scale: tuple = SCALE_RANGE) -> float:
-    """The two-sided chamfer of :func:`refine` at ``q``, without the prior or targets."""
-    return refine(model, q, field, hull_pts, iters=0, prior=0.0, scale=scale)[1]
+def data_cost(model, q, field, hull_pts, scale: tuple = SCALE_RANGE, **chamfer) -> float:
+    """The two-sided chamfer of :func:`refine` at ``q``, without the prior or targets
+    (``chamfer``: its ``w_hull`` and ``cap``, default :func:`refine`'s)."""
+    return refine(model, q, field, hull_pts, iters=0, prior=0.0, scale=scale, **chamfer)[1]
 
 
 def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np.ndarray,
                   rng: np.random.Generator, targets_for, arm_tip: dict, n_starts: int,
-                  scale: tuple = SCALE_RANGE):
+                  scale: tuple = SCALE_RANGE, **chamfer):
     """Arms fall into local minima most (a hand on the body leaves no tip; a forearm in front
     of the chest gives a short path): per arm, refit its DOFs from the other reading of its tip
     (hand <-> elbow) and from ``n_starts`` random in-limit starts, keep the lowest data cost,
-    then polish everything; ``scale``: the global scale's bounds (:func:`refine`)."""
+    then polish everything; ``scale``: the global scale's bounds, ``chamfer``: the cost's
+    ``w_hull`` and ``cap`` (:func:`refine`)."""
     skel = model.skel
-    best_cost = data_cost(model, q, field, hull_pts, scale)
+    best_cost = data_cost(model, q, field, hull_pts, scale, **chamfer)
     for side in ("left", "right"):
         segs = [skel.segment_index[f"{side}_{n}"] for n in ("upper_arm", "forearm", "hand")]
         cols = np.concatenate([skel.segment_dofs(sg) for sg in segs])
@@ -151,7 +155,7 @@ def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np
             sel = np.isin(idx, [skel.point_index[f"{side}_{n}"] for n in ("elbow", "wrist", "hand_end")])
             if sel.any():
                 qa, _ = refine(model, q, field, hull_pts, targets=(idx[sel], X[sel], w[sel]),
-                                free=free, iters=15, scale=scale)
+                                free=free, iters=15, scale=scale, **chamfer)
                 cands.append(qa)
         lo = np.maximum(skel.lower[cols], np.radians(-100.0))
         hi = np.minimum(skel.upper[cols], np.radians(100.0))
@@ -160,8 +164,34 @@ def arm_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np
             qr[cols] = rng.uniform(lo, hi)
             cands.append(qr)
         for qc in cands:
-            qc, _ = refine(model, qc, field, hull_pts, free=free, iters=15, prior=0.0, scale=scale)
-            c = data_cost(model, qc, field, hull_pts, scale)
+            qc, _ = refine(model, qc, field, hull_pts, free=free, iters=15, prior=0.0, scale=scale, **chamfer)
+            c = data_cost(model, qc, field, hull_pts, scale, **chamfer)
             if c < best_cost:
                 q, best_cost = qc, c
-    return refine(model, q, field, hull_pts, scale=scale)
+    return refine(model, q, field, hull_pts, scale=scale, **chamfer)
+
+
+#: The chains :func:`chain_restarts` perturbs (segments whose rotation DOFs are perturbed); every
+#: DOF is refined from each perturbed start, so that what hangs below the chain follows it.
+CHAINS = (("upper_torso",), ("head",), ("lower_torso",))
+
+
+def chain_restarts(model: BodyModel, q: np.ndarray, field: HullField, hull_pts: np.ndarray,
+                   rng: np.random.Generator, n_starts: int, scale: tuple = SCALE_RANGE,
+                   spread: float = np.radians(15.0), iters: int = 20, **chamfer):
+    """Basin hopping over the trunk and head (:data:`CHAINS`): ``n_starts`` times per chain, its
+    rotation DOFs perturbed by a normal of ``spread`` rad about the current fit (within the
+    limits), all DOFs refined, kept when the chamfer (:func:`data_cost`) drops. Why: a torso
+    rolled a few degrees with the head tilted back against it is a minimum of its own."""
+    skel = model.skel
+    best = data_cost(model, q, field, hull_pts, scale, **chamfer)
+    for segs in CHAINS:
+        cols = np.concatenate([skel.segment_dofs(skel.segment_index[s]) for s in segs])
+        cols = cols[cols >= 3]
+        for _ in range(n_starts):
+            qc = q.copy()
+            qc[cols] = np.clip(q[cols] + rng.normal(0.0, spread, len(cols)), skel.lower[cols], skel.upper[cols])
+            qc, c = refine(model, qc, field, hull_pts, iters=iters, prior=0.0, scale=scale, **chamfer)
+            if c < best:
+                q, best = qc, c
+    return q, best
