@@ -14,9 +14,10 @@ where the K mask cells are the frame's masks pooled to cells of about the templa
 spacing (:func:`~hullcap.track.views.pool_mask`, a cell's majority), the model's silhouette is
 its tracking sample posed by χ and projected (a square of ``margin`` cells around each point's
 cell, so that the sample's spacing and its boundary error are not evidence), and λ is metres per
-unit share (1 % of the mask uncovered costs λ/100 metres of ``D``). Every particle's ``m`` comes
-from one numba kernel, parallel over particles: the sample has a few thousand points, so ``m``
-costs about what ``D`` does. :func:`miss_reference` is the plain numpy twin.
+unit share (1 % of the mask uncovered costs λ/100 metres of ``D``). Every particle's ``m``
+comes from one numba kernel, parallel over particles, that projects the sample into every camera:
+a few times the cost of ``D``, which is why the term is for sparse rigs only.
+:func:`miss_reference` is the plain numpy twin.
 """
 
 from __future__ import annotations
