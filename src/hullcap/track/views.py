@@ -30,7 +30,7 @@ cells they leave uncovered, and (``phantom``) to drop phantom voxels from the la
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..cameras import project_point_nb
 
@@ -59,15 +59,15 @@ def pose_point_nb(A, P, i):
     return X, Y, Z
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _splat_posed_kernel(T, lab, P, Rs, ts, Ks, ds, pool, img):
     """img[c, v // pool, u // pool] = True for each rest point P[i] (N, 3) posed by T[lab[i]]
     (S, 4, 4) and projected into camera c (Rs, ts, Ks, ds: (C, 3, 3), (C, 3), (C, 3, 3), (C, 5));
-    points behind a camera are skipped."""
+    points behind a camera are skipped. Parallel over the cameras (each writes its own plane)."""
     C, h, w = img.shape
-    for i in range(P.shape[0]):
-        X, Y, Z = pose_point_nb(T[lab[i]], P, i)
-        for c in range(C):
+    for c in prange(C):
+        for i in range(P.shape[0]):
+            X, Y, Z = pose_point_nb(T[lab[i]], P, i)
             u, v, zc = project_point_nb(X, Y, Z, Rs[c], ts[c], Ks[c], ds[c])
             if zc <= 0.0 or not (u >= 0.0 and v >= 0.0):
                 continue
