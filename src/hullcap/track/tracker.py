@@ -273,13 +273,16 @@ class Tracker:
             (None: no rescue).
         views : hullcap.track.views.ViewCoverage, optional
             The frame's cameras and masks: the agreement counts only the hull voxels some camera
-            shows uncovered, and (``options.phantom``) the labelled target leaves out the hull
-            voxels far from the label pose that every camera shows covered (phantom volume).
+            shows uncovered, (``options.phantom``) the labelled target leaves out the hull
+            voxels far from the label pose that every camera shows covered (phantom volume),
+            and (``options.silhouette`` > 0) every pass ranks poses by ``D + λ m``
+            (:meth:`silhouette_term`).
 
         Returns
         -------
         FrameResult
-            ``seconds["carve"]`` is left 0 (the caller carves).
+            ``D`` and ``Dst`` are eq. 7's and eq. 5's (without the silhouette term; its share
+            ``m`` in ``info["silhouette_miss"]``); ``seconds["carve"]`` is left 0 (the caller carves).
 
         References
         ----------
