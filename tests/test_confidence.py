@@ -7,27 +7,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hullcap.carve import carve_frame
-from hullcap.demo import demo_clip_path
-from hullcap.synth import synthesize
-from hullcap.take import open_take
-from hullcap.template import build_template
 from hullcap.track.confidence import LOST_BELOW, confidence
 from hullcap.track.tracker import Tracker
 
 
 @pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    root = tmp_path_factory.mktemp("conf")
-    take = synthesize(demo_clip_path(), root / "take", frames=(0, 12), fps=30, rig="ring8", seed=0).out
-    tk = open_take(take)
-    tpl = build_template(tk, joints="groundtruth", carve_options={"tolerance_px": 1.0})
+def scene(demo_clip_frame):
+    _, tpl, hull, truth = demo_clip_frame("ring8")
     tr = Tracker(tpl)
-    _, gt = tk.groundtruth_joints()
-    f = len(tk.frames) - 1
-    hull = carve_frame(tk, tk.frames[f])
-    chi = tr.sk.fit_points(gt[f])
-    return tr, hull, chi
+    return tr, hull, tr.sk.fit_points(truth)
 
 
 def _conf(tr, hull, chi):

@@ -6,11 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hullcap.carve import carve_frame
-from hullcap.demo import demo_clip_path
-from hullcap.synth import synthesize
-from hullcap.take import open_take
-from hullcap.template import build_template
 from hullcap.track.confidence import confidence
 from hullcap.track.options import TrackOptions
 from hullcap.track.recover import _Scorer, score_reference
@@ -18,18 +13,11 @@ from hullcap.track.tracker import Tracker
 
 
 @pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    root = tmp_path_factory.mktemp("recover")
-    take = synthesize(demo_clip_path(), root / "take", frames=(0, 12), fps=30, rig="ring8", seed=0).out
-    tk = open_take(take)
+def scene(demo_clip_frame):
     # the take's own template (auto segmentation from the true joints), as the tracker uses it
-    tpl = build_template(tk, joints="groundtruth", carve_options={"tolerance_px": 1.0})
+    _, tpl, hull, truth = demo_clip_frame("ring8")
     tr = Tracker(tpl)
-    names, gt = tk.groundtruth_joints()
-    f = len(tk.frames) - 1
-    hull = carve_frame(tk, tk.frames[f])
-    chi = tr.sk.fit_points(gt[f])
-    return tr, hull, chi, gt[f]
+    return tr, hull, tr.sk.fit_points(truth), truth
 
 
 @pytest.fixture(scope="module")

@@ -4,16 +4,10 @@ limb leaves many, and the tracker ranks by it on a 4-camera rig when it is turne
 
 from __future__ import annotations
 
-import warnings
 
 import numpy as np
 import pytest
 
-from hullcap.carve import carve_frame
-from hullcap.demo import demo_clip_path
-from hullcap.synth import synthesize
-from hullcap.take import open_take
-from hullcap.template import build_template
 from hullcap.track.options import TrackOptions
 from hullcap.track.silhouette import SilhouetteLikelihood, SilhouetteTerm, sample_spacing
 from hullcap.track.tracker import Tracker
@@ -21,20 +15,12 @@ from hullcap.track.views import ViewCoverage, template_views
 
 
 @pytest.fixture(scope="module")
-def ring4(tmp_path_factory):
-    root = tmp_path_factory.mktemp("silhouette")
-    take = synthesize(demo_clip_path(), root / "take", frames=(0, 12), fps=30, rig="ring4", seed=0).out
-    tk = open_take(take)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the 4-camera template's lopsided hands
-        tpl = build_template(tk, joints="groundtruth", carve_options={"tolerance_px": 1.0})
+def ring4(demo_clip_frame):
+    tk, tpl, hull, truth = demo_clip_frame("ring4")
     tr = Tracker(tpl)
-    _, gt = tk.groundtruth_joints()
-    f = len(tk.frames) - 1
-    hull = carve_frame(tk, tk.frames[f])
-    term = SilhouetteTerm(tk.cameras, tk.masks(tk.frames[f]), *tr.sample, sample_spacing(tr.sample[0]),
+    term = SilhouetteTerm(tk.cameras, tk.masks(tk.frames[-1]), *tr.sample, sample_spacing(tr.sample[0]),
                           hull.centers.mean(axis=0))
-    return tk, tpl, tr, hull, term, tr.sk.fit_points(gt[f])
+    return tk, tpl, tr, hull, term, tr.sk.fit_points(truth)
 
 
 def _m(tr, term, chi):

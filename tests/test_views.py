@@ -7,8 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hullcap.carve import carve_frame
-from hullcap.demo import demo_clip_path
 from hullcap.synth import synthesize
 from hullcap.take import open_take
 from hullcap.template import build_template
@@ -17,17 +15,11 @@ from hullcap.track.views import ViewCoverage, _uncovered_kernel, uncovered_refer
 
 
 @pytest.fixture(scope="module")
-def ring4(tmp_path_factory):
-    root = tmp_path_factory.mktemp("views")
-    take = synthesize(demo_clip_path(), root / "take", frames=(0, 12), fps=30, rig="ring4", seed=0).out
-    tk = open_take(take)
-    tpl = build_template(tk, joints="groundtruth", carve_options={"tolerance_px": 1.0})
+def ring4(demo_clip_frame):
+    tk, tpl, hull, truth = demo_clip_frame("ring4")
     tr = Tracker(tpl)
-    _, gt = tk.groundtruth_joints()
-    f = len(tk.frames) - 1
-    hull = carve_frame(tk, tk.frames[f])
-    views = ViewCoverage(tk.cameras, tk.masks(tk.frames[f]), 0.01, centre=hull.centers.mean(axis=0))
-    return tr, hull, views, tr.sk.fit_points(gt[f])
+    views = ViewCoverage(tk.cameras, tk.masks(tk.frames[-1]), 0.01, centre=hull.centers.mean(axis=0))
+    return tr, hull, views, tr.sk.fit_points(truth)
 
 
 def test_kernel_matches_numpy():
@@ -102,12 +94,13 @@ def test_a_four_camera_walk_tracks(tmp_path, shared_data):
 
 def test_posed_splat_matches_numpy(ring4):
     tr, _, views, chi = ring4
+    from hullcap.cameras import camera_arrays
     from hullcap.track.views import _splat_posed_kernel, splat_posed_reference
 
     T = tr.sk.fk(chi)[0]
     ref = splat_posed_reference(T, tr.labels, tr.centres, views.cams, views.pool, views.h, views.w)
     img = np.zeros_like(ref)
-    Rs, ts, Ks, ds = (np.stack([getattr(c, k) for c in views.cams]) for k in ("R", "t", "K", "dist"))
+    Rs, ts, Ks, ds = camera_arrays(views.cams)
     _splat_posed_kernel(T, tr.labels, tr.centres, Rs, ts, Ks, ds, views.pool, img)
     assert ref.sum() > 1000
     assert np.mean(img != ref) < 1e-4  # a cell boundary's rounding at most

@@ -21,7 +21,7 @@ from numba import njit
 
 from .errors import CalibrationError
 
-__all__ = ["Camera", "distort_normalized", "undistort_normalized", "project_point_nb"]
+__all__ = ["Camera", "camera_arrays", "distort_normalized", "undistort_normalized", "project_point_nb"]
 
 
 def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -98,6 +98,13 @@ def _newton_polish(x, y, xd, yd, dist, steps: int = 4) -> np.ndarray:
         r2, radial = np.where(better, r2n, r2), np.where(better, radn, radial)
         err = np.where(better, errn, err)
     return np.stack([x, y], axis=1)
+
+
+def camera_arrays(cameras) -> tuple:
+    """``(Rs (C, 3, 3), ts (C, 3), Ks (C, 3, 3), ds (C, 5))``, contiguous float64: the cameras as
+    the projecting kernels take them (:func:`project_point_nb` on ``Rs[c], ts[c], Ks[c], ds[c]``)."""
+    return tuple(np.ascontiguousarray(np.stack([getattr(c, k) for c in cameras]), dtype=np.float64)
+                 for k in ("R", "t", "K", "dist"))
 
 
 @njit(cache=True, inline="always")

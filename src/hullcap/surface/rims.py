@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from ..cameras import Camera, project_point_nb
+from ..cameras import Camera, camera_arrays, project_point_nb
 from ..errors import HullcapError
 from ..render import render_silhouettes
 
@@ -355,12 +355,8 @@ def _rim_kernel(v, normals, faces, fn, fnc, centers, Rs, ts, Ks, ds, masks, moff
 
 
 def _camera_pack(cameras):
-    Rs = np.ascontiguousarray(np.stack([c.R for c in cameras]), dtype=np.float64)
-    ts = np.ascontiguousarray(np.stack([c.t for c in cameras]), dtype=np.float64)
-    Ks = np.ascontiguousarray(np.stack([c.K for c in cameras]), dtype=np.float64)
-    ds = np.ascontiguousarray(np.stack([c.dist for c in cameras]), dtype=np.float64)
     cs = np.ascontiguousarray(np.stack([c.center for c in cameras]), dtype=np.float64)
-    return Rs, ts, Ks, ds, cs
+    return (*camera_arrays(cameras), cs)
 
 
 def _finish_rims(v, camera, fld, ids, uv, n2, max_d, step, min_slope, kernel):

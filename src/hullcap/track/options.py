@@ -74,7 +74,7 @@ class TrackOptions:
     phantom_m : float
         Metres: the distance from the posed template beyond which a covered hull voxel is phantom.
     silhouette : float
-        With ``views``: λ of the silhouette term every pass ranks poses by, ``D + λ m`` with ``m`` the share of the frame's mask cells the posed tracking sample leaves uncovered (:mod:`hullcap.track.silhouette`), metres per unit share (10 is the measured weight); 0, the default, turns it off: it helps fast motion on 4 cameras and costs the walk accuracy (docs/design-notes/track.md). The run's ``D`` stays eq. 7's.
+        With ``views``: λ of the silhouette term every pass ranks poses by, ``D + λ m`` with ``m`` the share of the frame's mask cells the posed tracking sample leaves uncovered (:mod:`hullcap.track.silhouette`), metres per unit share; 0, the default, turns it off (where it helps and where it hurts, with the weights measured: docs/design-notes/track.md). The run's ``D`` stays eq. 7's.
     feedback : bool
         The paper's loop (section 6): every tracked pose refined by the surface stage (the ``refine`` step of :func:`hullcap.track.run.track_take`), kept where the hull agrees no worse.
     checkpoint_every : int

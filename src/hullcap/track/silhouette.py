@@ -26,8 +26,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from ..cameras import project_point_nb
-from .views import pool_mask, pose_point_nb
+from ..cameras import camera_arrays, project_point_nb
+from .views import cell_grid, pool_mask, pose_point_nb
 
 __all__ = ["SilhouetteLikelihood", "SilhouetteTerm", "miss_reference", "sample_spacing"]
 
@@ -131,17 +131,11 @@ class SilhouetteTerm:
         self.P = np.ascontiguousarray(points, dtype=np.float64)
         self.lab = np.ascontiguousarray(labels, dtype=np.int64)
         self.margin = int(margin)
-        c = np.asarray(centre, dtype=np.float64)
-        depth = float(np.median([np.linalg.norm(cam.center - c) for cam in self.cams]))
-        f = float(np.median([cam.K[0, 0] for cam in self.cams]))
-        self.pool = max(1, round(f * float(cell_m) / max(depth, 0.1)))
-        self.h = max(int(np.ceil(cam.height / self.pool)) for cam in self.cams)
-        self.w = max(int(np.ceil(cam.width / self.pool)) for cam in self.cams)
+        self.pool, self.h, self.w = cell_grid(self.cams, float(cell_m), centre)
         self.masks = np.stack([pool_mask(np.asarray(m, bool), self.pool, self.h, self.w) for m in masks])
         cam, cv, cu = np.nonzero(self.masks)
         self._cells = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (cam, cv, cu))
-        self._rig = tuple(np.ascontiguousarray(np.stack([getattr(cm, k) for cm in self.cams]), dtype=np.float64)
-                          for k in ("R", "t", "K", "dist"))
+        self._rig = camera_arrays(self.cams)
 
     def __call__(self, T: np.ndarray) -> np.ndarray:
         """m (N,) of the particles' segment transforms T (N, S, 4, 4)."""

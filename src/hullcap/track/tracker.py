@@ -58,7 +58,7 @@ from .confidence import confidence
 from .frame import STAGES, FrameResult, FrameWork, diffusion_scaled
 from .labels import GridLabeller
 from .options import TrackOptions
-from .silhouette import SilhouetteLikelihood
+from .silhouette import SilhouetteLikelihood, SilhouetteTerm, sample_spacing
 
 __all__ = ["STAGES", "FrameResult", "Tracker", "diffusion_scaled"]
 
@@ -313,8 +313,6 @@ class Tracker:
         if not (self.options.silhouette > 0 and fr.views is not None and fr.views.n_cameras
                 and len(fr.hull.centers)):
             return None
-        from .silhouette import SilhouetteTerm, sample_spacing
-
         if self._sample_spacing is None:
             self._sample_spacing = sample_spacing(self.sample[0])
         return SilhouetteTerm(fr.views.cams, fr.views.raw_masks, *self.sample, self._sample_spacing,

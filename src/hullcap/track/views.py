@@ -32,10 +32,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..cameras import project_point_nb
+from ..cameras import camera_arrays, project_point_nb
 
-__all__ = ["ViewCoverage", "frame_views", "pool_mask", "pose_point_nb", "splat_posed_reference", "template_phantom", "template_views",
-           "uncovered_reference", "without_phantom"]
+__all__ = ["ViewCoverage", "cell_grid", "frame_views", "pool_mask", "pose_point_nb",
+           "splat_posed_reference", "template_phantom", "template_views", "uncovered_reference",
+           "without_phantom"]
 
 
 @njit(cache=True)
@@ -132,6 +133,17 @@ def pool_mask(mask: np.ndarray, pool: int, h: int, w: int) -> np.ndarray:
     return cv2.resize(m, (w, h), interpolation=cv2.INTER_AREA) > 128
 
 
+def cell_grid(cams, cell_m: float, centre=None) -> tuple[int, int, int]:
+    """``(pool, h, w)``: pixels per cell side such that a cell is about ``cell_m`` metres at the
+    subject (``centre`` (3,), None: 3 m from the cameras; the median camera distance and focal
+    length), and the cells that cover the largest of the cameras' images."""
+    depth = 3.0 if centre is None else float(np.median(
+        [np.linalg.norm(c.center - np.asarray(centre, dtype=np.float64)) for c in cams]))
+    f = float(np.median([c.K[0, 0] for c in cams]))
+    pool = max(1, round(f * cell_m / max(depth, 0.1)))
+    return pool, max(int(np.ceil(c.height / pool)) for c in cams), max(int(np.ceil(c.width / pool)) for c in cams)
+
+
 class ViewCoverage:
     """One frame's cameras and masks, and the posed model's per-camera coverage of them.
 
@@ -160,13 +172,8 @@ class ViewCoverage:
             self.pool, self.h, self.w, self._pooled = 1, 1, 1, np.zeros((0, 1, 1), bool)
             return
         # a voxel's footprint at the subject: coarser cells leave gaps between limbs uncounted
-        depth = 3.0 if centre is None else float(np.median(
-            [np.linalg.norm(c.center - np.asarray(centre, dtype=np.float64)) for c in self.cams]))
-        f = float(np.median([c.K[0, 0] for c in self.cams]))
-        self.pool = max(1, round(f * voxel_size / max(depth, 0.1)))
-        self.h = max(int(np.ceil(c.height / self.pool)) for c in self.cams)
-        self.w = max(int(np.ceil(c.width / self.pool)) for c in self.cams)
-        self._raw, self._pooled = ms, None
+        self.pool, self.h, self.w = cell_grid(self.cams, voxel_size, centre)
+        self._raw, self._pooled, self._rig = ms, None, None
 
     @property
     def n_cameras(self) -> int:
@@ -210,10 +217,10 @@ class ViewCoverage:
 
         img = np.zeros((len(self.cams), self.h, self.w), np.bool_)
         if len(self.cams):
-            Rs, ts, Ks, ds = (np.ascontiguousarray(np.stack([getattr(c, k) for c in self.cams]), dtype=np.float64)
-                              for k in ("R", "t", "K", "dist"))
+            if self._rig is None:
+                self._rig = camera_arrays(self.cams)
             _splat_posed_kernel(np.ascontiguousarray(T, dtype=np.float64), np.ascontiguousarray(labels, dtype=np.int64),
-                                np.ascontiguousarray(points, dtype=np.float64), Rs, ts, Ks, ds, self.pool, img)
+                                np.ascontiguousarray(points, dtype=np.float64), *self._rig, self.pool, img)
         ev = np.empty_like(self.masks)
         for c in range(len(self.cams)):
             ev[c] = self.masks[c] & ~cv2.dilate(img[c].view(np.uint8), self._kernel).astype(bool)
